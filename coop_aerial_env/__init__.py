@@ -1,0 +1,58 @@
+"""coop-aerial: cooperative aerial manipulation of a payload with unknown mass and centre of mass.
+
+Layout (the folders show the architecture):
+- `sim/`: the simulation core - vehicle, payload, scenarios, PyBullet world, noise and odometry
+  frames, mission, ground truth. Imports no RL library.
+- `dynamics/`: the Pinocchio model of one aerial manipulator (M, C, g, Jacobians, input map).
+- `estimation/`: observers and estimators of the paper (and ours).
+- `control/`: controllers (the simple tracking controller; the paper's controller lives in `baselines`).
+- `envs/`: the PettingZoo ParallelEnv and the Gymnasium view.
+- `wrappers/`: observation wrappers.
+
+Conventions: world frame z up, gravity -9.81 m/s^2 along z, SI units, angles in rad; paper-form agent
+state q = [x, y, z, phi, theta, psi, eta1, eta2] (ZYX Euler) and its rate; Pinocchio's (q, v) with
+a free-flyer base (quaternion x, y, z, w; body-frame base twist) where stated. Each agent measures in
+its own odometry frame (`sim/noise.py`).
+
+    import coop_aerial_env
+    env = coop_aerial_env.parallel_env(scenario="two_bar", action_mode="thrust", noise="paper")
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+__all__ = ["parallel_env", "env", "raw_env", "__version__"]
+
+
+def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render_mode=None, **options):
+    """The PettingZoo ParallelEnv (`coop_aerial_env.envs.transport.CoopAerialParallelEnv`)."""
+    from coop_aerial_env.envs.transport import CoopAerialParallelEnv
+
+    return CoopAerialParallelEnv(scenario=scenario, action_mode=action_mode, noise=noise,
+                                 render_mode=render_mode, **options)
+
+
+def raw_env(**kwargs):
+    """The AEC view, without PettingZoo's default wrappers."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(**kwargs))
+
+
+def env(**kwargs):
+    """The AEC view (PettingZoo's `parallel_to_aec` converter, with its order-enforcing wrapper)."""
+    from pettingzoo.utils import wrappers
+
+    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+
+
+def _register() -> None:
+    try:
+        import gymnasium
+    except ImportError:  # pragma: no cover - gymnasium is a core dependency
+        return
+    if "CoopAerial-v0" not in gymnasium.registry:
+        gymnasium.register(id="CoopAerial-v0", entry_point="coop_aerial_env.envs.gym_env:CoopAerialGymEnv")
+
+
+_register()

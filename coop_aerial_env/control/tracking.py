@@ -1,0 +1,176 @@
+"""A simple tracking controller: the test tool that flies the team before the paper's controller.
+
+Per agent, decentralised and model-light: a position PID on the base (with the target derived from
+a desired gripper position and yaw, arm at a given configuration) produces a desired force; a
+geometric attitude controller (Lee, Leok, McClamroch, CDC 2010) turns it into collective thrust and
+body torques; the arm joints are held by PID. `thrust` mode allocates to the four rotors with
+saturation; `wrench` mode returns the force in world axes directly. It is a test tool, not a policy:
+it takes each agent's state in the world frame (a caller with odometry-frame observations maps them
+with the true frame offsets from `infos`), and it knows nothing of the payload's mass or COM - the
+integral terms pick the load up.
+
+Gains are per unit vehicle mass/inertia and documented in `TrackingGains`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from coop_aerial_env.sim.mission import PayloadReference
+from coop_aerial_env.sim.rotations import rot_z, yaw_of
+from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
+from coop_aerial_env.sim.world import Actuation, TeamState
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingGains:
+    """Gains of `TrackingController` (SI units).
+
+    kp, kd, ki: base position PID, 1/s^2, 1/s, 1/s^3 (per unit mass: a 2 rad/s, critically damped
+    loop, slow against the 48 Hz control rate and the coupled team's attitude dynamics).
+    integral_limit: m s, anti-windup bound of the position integral.
+    k_att, k_rate, ki_att: attitude PID, 1/s^2, 1/s, 1/s^3 per unit inertia (about 12 rad/s); the
+    integral (roll and pitch only, bounded by att_integral_limit rad s) carries the arm's and the
+    payload's moments about the base, which this model-free tool does not know.
+    yaw_torque_limit: N m - a welded team yaws as one body and shares its yaw authority; uncapped yaw
+    torques saturate the rotors (ALGORITHM-NOTES section 6).
+    arm_kp, arm_kd, arm_ki: arm joint PID, N m/rad, N m s/rad, N m/(rad s).
+    """
+
+    kp: float = 4.0
+    kd: float = 4.0
+    ki: float = 2.0
+    integral_limit: float = 2.0
+    k_att: float = 150.0
+    k_rate: float = 25.0
+    ki_att: float = 150.0
+    att_integral_limit: float = 0.5
+    yaw_torque_limit: float = 0.1
+    arm_kp: float = 6.0
+    arm_kd: float = 0.3
+    arm_ki: float = 6.0
+    arm_integral_limit: float = 0.5
+
+
+@dataclasses.dataclass
+class AgentTargets:
+    """Per-agent targets, world frame, arrays over agents: base position (N, 3) m, velocity (N, 3)
+    m/s, acceleration (N, 3) m/s^2, yaw (N,) rad, joint angles (N, 2) rad."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    yaw: np.ndarray
+    joints: np.ndarray
+
+
+def team_targets(ref: PayloadReference, grasp_points: np.ndarray, grasp_yaw: np.ndarray,
+                 gripper_offset: np.ndarray, arm_nominal: np.ndarray) -> AgentTargets:
+    """Targets that keep every gripper on its grasp point of the desired payload pose.
+
+    grasp_points: (N, 3) payload frame, m; grasp_yaw: (N,) each gripper's yaw in the payload frame,
+    rad; gripper_offset: (3,) gripper position relative to the base at the nominal arm, base axes.
+    The bases stay level (roll and pitch are the attitude loop's); the gripper's yaw follows the
+    payload's.
+    """
+    n = len(grasp_points)
+    r = (ref.rotation @ grasp_points.T).T
+    g_pos = ref.position + r
+    g_vel = ref.linear_velocity + np.cross(ref.angular_velocity, r)
+    g_acc = ref.linear_acceleration + np.cross(ref.angular_velocity, np.cross(ref.angular_velocity, r))
+    yaw = np.array([yaw_of(ref.rotation @ rot_z(grasp_yaw[i])) for i in range(n)])
+    offs = np.array([rot_z(yaw[i]) @ gripper_offset for i in range(n)])
+    w = ref.angular_velocity[2]
+    pos = g_pos - offs
+    vel = g_vel - np.cross([0.0, 0.0, w], offs)
+    return AgentTargets(pos, vel, g_acc, yaw, np.tile(arm_nominal, (n, 1)))
+
+
+class TrackingController:
+    """Decentralised PID + geometric attitude tracking for N vehicles (see the module docstring).
+
+    Args:
+        vehicle: vehicle parameters (mass, inertia estimate from the URDF is folded into the gains).
+        n_agents: team size.
+        dt: control period, s.
+        gains: `TrackingGains`.
+    """
+
+    def __init__(self, vehicle: VehicleParams, n_agents: int, dt: float, gains: TrackingGains | None = None,
+                 inertia: np.ndarray = np.array([0.016, 0.016, 0.024])):
+        self.vehicle, self.n, self.dt = vehicle, n_agents, dt
+        self.gains = gains or TrackingGains()
+        self.inertia = np.asarray(inertia, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self._pos_int = np.zeros((self.n, 3))
+        self._att_int = np.zeros((self.n, 3))
+        self._arm_int = np.zeros((self.n, 2))
+
+    def _desired_force(self, s: TeamState, t: AgentTargets) -> np.ndarray:
+        g = self.gains
+        e = t.position - s.position
+        ed = t.velocity - s.linear_velocity
+        self._pos_int = np.clip(self._pos_int + e * self.dt, -g.integral_limit, g.integral_limit)
+        acc = g.kp * e + g.kd * ed + g.ki * self._pos_int + t.acceleration
+        return self.vehicle.mass * (acc + np.array([0.0, 0.0, GRAVITY]))
+
+    def _attitude(self, s: TeamState, force: np.ndarray, yaw: np.ndarray):
+        g = self.gains
+        n = self.n
+        thrust, torque = np.empty(n), np.empty((n, 3))
+        for i in range(n):
+            R = s.rotation[i]
+            f = force[i]
+            b3 = f / max(np.linalg.norm(f), 1e-6)
+            c = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
+            b2 = np.cross(b3, c)
+            b2 /= max(np.linalg.norm(b2), 1e-9)
+            Rd = np.column_stack([np.cross(b2, b3), b2, b3])
+            E = 0.5 * (Rd.T @ R - R.T @ Rd)
+            e_R = np.array([E[2, 1], E[0, 2], E[1, 0]])
+            omega = R.T @ s.angular_velocity[i]
+            self._att_int[i, :2] = np.clip(self._att_int[i, :2] + e_R[:2] * self.dt,
+                                           -g.att_integral_limit, g.att_integral_limit)
+            tq = self.inertia * (-g.k_att * e_R - g.k_rate * omega - g.ki_att * self._att_int[i])
+            tq[2] = np.clip(tq[2], -g.yaw_torque_limit, g.yaw_torque_limit)
+            thrust[i] = f @ R[:, 2]
+            torque[i] = tq
+        return thrust, torque
+
+    def _arm(self, s: TeamState, t: AgentTargets) -> np.ndarray:
+        """Joint torques. The targets are made consistent with the closed chain: the gripper's pitch
+        is the payload's, and body pitch + eta1 + eta2 is fixed by it, so the shoulder absorbs the
+        body's pitch (link 1 keeps its direction in the world) and the elbow holds the rest."""
+        g = self.gains
+        pitch = -np.arcsin(np.clip(s.rotation[:, 2, 0], -1.0, 1.0))
+        target = t.joints.copy()
+        target[:, 0] -= pitch
+        e = target - s.joint_position
+        self._arm_int = np.clip(self._arm_int + e * self.dt, -g.arm_integral_limit, g.arm_integral_limit)
+        tau = g.arm_kp * e - g.arm_kd * s.joint_velocity + g.arm_ki * self._arm_int
+        return np.clip(tau, -self.vehicle.max_joint_torque, self.vehicle.max_joint_torque)
+
+    def rotor_command(self, s: TeamState, t: AgentTargets) -> tuple[np.ndarray, np.ndarray]:
+        """`thrust` mode: (N, 4) rotor thrusts in [0, max_thrust] N and (N, 2) joint torques, N m."""
+        thrust, torque = self._attitude(s, self._desired_force(s, t), t.yaw)
+        w = np.column_stack([thrust, torque])
+        rotors = w @ self.vehicle.allocation_inverse.T
+        return np.clip(rotors, 0.0, self.vehicle.max_thrust), self._arm(s, t)
+
+    def wrench_command(self, s: TeamState, t: AgentTargets) -> Actuation:
+        """`wrench` mode: force in world axes (N, 3), body torque (N, 3) and joint torques (N, 2)."""
+        force = self._desired_force(s, t)
+        _, torque = self._attitude(s, force, t.yaw)
+        return Actuation(force, torque, self._arm(s, t), force_in_world=True)
+
+    def actuation(self, s: TeamState, t: AgentTargets) -> Actuation:
+        """`thrust` mode as an `Actuation` (body-frame rotor wrench), for driving a `World` directly."""
+        rotors, joints = self.rotor_command(s, t)
+        w = rotors @ self.vehicle.allocation.T
+        force = np.zeros((self.n, 3))
+        force[:, 2] = w[:, 0]
+        return Actuation(force, w[:, 1:4], joints)

@@ -1,0 +1,39 @@
+"""Rendering: headless frames (PyBullet's TinyRenderer) and episode video/GIF export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+
+def render_rgb(world, width: int = 640, height: int = 480, distance: float = 2.6, yaw: float = 45.0,
+               pitch: float = -30.0) -> np.ndarray:
+    """(height, width, 3) uint8 frame of `world`, the camera aimed at the payload."""
+    target = world.payload_state().position
+    view = p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2,
+                                               physicsClientId=world.client)
+    proj = p.computeProjectionMatrixFOV(60.0, width / height, 0.05, 30.0, physicsClientId=world.client)
+    img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=world.client)
+    rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+    return np.ascontiguousarray(rgba[:, :, :3])
+
+
+def write_video(frames, path: str | Path, fps: float = 30.0) -> Path:
+    """Write frames ((H, W, 3) uint8) to `path`: `.gif` (Pillow) or `.mp4` (needs imageio-ffmpeg)."""
+    try:
+        import imageio.v2 as imageio
+    except ImportError as exc:  # pragma: no cover
+        raise ImportError("writing videos needs imageio: pip install 'coop-aerial-env[video]'") from exc
+    path = Path(path)
+    frames = list(frames)
+    if not frames:
+        raise ValueError("write_video: no frames given")
+    if path.suffix == ".gif":
+        imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    elif path.suffix == ".mp4":
+        imageio.mimsave(path, frames, fps=fps)
+    else:
+        raise ValueError(f"video path must end in .gif or .mp4, currently {path.name!r}")
+    return path

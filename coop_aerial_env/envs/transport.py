@@ -1,0 +1,338 @@
+"""Cooperative transport of an unknown payload: the PettingZoo ParallelEnv (version 0).
+
+## Description
+N aerial manipulators (quadrotor + 2-DOF pitch arm, `sim/assets/aerial_manipulator.urdf`) rigidly
+grasp one payload of unknown mass and centre of mass and carry it along the mission of the paper's
+Section 5.1 (a 5 s persistent-excitation swing, then eq. 39). PyBullet simulates the closed chain;
+each agent sees only its own noisy state in its own odometry frame plus what the others
+communicate. Agents are `drone_0` (the leader, whose odometry frame is the world frame) to
+`drone_{N-1}`; agent i grasps the scenario's grasp point i.
+
+| | |
+|---|---|
+| Agents | N = number of grasp points (2 for `two_bar`, 3 for `three_triangle`, 2-8 from a file) |
+| Action shape | (6,) `thrust` mode, (8,) `wrench` mode, values in [-1, 1] |
+| Observation shape | (24 + 8 (N - 1) + 15,) |
+| Import | `coop_aerial_env.parallel_env(scenario="two_bar", ...)` |
+
+## Action Space (per agent, normalised to [-1, 1]; out-of-range values are clipped, non-finite ones raise)
+`thrust` (the real, underactuated vehicle):
+
+| index | action | scaling | unit |
+|---|---|---|---|
+| 0-3 | rotor k thrust (front-left, front-right, rear-right, rear-left) | (a + 1) / 2 * max_thrust (10 N) | N |
+| 4-5 | arm joint 1, 2 torque | a * max_torque (3 N m) | N m |
+
+`wrench` (the paper's fully actuated idealisation of eq. 1, for ablations):
+
+| index | action | scaling | unit |
+|---|---|---|---|
+| 0-2 | force on the base COM, in the agent's odometry axes | a * 40 N | N |
+| 3-5 | torque about the base axes | a * 2 N m | N m |
+| 6-7 | arm joint 1, 2 torque | a * 3 N m | N m |
+
+## Observation Space (per agent; `info["obs_slices"]` maps the names to slices)
+
+| slice | name | content | frame / unit |
+|---|---|---|---|
+| 0-7 | `q` | [x, y, z, phi, theta, psi, eta1, eta2], noisy | own odometry frame; m, rad |
+| 8-15 | `qdot` | d/dt of q, noisy | own odometry axes; m/s, rad/s |
+| 16-23 | `tau_applied` | generalized input applied last step: base force (3), base torque (3), joint torques (2) | base axes (Pinocchio's coordinates); N, N m |
+| 24-24+8(N-1) | `others` | for each other agent j in index order: its gripper linear (3) and angular (3) velocity in its own gripper frame, from its own noisy measurements, then its gripper roll, pitch (2) | gripper frame j; m/s, rad/s, rad |
+| next 12 | `payload_desired` | desired payload position (3), roll-pitch-yaw (3), linear velocity (3), angular velocity (3) | leader's (= world) frame; m, rad, m/s, rad/s |
+| last 3 | `phase` | one-hot [PE, transport], time / duration | - |
+
+The payload's known configuration - its grasp-point layout (the paper's assumption 3), never its
+mass or COM - is the attribute `grasp_points` ((N, 3), payload frame, m).
+
+## Rewards (shared team terms plus each agent's own control cost; each term in `info["reward_terms"]`, with its sign)
+    reward = healthy_reward - w_pos * |p_o - p_d| - w_att * angle(R_d^T R_o) - w_ctrl * mean(a_i^2)
+             - crash_penalty * [crashed]
+with healthy_reward = 1, w_pos = 1 per m, w_att = 0.5 per rad, w_ctrl = 0.01, crash_penalty = 10,
+p_o/R_o the payload frame's true pose, p_d/R_d the mission's desired pose at the step's end.
+
+## Starting State
+The payload at the mission's start, level, yaw 0; every vehicle level, at rest, arm at the nominal
+configuration (eta1, eta2) = (-90, 0) deg (straight out along the base's x axis), its gripper on its
+grasp point, facing it from 0.2 m outside the payload. Followers' odometry offsets are drawn from
+`frame_ranges` (`frames="local"`, default) or zero (`frames="shared"`).
+
+## Episode End
+Termination (all agents) on a crash: `"non_finite"` state, `"floor"` (a base below 0.1 m or the
+payload below 0.05 m), `"tilt"` (a base tilted more than 60 deg), `"grasp_broken"` (a gripper more
+than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at `duration` s.
+
+## Arguments
+| parameter | type | default | description |
+|---|---|---|---|
+| scenario | str, Path or Scenario | `"two_bar"` | built-in name or a TOML file (`sim/scenario.py`) |
+| action_mode | str | `"thrust"` | `"thrust"` or `"wrench"` |
+| noise | str or float | `"paper"` | `"none"`, `"paper"` or a scale of the paper's stds |
+| frames | str | `"local"` | `"local"` odometry frames or `"shared"` (all = world) |
+| frame_ranges | FrameRanges | 1 m xy, 0.2 m z, pi yaw | ranges of the followers' frame offsets |
+| render_mode | str or None | None | `"rgb_array"` (TinyRenderer) or `"human"` (PyBullet GUI) |
+| physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
+| control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
+| render_size | (int, int) | (640, 480) | rgb_array frame width, height |
+
+    env = coop_aerial_env.parallel_env(scenario="three_triangle", noise="none", frames="shared")
+
+## Version History
+- v0: initial release.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from coop_aerial_env.dynamics.robot_model import RobotModel
+from coop_aerial_env.sim.mission import PHASE_PE, Mission
+from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
+from coop_aerial_env.sim.rotations import euler_rate_matrix, matrix_to_euler, rot_z, wrap_angle
+from coop_aerial_env.sim.scenario import Scenario, load_scenario
+from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
+from coop_aerial_env.sim.world import Actuation, World
+
+ACTION_MODES = ("thrust", "wrench")
+FLOOR_BASE, FLOOR_PAYLOAD = 0.1, 0.05   # m
+TILT_LIMIT = np.radians(60.0)           # rad
+GRASP_BROKEN = 0.05                     # m
+
+
+class RewardWeights:
+    """Weights of the reward terms (see the module docstring)."""
+
+    healthy_reward = 1.0
+    position = 1.0      # per m
+    attitude = 0.5      # per rad
+    control = 0.01
+    crash_penalty = 10.0
+
+
+class CoopAerialParallelEnv(ParallelEnv):
+    metadata = {"name": "coop_aerial_transport_v0", "render_modes": ["rgb_array", "human"],
+                "render_fps": 30, "is_parallelizable": True}
+
+    def __init__(self, scenario="two_bar", action_mode: str = "thrust", noise="paper", render_mode=None,
+                 frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
+                 control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480)):
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, currently {action_mode!r}")
+        if frames not in ("local", "shared"):
+            raise ValueError(f"frames must be 'local' or 'shared', currently {frames!r}")
+        if render_mode not in (None, "rgb_array", "human"):
+            raise ValueError(f"render_mode must be None, 'rgb_array' or 'human', currently {render_mode!r}")
+        self.scenario: Scenario = load_scenario(scenario)
+        self.action_mode, self.frames, self.render_mode = action_mode, frames, render_mode
+        self.noise = NoiseModel.from_option(noise)
+        self.frame_ranges = frame_ranges or FrameRanges()
+        self.render_size = tuple(int(v) for v in render_size)
+        self.world = World(self.scenario, physics_hz=physics_hz, control_hz=control_hz,
+                           gui=(render_mode == "human"))
+        self.vehicle = self.world.vehicle
+        self.model = RobotModel(self.vehicle.urdf_path)
+        self.mission = Mission(self.scenario)
+        self.n = self.scenario.n_agents
+        self.possible_agents = [f"drone_{i}" for i in range(self.n)]
+        self.agents: list[str] = []
+        self.dt = self.world.dt
+        self.max_steps = int(round(self.scenario.mission.duration / self.dt))
+        self.grasp_points = self.scenario.payload.grasp_points.copy()
+        self.obs_slices = self._obs_slices()
+        self._obs_dim = self.obs_slices["phase"].stop
+        self._act_dim = 6 if action_mode == "thrust" else 8
+        self._rng = np.random.default_rng()
+        self.offsets = OdometryFrames.shared(self.n)
+        self._tau_applied = np.zeros((self.n, 8))
+        self._last_obs = None
+        self._steps = 0
+
+    # ------------------------------------------------------------ spaces
+    def _obs_slices(self) -> dict[str, slice]:
+        sizes = [("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (self.n - 1)),
+                 ("payload_desired", 12), ("phase", 3)]
+        out, k = {}, 0
+        for name, size in sizes:
+            out[name] = slice(k, k + size)
+            k += size
+        return out
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=np.float64)
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
+
+    @property
+    def state_space(self) -> spaces.Box:
+        return spaces.Box(-np.inf, np.inf, (16 * self.n + 13,), dtype=np.float64)
+
+    # ------------------------------------------------------------ API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.world.reset()
+        self.offsets = (OdometryFrames.sample(self._rng, self.n, self.frame_ranges) if self.frames == "local"
+                        else OdometryFrames.shared(self.n))
+        self._tau_applied = np.zeros((self.n, 8))
+        self.agents = list(self.possible_agents)
+        self._steps = 0
+        team, payload = self.world.team_state(), self.world.payload_state()
+        obs = self._observe(team)
+        truth = ground_truth(self.world, team, payload, self.offsets)
+        infos = {a: self._info(i, truth, team) for i, a in enumerate(self.agents)}
+        return obs, infos
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        a = np.zeros((self.n, self._act_dim))
+        for i, agent in enumerate(self.possible_agents):
+            if agent not in actions:
+                raise ValueError(f"no action for agent {agent!r}")
+            act = np.asarray(actions[agent], dtype=float).reshape(-1)
+            if act.shape != (self._act_dim,):
+                raise ValueError(f"action of {agent!r} must be shape ({self._act_dim},), currently {act.shape}")
+            if not np.all(np.isfinite(act)):
+                raise ValueError(f"action of {agent!r} is not finite: {act.tolist()}")
+            a[i] = np.clip(act, -1.0, 1.0)
+        team_before = self.world.team_state()
+        self.world.step(self._actuation(a, team_before))
+        self._steps += 1
+        team, payload = self.world.team_state(), self.world.payload_state()
+        crash = self._crash(team, payload)
+        if crash == "non_finite":
+            obs = {ag: np.zeros(self._obs_dim) for ag in self.agents}
+            truth = None
+        else:
+            obs = self._observe(team)
+            truth = ground_truth(self.world, team, payload, self.offsets)
+        terms = self._reward_terms(a, payload, crash)
+        rewards = {ag: float(terms["healthy"] + terms["position"] + terms["attitude"] + terms["control"][i]
+                             + terms["crash"]) for i, ag in enumerate(self.agents)}
+        terminated = crash is not None
+        truncated = (not terminated) and self._steps >= self.max_steps
+        infos = {}
+        for i, ag in enumerate(self.agents):
+            info = self._info(i, truth, team if truth is not None else None)
+            info["reward_terms"] = {"healthy": terms["healthy"], "position": terms["position"],
+                                    "attitude": terms["attitude"], "control": float(terms["control"][i]),
+                                    "crash": terms["crash"]}
+            if crash is not None:
+                info["crash"] = crash
+            infos[ag] = info
+        terminations = {ag: terminated for ag in self.agents}
+        truncations = {ag: truncated for ag in self.agents}
+        if terminated or truncated:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global noise-free state: every agent's true paper-form q (8) and qdot (8), world frame, then
+        the payload's position (3), roll-pitch-yaw (3), linear (3) and angular (3) velocity, world,
+        and time / duration."""
+        team, payload = self.world.team_state(), self.world.payload_state()
+        q, qd = paper_state(team)
+        return np.concatenate([np.column_stack([q, qd]).ravel(), payload.position, matrix_to_euler(payload.rotation),
+                               payload.linear_velocity, payload.angular_velocity,
+                               [self.world.time / self.scenario.mission.duration]])
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            from coop_aerial_env.envs.rendering import render_rgb
+
+            return render_rgb(self.world, *self.render_size)
+        return None
+
+    def close(self):
+        self.world.close()
+
+    # ------------------------------------------------------------ internals
+    def _actuation(self, a: np.ndarray, team) -> Actuation:
+        veh = self.vehicle
+        if self.action_mode == "thrust":
+            rotors = (a[:, :4] + 1.0) * 0.5 * veh.max_thrust
+            w = rotors @ veh.allocation.T  # [Fz, Mx, My, Mz] body
+            force = np.zeros((self.n, 3))
+            force[:, 2] = w[:, 0]
+            torque = w[:, 1:4]
+            joints = a[:, 4:6] * veh.max_joint_torque
+            self._tau_applied = np.column_stack([force, torque, joints])
+            return Actuation(force, torque, joints)
+        f_odom = a[:, :3] * veh.wrench_max_force
+        f_world = np.array([rot_z(self.offsets.yaw[i]) @ f_odom[i] for i in range(self.n)])
+        torque = a[:, 3:6] * veh.wrench_max_torque
+        joints = a[:, 6:8] * veh.max_joint_torque
+        f_body = np.einsum("nji,nj->ni", team.rotation, f_world)
+        self._tau_applied = np.column_stack([f_body, torque, joints])
+        return Actuation(f_world, torque, joints, force_in_world=True)
+
+    def _observe(self, team) -> dict[str, np.ndarray]:
+        q, qd = paper_state(team)
+        n = self.n
+        # to each agent's odometry frame
+        for i in range(n):
+            rz = rot_z(self.offsets.yaw[i]).T
+            q[i, :3] = rz @ (q[i, :3] - self.offsets.translation[i])
+            q[i, 5] = wrap_angle(q[i, 5] - self.offsets.yaw[i])
+            qd[i, :3] = rz @ qd[i, :3]
+        nq, nqd = self.noise.sample(self._rng, n)
+        q_meas, qd_meas = q + nq, qd + nqd
+        q_meas[:, 5] = wrap_angle(q_meas[:, 5])
+        comm = np.empty((n, 8))
+        for j in range(n):
+            qp, vp = self.model.from_paper(q_meas[j], qd_meas[j])
+            lin, ang = self.model.gripper_twist(qp, vp)
+            _, r_g = self.model.gripper_pose(qp)
+            rpy = matrix_to_euler(r_g)
+            comm[j] = np.concatenate([lin, ang, rpy[:2]])
+        ref = self.mission.at(self.world.time)
+        desired = np.concatenate([ref.position, matrix_to_euler(ref.rotation), ref.linear_velocity,
+                                  ref.angular_velocity])
+        phase = np.array([ref.phase == PHASE_PE, ref.phase != PHASE_PE,
+                          self.world.time / self.scenario.mission.duration], dtype=float)
+        obs = {}
+        for i, ag in enumerate(self.possible_agents):
+            others = np.concatenate([comm[j] for j in range(n) if j != i])
+            obs[ag] = np.concatenate([q_meas[i], qd_meas[i], self._tau_applied[i], others, desired, phase])
+        self._last_obs = obs
+        return obs
+
+    def _crash(self, team, payload) -> str | None:
+        if not (team.is_finite() and payload.is_finite()):
+            return "non_finite"
+        if np.any(team.position[:, 2] < FLOOR_BASE) or payload.position[2] < FLOOR_PAYLOAD:
+            return "floor"
+        if np.any(team.rotation[:, 2, 2] < np.cos(TILT_LIMIT)):
+            return "tilt"
+        grasp = payload.position + self.grasp_points @ payload.rotation.T
+        if np.any(np.linalg.norm(team.gripper_position - grasp, axis=1) > GRASP_BROKEN):
+            return "grasp_broken"
+        return None
+
+    def _reward_terms(self, a: np.ndarray, payload, crash) -> dict:
+        w = RewardWeights
+        if crash == "non_finite":
+            pos_err, att_err = 0.0, 0.0
+        else:
+            ref = self.mission.at(self.world.time)
+            pos_err = float(np.linalg.norm(payload.position - ref.position))
+            c = (np.trace(ref.rotation.T @ payload.rotation) - 1.0) / 2.0
+            att_err = float(np.arccos(np.clip(c, -1.0, 1.0)))
+        return {"healthy": w.healthy_reward, "position": -w.position * pos_err, "attitude": -w.attitude * att_err,
+                "control": -w.control * np.mean(a * a, axis=1),
+                "crash": -w.crash_penalty if crash is not None else 0.0}
+
+    def _info(self, i: int, truth: GroundTruth | None, team) -> dict:
+        info = {"obs_slices": self.obs_slices, "time": self.world.time,
+                "frame_offset": {"translation": self.offsets.translation[i].copy(), "yaw": float(self.offsets.yaw[i])}}
+        if truth is not None:
+            info["ground_truth"] = truth
+            info["state_true"] = {"q": truth.q[i], "qdot": truth.qdot[i]}
+        return info

@@ -1,0 +1,339 @@
+"""Scenarios: the payload a team carries and the mission it flies.
+
+A scenario is a `Scenario` (payload + mission). Two are built in, from the paper's Section 5.1
+(`two_bar`, `three_triangle`); others come from a TOML file with the keys below. N, the number of
+agents, is the number of grasp points (2 to 8); agent i grasps point i; agent 0 leads.
+
+```toml
+name = "my_task"
+[payload]
+grasp_points = [[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]  # m, payload frame, about the geometric centroid
+mass = 0.5              # kg
+com = [0.0, -0.2, 0.0]  # m, offset of the centre of mass from the geometric centroid
+thickness = 0.03        # m
+width = 0.1             # m, only for a two-point bar (its extent across the grasp line)
+[mission]
+start = [0.0, 0.6, 0.6] # m, world: the payload frame's origin (geometric centroid) at t = 0
+goal = [1.2, 1.6, 0.6]  # m, world
+speed = 0.1             # m/s per axis, eq. 39 (each axis stops at the goal)
+pe_duration = 5.0       # s, persistent-excitation phase before transport
+duration = 25.0         # s, episode length
+# optional: the PE manoeuvre (eq. 38: yaw swing about the leader's grasp point)
+pe_yaw_amplitude = 0.5235987755982988  # rad (30 deg)
+pe_frequency = 0.2      # Hz
+pe_tilt_amplitude = 0.0 # rad; > 0 adds a swing about a horizontal axis, which makes rho_z observable
+```
+
+The payload frame: origin at the geometric centroid (the mean of the grasp points, eq. 19), z up,
+grasp points at z = 0 (the paper's flat-surface payload, assumption of Section 4.2). Its footprint
+is the convex hull of the grasp points, or a bar of `width` for two points. Bad values are refused
+with a `ScenarioError` (a ValueError) that names the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+MIN_AGENTS, MAX_AGENTS = 2, 8
+MIN_THRUST_MARGIN = 1.3  # team max thrust / team-plus-payload weight below which a scenario is refused
+VEHICLE_CLEARANCE = 0.4  # m, least distance between two vehicles' base centres at the start
+ARM_REACH = 0.2          # m, horizontal distance base COM -> gripper at the nominal arm configuration
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be built; the message names the offending key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PayloadSpec:
+    """The payload, in its own frame (origin at the geometric centroid, z up). SI units.
+
+    grasp_points: (N, 3) grasp points, m. mass: kg. com: (3,) COM offset from the centroid, m.
+    thickness: m. width: m (two-point bar only).
+    """
+
+    grasp_points: np.ndarray
+    mass: float
+    com: np.ndarray
+    thickness: float = 0.03
+    width: float = 0.1
+
+    @property
+    def n_points(self) -> int:
+        return len(self.grasp_points)
+
+    def footprint(self) -> np.ndarray:
+        """(K, 2) counter-clockwise vertices of the footprint polygon in the payload frame, m."""
+        pts = self.grasp_points[:, :2]
+        if self.n_points == 2:
+            a, b = pts
+            u = (b - a) / np.linalg.norm(b - a)
+            n = np.array([-u[1], u[0]]) * self.width / 2
+            return np.array([a - n, b - n, b + n, a + n])
+        return convex_hull(pts)
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionSpec:
+    """The mission, in the world frame (= the leader's odometry frame). SI units, rad, Hz."""
+
+    start: np.ndarray
+    goal: np.ndarray
+    speed: float = 0.1
+    pe_duration: float = 5.0
+    duration: float = 25.0
+    pe_yaw_amplitude: float = math.radians(30.0)
+    pe_frequency: float = 0.2
+    pe_tilt_amplitude: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    payload: PayloadSpec
+    mission: MissionSpec
+
+    @property
+    def n_agents(self) -> int:
+        return self.payload.n_points
+
+    def with_mission(self, **changes) -> "Scenario":
+        """A copy with some mission fields replaced (e.g. `pe_tilt_amplitude=0.15`)."""
+        return dataclasses.replace(self, mission=dataclasses.replace(self.mission, **changes))
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """(K, 2) counter-clockwise convex hull of (M, 2) points (monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def inside_polygon(point: np.ndarray, polygon: np.ndarray, tol: float = 1e-9) -> bool:
+    """True if a 2-D point lies inside (or on) a counter-clockwise convex polygon."""
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0)):
+        if (b[0] - a[0]) * (point[1] - a[1]) - (b[1] - a[1]) * (point[0] - a[0]) < -tol:
+            return False
+    return True
+
+
+def initial_base_layout(payload: PayloadSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Where each vehicle sits at the start, in the payload frame.
+
+    Agent i's base is ARM_REACH beyond grasp point i, horizontally away from the centroid, facing
+    it (SPEC: "the agents fly beside the payload, each facing its grasp point").
+    Returns (N, 2) horizontal base positions (m) and (N,) yaws (rad), payload frame.
+    """
+    pts = payload.grasp_points[:, :2]
+    out = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    yaw = np.arctan2(-out[:, 1], -out[:, 0])
+    return pts + ARM_REACH * out, yaw
+
+
+def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenario:
+    """Check a scenario's physics; raise ScenarioError naming the key. Returns the scenario."""
+    vehicle = vehicle or load_vehicle()
+    p, m = scenario.payload, scenario.mission
+    g = p.grasp_points
+    if g.ndim != 2 or g.shape[1] != 3:
+        raise ScenarioError(f"payload.grasp_points must be shape (N, 3), currently {g.shape}")
+    if not MIN_AGENTS <= len(g) <= MAX_AGENTS:
+        raise ScenarioError(
+            f"payload.grasp_points: {len(g)} points given, a team needs {MIN_AGENTS} to {MAX_AGENTS}"
+        )
+    if not np.all(np.isfinite(g)):
+        raise ScenarioError(f"payload.grasp_points must be finite, currently {g.tolist()}")
+    if np.any(np.abs(g[:, 2]) > 1e-9):
+        raise ScenarioError(f"payload.grasp_points: z must be 0 (flat payload), currently {g[:, 2].tolist()}")
+    centroid = g.mean(axis=0)
+    if np.linalg.norm(centroid) > 1e-3:
+        raise ScenarioError(
+            f"payload.grasp_points must be given about their centroid; their mean is {centroid.tolist()} m"
+        )
+    if np.min(np.linalg.norm(g[:, :2], axis=1)) < 0.05:
+        raise ScenarioError("payload.grasp_points: a grasp point lies within 5 cm of the centroid")
+    if not (np.isfinite(p.mass) and p.mass > 0):
+        raise ScenarioError(f"payload.mass must be > 0 kg, currently {p.mass}")
+    if not (np.isfinite(p.thickness) and p.thickness > 0):
+        raise ScenarioError(f"payload.thickness must be > 0 m, currently {p.thickness}")
+    if not (np.isfinite(p.width) and p.width > 0):
+        raise ScenarioError(f"payload.width must be > 0 m, currently {p.width}")
+    if p.com.shape != (3,) or not np.all(np.isfinite(p.com)):
+        raise ScenarioError(f"payload.com must be 3 finite numbers, currently {p.com.tolist()}")
+    if abs(p.com[2]) > p.thickness / 2:
+        raise ScenarioError(f"payload.com: z = {p.com[2]} m lies outside the payload's thickness {p.thickness} m")
+    if len(g) >= 3 and len(convex_hull(g[:, :2])) < 3:
+        raise ScenarioError("payload.grasp_points: three or more points must not be collinear")
+    if not inside_polygon(p.com[:2], p.footprint()):
+        raise ScenarioError(f"payload.com {p.com.tolist()} m lies outside the payload's footprint")
+    bases, _ = initial_base_layout(p)
+    for i in range(len(g)):
+        for j in range(i + 1, len(g)):
+            d = float(np.linalg.norm(bases[i] - bases[j]))
+            if d < VEHICLE_CLEARANCE:
+                raise ScenarioError(
+                    f"payload.grasp_points: the vehicles of agents {i} and {j} would be {d:.3f} m apart "
+                    f"(at least {VEHICLE_CLEARANCE} m needed)"
+                )
+    weight = (len(g) * vehicle.mass + p.mass) * GRAVITY
+    margin = len(g) * vehicle.max_total_thrust / weight
+    if margin < MIN_THRUST_MARGIN:
+        raise ScenarioError(
+            f"payload.mass: {p.mass} kg is too heavy: the team's maximum thrust "
+            f"{len(g) * vehicle.max_total_thrust:.1f} N is {margin:.2f} x the weight {weight:.1f} N of team "
+            f"plus payload; at least {MIN_THRUST_MARGIN} x is needed"
+        )
+    for key in ("start", "goal"):
+        v = getattr(m, key)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ScenarioError(f"mission.{key} must be 3 finite numbers, currently {np.asarray(v).tolist()}")
+        if v[2] < 0.3:
+            raise ScenarioError(f"mission.{key}: z = {v[2]} m is too low (at least 0.3 m above the floor)")
+    for key in ("speed", "duration", "pe_frequency"):
+        v = getattr(m, key)
+        if not (np.isfinite(v) and v > 0):
+            raise ScenarioError(f"mission.{key} must be > 0, currently {v}")
+    for key in ("pe_duration", "pe_yaw_amplitude", "pe_tilt_amplitude"):
+        v = getattr(m, key)
+        if not (np.isfinite(v) and v >= 0):
+            raise ScenarioError(f"mission.{key} must be >= 0, currently {v}")
+    if m.pe_duration >= m.duration:
+        raise ScenarioError(f"mission.pe_duration {m.pe_duration} s must be shorter than mission.duration {m.duration} s")
+    if m.pe_yaw_amplitude > math.radians(60) or m.pe_tilt_amplitude > math.radians(20):
+        raise ScenarioError(
+            "mission.pe_yaw_amplitude must be <= 60 deg and mission.pe_tilt_amplitude <= 20 deg, currently "
+            f"{math.degrees(m.pe_yaw_amplitude):.1f} and {math.degrees(m.pe_tilt_amplitude):.1f} deg"
+        )
+    return scenario
+
+
+_TRIANGLE_SIDE = 0.8
+_TRI_R = _TRIANGLE_SIDE / math.sqrt(3.0)  # circumradius, m
+
+BUILTIN: dict[str, Scenario] = {
+    "two_bar": Scenario(
+        name="two_bar",
+        payload=PayloadSpec(
+            grasp_points=np.array([[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]),
+            mass=0.5,
+            com=np.array([0.0, -0.2, 0.0]),
+            thickness=0.03,
+            width=0.1,
+        ),
+        mission=MissionSpec(start=np.array([0.0, 0.6, 0.6]), goal=np.array([1.2, 1.6, 0.6])),
+    ),
+    "three_triangle": Scenario(
+        name="three_triangle",
+        payload=PayloadSpec(
+            grasp_points=np.array(
+                [[-_TRI_R / 2, -0.4, 0.0], [-_TRI_R / 2, 0.4, 0.0], [_TRI_R, 0.0, 0.0]]
+            ),
+            mass=0.5,
+            com=np.array([0.1, 0.1, 0.0]),
+            thickness=0.03,
+        ),
+        mission=MissionSpec(start=np.array([0.23, 0.4, 0.6]), goal=np.array([1.73, 1.9, 0.6])),
+    ),
+}
+
+_PAYLOAD_KEYS = {"grasp_points", "mass", "com", "thickness", "width"}
+_MISSION_KEYS = {f.name for f in dataclasses.fields(MissionSpec)}
+_REQUIRED_PAYLOAD = {"grasp_points", "mass", "com"}
+_REQUIRED_MISSION = {"start", "goal"}
+
+
+def _vec(table: dict, key: str, section: str) -> np.ndarray:
+    try:
+        return np.asarray(table[key], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{section}.{key} must be numbers, currently {table[key]!r}") from exc
+
+
+def _num(table: dict, key: str, section: str) -> float:
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(f"{section}.{key} must be a number, currently {v!r}")
+    return float(v)
+
+
+def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
+    """Build and validate a scenario from the TOML layout above; ScenarioError names the bad key."""
+    unknown = set(raw) - {"name", "payload", "mission"}
+    if unknown:
+        raise ScenarioError(f"{source}: unknown key(s) {sorted(unknown)}; expected name, [payload], [mission]")
+    for section, keys, required in (
+        ("payload", _PAYLOAD_KEYS, _REQUIRED_PAYLOAD),
+        ("mission", _MISSION_KEYS, _REQUIRED_MISSION),
+    ):
+        table = raw.get(section)
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{source}: missing table [{section}]")
+        bad = set(table) - keys
+        if bad:
+            raise ScenarioError(f"{source}: unknown key(s) {sorted(section + '.' + k for k in bad)}")
+        missing = required - set(table)
+        if missing:
+            raise ScenarioError(f"{source}: missing key(s) {sorted(section + '.' + k for k in missing)}")
+    pt, mt = raw["payload"], raw["mission"]
+    payload = PayloadSpec(
+        grasp_points=_vec(pt, "grasp_points", "payload"),
+        mass=_num(pt, "mass", "payload"),
+        com=_vec(pt, "com", "payload"),
+        **{k: _num(pt, k, "payload") for k in ("thickness", "width") if k in pt},
+    )
+    mission = MissionSpec(
+        start=_vec(mt, "start", "mission"),
+        goal=_vec(mt, "goal", "mission"),
+        **{k: _num(mt, k, "mission") for k in _MISSION_KEYS - {"start", "goal"} if k in mt},
+    )
+    name = raw.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{source}: name must be a non-empty string, currently {name!r}")
+    try:
+        return validate(Scenario(name=name, payload=payload, mission=mission))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def load_scenario(scenario: "str | Path | Scenario") -> Scenario:
+    """A built-in name, the path of a TOML file, or a Scenario (validated and returned)."""
+    if isinstance(scenario, Scenario):
+        return validate(scenario)
+    text = str(scenario)
+    if text in BUILTIN:
+        return BUILTIN[text]
+    path = Path(text)
+    if path.suffix != ".toml" or not path.is_file():
+        raise ScenarioError(
+            f"scenario {text!r} is neither a built-in ({', '.join(BUILTIN)}) nor an existing .toml file"
+        )
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return scenario_from_dict(raw, source=str(path))

@@ -1,0 +1,294 @@
+"""The PyBullet world: N aerial manipulators rigidly grasping one payload.
+
+`World` owns one PyBullet client. It builds the scene once (vehicles from the URDF, the payload
+from its `PayloadBody`, one fixed constraint per grasp) and `reset()` only moves the bodies back to
+the initial hover configuration: the constraints, shapes and client are kept.
+
+PyBullet facts this module relies on (SPEC, "PyBullet facts"; each one is tested in
+tests/test_world.py):
+- base poses and constraint frames refer to a body's inertial (COM) frame. The vehicles' base and
+  gripper inertial frames coincide with their URDF frames; the payload's does not (`payload.py`);
+- URDF inertias are used only with `URDF_USE_INERTIA_FROM_FILE`;
+- default linear, angular and joint damping are not zero: every body here has them set to zero;
+- external forces, torques and TORQUE_CONTROL torques last one `stepSimulation`: `step` re-applies
+  them every physics substep; the default velocity motors are disabled once at build;
+- `getConstraintState` returns the constraint force and torque on the parent body (the gripper), in
+  world axes; the default `maxForce` of 500 N is raised to `GRASP_MAX_FORCE`.
+
+Units SI, world frame z up, gravity (0, 0, -9.81) m/s^2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from coop_aerial_env.sim.payload import PayloadBody, create_payload_multibody
+from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix, rot_z
+from coop_aerial_env.sim.scenario import Scenario, initial_base_layout
+from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
+
+GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's default is 500 N)
+_ROBOT_GROUP, _PLANE_GROUP = 1, 2
+
+
+@dataclasses.dataclass
+class TeamState:
+    """True state of all N vehicles, world frame, SI units (arrays over agents, agent 0 first).
+
+    position (N, 3): base COM, m. quaternion (N, 4): base attitude (x, y, z, w). rotation (N, 3, 3):
+    world <- base. linear_velocity (N, 3): base COM velocity, world axes, m/s. angular_velocity
+    (N, 3): world axes, rad/s. joint_position, joint_velocity (N, 2): rad, rad/s.
+    gripper_position (N, 3), gripper_rotation (N, 3, 3) world <- gripper, gripper_linear_velocity
+    and gripper_angular_velocity (N, 3): world axes.
+    """
+
+    position: np.ndarray
+    quaternion: np.ndarray
+    rotation: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+    joint_position: np.ndarray
+    joint_velocity: np.ndarray
+    gripper_position: np.ndarray
+    gripper_rotation: np.ndarray
+    gripper_linear_velocity: np.ndarray
+    gripper_angular_velocity: np.ndarray
+
+    def is_finite(self) -> bool:
+        return all(np.all(np.isfinite(getattr(self, f.name))) for f in dataclasses.fields(self))
+
+
+@dataclasses.dataclass
+class PayloadState:
+    """True payload state, world frame: payload-frame origin `position` (m) and `rotation` (world <-
+    payload), `com_position` (m), `linear_velocity` of the COM (m/s) and `angular_velocity` (rad/s),
+    world axes."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    com_position: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+    def is_finite(self) -> bool:
+        return all(np.all(np.isfinite(getattr(self, f.name))) for f in dataclasses.fields(self))
+
+
+@dataclasses.dataclass
+class Actuation:
+    """What every vehicle applies during one control period (held constant over its substeps).
+
+    force (N, 3): on the base COM, N - in base axes if `force_in_world` is False (rotor thrust),
+    in world axes if True (`wrench` mode). torque (N, 3): about the base COM, base axes, N m.
+    joint_torque (N, 2): N m.
+    """
+
+    force: np.ndarray
+    torque: np.ndarray
+    joint_torque: np.ndarray
+    force_in_world: bool = False
+
+
+class World:
+    """A PyBullet scene of one scenario.
+
+    Args:
+        scenario: the payload and mission (`coop_aerial_env.sim.scenario`).
+        physics_hz: physics rate, Hz; an integer multiple of `control_hz`.
+        control_hz: rate of `step` calls, Hz.
+        gui: open the PyBullet GUI instead of a headless (DIRECT) client.
+        vehicle: vehicle parameters (default: `load_vehicle()`).
+    """
+
+    def __init__(self, scenario: Scenario, physics_hz: float = 240.0, control_hz: float = 48.0,
+                 gui: bool = False, vehicle: VehicleParams | None = None):
+        for name, rate in (("physics_hz", physics_hz), ("control_hz", control_hz)):
+            if not (np.isfinite(rate) and rate > 0):
+                raise ValueError(f"{name} must be > 0, currently {rate}")
+        ratio = physics_hz / control_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"physics_hz ({physics_hz}) must be an integer multiple of control_hz ({control_hz})"
+            )
+        self.scenario = scenario
+        self.vehicle = vehicle or load_vehicle()
+        self.n_agents = scenario.n_agents
+        self.physics_hz, self.control_hz = float(physics_hz), float(control_hz)
+        self.substeps = int(round(ratio))
+        self.physics_dt = 1.0 / self.physics_hz
+        self.dt = 1.0 / self.control_hz
+        self.payload_body = PayloadBody.from_spec(scenario.payload)
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("could not connect to PyBullet")
+        self._closed = False
+        try:
+            self._build()
+        except Exception:
+            self.close()
+            raise
+        self.time = 0.0
+        self.grasp_wrench = np.zeros((self.n_agents, 6))
+
+    # ------------------------------------------------------------------ build
+    def _build(self) -> None:
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, physicsClientId=c)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+        self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
+        p.setCollisionFilterGroupMask(self.plane, -1, _PLANE_GROUP, _ROBOT_GROUP, physicsClientId=c)
+        veh = self.vehicle
+        self.robots: list[int] = []
+        for _ in range(self.n_agents):
+            uid = p.loadURDF(veh.urdf_path, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            self.robots.append(uid)
+        names = {p.getJointInfo(self.robots[0], j, physicsClientId=c)[12].decode():
+                 j for j in range(p.getNumJoints(self.robots[0], physicsClientId=c))}
+        joints = {p.getJointInfo(self.robots[0], j, physicsClientId=c)[1].decode():
+                  j for j in range(p.getNumJoints(self.robots[0], physicsClientId=c))}
+        try:
+            self.gripper_link = names[veh.gripper_link]
+            self.arm_joint_ids = [joints[n] for n in veh.arm_joints]
+        except KeyError as exc:
+            raise ValueError(f"vehicle {veh.name!r}: URDF has no link/joint {exc}") from None
+        for uid in self.robots:
+            for link in range(-1, p.getNumJoints(uid, physicsClientId=c)):
+                p.changeDynamics(uid, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                                 physicsClientId=c)
+                p.setCollisionFilterGroupMask(uid, link, _ROBOT_GROUP, _PLANE_GROUP, physicsClientId=c)
+            p.setJointMotorControlArray(uid, self.arm_joint_ids, p.VELOCITY_CONTROL, forces=[0.0, 0.0],
+                                        physicsClientId=c)
+        # gripper pose relative to the base at the nominal arm configuration
+        p.resetBasePositionAndOrientation(self.robots[0], [0, 0, 0], [0, 0, 0, 1], physicsClientId=c)
+        for j, a in zip(self.arm_joint_ids, veh.arm_nominal):
+            p.resetJointState(self.robots[0], j, a, 0.0, physicsClientId=c)
+        ls = p.getLinkState(self.robots[0], self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
+        self.gripper_offset = np.array(ls[4])  # m, base frame, nominal arm
+        gripper_rot = quat_to_matrix(np.array(ls[5]))
+        if not np.allclose(gripper_rot, np.eye(3), atol=1e-9):
+            raise ValueError("the URDF's gripper frame must have the base's axes at the nominal arm")
+        self._initial = self._initial_configuration()
+        pos, rot = self._initial["payload"]
+        self.payload = create_payload_multibody(c, self.payload_body, pos, rot)
+        p.setCollisionFilterGroupMask(self.payload, -1, _ROBOT_GROUP, _PLANE_GROUP, physicsClientId=c)
+        self._place_initial()
+        body = self.payload_body
+        self.constraints = []
+        for i, uid in enumerate(self.robots):
+            grasp = self.scenario.payload.grasp_points[i]
+            r_gripper = rot_z(self._initial["yaw"][i])  # payload frame <- gripper frame at start
+            cid = p.createConstraint(
+                uid, self.gripper_link, self.payload, -1, p.JOINT_FIXED, [0, 0, 0],
+                parentFramePosition=[0, 0, 0],
+                childFramePosition=list(body.principal_axes.T @ (grasp - body.com)),
+                parentFrameOrientation=[0, 0, 0, 1],
+                childFrameOrientation=list(matrix_to_quat(body.principal_axes.T @ r_gripper)),
+                physicsClientId=c,
+            )
+            p.changeConstraint(cid, maxForce=GRASP_MAX_FORCE, physicsClientId=c)
+            self.constraints.append(cid)
+
+    def _initial_configuration(self) -> dict:
+        """Initial payload pose and each vehicle's base pose: payload at the mission start with the
+        world's axes, every gripper at its grasp point, arm nominal, all at rest."""
+        spec = self.scenario.payload
+        start = np.asarray(self.scenario.mission.start, dtype=float)
+        _, yaw = initial_base_layout(spec)
+        bases = np.array([start + spec.grasp_points[i] - rot_z(yaw[i]) @ self.gripper_offset
+                          for i in range(self.n_agents)])
+        return {"payload": (start, np.eye(3)), "base": bases, "yaw": yaw}
+
+    def _place_initial(self) -> None:
+        c = self.client
+        for uid, base, yaw in zip(self.robots, self._initial["base"], self._initial["yaw"]):
+            p.resetBasePositionAndOrientation(uid, list(base), p.getQuaternionFromEuler([0, 0, yaw]),
+                                              physicsClientId=c)
+            p.resetBaseVelocity(uid, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+            for j, a in zip(self.arm_joint_ids, self.vehicle.arm_nominal):
+                p.resetJointState(uid, j, a, 0.0, physicsClientId=c)
+        pos, rot = self._initial["payload"]
+        com, r_in = self.payload_body.inertial_pose_from_payload(pos, rot)
+        # resetBasePositionAndOrientation takes the inertial frame's pose
+        p.resetBasePositionAndOrientation(self.payload, list(com), list(matrix_to_quat(r_in)),
+                                          physicsClientId=c)
+        p.resetBaseVelocity(self.payload, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+
+    # ------------------------------------------------------------------ run
+    def reset(self) -> None:
+        """Move every body back to the initial hover configuration (nothing is rebuilt)."""
+        self._place_initial()
+        self.time = 0.0
+        self.grasp_wrench = np.zeros((self.n_agents, 6))
+
+    def step(self, act: Actuation) -> None:
+        """Advance one control period: `substeps` physics steps with `act` re-applied each substep.
+
+        Afterwards `grasp_wrench` (N, 6) holds, averaged over the substeps, the force (N) and the
+        moment (N m, about the grasp point) that each gripper applies on the payload, world axes.
+        """
+        c = self.client
+        force, torque, jt = act.force, act.torque, act.joint_torque
+        frame = p.WORLD_FRAME if act.force_in_world else p.LINK_FRAME
+        acc = np.zeros((self.n_agents, 6))
+        for _ in range(self.substeps):
+            for i, uid in enumerate(self.robots):
+                at = p.getBasePositionAndOrientation(uid, physicsClientId=c)[0] if act.force_in_world else (0, 0, 0)
+                p.applyExternalForce(uid, -1, force[i], at, frame, physicsClientId=c)
+                p.applyExternalTorque(uid, -1, torque[i], p.LINK_FRAME, physicsClientId=c)
+                p.setJointMotorControlArray(uid, self.arm_joint_ids, p.TORQUE_CONTROL, forces=jt[i],
+                                            physicsClientId=c)
+            p.stepSimulation(physicsClientId=c)
+            for i, cid in enumerate(self.constraints):
+                acc[i] += p.getConstraintState(cid, physicsClientId=c)
+        # getConstraintState: the constraint's wrench on the parent (gripper); the gripper's wrench on
+        # the payload is its opposite.
+        self.grasp_wrench = -acc / self.substeps
+        self.time += self.dt
+
+    # ------------------------------------------------------------------ read
+    def team_state(self) -> TeamState:
+        c, n = self.client, self.n_agents
+        pos, quat, lin, ang = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
+        jp, jv = np.empty((n, 2)), np.empty((n, 2))
+        gp, gq, gl, ga = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
+        for i, uid in enumerate(self.robots):
+            pos[i], quat[i] = p.getBasePositionAndOrientation(uid, physicsClientId=c)
+            lin[i], ang[i] = p.getBaseVelocity(uid, physicsClientId=c)
+            js = p.getJointStates(uid, self.arm_joint_ids, physicsClientId=c)
+            jp[i] = (js[0][0], js[1][0])
+            jv[i] = (js[0][1], js[1][1])
+            ls = p.getLinkState(uid, self.gripper_link, computeLinkVelocity=1, computeForwardKinematics=1,
+                                physicsClientId=c)
+            gp[i], gq[i], gl[i], ga[i] = ls[0], ls[1], ls[6], ls[7]
+        rot = np.array([quat_to_matrix(q) for q in quat])
+        grot = np.array([quat_to_matrix(q) for q in gq])
+        return TeamState(pos, quat, rot, lin, ang, jp, jv, gp, grot, gl, ga)
+
+    def payload_state(self) -> PayloadState:
+        c = self.client
+        com, q = p.getBasePositionAndOrientation(self.payload, physicsClientId=c)
+        lin, ang = p.getBaseVelocity(self.payload, physicsClientId=c)
+        com = np.array(com)
+        pos, rot = self.payload_body.payload_pose_from_inertial(com, np.array(q))
+        return PayloadState(pos, rot, com, np.array(lin), np.array(ang))
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
