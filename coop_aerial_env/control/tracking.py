@@ -29,7 +29,9 @@ class TrackingGains:
     """Gains of `TrackingController` (SI units).
 
     kp, kd, ki: base position PID, 1/s^2, 1/s, 1/s^3 (per unit mass: a 2 rad/s, critically damped
-    loop, slow against the 48 Hz control rate and the coupled team's attitude dynamics).
+    loop, slow against the control rate and the coupled team's attitude dynamics); ki acts on z (it
+    carries the unknown payload's weight), ki_xy on x and y: opposite horizontal integrals of two
+    agents form a yaw couple on the welded team, so they are kept small.
     integral_limit: m s, anti-windup bound of the position integral.
     k_att, k_rate, ki_att: attitude PID, 1/s^2, 1/s, 1/s^3 per unit inertia (about 12 rad/s); the
     integral (roll and pitch only, bounded by att_integral_limit rad s) carries the arm's and the
@@ -42,6 +44,7 @@ class TrackingGains:
     kp: float = 4.0
     kd: float = 4.0
     ki: float = 2.0
+    ki_xy: float = 0.3
     integral_limit: float = 2.0
     k_att: float = 150.0
     k_rate: float = 25.0
@@ -49,7 +52,7 @@ class TrackingGains:
     att_integral_limit: float = 0.5
     yaw_torque_limit: float = 0.1
     arm_kp: float = 6.0
-    arm_kd: float = 0.3
+    arm_kd: float = 0.1
     arm_ki: float = 6.0
     arm_integral_limit: float = 0.5
 
@@ -115,7 +118,8 @@ class TrackingController:
         e = t.position - s.position
         ed = t.velocity - s.linear_velocity
         self._pos_int = np.clip(self._pos_int + e * self.dt, -g.integral_limit, g.integral_limit)
-        acc = g.kp * e + g.kd * ed + g.ki * self._pos_int + t.acceleration
+        ki = np.array([g.ki_xy, g.ki_xy, g.ki])
+        acc = g.kp * e + g.kd * ed + ki * self._pos_int + t.acceleration
         return self.vehicle.mass * (acc + np.array([0.0, 0.0, GRAVITY]))
 
     def _attitude(self, s: TeamState, force: np.ndarray, yaw: np.ndarray):
@@ -174,3 +178,47 @@ class TrackingController:
         force = np.zeros((self.n, 3))
         force[:, 2] = w[:, 0]
         return Actuation(force, w[:, 1:4], joints)
+
+
+class TeamTracker:
+    """The tracking controller driving a `CoopAerialParallelEnv`: `act(env) -> {agent: action}`.
+
+    It reads the true state from the env's world (a test tool may), follows the env's mission (or
+    holds the initial pose with `hold=True`: the leaderboard's `hover` entry), and returns actions
+    normalised for the env's action mode.
+    """
+
+    def __init__(self, env, gains: TrackingGains | None = None, hold: bool = False):
+        from coop_aerial_env.sim.scenario import initial_base_layout
+
+        self.env, self.hold = env, hold
+        w = env.world
+        self.ctl = TrackingController(w.vehicle, w.n_agents, w.dt, gains)
+        _, self.grasp_yaw = initial_base_layout(env.scenario.payload)
+
+    def reset(self) -> None:
+        self.ctl.reset()
+
+    def targets(self) -> AgentTargets:
+        w = self.env.world
+        ref = self.env.mission.at(0.0 if self.hold else w.time)
+        if self.hold:
+            ref.linear_velocity = ref.angular_velocity = ref.linear_acceleration = np.zeros(3)
+            ref.position, ref.rotation = self.env.mission.start.copy(), np.eye(3)
+        return team_targets(ref, self.env.grasp_points, self.grasp_yaw, w.gripper_offset, w.vehicle.arm_nominal)
+
+    def act(self, env=None) -> dict[str, np.ndarray]:
+        env = env or self.env
+        w, veh = env.world, env.vehicle
+        s = w.team_state()
+        t = self.targets()
+        if env.action_mode == "thrust":
+            rotors, joints = self.ctl.rotor_command(s, t)
+            a = np.column_stack([2.0 * rotors / veh.max_thrust - 1.0, joints / veh.max_joint_torque])
+        else:
+            act = self.ctl.wrench_command(s, t)
+            f_odom = np.array([rot_z(env.offsets.yaw[i]).T @ act.force[i] for i in range(w.n_agents)])
+            a = np.column_stack([f_odom / veh.wrench_max_force, act.torque / veh.wrench_max_torque,
+                                 act.joint_torque / veh.max_joint_torque])
+        a = np.clip(a, -1.0, 1.0)
+        return {ag: a[i].astype(np.float32) for i, ag in enumerate(env.possible_agents)}
