@@ -8,7 +8,7 @@ import numpy as np
 import pybullet as p
 
 
-def render_rgb(world, width: int = 640, height: int = 480, distance: float = 2.6, yaw: float = 45.0,
+def render_rgb(world, width: int = 640, height: int = 480, distance: float = 1.9, yaw: float = 45.0,
                pitch: float = -30.0) -> np.ndarray:
     """(height, width, 3) uint8 frame of `world`, the camera aimed at the payload."""
     target = world.payload_state().position
