@@ -1,0 +1,5 @@
+"""Rigid-body models (Pinocchio) of the aerial manipulators."""
+
+from coop_aerial_env.dynamics.robot_model import RobotModel
+
+__all__ = ["RobotModel"]

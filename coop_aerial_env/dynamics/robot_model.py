@@ -1,0 +1,229 @@
+"""Rigid-body model of one aerial manipulator (quadrotor + 2-DOF arm), without payload.
+
+Pinocchio (`pin`) computes every model term from the same URDF that PyBullet simulates
+(`coop_aerial_env/sim/assets/aerial_manipulator.urdf`); nothing here is hand-derived.
+
+Coordinates (Pinocchio free-flyer; every method says which it takes):
+
+    q (9,) = [x, y, z, qx, qy, qz, qw, eta1, eta2]
+             base origin (= base COM) in the world frame (m), base orientation as a unit quaternion
+             (x, y, z, w) world <- base, arm joint angles (rad; 0 = hanging down).
+    v (8,) = [vx, vy, vz, wx, wy, wz, deta1, deta2]
+             base linear velocity (m/s) and angular velocity (rad/s), both in BASE axes (Pinocchio's
+             body twist of the base), joint rates (rad/s).
+
+The equations of motion are M(q) dv/dt + C(q, v) v + g(q) = tau + tau_ext, with tau (8,) the
+generalized force dual to v: [body-frame force at the base origin (N), body-frame torque (N m),
+joint torques (N m)]. Pinocchio's C satisfies dM/dt = C + C^T, so the generalized momentum p = M v
+obeys dp/dt = tau + tau_ext + C^T v - g (SPEC "Seed errata", ALGORITHM-NOTES section 4).
+
+The paper's form (eq. 1) is q_paper (8,) = [x, y, z, phi, theta, psi, eta1, eta2] (ZYX Euler angles,
+R = Rz(psi) Ry(theta) Rx(phi), rad) and qdot_paper its time derivative (world-frame linear velocity,
+Euler rates, joint rates); `from_paper` / `to_paper` convert. `from_world` converts the simulator's
+true state (PyBullet: world-frame base COM velocity and world-frame angular velocity).
+
+"World" means whichever frame q is expressed in: the world frame, or an agent's odometry frame
+(SPEC "Conventions": z vertical, a yaw and translation away from the world). M, C and g do not
+depend on the base position or yaw, so the model is valid in either.
+
+Quadrotor input (SPEC "Seed errata", underactuation): u (6,) = [T (N, thrust along base z), Mx, My,
+Mz (N m, base axes), tau1, tau2 (N m)], applied as the body wrench at the base origin; in these
+coordinates tau = B u with the constant B (8, 6) of `RobotModel.B`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from coop_aerial_env.sim.rotations import (
+    euler_rate_matrix,
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quat,
+    quat_to_matrix,
+)
+from coop_aerial_env.sim.vehicle import GRAVITY, load_vehicle
+
+__all__ = ["RobotModel"]
+
+_FRAMES = {"world_aligned": pin.LOCAL_WORLD_ALIGNED, "local": pin.LOCAL}
+
+
+def _vector(x, n: int, name: str) -> np.ndarray:
+    """`x` as a float array of shape (n,), or a ValueError naming `name` and the bad shape."""
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must be shape ({n},), currently {a.shape}")
+    return a
+
+
+class RobotModel:
+    """Pinocchio model of one aerial manipulator without payload.
+
+    Args:
+        urdf_path: URDF to load; default `load_vehicle().urdf_path` (the simulated vehicle). The
+            base link's centre of mass must be at its link origin (true for our URDF): the base
+            origin of q is then PyBullet's base position, and `from_world` needs no COM shift.
+        gripper_frame: name of the URDF frame that is the grasp point / end-effector Sigma_e.
+
+    Attributes:
+        nq: 9, size of q.  nv: 8, size of v.
+        mass: total mass of the vehicle, kg.
+        B: (8, 6) constant input map, tau = B @ u with u = [T, Mx, My, Mz, tau1, tau2].
+
+    One `pin.Data` is reused by every call, so a method's result is a fresh copy but calls are not
+    thread-safe. Each method computes only what it returns.
+    """
+
+    nq = 9
+    nv = 8
+
+    def __init__(self, urdf_path: str | None = None, gripper_frame: str = "gripper"):
+        path = load_vehicle().urdf_path if urdf_path is None else str(urdf_path)
+        self._model = pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer())
+        if (self._model.nq, self._model.nv) != (self.nq, self.nv):
+            raise ValueError(
+                f"urdf {path!r} gives nq={self._model.nq}, nv={self._model.nv}; expected a free-flying "
+                f"base with 2 revolute joints (nq=9, nv=8)"
+            )
+        base_com = np.asarray(self._model.inertias[1].lever)
+        if np.linalg.norm(base_com) > 1e-9:
+            raise ValueError(
+                f"urdf {path!r}: base COM must be at the base link origin, currently {base_com} m"
+            )
+        if not self._model.existFrame(gripper_frame):
+            raise ValueError(f"urdf {path!r} has no frame named gripper_frame={gripper_frame!r}")
+        self._model.gravity = pin.Motion(np.array([0.0, 0.0, -GRAVITY]), np.zeros(3))
+        self._data = self._model.createData()
+        self._gripper_id = self._model.getFrameId(gripper_frame)
+        self.urdf_path = path
+        self.mass = float(pin.computeTotalMass(self._model))
+        B = np.zeros((self.nv, 6))
+        B[2, 0] = 1.0  # thrust along base z
+        B[3:8, 1:6] = np.eye(5)  # body torques and joint torques
+        B.setflags(write=False)
+        self.B = B
+        # Pinocchio >= 3 returns the full symmetric M from Python's crba; check once, not per call.
+        q_test = pin.neutral(self._model)
+        q_test[7:] = [0.3, -0.7]
+        M = pin.crba(self._model, self._data, q_test)
+        self._symmetrize = not np.allclose(M, M.T, rtol=0.0, atol=1e-12)
+
+    # ------------------------------------------------------------------ dynamics (Pinocchio q, v)
+    def mass_matrix(self, q) -> np.ndarray:
+        """(8, 8) joint-space inertia matrix M(q) for v = [base lin, base ang (base axes), joints]."""
+        q = _vector(q, self.nq, "q")
+        M = pin.crba(self._model, self._data, q)
+        if self._symmetrize:
+            return np.triu(M) + np.triu(M, 1).T
+        return M.copy()
+
+    def coriolis(self, q, v) -> np.ndarray:
+        """(8, 8) Pinocchio Coriolis matrix C(q, v): C v are the velocity terms, dM/dt = C + C^T."""
+        q, v = _vector(q, self.nq, "q"), _vector(v, self.nv, "v")
+        return pin.computeCoriolisMatrix(self._model, self._data, q, v).copy()
+
+    def gravity(self, q) -> np.ndarray:
+        """(8,) generalized gravity g(q) (N, N m): the tau that holds the vehicle still (hover)."""
+        q = _vector(q, self.nq, "q")
+        return pin.computeGeneralizedGravity(self._model, self._data, q).copy()
+
+    def nonlinear(self, q, v) -> np.ndarray:
+        """(8,) bias forces C(q, v) v + g(q) (N, N m), Pinocchio's nonLinearEffects."""
+        q, v = _vector(q, self.nq, "q"), _vector(v, self.nv, "v")
+        return pin.nonLinearEffects(self._model, self._data, q, v).copy()
+
+    def momentum(self, q, v) -> np.ndarray:
+        """(8,) generalized momentum p = M(q) v (N s for the base-force rows, N m s for the rest)."""
+        v = _vector(v, self.nv, "v")
+        return self.mass_matrix(q) @ v
+
+    # ------------------------------------------------------------------ gripper kinematics
+    def gripper_jacobian(self, q, frame: str = "world_aligned") -> np.ndarray:
+        """(6, 8) Jacobian of the gripper frame, rows [linear (m/s); angular (rad/s)] per unit v.
+
+        frame="world_aligned" (pin.LOCAL_WORLD_ALIGNED): the velocity of the gripper point in the axes
+        of the frame q is expressed in; its transpose maps a wrench [f; m] acting at the gripper
+        point, in those axes, to generalized forces. frame="local" (pin.LOCAL): in gripper axes.
+        """
+        if frame not in _FRAMES:
+            raise ValueError(f"frame must be one of {sorted(_FRAMES)}, currently {frame!r}")
+        q = _vector(q, self.nq, "q")
+        return pin.computeFrameJacobian(self._model, self._data, q, self._gripper_id, _FRAMES[frame]).copy()
+
+    def gripper_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """Gripper placement: (position (3,) in the world/odometry frame, m;
+        rotation (3, 3) world <- gripper)."""
+        q = _vector(q, self.nq, "q")
+        pin.forwardKinematics(self._model, self._data, q)
+        oMg = pin.updateFramePlacement(self._model, self._data, self._gripper_id)
+        return oMg.translation.copy(), oMg.rotation.copy()
+
+    def gripper_twist(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """Gripper twist in GRIPPER axes (pin.LOCAL): (linear velocity of the gripper origin (3,) m/s,
+        angular velocity (3,) rad/s). Rotate by `gripper_pose(q)[1]` for world axes."""
+        q, v = _vector(q, self.nq, "q"), _vector(v, self.nv, "v")
+        pin.forwardKinematics(self._model, self._data, q, v)
+        twist = pin.getFrameVelocity(self._model, self._data, self._gripper_id, pin.LOCAL)
+        return twist.linear.copy(), twist.angular.copy()
+
+    # ------------------------------------------------------------------ coordinate conversions
+    def from_paper(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio (q (9,), v (8,)) from the paper's form.
+
+        q_paper (8,) = [x, y, z (m), phi, theta, psi (ZYX Euler, rad), eta1, eta2 (rad)];
+        qdot_paper (8,) = [world linear velocity (m/s), Euler rates (rad/s), joint rates (rad/s)].
+        """
+        q_paper = _vector(q_paper, 8, "q_paper")
+        qdot_paper = _vector(qdot_paper, 8, "qdot_paper")
+        rpy = q_paper[3:6]
+        R = euler_to_matrix(rpy)
+        q = np.concatenate([q_paper[:3], matrix_to_quat(R), q_paper[6:]])
+        v = np.concatenate([R.T @ qdot_paper[:3], euler_rate_matrix(rpy) @ qdot_paper[3:6], qdot_paper[6:]])
+        return q, v
+
+    def to_paper(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """The paper's (q_paper (8,), qdot_paper (8,)) from Pinocchio (q, v); see `from_paper`.
+
+        Raises ValueError at the ZYX singularity |theta| = pi/2, where Euler rates are undefined.
+        """
+        q, v = _vector(q, self.nq, "q"), _vector(v, self.nv, "v")
+        quat = q[3:7] / np.linalg.norm(q[3:7])
+        R = quat_to_matrix(quat)
+        rpy = matrix_to_euler(R)
+        if abs(np.cos(rpy[1])) < 1e-9:
+            raise ValueError(f"pitch theta={rpy[1]} rad is at the ZYX Euler singularity; no Euler rates")
+        rpy_dot = np.linalg.solve(euler_rate_matrix(rpy), v[3:6])
+        q_paper = np.concatenate([q[:3], rpy, q[7:]])
+        qdot_paper = np.concatenate([R @ v[:3], rpy_dot, v[6:]])
+        return q_paper, qdot_paper
+
+    def from_world(
+        self, position, quat_xyzw, lin_vel_world, ang_vel_world, joint_pos, joint_vel
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio (q (9,), v (8,)) from a simulator's true state.
+
+        Args:
+            position: (3,) base COM position, world, m (PyBullet `getBasePositionAndOrientation`).
+            quat_xyzw: (4,) base orientation world <- base, (x, y, z, w); normalised here.
+            lin_vel_world: (3,) base COM velocity, world axes, m/s (PyBullet `getBaseVelocity`[0]).
+            ang_vel_world: (3,) base angular velocity, world axes, rad/s (`getBaseVelocity`[1]).
+            joint_pos, joint_vel: (2,) arm joint angles (rad) and rates (rad/s).
+        """
+        position = _vector(position, 3, "position")
+        quat = _vector(quat_xyzw, 4, "quat_xyzw")
+        norm = np.linalg.norm(quat)
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise ValueError(f"quat_xyzw must be a non-zero finite quaternion, currently {quat}")
+        quat = quat / norm
+        R = quat_to_matrix(quat)
+        q = np.concatenate([position, quat, _vector(joint_pos, 2, "joint_pos")])
+        v = np.concatenate(
+            [
+                R.T @ _vector(lin_vel_world, 3, "lin_vel_world"),
+                R.T @ _vector(ang_vel_world, 3, "ang_vel_world"),
+                _vector(joint_vel, 2, "joint_vel"),
+            ]
+        )
+        return q, v
