@@ -330,7 +330,7 @@ class CoopAerialParallelEnv(ParallelEnv):
                 "crash": -w.crash_penalty if crash is not None else 0.0}
 
     def _info(self, i: int, truth: GroundTruth | None, team) -> dict:
-        info = {"obs_slices": self.obs_slices, "time": self.world.time,
+        info = {"obs_slices": dict(self.obs_slices), "time": self.world.time,
                 "frame_offset": {"translation": self.offsets.translation[i].copy(), "yaw": float(self.offsets.yaw[i])}}
         if truth is not None:
             info["ground_truth"] = truth

@@ -29,7 +29,7 @@ def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
     return q, qd
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)
 class GroundTruth:
     """The simulator's truth after a step.
 
@@ -61,6 +61,15 @@ class GroundTruth:
     internal_force: float
     q: np.ndarray
     qdot: np.ndarray
+
+    def __eq__(self, other) -> bool:
+        """Field-by-field exact equality (NaN equal to NaN), so that determinism checks can compare."""
+        if not isinstance(other, GroundTruth):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name), equal_nan=True)
+                   for f in dataclasses.fields(self))
+
+    __hash__ = None
 
 
 def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames) -> GroundTruth:

@@ -12,8 +12,11 @@ tests/test_world.py):
 - default linear, angular and joint damping are not zero: every body here has them set to zero;
 - external forces, torques and TORQUE_CONTROL torques last one `stepSimulation`: `step` re-applies
   them every physics substep; the default velocity motors are disabled once at build;
-- `getConstraintState` returns the constraint force and torque on the parent body (the gripper), in
-  world axes; the default `maxForce` of 500 N is raised to `GRASP_MAX_FORCE`.
+- `getConstraintState` returns the constraint's force and torque on the parent body (the gripper):
+  the force in world axes, but the torque - about the constraint point - in the parent's constraint
+  frame (here the gripper frame), not in world axes as SPEC.md says (measured in
+  tests/test_world.py); `step` rotates it. The default `maxForce` of 500 N is raised to
+  `GRASP_MAX_FORCE`.
 
 Units SI, world frame z up, gravity (0, 0, -9.81) m/s^2.
 """
@@ -221,7 +224,13 @@ class World:
 
     # ------------------------------------------------------------------ run
     def reset(self) -> None:
-        """Move every body back to the initial hover configuration (nothing is rebuilt)."""
+        """Move every body back to the initial hover configuration. Nothing is rebuilt, unless the
+        last episode broke the simulation (a non-finite state poisons PyBullet's solver caches, so
+        the scene is then built anew)."""
+        broken = not (np.all(np.isfinite(self.grasp_wrench)) and self.team_state().is_finite()
+                      and self.payload_state().is_finite())
+        if broken:
+            self._build()
         self._place_initial()
         self.time = 0.0
         self.grasp_wrench = np.zeros((self.n_agents, 6))
@@ -246,9 +255,13 @@ class World:
             p.stepSimulation(physicsClientId=c)
             for i, cid in enumerate(self.constraints):
                 acc[i] += p.getConstraintState(cid, physicsClientId=c)
-        # getConstraintState: the constraint's wrench on the parent (gripper); the gripper's wrench on
-        # the payload is its opposite.
-        self.grasp_wrench = -acc / self.substeps
+        # getConstraintState: the constraint's wrench on the parent (gripper), force in world axes,
+        # torque in the gripper frame; the gripper's wrench on the payload is its opposite.
+        acc /= -self.substeps
+        for i, uid in enumerate(self.robots):
+            quat = p.getLinkState(uid, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)[1]
+            acc[i, 3:] = quat_to_matrix(np.array(quat)) @ acc[i, 3:]
+        self.grasp_wrench = acc
         self.time += self.dt
 
     # ------------------------------------------------------------------ read

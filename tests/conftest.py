@@ -1,0 +1,93 @@
+"""Shared fixtures of the environment tests (issue 2, "What it must show").
+
+Nothing here is mocked: every fixture builds the real PyBullet-backed environment. Envs made through
+`make_env` are closed at teardown, so a failing test does not leak PyBullet clients.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Let `pytest tests/...` run from a checkout without `pip install -e .` (or PYTHONPATH).
+_REPO = Path(__file__).resolve().parents[1]
+if str(_REPO) not in sys.path:
+    sys.path.insert(0, str(_REPO))
+
+import coop_aerial_env  # noqa: E402
+from coop_aerial_env.control.tracking import TeamTracker  # noqa: E402
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture
+def make_env():
+    """Factory `make_env(**kwargs)` -> a CoopAerialParallelEnv that is closed at teardown."""
+    made = []
+
+    def _make(**kwargs):
+        env = coop_aerial_env.parallel_env(**kwargs)
+        made.append(env)
+        return env
+
+    yield _make
+    for env in made:
+        env.close()
+
+
+@pytest.fixture
+def data_dir() -> Path:
+    return DATA
+
+
+@pytest.fixture
+def write_toml(tmp_path):
+    """`write_toml(text, name="scenario.toml")` -> Path of a TOML file holding `text`."""
+
+    def _write(text: str, name: str = "scenario.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(text)
+        return path
+
+    return _write
+
+
+def _grasp_errors(env) -> np.ndarray:
+    """(N,) distance (m) between each true gripper position and its grasp point on the true payload
+    (payload pose from `env.world.payload_state()`, grasp points `env.grasp_points` in the payload
+    frame)."""
+    ps = env.world.payload_state()
+    target = ps.position + env.grasp_points @ ps.rotation.T
+    return np.linalg.norm(env.world.team_state().gripper_position - target, axis=1)
+
+
+@pytest.fixture
+def grasp_errors():
+    """The function `grasp_errors(env)` -> (N,) gripper-to-grasp-point distances, m."""
+    return _grasp_errors
+
+
+@pytest.fixture
+def hover():
+    """`hover(env, seconds, on_step=None, seed=0)`: reset `env` and fly TeamTracker(hold=True) for
+    `seconds`; `on_step(k, obs, rewards, terms, truncs, infos)` is called after every step. Returns
+    the number of steps flown; fails the test if the episode ends early."""
+
+    def _hover(env, seconds: float, on_step=None, seed: int = 0) -> int:
+        env.reset(seed=seed)
+        tracker = TeamTracker(env, hold=True)
+        n = int(round(seconds / env.dt))
+        for k in range(n):
+            out = env.step(tracker.act())
+            if on_step is not None:
+                on_step(k, *out)
+            terms, truncs, infos = out[2], out[3], out[4]
+            if any(terms.values()) or (any(truncs.values()) and k < n - 1):
+                crash = infos[env.possible_agents[0]].get("crash")
+                pytest.fail(f"hover ended early at step {k} (t = {k * env.dt:.3f} s): crash={crash!r}")
+        return n
+
+    return _hover
