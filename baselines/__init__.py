@@ -1,0 +1,1 @@
+"""Baseline studies and reference controllers."""
