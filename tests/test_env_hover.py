@@ -18,7 +18,7 @@ STATICS_WINDOW_S = 1.0  # s, the last second of the hover
 GRASP_TOL = 1e-3        # m
 COM_TOL = 1e-3          # m
 FORCE_REL_TOL = 0.01    # of m_o g
-MOMENT_TOL = 0.02       # N m
+MOMENT_TOL = 0.005      # N m (measured residual <= 1e-4 N m; 1.6 N m with the torque in the wrong axes)
 
 
 @pytest.fixture(scope="module", params=[(s, m) for s in SCENARIOS for m in ACTION_MODES],
@@ -80,7 +80,7 @@ def test_grasp_forces_carry_the_payload_weight(hover_record):
 
 
 def test_grasp_moments_balance_about_the_com(hover_record):
-    """sum_i (r_i - r_com) x f_i + m_i = 0 (tolerance 0.02 N m, the last second's mean): the
+    """sum_i (r_i - r_com) x f_i + m_i = 0 (tolerance 0.005 N m, the last second's mean): the
     constraint wrench is about the grasp point and the COM is where the scenario says."""
     m = _window(hover_record, "moment")
     assert np.linalg.norm(m) < MOMENT_TOL, f"total moment about the COM {m} N m"

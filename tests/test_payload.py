@@ -69,7 +69,7 @@ def test_mass_distribution_has_the_scenario_com_and_inertia(name):
     inertia = np.einsum("k,kij->ij", mass, np.einsum("ka,ka->k", r, r)[:, None, None] * np.eye(3)
                         - np.einsum("ki,kj->kij", r, r))
     scale = np.abs(inertia).max()
-    np.testing.assert_allclose(body.inertia, inertia, atol=0.02 * scale, err_msg="inertia about the COM")
+    np.testing.assert_allclose(body.inertia, inertia, atol=0.005 * scale, err_msg="inertia about the COM")
 
 
 @pytest.mark.parametrize("name", sorted(SPECS))

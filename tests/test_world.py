@@ -8,6 +8,7 @@ gravity off in a throwaway World.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -121,12 +122,10 @@ def test_no_damping_in_free_flight(free_world):
 
 
 # ---------------------------------------------------------------------------------------- inertia
-@pytest.mark.parametrize("scenario", ["two_bar", "three_triangle", "tests/data/six_hexagon.toml"])
+@pytest.mark.parametrize("scenario", ["two_bar", "three_triangle", "six_hexagon.toml"])
 def test_payload_inertia_is_the_payload_body(scenario):
-    from pathlib import Path
-
     if scenario.endswith(".toml"):
-        scenario = str(Path(__file__).parent / "data" / Path(scenario).name)
+        scenario = str(Path(__file__).parent / "data" / scenario)
     w = World(load_scenario(scenario), 240.0, 120.0)
     try:
         info = p.getDynamicsInfo(w.payload, -1, physicsClientId=w.client)
@@ -209,7 +208,7 @@ def test_external_force_and_torque_last_one_step(free_world):
     w, c = free_world, free_world.client
     m = w.payload_body.mass
     dt = w.physics_dt
-    axes, moments = w.payload_body.principal_axes, w.payload_body.principal_moments
+    moments = w.payload_body.principal_moments
     k = int(np.argmax(moments))
     com, quat = p.getBasePositionAndOrientation(w.payload, physicsClientId=c)
     R_in = np.reshape(p.getMatrixFromQuaternion(quat), (3, 3))
@@ -226,7 +225,6 @@ def test_external_force_and_torque_last_one_step(free_world):
     lin2, ang2 = (np.array(v) for v in p.getBaseVelocity(w.payload, physicsClientId=c))
     np.testing.assert_allclose(lin2, lin1, rtol=1e-9, err_msg="the external force acted again")
     np.testing.assert_allclose(ang2, ang1, rtol=1e-6, atol=1e-12, err_msg="the external torque acted again")
-    del axes
 
 
 def test_torque_control_lasts_one_step(free_world):
@@ -344,7 +342,6 @@ def test_grasp_wrench_obeys_newton_euler(scenario):
 
 
 def test_reset_restores_the_initial_configuration(world):
-    c = world.client
     start_team, start_payload = world.team_state(), world.payload_state()
     n = world.n_agents
     world.step(Actuation(np.tile([1.0, 0, 30.0], (n, 1)), np.full((n, 3), 0.05), np.full((n, 2), 0.2),
@@ -361,4 +358,3 @@ def test_reset_restores_the_initial_configuration(world):
     for v in (team.linear_velocity, team.angular_velocity, team.joint_velocity, ps.linear_velocity,
               ps.angular_velocity):
         np.testing.assert_array_equal(v, 0.0)
-    del c
