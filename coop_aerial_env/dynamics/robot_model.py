@@ -33,6 +33,8 @@ coordinates tau = B u with the constant B (8, 6) of `RobotModel.B`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -56,6 +58,33 @@ def _vector(x, n: int, name: str) -> np.ndarray:
     if a.shape != (n,):
         raise ValueError(f"{name} must be shape ({n},), currently {a.shape}")
     return a
+
+
+def _paper_rotations(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For (K, 3) ZYX angles: (R (K, 3, 3) = `rotations.euler_to_matrix`, quaternion (K, 4) =
+    `rotations.matrix_to_quat(R)`, W (K, 3, 3) = `rotations.euler_rate_matrix`), row by row with
+    the same arithmetic as those functions (bit-identical): one numpy pass for the trigonometry,
+    then plain floats - for the few rows of a team, far cheaper than numpy's per-call overhead."""
+    rots, quats, rates = [], [], []
+    for (cf, ct, cp), (sf, st, sp) in zip(np.cos(rpy).tolist(), np.sin(rpy).tolist()):
+        m = ((cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+             (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+             (-st, ct * sf, ct * cf))
+        rots.append(m)
+        rates.append(((1.0, 0.0, -st), (0.0, cf, sf * ct), (0.0, -sf, cf * ct)))
+        tr = m[0][0] + m[1][1] + m[2][2]
+        if tr > 0:
+            s = 2.0 * math.sqrt(tr + 1.0)
+            q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
+        else:
+            diag = (m[0][0], m[1][1], m[2][2])
+            i = max(range(3), key=diag.__getitem__)  # the first largest, as np.argmax
+            j, k = (i + 1) % 3, (i + 2) % 3
+            s = 2.0 * math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
+            q = [0.0, 0.0, 0.0, (m[k][j] - m[j][k]) / s]
+            q[i], q[j], q[k] = 0.25 * s, (m[j][i] + m[i][j]) / s, (m[k][i] + m[i][k]) / s
+        quats.append(q if q[3] >= 0 else [-x for x in q])
+    return np.array(rots), np.array(quats), np.array(rates)
 
 
 class RobotModel:
@@ -168,6 +197,34 @@ class RobotModel:
         twist = pin.getFrameVelocity(self._model, self._data, self._gripper_id, pin.LOCAL)
         return twist.linear.copy(), twist.angular.copy()
 
+    def gripper_pose_twist(self, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Gripper pose and twist from one forward-kinematics pass: (position (3,) world/odometry
+        frame, m; rotation (3, 3) world <- gripper; linear (3,) m/s and angular (3,) rad/s velocity in
+        GRIPPER axes). Equal to `gripper_pose(q)` and `gripper_twist(q, v)` together."""
+        q, v = _vector(q, self.nq, "q"), _vector(v, self.nv, "v")
+        pin.forwardKinematics(self._model, self._data, q, v)
+        oMg = pin.updateFramePlacement(self._model, self._data, self._gripper_id)
+        twist = pin.getFrameVelocity(self._model, self._data, self._gripper_id, pin.LOCAL)
+        return oMg.translation.copy(), oMg.rotation.copy(), twist.linear.copy(), twist.angular.copy()
+
+    def gripper_pose_twist_batch(self, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`gripper_pose_twist` for K states at once: q (K, 9), v (K, 8) Pinocchio coordinates ->
+        (position (K, 3) m, rotation (K, 3, 3) world <- gripper, linear (K, 3) m/s, angular (K, 3)
+        rad/s in gripper axes). One forward-kinematics pass per state."""
+        q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.nq or v.shape != (len(q), self.nv):
+            raise ValueError(f"q, v must be shapes (K, {self.nq}), (K, {self.nv}), currently {q.shape}, {v.shape}")
+        k = len(q)
+        pos, rot, lin, ang = np.empty((k, 3)), np.empty((k, 3, 3)), np.empty((k, 3)), np.empty((k, 3))
+        model, data, gid, local = self._model, self._data, self._gripper_id, pin.LOCAL
+        fk, placement, velocity = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity
+        for i in range(k):
+            fk(model, data, q[i], v[i])
+            oMg = placement(model, data, gid)
+            twist = velocity(model, data, gid, local)
+            pos[i], rot[i], lin[i], ang[i] = oMg.translation, oMg.rotation, twist.linear, twist.angular
+        return pos, rot, lin, ang
+
     # ------------------------------------------------------------------ coordinate conversions
     def from_paper(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio (q (9,), v (8,)) from the paper's form.
@@ -181,6 +238,22 @@ class RobotModel:
         R = euler_to_matrix(rpy)
         q = np.concatenate([q_paper[:3], matrix_to_quat(R), q_paper[6:]])
         v = np.concatenate([R.T @ qdot_paper[:3], euler_rate_matrix(rpy) @ qdot_paper[3:6], qdot_paper[6:]])
+        return q, v
+
+    def from_paper_batch(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
+        """`from_paper` for K states at once: q_paper, qdot_paper (K, 8) -> Pinocchio q (K, 9), v (K, 8).
+        Row by row the same arithmetic as `from_paper` (bit-identical), in one numpy pass."""
+        qp, qdp = np.asarray(q_paper, dtype=float), np.asarray(qdot_paper, dtype=float)
+        if qp.ndim != 2 or qp.shape[1] != 8 or qdp.shape != qp.shape:
+            raise ValueError(f"q_paper, qdot_paper must be shape (K, 8), currently {qp.shape}, {qdp.shape}")
+        k = len(qp)
+        R, quat, W = _paper_rotations(qp[:, 3:6])
+        q = np.empty((k, self.nq))
+        q[:, :3], q[:, 3:7], q[:, 7:] = qp[:, :3], quat, qp[:, 6:]
+        v = np.empty((k, self.nv))
+        v[:, :3] = (R.transpose(0, 2, 1) @ qdp[:, :3, None])[:, :, 0]
+        v[:, 3:6] = (W @ qdp[:, 3:6, None])[:, :, 0]
+        v[:, 6:] = qdp[:, 6:]
         return q, v
 
     def to_paper(self, q, v) -> tuple[np.ndarray, np.ndarray]:

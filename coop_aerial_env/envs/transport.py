@@ -92,14 +92,15 @@ from pettingzoo import ParallelEnv
 from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
-from coop_aerial_env.sim.rotations import euler_rate_matrix, matrix_to_euler, rot_z, wrap_angle
+from coop_aerial_env.sim.rotations import matrix_to_euler, wrap_angle
 from coop_aerial_env.sim.scenario import Scenario, load_scenario
-from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
+from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state, rotation_to_euler_batch
 from coop_aerial_env.sim.world import Actuation, World
 
 ACTION_MODES = ("thrust", "wrench")
 FLOOR_BASE, FLOOR_PAYLOAD = 0.1, 0.05   # m
 TILT_LIMIT = np.radians(60.0)           # rad
+_COS_TILT_LIMIT = float(np.cos(TILT_LIMIT))
 GRASP_BROKEN = 0.05                     # m
 
 
@@ -150,6 +151,9 @@ class CoopAerialParallelEnv(ParallelEnv):
         self._tau_applied = np.zeros((self.n, 8))
         self._last_obs = None
         self._steps = 0
+        # others[i] = the communicated blocks of every j != i, in index order
+        self._others_index = np.array([[j for j in range(self.n) if j != i] for i in range(self.n)], dtype=int)
+        self._reference_cache: dict[float, tuple] = {}
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
@@ -184,26 +188,17 @@ class CoopAerialParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._steps = 0
         team, payload = self.world.team_state(), self.world.payload_state()
-        obs = self._observe(team)
-        truth = ground_truth(self.world, team, payload, self.offsets)
+        paper = paper_state(team)
+        obs = self._observe(team, paper)
+        truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
         infos = {a: self._info(i, truth, team) for i, a in enumerate(self.agents)}
         return obs, infos
 
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        a = np.zeros((self.n, self._act_dim))
-        for i, agent in enumerate(self.possible_agents):
-            if agent not in actions:
-                raise ValueError(f"no action for agent {agent!r}")
-            act = np.asarray(actions[agent], dtype=float).reshape(-1)
-            if act.shape != (self._act_dim,):
-                raise ValueError(f"action of {agent!r} must be shape ({self._act_dim},), currently {act.shape}")
-            if not np.all(np.isfinite(act)):
-                raise ValueError(f"action of {agent!r} is not finite: {act.tolist()}")
-            a[i] = np.clip(act, -1.0, 1.0)
-        team_before = self.world.team_state()
-        self.world.step(self._actuation(a, team_before))
+        a = self._actions(actions)
+        self.world.step(self._actuation(a))
         self._steps += 1
         team, payload = self.world.team_state(), self.world.payload_state()
         crash = self._crash(team, payload)
@@ -211,18 +206,20 @@ class CoopAerialParallelEnv(ParallelEnv):
             obs = {ag: np.zeros(self._obs_dim) for ag in self.agents}
             truth = None
         else:
-            obs = self._observe(team)
-            truth = ground_truth(self.world, team, payload, self.offsets)
+            paper = paper_state(team)
+            obs = self._observe(team, paper)
+            truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
         terms = self._reward_terms(a, payload, crash)
-        rewards = {ag: float(terms["healthy"] + terms["position"] + terms["attitude"] + terms["control"][i]
-                             + terms["crash"]) for i, ag in enumerate(self.agents)}
+        control = terms["control"].tolist()
+        shared = terms["healthy"] + terms["position"] + terms["attitude"]
+        rewards = {ag: float(shared + control[i] + terms["crash"]) for i, ag in enumerate(self.agents)}
         terminated = crash is not None
         truncated = (not terminated) and self._steps >= self.max_steps
         infos = {}
         for i, ag in enumerate(self.agents):
             info = self._info(i, truth, team if truth is not None else None)
             info["reward_terms"] = {"healthy": terms["healthy"], "position": terms["position"],
-                                    "attitude": terms["attitude"], "control": float(terms["control"][i]),
+                                    "attitude": terms["attitude"], "control": control[i],
                                     "crash": terms["crash"]}
             if crash is not None:
                 info["crash"] = crash
@@ -254,7 +251,48 @@ class CoopAerialParallelEnv(ParallelEnv):
         self.world.close()
 
     # ------------------------------------------------------------ internals
-    def _actuation(self, a: np.ndarray, team) -> Actuation:
+    def _actions(self, actions: dict) -> np.ndarray:
+        """(N, act_dim) actions in agent order, clipped to [-1, 1]; a ValueError names a missing,
+        misshaped or non-finite action."""
+        try:
+            a = np.array([actions[ag] for ag in self.possible_agents], dtype=float).reshape(self.n, -1)
+            ok = a.shape[1] == self._act_dim and bool(np.isfinite(a).all())
+        except (KeyError, ValueError, TypeError):
+            ok = False
+        if not ok:  # the slow path only to name the bad action
+            for agent in self.possible_agents:
+                if agent not in actions:
+                    raise ValueError(f"no action for agent {agent!r}")
+                act = np.asarray(actions[agent], dtype=float).reshape(-1)
+                if act.shape != (self._act_dim,):
+                    raise ValueError(f"action of {agent!r} must be shape ({self._act_dim},), currently {act.shape}")
+                if not np.all(np.isfinite(act)):
+                    raise ValueError(f"action of {agent!r} is not finite: {act.tolist()}")
+            raise ValueError(f"actions must be shape ({self._act_dim},) per agent, currently {actions!r}")
+        return np.clip(a, -1.0, 1.0)
+
+    def _reference(self) -> tuple:
+        """The mission at the world's time, as (desired (12,) observation block, phase (3,) block,
+        position (3,), rotation (3, 3)), read-only; memoised by time (an episode's times repeat
+        exactly from episode to episode)."""
+        t = self.world.time
+        hit = self._reference_cache.get(t)
+        if hit is not None:
+            return hit
+        ref = self.mission.at(t)
+        desired = np.concatenate([ref.position, matrix_to_euler(ref.rotation), ref.linear_velocity,
+                                  ref.angular_velocity])
+        phase = np.array([ref.phase == PHASE_PE, ref.phase != PHASE_PE, t / self.scenario.mission.duration],
+                         dtype=float)
+        out = (desired, phase, np.array(ref.position, dtype=float), np.array(ref.rotation, dtype=float))
+        for arr in out:
+            arr.setflags(write=False)
+        if len(self._reference_cache) > 4 * self.max_steps + 16:  # times off the control grid
+            self._reference_cache.clear()
+        self._reference_cache[t] = out
+        return out
+
+    def _actuation(self, a: np.ndarray) -> Actuation:
         veh = self.vehicle
         if self.action_mode == "thrust":
             rotors = (a[:, :4] + 1.0) * 0.5 * veh.max_thrust
@@ -266,53 +304,50 @@ class CoopAerialParallelEnv(ParallelEnv):
             self._tau_applied = np.column_stack([force, torque, joints])
             return Actuation(force, torque, joints)
         f_odom = a[:, :3] * veh.wrench_max_force
-        f_world = np.array([rot_z(self.offsets.yaw[i]) @ f_odom[i] for i in range(self.n)])
+        f_world = (self.offsets.rotations() @ f_odom[:, :, None])[:, :, 0]
         torque = a[:, 3:6] * veh.wrench_max_torque
         joints = a[:, 6:8] * veh.max_joint_torque
-        f_body = np.einsum("nji,nj->ni", team.rotation, f_world)
+        f_body = np.einsum("nji,nj->ni", self.world.base_rotations(), f_world)  # base axes, before the step
         self._tau_applied = np.column_stack([f_body, torque, joints])
         return Actuation(f_world, torque, joints, force_in_world=True)
 
-    def _observe(self, team) -> dict[str, np.ndarray]:
-        q, qd = paper_state(team)
-        n = self.n
+    def _observe(self, team, paper: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+        """Every agent's observation from the true state `team` and its paper form `paper` = (q, qdot)
+        (world frame; not modified)."""
+        q_world, qd_world = paper
+        n, sl = self.n, self.obs_slices
+        rt = self.offsets.rotations().transpose(0, 2, 1)  # odometry <- world
+        q, qd = q_world.copy(), qd_world.copy()
         # to each agent's odometry frame
-        for i in range(n):
-            rz = rot_z(self.offsets.yaw[i]).T
-            q[i, :3] = rz @ (q[i, :3] - self.offsets.translation[i])
-            q[i, 5] = wrap_angle(q[i, 5] - self.offsets.yaw[i])
-            qd[i, :3] = rz @ qd[i, :3]
+        q[:, :3] = (rt @ (q_world[:, :3] - self.offsets.translation)[:, :, None])[:, :, 0]
+        q[:, 5] = wrap_angle(q_world[:, 5] - self.offsets.yaw)
+        qd[:, :3] = (rt @ qd_world[:, :3, None])[:, :, 0]
         nq, nqd = self.noise.sample(self._rng, n)
         q_meas, qd_meas = q + nq, qd + nqd
         q_meas[:, 5] = wrap_angle(q_meas[:, 5])
+        # what each agent communicates: its gripper twist (gripper axes) and tilt, from its measurements
+        qp, vp = self.model.from_paper_batch(q_meas, qd_meas)
+        _, r_g, lin, ang = self.model.gripper_pose_twist_batch(qp, vp)
         comm = np.empty((n, 8))
-        for j in range(n):
-            qp, vp = self.model.from_paper(q_meas[j], qd_meas[j])
-            lin, ang = self.model.gripper_twist(qp, vp)
-            _, r_g = self.model.gripper_pose(qp)
-            rpy = matrix_to_euler(r_g)
-            comm[j] = np.concatenate([lin, ang, rpy[:2]])
-        ref = self.mission.at(self.world.time)
-        desired = np.concatenate([ref.position, matrix_to_euler(ref.rotation), ref.linear_velocity,
-                                  ref.angular_velocity])
-        phase = np.array([ref.phase == PHASE_PE, ref.phase != PHASE_PE,
-                          self.world.time / self.scenario.mission.duration], dtype=float)
-        obs = {}
-        for i, ag in enumerate(self.possible_agents):
-            others = np.concatenate([comm[j] for j in range(n) if j != i])
-            obs[ag] = np.concatenate([q_meas[i], qd_meas[i], self._tau_applied[i], others, desired, phase])
+        comm[:, 0:3], comm[:, 3:6], comm[:, 6:8] = lin, ang, rotation_to_euler_batch(r_g)[:, :2]
+        desired, phase, _, _ = self._reference()
+        full = np.empty((n, self._obs_dim))
+        full[:, sl["q"]], full[:, sl["qdot"]], full[:, sl["tau_applied"]] = q_meas, qd_meas, self._tau_applied
+        full[:, sl["others"]] = comm[self._others_index].reshape(n, -1)
+        full[:, sl["payload_desired"]], full[:, sl["phase"]] = desired, phase
+        obs = {ag: full[i] for i, ag in enumerate(self.possible_agents)}
         self._last_obs = obs
         return obs
 
     def _crash(self, team, payload) -> str | None:
         if not (team.is_finite() and payload.is_finite()):
             return "non_finite"
-        if np.any(team.position[:, 2] < FLOOR_BASE) or payload.position[2] < FLOOR_PAYLOAD:
+        if (team.position[:, 2] < FLOOR_BASE).any() or payload.position[2] < FLOOR_PAYLOAD:
             return "floor"
-        if np.any(team.rotation[:, 2, 2] < np.cos(TILT_LIMIT)):
+        if (team.rotation[:, 2, 2] < _COS_TILT_LIMIT).any():
             return "tilt"
-        grasp = payload.position + self.grasp_points @ payload.rotation.T
-        if np.any(np.linalg.norm(team.gripper_position - grasp, axis=1) > GRASP_BROKEN):
+        d = team.gripper_position - (payload.position + self.grasp_points @ payload.rotation.T)
+        if (np.sqrt((d * d).sum(axis=1)) > GRASP_BROKEN).any():  # = np.linalg.norm(d, axis=1)
             return "grasp_broken"
         return None
 
@@ -321,12 +356,12 @@ class CoopAerialParallelEnv(ParallelEnv):
         if crash == "non_finite":
             pos_err, att_err = 0.0, 0.0
         else:
-            ref = self.mission.at(self.world.time)
-            pos_err = float(np.linalg.norm(payload.position - ref.position))
-            c = (np.trace(ref.rotation.T @ payload.rotation) - 1.0) / 2.0
-            att_err = float(np.arccos(np.clip(c, -1.0, 1.0)))
+            _, _, ref_position, ref_rotation = self._reference()
+            pos_err = float(np.linalg.norm(payload.position - ref_position))
+            c = (np.trace(ref_rotation.T @ payload.rotation) - 1.0) / 2.0
+            att_err = float(np.arccos(min(max(c, -1.0), 1.0)))  # = np.clip(c, -1, 1)
         return {"healthy": w.healthy_reward, "position": -w.position * pos_err, "attitude": -w.attitude * att_err,
-                "control": -w.control * np.mean(a * a, axis=1),
+                "control": -w.control * ((a * a).sum(axis=1) / a.shape[1]),  # = np.mean(a * a, axis=1)
                 "crash": -w.crash_penalty if crash is not None else 0.0}
 
     def _info(self, i: int, truth: GroundTruth | None, team) -> dict:

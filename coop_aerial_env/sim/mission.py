@@ -45,6 +45,11 @@ class PayloadReference:
     phase: int
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors: np.cross's arithmetic, without its per-call overhead (~10 us)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     k = skew(axis)
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
@@ -82,11 +87,11 @@ class Mission:
             omega = yaw_d * ez + tilt_d * (r_yaw @ self.tilt_axis)
             # d(omega)/dt: yaw_dd ez + tilt_dd r_yaw a + tilt_d (yaw_d ez x r_yaw a)
             ra = r_yaw @ self.tilt_axis
-            alpha = yaw_dd * ez + tilt_dd * ra + tilt_d * yaw_d * np.cross(ez, ra)
+            alpha = yaw_dd * ez + tilt_dd * ra + tilt_d * yaw_d * _cross(ez, ra)
             r = rot @ (self.start - self.pivot)
             pos = self.pivot + r
-            vel = np.cross(omega, r)
-            acc = np.cross(alpha, r) + np.cross(omega, vel)
+            vel = _cross(omega, r)
+            acc = _cross(alpha, r) + _cross(omega, vel)
             return PayloadReference(pos, rot, vel, omega, acc, PHASE_PE)
         tau = t - m.pe_duration
         moving = tau < self._axis_time

@@ -69,6 +69,20 @@ class OdometryFrames:
     translation: np.ndarray
     yaw: np.ndarray
 
+    def rotations(self) -> np.ndarray:
+        """(N, 3, 3) Rz(yaw_i): world <- odometry-frame axes of each agent (read-only; computed once
+        per set of yaws and kept while `yaw` holds the same values)."""
+        key = np.asarray(self.yaw, dtype=float).tobytes()
+        cached = self.__dict__.get("_rotations")
+        if cached is None or cached[0] != key:
+            c, s = np.cos(self.yaw), np.sin(self.yaw)
+            r = np.zeros((len(c), 3, 3))  # rotations.rot_z, batched
+            r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+            r.setflags(write=False)
+            cached = (key, r)
+            self.__dict__["_rotations"] = cached
+        return cached[1]
+
     @classmethod
     def shared(cls, n: int) -> "OdometryFrames":
         return cls(np.zeros((n, 3)), np.zeros(n))

@@ -11,22 +11,39 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.sim.noise import OdometryFrames
-from coop_aerial_env.sim.rotations import euler_rate_matrix, matrix_to_euler, rot_z
 from coop_aerial_env.sim.world import PayloadState, TeamState, World
 
 
 def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
     """True paper-form (N, 8) q = [x, y, z, phi, theta, psi, eta1, eta2] (world; m, rad) and (N, 8)
     qdot (world-axes linear velocity, ZYX Euler rates, joint rates)."""
-    n = len(team.position)
+    R = team.rotation
+    n = len(R)
     q, qd = np.empty((n, 8)), np.empty((n, 8))
-    for i in range(n):
-        rpy = matrix_to_euler(team.rotation[i])
-        omega_body = team.rotation[i].T @ team.angular_velocity[i]
-        q[i] = np.concatenate([team.position[i], rpy, team.joint_position[i]])
-        qd[i] = np.concatenate([team.linear_velocity[i], np.linalg.solve(euler_rate_matrix(rpy), omega_body),
-                                team.joint_velocity[i]])
+    q[:, :3], q[:, 6:] = team.position, team.joint_position
+    rpy = q[:, 3:6]
+    rpy[:] = rotation_to_euler_batch(R)
+    omega_body = R.transpose(0, 2, 1) @ team.angular_velocity[:, :, None]  # (N, 3, 1), base axes
+    cos, sin = np.cos(rpy[:, :2]), np.sin(rpy[:, :2])  # phi, theta
+    W = np.zeros((n, 9))  # rotations.euler_rate_matrix, batched, row-major
+    W[:, 0], W[:, 2], W[:, 4], W[:, 5], W[:, 7], W[:, 8] = 1.0, -sin[:, 1], cos[:, 0], sin[:, 0] * cos[:, 1], \
+        -sin[:, 0], cos[:, 0] * cos[:, 1]
+    qd[:, :3], qd[:, 6:] = team.linear_velocity, team.joint_velocity
+    qd[:, 3:6] = np.linalg.solve(W.reshape(n, 3, 3), omega_body)[:, :, 0]
     return q, qd
+
+
+_EULER_Y, _EULER_X = (np.array([2, 1]), np.array([1, 0])), (np.array([2, 0]), np.array([2, 0]))
+
+
+def rotation_to_euler_batch(R: np.ndarray) -> np.ndarray:
+    """(N, 3) ZYX angles (phi, theta, psi), rad, of (N, 3, 3) rotations: `rotations.matrix_to_euler`
+    row by row, with the same arithmetic."""
+    out = np.empty((len(R), 3))
+    # phi = atan2(R21, R22), psi = atan2(R10, R00); theta = -asin(R20)
+    out[:, 0::2] = np.arctan2(R[:, _EULER_Y[0], _EULER_Y[1]], R[:, _EULER_X[0], _EULER_X[1]])
+    out[:, 1] = -np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))
+    return out
 
 
 @dataclasses.dataclass(eq=False)
@@ -72,29 +89,33 @@ class GroundTruth:
     __hash__ = None
 
 
-def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames) -> GroundTruth:
-    n = world.n_agents
+def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames,
+                 paper: tuple[np.ndarray, np.ndarray] | None = None) -> GroundTruth:
+    """The `GroundTruth` of the world's current step. `paper`: `paper_state(team)` if the caller has
+    it already (it is not recomputed; the arrays are taken over, not copied)."""
     gp, gr = team.gripper_position, team.gripper_rotation
+    n = len(gp)
     diff = gp[None, :, :] - gp[:, None, :]                    # [i, j] = p_j - p_i, world
     rho = np.einsum("iba,ijb->ija", gr, diff)                 # into gripper i's frame
     rel = np.einsum("iba,jbc->ijac", gr, gr)                  # R_gi^T R_gj
     heading = np.arctan2(rel[:, :, 1, 0], rel[:, :, 0, 0])
-    centroid = rho[0].mean(axis=0)
-    w = world.grasp_wrench
+    centroid = rho[0].sum(axis=0) / n                         # = mean, same arithmetic
+    w = world.grasp_wrench.copy()
+    rt = frames.rotations().transpose(0, 2, 1)                # odometry <- world
     w_odom = np.empty_like(w)
-    for i in range(n):
-        r = rot_z(frames.yaw[i]).T
-        w_odom[i, :3], w_odom[i, 3:] = r @ w[i, :3], r @ w[i, 3:]
+    w_odom[:, :3], w_odom[:, 3:] = (rt @ w[:, :3, None])[:, :, 0], (rt @ w[:, 3:, None])[:, :, 0]
     fz = w[:, 2]
     total = fz.sum()
     share = fz / total if abs(total) > 1e-9 else np.full(n, np.nan)
-    internal = float(np.max(np.linalg.norm(w[:, :3] - w[:, :3].mean(axis=0), axis=1)))
-    q, qd = paper_state(team)
+    f = w[:, :3]
+    dev = f - f.sum(axis=0) / n
+    internal = float(np.sqrt((dev * dev).sum(axis=1)).max())  # = max of np.linalg.norm rows
+    q, qd = paper_state(team) if paper is None else paper
     spec = world.scenario.payload
     return GroundTruth(
         payload_mass=float(spec.mass), payload_com_offset=np.asarray(spec.com, dtype=float).copy(),
         payload_com=payload.com_position, payload_position=payload.position, payload_rotation=payload.rotation,
         rho=rho, heading=heading, centroid=centroid, frame_translation=frames.translation.copy(),
-        frame_yaw=frames.yaw.copy(), grasp_wrench=w.copy(), grasp_wrench_odom=w_odom, force_share=share,
+        frame_yaw=frames.yaw.copy(), grasp_wrench=w, grasp_wrench_odom=w_odom, force_share=share,
         internal_force=internal, q=q, qdot=qd,
     )

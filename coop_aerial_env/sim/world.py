@@ -38,6 +38,25 @@ GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's def
 _ROBOT_GROUP, _PLANE_GROUP = 1, 2
 
 
+# quat_to_matrix_batch: entry k of R (row-major) is K[k] * (q_a q_b + S[k] q_c q_d), plus 1 on the
+# diagonal, with (a, b) = _QA[k], (c, d) = _QB[k] as flat indices 4 a + b of the outer product q q^T.
+_QA = np.array([5, 1, 2, 1, 0, 6, 2, 6, 0])      # yy, xy, xz, xy, xx, yz, xz, yz, xx
+_QB = np.array([10, 11, 7, 11, 10, 3, 7, 3, 5])  # zz, zw, yw, zw, zz, xw, yw, xw, yy
+_QS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_QK = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
+_DIAG = np.array([0, 4, 8])
+
+
+def quat_to_matrix_batch(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations of (N, 4) unit quaternions (x, y, z, w): `rotations.quat_to_matrix`
+    applied row by row, with the same arithmetic (bit-identical), in a few numpy passes."""
+    n = len(q)
+    outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+    r = _QK * (outer[:, _QA] + _QS * outer[:, _QB])
+    r[:, _DIAG] += 1.0
+    return np.ascontiguousarray(r).reshape(n, 3, 3)  # C order: matmul then takes the BLAS path, as before
+
+
 @dataclasses.dataclass
 class TeamState:
     """True state of all N vehicles, world frame, SI units (arrays over agents, agent 0 first).
@@ -62,7 +81,10 @@ class TeamState:
     gripper_angular_velocity: np.ndarray
 
     def is_finite(self) -> bool:
-        return all(np.all(np.isfinite(getattr(self, f.name))) for f in dataclasses.fields(self))
+        return bool(np.isfinite(np.concatenate([getattr(self, f).reshape(-1) for f in _TEAM_FIELDS])).all())
+
+
+_TEAM_FIELDS = tuple(f.name for f in dataclasses.fields(TeamState))
 
 
 @dataclasses.dataclass
@@ -78,7 +100,10 @@ class PayloadState:
     angular_velocity: np.ndarray
 
     def is_finite(self) -> bool:
-        return all(np.all(np.isfinite(getattr(self, f.name))) for f in dataclasses.fields(self))
+        return bool(np.isfinite(np.concatenate([getattr(self, f).reshape(-1) for f in _PAYLOAD_FIELDS])).all())
+
+
+_PAYLOAD_FIELDS = tuple(f.name for f in dataclasses.fields(PayloadState))
 
 
 @dataclasses.dataclass
@@ -241,55 +266,76 @@ class World:
         Afterwards `grasp_wrench` (N, 6) holds, averaged over the substeps, the force (N) and the
         moment (N m, about the grasp point) that each gripper applies on the payload, world axes.
         """
-        c = self.client
-        force, torque, jt = act.force, act.torque, act.joint_torque
-        frame = p.WORLD_FRAME if act.force_in_world else p.LINK_FRAME
-        acc = np.zeros((self.n_agents, 6))
+        # Hot loop: Python floats converted once per control period (PyBullet parses lists faster
+        # than numpy arrays), PyBullet functions bound locally, positional arguments.
+        c, n = self.client, self.n_agents
+        force = np.asarray(act.force, dtype=float).tolist()
+        torque = np.asarray(act.torque, dtype=float).tolist()
+        jt = np.asarray(act.joint_torque, dtype=float).tolist()
+        in_world = act.force_in_world
+        frame = p.WORLD_FRAME if in_world else p.LINK_FRAME
+        robots, joints, constraints = self.robots, self.arm_joint_ids, self.constraints
+        apply_force, apply_torque, motors = p.applyExternalForce, p.applyExternalTorque, p.setJointMotorControlArray
+        base_pose, constraint_state, step_simulation = p.getBasePositionAndOrientation, p.getConstraintState, \
+            p.stepSimulation
+        link_frame, torque_control, origin = p.LINK_FRAME, p.TORQUE_CONTROL, (0.0, 0.0, 0.0)
+        states = []
         for _ in range(self.substeps):
-            for i, uid in enumerate(self.robots):
-                at = p.getBasePositionAndOrientation(uid, physicsClientId=c)[0] if act.force_in_world else (0, 0, 0)
-                p.applyExternalForce(uid, -1, force[i], at, frame, physicsClientId=c)
-                p.applyExternalTorque(uid, -1, torque[i], p.LINK_FRAME, physicsClientId=c)
-                p.setJointMotorControlArray(uid, self.arm_joint_ids, p.TORQUE_CONTROL, forces=jt[i],
-                                            physicsClientId=c)
-            p.stepSimulation(physicsClientId=c)
-            for i, cid in enumerate(self.constraints):
-                acc[i] += p.getConstraintState(cid, physicsClientId=c)
+            for i in range(n):
+                uid = robots[i]
+                apply_force(uid, -1, force[i], base_pose(uid, c)[0] if in_world else origin, frame, c)
+                apply_torque(uid, -1, torque[i], link_frame, c)
+                motors(uid, joints, torque_control, forces=jt[i], physicsClientId=c)
+            step_simulation(c)
+            states.append([constraint_state(cid, c) for cid in constraints])
+        per_substep = np.array(states)  # (substeps, N, 6)
+        acc = per_substep[0].copy()
+        for s in per_substep[1:]:  # summed in substep order
+            acc += s
         # getConstraintState: the constraint's wrench on the parent (gripper), force in world axes,
         # torque in the gripper frame; the gripper's wrench on the payload is its opposite.
         acc /= -self.substeps
-        for i, uid in enumerate(self.robots):
-            quat = p.getLinkState(uid, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)[1]
-            acc[i, 3:] = quat_to_matrix(np.array(quat)) @ acc[i, 3:]
+        g = self.gripper_link
+        quat = np.array([p.getLinkState(uid, g, 0, 1, c)[1] for uid in robots])
+        acc[:, 3:] = (quat_to_matrix_batch(quat) @ acc[:, 3:, None])[:, :, 0]
         self.grasp_wrench = acc
         self.time += self.dt
 
     # ------------------------------------------------------------------ read
     def team_state(self) -> TeamState:
-        c, n = self.client, self.n_agents
-        pos, quat, lin, ang = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
-        jp, jv = np.empty((n, 2)), np.empty((n, 2))
-        gp, gq, gl, ga = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
-        for i, uid in enumerate(self.robots):
-            pos[i], quat[i] = p.getBasePositionAndOrientation(uid, physicsClientId=c)
-            lin[i], ang[i] = p.getBaseVelocity(uid, physicsClientId=c)
-            js = p.getJointStates(uid, self.arm_joint_ids, physicsClientId=c)
-            jp[i] = (js[0][0], js[1][0])
-            jv[i] = (js[0][1], js[1][1])
-            ls = p.getLinkState(uid, self.gripper_link, computeLinkVelocity=1, computeForwardKinematics=1,
-                                physicsClientId=c)
-            gp[i], gq[i], gl[i], ga[i] = ls[0], ls[1], ls[6], ls[7]
-        rot = np.array([quat_to_matrix(q) for q in quat])
-        grot = np.array([quat_to_matrix(q) for q in gq])
-        return TeamState(pos, quat, rot, lin, ang, jp, jv, gp, grot, gl, ga)
+        """The true state of every vehicle, read from PyBullet now (nothing is cached)."""
+        c, g, joints = self.client, self.gripper_link, self.arm_joint_ids
+        base_pose, base_vel, joint_states, link_state = (p.getBasePositionAndOrientation, p.getBaseVelocity,
+                                                         p.getJointStates, p.getLinkState)
+        pos, quat, lin, ang, jp, jv, gp, gq, gl, ga = [], [], [], [], [], [], [], [], [], []
+        for uid in self.robots:
+            b = base_pose(uid, c)
+            v = base_vel(uid, c)
+            js = joint_states(uid, joints, c)
+            ls = link_state(uid, g, 1, 1, c)
+            pos.append(b[0]); quat.append(b[1]); lin.append(v[0]); ang.append(v[1])
+            jp.append([s[0] for s in js]); jv.append([s[1] for s in js])
+            gp.append(ls[0]); gq.append(ls[1]); gl.append(ls[6]); ga.append(ls[7])
+        n = len(pos)
+        rot = quat_to_matrix_batch(np.array(quat + gq))  # bases, then grippers
+        arr = np.array
+        return TeamState(arr(pos), arr(quat), rot[:n], arr(lin), arr(ang), arr(jp), arr(jv), arr(gp), rot[n:],
+                         arr(gl), arr(ga))
+
+    def base_rotations(self) -> np.ndarray:
+        """(N, 3, 3) base attitudes world <- base, read from PyBullet now (cheaper than `team_state`)."""
+        c = self.client
+        return quat_to_matrix_batch(np.array([p.getBasePositionAndOrientation(uid, physicsClientId=c)[1]
+                                              for uid in self.robots]))
 
     def payload_state(self) -> PayloadState:
         c = self.client
-        com, q = p.getBasePositionAndOrientation(self.payload, physicsClientId=c)
-        lin, ang = p.getBaseVelocity(self.payload, physicsClientId=c)
-        com = np.array(com)
-        pos, rot = self.payload_body.payload_pose_from_inertial(com, np.array(q))
-        return PayloadState(pos, rot, com, np.array(lin), np.array(ang))
+        com, q = p.getBasePositionAndOrientation(self.payload, c)
+        lin, ang = p.getBaseVelocity(self.payload, c)
+        a = np.array(com + q + lin + ang)
+        com = a[0:3]
+        pos, rot = self.payload_body.payload_pose_from_inertial(com, a[3:7])
+        return PayloadState(pos, rot, com, a[7:10], a[10:13])
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
