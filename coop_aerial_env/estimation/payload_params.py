@@ -289,6 +289,25 @@ class _VerticalAccel:
         return self._f[1], a
 
 
+def _force_accel_pair(F: float, vel_z, accel_z, diff: "_VerticalAccel", n: int, dt: float):
+    """(sum f_z, a_z) of one sample for the acceleration-aware mass forms, or None while the
+    central difference fills up: accel_z if given (no delay), else the central difference of the
+    mean vertical grasp-point velocity (`_VerticalAccel`, one step behind), else hover (a_z = 0).
+    Shared by `MassAccel` and `MassRLS(regressor="instantaneous")`."""
+    if accel_z is not None:
+        return F, float(accel_z)
+    if vel_z is not None:
+        return diff.push(F, _mean_vz(vel_z, n), dt)
+    return F, 0.0
+
+
+def _filtered_ratio(lp: "_Lowpass", F: float, G: float, dt: float, gravity: float):
+    """Low-pass (F, G) together and return (F_f, G_f, F_f / G_f or None when G_f <= 0.1 g, i.e.
+    near free fall, where the ratio means nothing). Shared by `MassEq29` and `MassAccel`."""
+    s = lp(np.array([F, G]), dt)
+    return s[0], s[1], (s[0] / s[1] if s[1] > 0.1 * gravity else None)
+
+
 def _mean_vz(vel_z, n: int) -> float:
     v = _vec(vel_z, n, "vel_z")
     ok = np.isfinite(v)
@@ -334,10 +353,9 @@ class MassEq29:
         f = _vec(f_z, self.n_agents, "f_z")
         dt = _check_dt(dt)
         G = self.gravity + (0.0 if accel_z is None else float(accel_z))
-        s = self._lp(np.array([np.sum(f), G]), dt)
-        if s[1] > 0.1 * self.gravity:
-            self._m = s[0] / s[1] / (self.n_agents if self.printed else 1)
-        self._sum = s[0]
+        self._sum, _, m = _filtered_ratio(self._lp, float(np.sum(f)), G, dt, self.gravity)
+        if m is not None:
+            self._m = m / (self.n_agents if self.printed else 1)
         self.samples += 1
 
     @property
@@ -390,20 +408,14 @@ class MassAccel:
         f = _vec(f_z, self.n_agents, "f_z")
         dt = _check_dt(dt)
         F = float(np.sum(f))
-        if accel_z is not None:
-            pair = (F, float(accel_z))
-        elif vel_z is not None:
-            pair = self._diff.push(F, _mean_vz(vel_z, self.n_agents), dt)
-        else:
-            pair = (F, 0.0)
+        pair = _force_accel_pair(F, vel_z, accel_z, self._diff, self.n_agents, dt)
         if pair is None:
             if self.samples == 0:
                 self._m = F / self.gravity
             return
-        s = self._lp(np.array([pair[0], self.gravity + pair[1]]), dt)
-        self._G = s[1]
-        if s[1] > 0.1 * self.gravity:
-            self._m = s[0] / s[1]
+        _, self._G, m = _filtered_ratio(self._lp, pair[0], self.gravity + pair[1], dt, self.gravity)
+        if m is not None:
+            self._m = m
         self.samples += 1
 
     @property
@@ -488,12 +500,7 @@ class MassRLS:
         dt = _check_dt(dt)
         F = float(np.sum(f))
         if self.regressor == "instantaneous":
-            if accel_z is not None:
-                pair = (F, float(accel_z))
-            elif vel_z is not None:
-                pair = self._diff.push(F, _mean_vz(vel_z, self.n_agents), dt)
-            else:
-                pair = (F, 0.0)
+            pair = _force_accel_pair(F, vel_z, accel_z, self._diff, self.n_agents, dt)
             if pair is not None:
                 self._row(self.gravity + pair[1], pair[0])
             return

@@ -185,6 +185,42 @@ def _cross_bias(omega_vel_cov: np.ndarray) -> np.ndarray:
     return np.array([C[1, 2] - C[2, 1], C[2, 0] - C[0, 2], C[0, 1] - C[1, 0]])
 
 
+class _WindowSum:
+    """Running sums of per-sample terms over the last `window` seconds (sliding window).
+
+    `push(terms, dt)` adds a tuple of arrays (summed in place into `sums`, one per term) held for
+    dt s and drops the oldest samples while the span exceeds the window (the newest always stays);
+    every _RESUM_EVERY pushes the sums (and the span) are re-added exactly, against float drift.
+    Shared by `PEMonitor` and `RhoLSQ(mode="window")`.
+    """
+
+    def __init__(self, window: float, zeros: tuple) -> None:
+        self.window = float(window)
+        self._zeros = tuple(np.array(z, dtype=float) for z in zeros)
+        self.reset()
+
+    def reset(self) -> None:
+        self._buf: collections.deque = collections.deque()
+        self.sums = [z.copy() for z in self._zeros]
+        self.span = 0.0
+        self._pushes = 0
+
+    def push(self, terms: tuple, dt: float) -> None:
+        self._buf.append((terms, dt))
+        for acc, t in zip(self.sums, terms):
+            acc += t
+        self.span += dt
+        while self.span > self.window * (1.0 + 1e-9) and len(self._buf) > 1:
+            old, old_dt = self._buf.popleft()
+            for acc, t in zip(self.sums, old):
+                acc -= t
+            self.span -= old_dt
+        self._pushes += 1
+        if self._pushes % _RESUM_EVERY == 0:
+            self.sums = [np.sum([t[k] for t, _ in self._buf], axis=0) for k in range(len(self.sums))]
+            self.span = float(sum(d for _, d in self._buf))
+
+
 def _check_gate(gate: str) -> str:
     if gate not in _GATES:
         raise ValueError(f"gate must be one of {_GATES}, got {gate!r}")
@@ -227,14 +263,12 @@ class PEMonitor:
         self.threshold = float(threshold)
         self._bias = None if omega_cov is None else rate_noise_bias(_as_cov(omega_cov, "omega_cov"))
         self._cache = _BiasCache()
+        self._win = _WindowSum(self.window, (np.zeros((3, 3)),))
         self.reset()
 
     def reset(self) -> None:
         """Empty the window and clear the latch."""
-        self._buf: collections.deque = collections.deque()
-        self._sum = np.zeros((3, 3))
-        self._span = 0.0
-        self._pushes = 0
+        self._win.reset()
         self._eig = (0.0, 0.0, 0.0)
         self._reached = False
 
@@ -250,18 +284,8 @@ class PEMonitor:
 
     def push(self, M_dt: np.ndarray, dt: float) -> bool:
         """Push an already formed dt * (S^T S - B) (3, 3); used by estimators that build it."""
-        self._buf.append((M_dt, dt))
-        self._sum += M_dt
-        self._span += dt
-        while self._span > self.window * (1.0 + 1e-9) and len(self._buf) > 1:
-            old, old_dt = self._buf.popleft()
-            self._sum -= old
-            self._span -= old_dt
-        self._pushes += 1
-        if self._pushes % _RESUM_EVERY == 0:
-            self._sum = np.sum([m for m, _ in self._buf], axis=0)
-            self._span = float(sum(d for _, d in self._buf))
-        self._eig = eigvalsh3(self._sum)
+        self._win.push((M_dt,), dt)
+        self._eig = eigvalsh3(self._win.sums[0])
         if self._eig[0] >= self.threshold:
             self._reached = True
         return self._eig[0] >= self.threshold
@@ -269,7 +293,7 @@ class PEMonitor:
     @property
     def matrix(self) -> np.ndarray:
         """(3, 3) windowed sum of dt (S^T S - B), rad^2/s, in Sigma_{e,i}."""
-        return self._sum.copy()
+        return self._win.sums[0].copy()
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -371,6 +395,25 @@ class _RhoBase:
             return self._bias_const
         return self._cache(omega_cov)
 
+    def _gate_open(self) -> bool:
+        """Whether `self.gate` lets this step adapt ("full": eq. 18 holds now; "partial": some
+        direction excited; "none": always)."""
+        if self.gate == "full":
+            return self.pe.excited
+        if self.gate == "partial":
+            return self.pe.partially_excited
+        return True
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0)."""
+        return self._rho.copy()
+
+    @property
+    def valid(self) -> bool:
+        """Eq. 18 has held (the PE monitor's windowed lambda_min >= pe_threshold; latched)."""
+        return self.pe.reached
+
 
 # ---------------------------------------------------------------------------------------------
 # (a) the paper's gradient law, corrected
@@ -439,9 +482,7 @@ class RhoGradient(_RhoBase):
         """
         v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
         self.pe.update(omega, dt, self._bias_cov(omega_cov))
-        if self.gate == "full" and not self.pe.excited:
-            return
-        if self.gate == "partial" and not self.pe.partially_excited:
+        if not self._gate_open():
             return
         S = _skew(omega)
         c = self._rotate_z(psi, v_others) - v  # (N, 3): R_ij v_j - v_i
@@ -472,16 +513,6 @@ class RhoGradient(_RhoBase):
 
     def _bias_cov(self, omega_cov):
         return self.omega_cov if omega_cov is None else omega_cov
-
-    @property
-    def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0)."""
-        return self._rho.copy()
-
-    @property
-    def valid(self) -> bool:
-        """Eq. 18 has held (PE monitor's windowed lambda_min >= pe_threshold) since reset."""
-        return self.pe.reached
 
 
 # ---------------------------------------------------------------------------------------------
@@ -558,9 +589,7 @@ class RhoRef10(_RhoBase):
         if omega_others is None:
             raise ValueError("omega_others is required by RhoRef10 (it estimates R_ij from omega_j)")
         self.pe.update(omega, dt, self.omega_cov if omega_cov is None else omega_cov)
-        if self.gate == "full" and not self.pe.excited:
-            return
-        if self.gate == "partial" and not self.pe.partially_excited:
+        if not self._gate_open():
             return
         R = self._R
         X = np.stack((omega_others, v_others), axis=2)  # (N, 3, 2)
@@ -603,11 +632,6 @@ class RhoRef10(_RhoBase):
         self._rho = rho
 
     @property
-    def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0)."""
-        return self._rho.copy()
-
-    @property
     def rotation(self) -> np.ndarray:
         """(N, 3, 3) R_hat_ij, Sigma_{e,j} -> Sigma_{e,i} (row i is I)."""
         return self._R.copy()
@@ -616,11 +640,6 @@ class RhoRef10(_RhoBase):
     def heading(self) -> np.ndarray:
         """(N,) yaw of R_hat_ij, rad (comparable with psi^i_j when the z axes are parallel)."""
         return np.arctan2(self._R[:, 1, 0], self._R[:, 0, 0])
-
-    @property
-    def valid(self) -> bool:
-        """Eq. 18 has held (PE monitor's windowed lambda_min >= pe_threshold) since reset."""
-        return self.pe.reached
 
 
 # ---------------------------------------------------------------------------------------------
@@ -691,9 +710,7 @@ class RhoLSQ(_RhoBase):
     def reset(self) -> None:
         self._A = np.zeros((3, 3))
         self._b = np.zeros((self.n_agents, 3))
-        self._buf: collections.deque = collections.deque()
-        self._span = 0.0
-        self._pushes = 0
+        self._win = _WindowSum(self.window, (self._A, self._b))
         self._dirty = True
         self._rho = self.rho0.copy()
         self._proj = np.zeros((3, 3))
@@ -727,19 +744,8 @@ class RhoLSQ(_RhoBase):
             self._A += Mdt
             self._b += sdt
         else:
-            self._buf.append((Mdt, sdt, dt))
-            self._A += Mdt
-            self._b += sdt
-            self._span += dt
-            while self._span > self.window * (1.0 + 1e-9) and len(self._buf) > 1:
-                oM, os_, odt = self._buf.popleft()
-                self._A -= oM
-                self._b -= os_
-                self._span -= odt
-            self._pushes += 1
-            if self._pushes % _RESUM_EVERY == 0:
-                self._A = np.sum([m for m, _, _ in self._buf], axis=0)
-                self._b = np.sum([x for _, x, _ in self._buf], axis=0)
+            self._win.push((Mdt, sdt), dt)
+            self._A, self._b = self._win.sums
         self._dirty = True
 
     def _solve(self) -> None:
@@ -767,7 +773,7 @@ class RhoLSQ(_RhoBase):
         """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); unexcited directions hold rho0."""
         if self._dirty:
             self._solve()
-        return self._rho.copy()
+        return self._rho.copy()  # the lazy solve first; otherwise as `_RhoBase.estimate`
 
     @property
     def observed(self) -> np.ndarray:
@@ -780,8 +786,3 @@ class RhoLSQ(_RhoBase):
     def normal_matrix(self) -> np.ndarray:
         """(3, 3) A (rad^2/s)."""
         return self._A.copy()
-
-    @property
-    def valid(self) -> bool:
-        """Eq. 18 has held (PE monitor's windowed, compensated lambda_min >= pe_threshold)."""
-        return self.pe.reached
