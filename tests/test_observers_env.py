@@ -19,6 +19,12 @@ two_bar swing. During the three_triangle swing they do NOT (measured 9.6 % for t
 drone_0, near t = 4.5 s, the grasp force changing at up to 2 N/s while the force rows' default bound
 is L = 2 N/s): that case is an xfail (strict) documenting the finding, and twice the default bound
 (ST_SWING_SCALE) meets it (0.4 %).
+
+The tuning study's pieces (`baselines/observer_study.py`) are checked at the end: its fast replay
+equals the step-by-step `grasp_wrench` path, its convergence time on known signals and, on a settled
+noise-free hover, the first-order observer's exact first-order lag (t_conv = ln(1/band) / K_o); its
+eq. 29 mass error; its equal-convergence-time interpolation on exact power laws; and a shortened
+end-to-end run (the full run is a benchmark: `docs/observer_study.md`).
 """
 
 from __future__ import annotations
@@ -28,7 +34,9 @@ import math
 import numpy as np
 import pytest
 
+from baselines import observer_study as study
 from baselines.observer_study import record_episode, replay, run_study
+from coop_aerial_env.estimation.payload_params import mass_eq29
 
 SCENARIOS = ("two_bar", "three_triangle")
 TOL = 0.02
@@ -108,21 +116,128 @@ def test_estimates_bounded_with_paper_noise(scenario):
         assert np.all(np.abs(est[m].mean(axis=0) - rec.fz_true[m].mean(axis=0)) < 0.5), kind
 
 
+# --------------------------------------------------------------------------------------------------
+# the tuning study's pieces (baselines/observer_study.py)
+# --------------------------------------------------------------------------------------------------
+def test_prepared_replay_matches_grasp_wrench_path():
+    """The study's precomputed per-step force map gives the same f_z as grasp_wrench step by step."""
+    rec = _recording("two_bar", False)
+    prep = study.prepare(rec)
+    for kind, gain in (("fo", 4.0), ("st", 1.0)):
+        direct = replay(rec, kind, gain)
+        fast = replay(prep, kind, gain, start=0)
+        assert np.allclose(fast, direct, rtol=0.0, atol=1e-9), kind
+    late = replay(prep, "fo", 4.0, start=120)
+    assert np.all(np.isnan(late[:120])) and np.all(late[120] == 0.0) and np.all(np.isfinite(late[121:]))
+
+
+def test_convergence_time_of_known_signals():
+    t = np.arange(0.0, 10.0, 0.01)
+    true = np.full_like(t, 2.0)
+    K = 2.0
+    est = true * (1.0 - np.exp(-K * t))  # first-order step response: |err| = 2 exp(-K t)
+    band = 0.02 * 2.0
+    assert study.convergence_time(t, est, true, band) == pytest.approx(math.log(50.0) / K, abs=1e-4)
+    # the worst column counts; a late exit from the band counts; too little time left -> inf
+    est2 = np.column_stack([est, true * (1.0 - np.exp(-4.0 * t))])
+    assert study.convergence_time(t, est2, np.column_stack([true, true]), band) == pytest.approx(
+        math.log(50.0) / K, abs=1e-4)
+    bump = est.copy()
+    bump[(t > 6.0) & (t < 6.5)] += 0.1
+    assert 6.49 <= study.convergence_time(t, bump, true, band) <= 6.5
+    assert study.convergence_time(t, bump, true, band, min_hold=3.6) == math.inf
+    with pytest.raises(ValueError, match="band"):
+        study.convergence_time(t, est, true, 0.0)
+
+
+def test_first_order_hover_step_is_a_first_order_lag():
+    """Switched on in a settled noise-free hover, the first-order observer's f_z error decays as
+    exp(-K t) from the full grasp load: t_conv = ln(max share / band) / K_o per agent and ln(50) / K_o
+    for the team's sum to 2 %, checked on the simulator's grasp reaction. The super-twisting observer converges (finite t_conv) and faster with
+    a larger derivative bound."""
+    rec = record_episode("two_bar", "none", seed=0, duration=8.0, hold=True)
+    assert rec.crashed is None
+    k0 = int(np.searchsorted(rec.t, 5.0))
+    prep = study.prepare(rec)
+    win = slice(k0, None)
+    share = np.mean(np.abs(rec.fz_true[win]), axis=0)
+    band = 0.02 * float(np.mean(share))
+    assert np.max(np.ptp(rec.fz_true[win], axis=0)) < 0.5 * band, "hover not settled"
+    for K in (4.0, 8.0):  # t_conv ~ 1 s and 0.5 s: inside the 3 s window with 1 s to spare
+        est = replay(prep, "fo", K, start=k0)[win]
+        tc = study.convergence_time(rec.t[win], est, rec.fz_true[win], band)
+        assert tc - rec.t[k0] == pytest.approx(math.log(np.max(share) / band) / K, rel=0.05), K
+        # the team's sum (the eq. 29 mass) to within 2 % of m_o g: ln(50) / K
+        total = rec.fz_true[win].sum(axis=1)
+        tc = study.convergence_time(rec.t[win], est.sum(axis=1), total, 0.02 * np.mean(total))
+        assert tc - rec.t[k0] == pytest.approx(math.log(50.0) / K, rel=0.05), K
+    tcs = [study.convergence_time(rec.t[win], replay(prep, "st", s, start=k0)[win], rec.fz_true[win], band)
+           - rec.t[k0] for s in (0.5, 2.0)]
+    assert np.all(np.isfinite(tcs)) and tcs[1] < tcs[0] < 2.5, tcs
+
+
+def test_mass_errors_is_eq29():
+    rec = _recording("two_bar", True)
+    m = rec.t >= 2.0
+    m_eq29 = np.array([mass_eq29(f) for f in rec.fz_true[m]])
+    eae, eme = study.mass_errors(rec.t, rec.fz_true, rec.payload_mass, settle=2.0)
+    err = np.abs(m_eq29 - rec.payload_mass)
+    assert eae == pytest.approx(np.mean(err)) and eme == pytest.approx(np.max(err))
+    # the true grasp forces of a hover carry the payload: m_o g within 2 %
+    assert rec.payload_mass == 0.5 and eme < 0.01
+
+
+def _row(kind, gain, t_conv, err, noise="paper"):
+    return study.StudyRow(scenario="s", noise=noise, observer=kind, gain=gain, fz_rms_N=err, mass_eae_kg=err,
+                          mass_eae_std_kg=0.0, mass_eme_kg=err, t_conv_s=t_conv, t_conv_agent_s=t_conv, fz_share_N=2.0,
+                          n_episodes=1, crashed=0)
+
+
+def test_compare_at_equal_convergence_interpolates_in_log_log():
+    # FO: err = 0.4 / t, K = 4 / t; ST: err = 0.02 / t^0.5, L scale = 1 / t^2 (exact power laws)
+    ts = (0.1, 0.3, 1.0, 3.0)
+    rows = [_row("fo", 4.0 / t, t, 0.4 / t) for t in ts] + [_row("st", 1.0 / t ** 2, t, 0.02 / t ** 0.5)
+                                                          for t in ts[:3]]
+    rows.append(_row("st", 0.01, math.inf, 0.001))  # not converged: ignored
+    comps = study.compare_at_equal_convergence(rows, times=(0.05, 0.2, 0.5, 2.0))
+    got = {(c.metric, c.t_conv_s): c for c in comps}
+    assert {t for _, t in got} == {0.2, 0.5}  # 0.05 and 2.0 lie outside the ST curve's range
+    c = got[("mass_eae_kg", 0.5)]
+    assert c.fo_error == pytest.approx(0.8) and c.st_error == pytest.approx(0.02 / 0.5 ** 0.5)
+    assert c.ratio == pytest.approx(c.st_error / c.fo_error)
+    assert c.fo_gain == pytest.approx(8.0) and c.st_scale == pytest.approx(4.0)
+
+
 def test_study_smoke(tmp_path):
-    rows = run_study(scenarios=("two_bar",), noises=("none", "paper"), fo_gains=(1.0, 8.0), st_bounds=(1.0, 2.0),
-                     seeds=(0,), duration=6.0, out_dir=tmp_path, settle=3.0)
+    """The study end to end on a shortened setting (the full run is a benchmark: docs/observer_study.md)."""
+    settings = study.StudySettings(scenarios=("two_bar",), noises=("none", "paper"), seeds=(0,),
+                                   fo_gains=(4.0, 16.0), st_scales=(1.0, 4.0), mission_duration=6.0, settle=3.0,
+                                   hover_duration=5.0, hover_start=3.0, compare_times=(0.5, 1.0))
+    result = run_study(settings, out_dir=tmp_path)
+    rows = result.rows
     assert len(rows) == 2 * 2 * 2
+    by = {(r.noise, r.observer, r.gain): r for r in rows}
     for r in rows:
-        assert r["scenario"] == "two_bar" and r["observer"] in ("fo", "st") and r["n_episodes"] == 1
-        # noise-free errors are well under 1 N; at the paper noise the first-order error grows ~ K (K = 8: ~3 N)
-        assert np.isfinite(r["rms_N"]) and 0.0 <= r["rms_N"] < (1.0 if r["noise"] == "none" else 10.0), r
-        assert 1.0 < r["fz_share_N"] < 5.0, r
-        assert math.isnan(r["t_conv_s"]) or 0.0 <= r["t_conv_s"] <= 6.0 or math.isinf(r["t_conv_s"]), r
-    by = {(r["noise"], r["observer"], r["gain"]): r for r in rows}
-    # noise-free: a faster first-order gain has a smaller error; noise raises every error
-    assert by[("none", "fo", 8.0)]["rms_N"] < by[("none", "fo", 1.0)]["rms_N"]
-    for k in (("fo", 1.0), ("fo", 8.0), ("st", 1.0), ("st", 2.0)):
-        assert by[("paper",) + k]["rms_N"] > by[("none",) + k]["rms_N"]
-        assert by[("paper",) + k]["t_conv_s"] == by[("none",) + k]["t_conv_s"] or (
-            math.isinf(by[("none",) + k]["t_conv_s"]))
-    assert (tmp_path / "study.md").exists() and (tmp_path / "error_vs_convergence.png").exists()
+        assert r.scenario == "two_bar" and r.n_episodes == 1 and r.crashed == 0
+        assert 1.0 < r.fz_share_N < 5.0, r
+        assert np.isfinite(r.t_conv_s) and 0.0 < r.t_conv_s < 1.9, r
+        # noise-free, over a window in the PE swing, the grasp force is tracked to 5 % of the share
+        # (the first-order observer's lag) and the mass to 1 %
+        if r.noise == "none":
+            assert r.fz_rms_N < 0.05 * r.fz_share_N and r.mass_eae_kg < 0.005, r
+        else:  # noise raises every error, the t_conv is the gain's noise-free one
+            assert r.fz_rms_N > by[("none", r.observer, r.gain)].fz_rms_N, r
+            assert r.t_conv_s == by[("none", r.observer, r.gain)].t_conv_s
+            assert np.isfinite(r.mass_eae_kg) and r.mass_eae_kg < 2.0, r
+    # a larger gain converges faster and, with the paper's noise, errs more
+    for kind, lo, hi in (("fo", 4.0, 16.0), ("st", 1.0, 4.0)):
+        assert by[("none", kind, hi)].t_conv_s < by[("none", kind, lo)].t_conv_s
+        assert by[("paper", kind, hi)].mass_eae_kg > by[("paper", kind, lo)].mass_eae_kg
+    h = result.hover["two_bar"]
+    assert h["drift_total_N"] < h["band_total_N"] and h["drift_agent_N"] < h["band_agent_N"]
+    assert result.mass_floor_kg[("two_bar", "none")] < 0.005
+    assert {c.metric for c in result.comparisons} <= {"mass_eae_kg", "fz_rms_N"}
+    assert all(np.isfinite(c.ratio) and c.ratio > 0 for c in result.comparisons)
+    table = study.format_table(result)
+    assert "| two_bar | paper | first-order K_o (1/s) | 16 |" in table
+    assert (tmp_path / "observer_study.png").stat().st_size > 10_000
