@@ -1,0 +1,106 @@
+"""Command-line entry points (the lead wires them into `coop-aerial`):
+
+    coop-aerial evaluate --scenario NAME|FILE.toml --policy NAME|module:callable|sb3:PATH.zip
+                         [--estimators all|a,b,c|none] [--episodes 30] [--noise paper]
+                         [--action-mode thrust] [--frames local] [--seed 0] [--t-eval 10] [--pipeline P]
+                         [--workers N] [--out DIR] [--no-progress]
+    coop-aerial table2 [--episodes 30] [--workers N] [--out out/table2]
+    coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--out-dir .]
+
+Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments (the message names the bad
+value; nothing is written), 130 interrupted (finished episodes kept; rerun the same command to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["evaluate_main", "table2_main", "leaderboard_main"]
+
+
+def _noise(text: str):
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _interrupted(out) -> int:
+    print(f"\ninterrupted: the finished episodes are kept in {out}; rerun the same command to resume",
+          file=sys.stderr)
+    return 130
+
+
+def evaluate_main(argv: list[str] | None = None) -> int:
+    from baselines.evaluation.runner import EvalConfig, default_pipeline, resolve_estimators, run_evaluation
+
+    p = argparse.ArgumentParser(prog="coop-aerial evaluate",
+                                description="Seeded Monte Carlo evaluation of a policy and estimators side by side")
+    p.add_argument("--scenario", default="two_bar", help="built-in name or TOML file (default two_bar)")
+    p.add_argument("--policy", default="paper",
+                   help="random | hover | tracker | paper | first_order | improved | nominal | module:callable | "
+                        "sb3:PATH.zip (default paper)")
+    p.add_argument("--estimators", default="all", help="'all' (default), 'none' or comma-separated registry names")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--noise", default="paper", help="none, paper or a scale (default paper)")
+    p.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
+    p.add_argument("--frames", default="local", choices=["local", "shared"])
+    p.add_argument("--seed", type=int, default=0, help="episode k uses seed + k (default 0)")
+    p.add_argument("--t-eval", type=float, default=10.0, help="start of the metric window, s (default 10)")
+    p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
+                   help="main configuration of the side-by-side pipeline (which observer feeds the main "
+                        "mass/com/shares methods); default: the policy's own for a baseline variant, else paper")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    args = p.parse_args(argv)
+    try:
+        config = EvalConfig(scenario=args.scenario, policy=args.policy,
+                            estimators=resolve_estimators(args.estimators), episodes=args.episodes,
+                            noise=_noise(args.noise), action_mode=args.action_mode, seed=args.seed,
+                            frames=args.frames, t_eval=args.t_eval,
+                            pipeline=args.pipeline or default_pipeline(args.policy))
+        res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress)
+    except KeyboardInterrupt:
+        return _interrupted(args.out)
+    except ValueError as exc:
+        print(f"coop-aerial evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    from baselines.evaluation.results import markdown_table
+
+    print(markdown_table(res))
+    print(f"wrote {args.out}/results.json, results.md, episodes/, figures/")
+    return 0
+
+
+def table2_main(argv: list[str] | None = None) -> int:
+    from baselines.evaluation import table2
+
+    try:
+        return table2.main(argv)
+    except KeyboardInterrupt:
+        return _interrupted("the table2 output folder")
+    except ValueError as exc:
+        print(f"coop-aerial table2: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def leaderboard_main(argv: list[str] | None = None) -> int:
+    from baselines.evaluation import leaderboard
+
+    try:
+        return leaderboard.main(argv)
+    except KeyboardInterrupt:
+        return _interrupted("out/leaderboard")
+    except ValueError as exc:
+        print(f"coop-aerial leaderboard: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":   # python -m baselines.evaluation.cli evaluate ...
+    cmds = {"evaluate": evaluate_main, "table2": table2_main, "leaderboard": leaderboard_main}
+    if len(sys.argv) < 2 or sys.argv[1] not in cmds:
+        print(f"usage: python -m baselines.evaluation.cli {{{','.join(cmds)}}} ...", file=sys.stderr)
+        sys.exit(2)
+    sys.exit(cmds[sys.argv[1]](sys.argv[2:]))

@@ -1,0 +1,137 @@
+"""Figures of an evaluation run, from the episodes' stored series (like the paper's Figs. 6-9).
+
+- `flight.png`: the 3-D payload path of every episode against the desired path (world, m).
+- `tracking_error.png`: payload position error |p_o - p_d| (m) over time, Monte Carlo mean and the
+  10-90 % band over the episodes.
+- `estimates_<quantity>.png`: every method's estimate by the leader (agent 0; for rho and heading
+  its estimates of each other agent j, rho^0_j in its gripper frame) over time, Monte Carlo mean
+  and +-1 std band, against the true value (dashed). Steps where an estimate is not valid are left out.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from baselines.evaluation.episode import COMPONENTS
+
+__all__ = ["write_figures"]
+
+_UNITS = {"mass": "kg", "com": "m", "rho": "m", "heading": "rad", "shares": "-"}
+
+
+def _stack(series: list[np.ndarray], length: int) -> np.ndarray:
+    """Pad the episodes' (K_e, ...) arrays with NaN to a common length (crashed episodes end early)."""
+    shape = next((s.shape[1:] for s in series if s.ndim >= 1 and len(s)), ())
+    out = np.full((len(series), length) + shape, np.nan)
+    for k, s in enumerate(series):
+        if len(s):
+            out[k, :len(s)] = s
+    return out
+
+
+def _band(ax, t, runs, color, label, spread="std"):
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(runs, axis=0)
+            if spread == "std":
+                sd = np.nanstd(runs, axis=0)
+                lo, hi = mean - sd, mean + sd
+            else:
+                lo, hi = np.nanpercentile(runs, 10, axis=0), np.nanpercentile(runs, 90, axis=0)
+    ax.plot(t, mean, color=color, lw=1.2, label=label)
+    ax.fill_between(t, lo, hi, color=color, alpha=0.2, lw=0)
+
+
+def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from baselines.evaluation.runner import load_series
+    from coop_aerial_env.estimation import registry
+
+    out = Path(out)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    series = [load_series(out, r["index"]) for r in records]
+    if not series:
+        return []
+    longest = max(range(len(series)), key=lambda k: len(series[k]["t"]))
+    t = series[longest]["t"]
+    length = len(t)
+    title = f"{Path(str(config.scenario)).stem}, policy {config.policy}, noise {config.noise}, {len(series)} runs"
+    written = []
+
+    fig = plt.figure(figsize=(6.5, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*series[longest]["desired"].T, "r--", lw=1.5, label="desired")
+    for k, s in enumerate(series):
+        ax.plot(*s["payload"].T, color="tab:blue", lw=0.6, alpha=0.5, label="payload (each run)" if k == 0 else None)
+    ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")
+    ax.set_title(f"3-D flight: {title}", fontsize=9)
+    ax.legend(fontsize=8)
+    written.append(_save(fig, fig_dir / "flight.png", plt))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    err = _stack([np.linalg.norm(s["payload"] - s["desired"], axis=1) for s in series], length)
+    _band(ax, t, err, "tab:blue", "|p_o - p_d| (mean, 10-90 %)", spread="pct")
+    ax.axvline(config.t_eval, color="k", lw=0.5, ls=":")
+    ax.set_xlabel("t [s]"); ax.set_ylabel("payload position error [m]"); ax.grid(True); ax.legend(fontsize=8)
+    ax.set_title(f"tracking error: {title}", fontsize=9)
+    written.append(_save(fig, fig_dir / "tracking_error.png", plt))
+
+    by_q: dict = {}
+    for m in config.estimators:
+        by_q.setdefault(registry.get(m).quantity, []).append(m)
+    for q, methods in by_q.items():
+        comps = COMPONENTS[q]
+        truth = _stack([s[f"true/{q}"] for s in series], length)   # (E, K, N, ...)
+        n_agents = truth.shape[2]
+        # panels: (target j, component) for rho/heading/shares, components for mass/com
+        if q in ("rho", "heading", "shares"):
+            targets = [j for j in range(n_agents) if q == "shares" or j != 0]
+        else:
+            targets = [None]
+        panels = [(j, c) for j in targets for c in comps]
+        cols = len(comps)
+        rows = len(targets)
+        fig, axes = plt.subplots(rows, cols, figsize=(max(8.0, 4.2 * cols), 3.0 * rows + 0.6), squeeze=False)
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for (j, (comp, axis)), ax in zip(panels, axes.ravel()):
+            def pick(a):   # a: (E, K, N, ...) -> (E, K), agent 0's value
+                v = a[:, :, 0]
+                if j is not None:
+                    v = v[:, :, j]
+                return v if axis is None else v[..., axis]
+            for c, m in enumerate(methods):
+                est = _stack([s[f"est/{m}"] for s in series], length)
+                _band(ax, t, pick(est), colors[c % len(colors)], m)
+            with np.errstate(all="ignore"):
+                import warnings
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    ax.plot(t, np.nanmean(pick(truth), axis=0), "r--", lw=1.0, label="true")
+            ax.axvline(config.t_eval, color="k", lw=0.5, ls=":")
+            name = comp if j is None else (f"{comp} (0->{j})" if q != "shares" else f"c_{j}")
+            ax.set_title(name, fontsize=9)
+            ax.set_xlabel("t [s]"); ax.set_ylabel(f"[{_UNITS[q]}]"); ax.grid(True)
+        axes.ravel()[0].legend(fontsize=7)
+        fig.suptitle(f"{q} estimates by the leader (mean +- std over runs)\n{title}", fontsize=9)
+        written.append(_save(fig, fig_dir / f"estimates_{q}.png", plt))
+    return written
+
+
+def _save(fig, path: Path, plt) -> Path:
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,238 @@
+"""Policies the evaluation can fly, and how to name them on the command line.
+
+The policy protocol (what `evaluate` and the leaderboard call; a submission implements it):
+
+    class MyPolicy:
+        def reset(self, seed: int) -> None: ...            # start of every episode
+        def act(self, observations: dict) -> dict: ...     # {agent: obs (D,)} -> {agent: action (A,)}
+
+Actions are the env's normalised actions in [-1, 1] (`env.action_space(agent)`), observations the
+env's per-agent observations (`coop_aerial_env/envs/transport.py` docstring). An optional
+attribute `privileged = True` marks a policy that reads the simulator's true state (reported so on
+the leaderboard). A policy is built from a spec string by `make_policy(spec, env)`:
+
+| spec | policy |
+|---|---|
+| `random` | uniform random actions in [-1, 1], seeded by `reset(seed)` |
+| `hover` | `TeamTracker(env, hold=True)`: holds the start pose from the TRUE state (privileged reference) |
+| `tracker` | `TeamTracker(env)`: flies the mission from the TRUE state (privileged reference) |
+| `paper`, `first_order`, `improved`, `nominal`, ... | the scripted baseline `baselines.policy.make_policy(name, env)` |
+| `module:callable` | `callable(env)` returns an object with `reset(seed)` and `act(observations)` |
+| `sb3:PATH.zip` | a Stable-Baselines3 model acting for every agent on its own observation (parameter sharing); if the zip sits in an `agents.train` checkpoint folder (beside `coop_aerial.json`), `agents.policy.TrainedPolicy(env, folder)` - the normalisation and estimate wrappers it was trained with |
+
+`check_policy_spec(spec)` resolves a spec without an env (so that a bad name fails before anything
+is written); `make_policy(spec, env)` builds it. Unknown names raise ValueError listing the valid ones.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Policy", "PolicySpec", "BUILTIN_POLICIES", "check_policy_spec", "make_policy",
+           "RandomPolicy", "TrackerPolicy", "SB3Policy", "baseline_variants"]
+
+BUILTIN_POLICIES = ("random", "hover", "tracker")
+
+
+@runtime_checkable
+class Policy(Protocol):
+    def reset(self, seed: int) -> None: ...
+
+    def act(self, observations: dict) -> dict: ...
+
+
+class PolicySpec:
+    """A resolved policy spec: kind ("builtin" | "baseline" | "callable" | "sb3"), the spec text,
+    and for "callable" the factory, for "sb3" the checkpoint path."""
+
+    def __init__(self, kind: str, text: str, factory: Callable | None = None, path: str | None = None):
+        self.kind, self.text, self.factory, self.path = kind, text, factory, path
+
+    def __repr__(self) -> str:
+        return f"PolicySpec({self.kind!r}, {self.text!r})"
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1] for every agent, from a generator seeded by `reset`."""
+
+    privileged = False
+
+    def __init__(self, env):
+        self.agents = list(env.possible_agents)
+        self.shape = {a: env.action_space(a).shape for a in self.agents}
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: dict) -> dict:
+        return {a: self.rng.uniform(-1.0, 1.0, self.shape[a]).astype(np.float32) for a in self.agents}
+
+
+class TrackerPolicy:
+    """The test tool `TeamTracker` as a policy. It reads the TRUE state from the simulator (not the
+    observations): a privileged reference, not a fair entry. hold=True hovers at the start pose."""
+
+    privileged = True
+
+    def __init__(self, env, hold: bool = False):
+        from coop_aerial_env.control.tracking import TeamTracker
+
+        self.tracker = TeamTracker(env, hold=hold)
+
+    def reset(self, seed: int) -> None:
+        self.tracker.reset()
+
+    def act(self, observations: dict) -> dict:
+        return self.tracker.act()
+
+
+class SB3Policy:
+    """A Stable-Baselines3 model shared by all agents: each agent's action is
+    `model.predict(obs_agent, deterministic=True)`, batched over the agents. The model's observation
+    and action spaces must match the env's per-agent spaces."""
+
+    privileged = False
+
+    def __init__(self, env, path: str, deterministic: bool = True):
+        self.model = load_sb3_model(path)
+        self.agents = list(env.possible_agents)
+        obs_shape = env.observation_space(self.agents[0]).shape
+        act_shape = env.action_space(self.agents[0]).shape
+        if tuple(self.model.observation_space.shape) != tuple(obs_shape):
+            raise ValueError(f"sb3:{path}: the model's observation shape {self.model.observation_space.shape} "
+                             f"does not match the env's per-agent observation shape {obs_shape}")
+        if tuple(self.model.action_space.shape) != tuple(act_shape):
+            raise ValueError(f"sb3:{path}: the model's action shape {self.model.action_space.shape} "
+                             f"does not match the env's per-agent action shape {act_shape}")
+        self.deterministic = deterministic
+
+    def reset(self, seed: int) -> None:
+        self.model.set_random_seed(seed)
+
+    def act(self, observations: dict) -> dict:
+        batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in self.agents])
+        actions, _ = self.model.predict(batch, deterministic=self.deterministic)
+        actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0)
+        return {a: actions[i] for i, a in enumerate(self.agents)}
+
+
+def load_sb3_model(path: str):
+    """Load an SB3 checkpoint (.zip) with the algorithm class its policy belongs to."""
+    try:
+        import stable_baselines3 as sb3
+        from stable_baselines3.common.save_util import load_from_zip_file
+    except ImportError as exc:
+        raise ValueError("sb3: policies need stable-baselines3: pip install 'coop-aerial-env[rl]'") from exc
+    if not os.path.isfile(path):
+        raise ValueError(f"sb3: checkpoint {path!r} does not exist")
+    try:
+        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    except Exception as exc:  # a corrupt zip raises several types
+        raise ValueError(f"sb3: cannot read checkpoint {path!r}: {exc}") from None
+    # stable_baselines3.<algo>.policies for SAC/TD3/DDPG/DQN; stable_baselines3.common.policies
+    # (ActorCriticPolicy) for PPO and A2C, whose loading and predict() are the same
+    parts = getattr(data.get("policy_class"), "__module__", "").split(".")
+    family = parts[1] if len(parts) > 1 else ""
+    algo = {"sac": sb3.SAC, "td3": sb3.TD3, "ddpg": sb3.DDPG, "dqn": sb3.DQN}.get(family, sb3.PPO)
+    return algo.load(path, device="cpu")
+
+
+def baseline_variants() -> tuple[str, ...]:
+    """Names `baselines.policy.make_policy` accepts (its VARIANTS, if it lists them), or () if the
+    scripted baseline is not installed."""
+    try:
+        mod = importlib.import_module("baselines.policy")
+    except ImportError:
+        return ()
+    names = getattr(mod, "VARIANTS", None) or getattr(mod, "POLICY_VARIANTS", None)
+    if isinstance(names, dict):
+        names = tuple(names)
+    return tuple(names) if names else ("paper", "first_order", "improved", "nominal")
+
+
+def check_policy_spec(spec: str) -> PolicySpec:
+    """Resolve a spec without building the policy; ValueError naming the bad spec otherwise."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"policy must be a non-empty string, got {spec!r}")
+    if spec in BUILTIN_POLICIES:
+        return PolicySpec("builtin", spec)
+    if spec.startswith("sb3:"):
+        path = spec[4:]
+        if not path.endswith(".zip"):
+            raise ValueError(f"policy {spec!r}: an SB3 checkpoint must be a .zip file")
+        if not os.path.isfile(path):
+            raise ValueError(f"policy {spec!r}: checkpoint {path!r} does not exist")
+        return PolicySpec("sb3", spec, path=path)
+    if ":" in spec:
+        module_name, _, attr = spec.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ValueError(f"policy {spec!r}: cannot import module {module_name!r}: {exc}") from None
+        obj = module
+        for part in attr.split("."):
+            obj = getattr(obj, part, None)
+            if obj is None:
+                raise ValueError(f"policy {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        if not callable(obj):
+            raise ValueError(f"policy {spec!r}: {attr!r} is not callable")
+        return PolicySpec("callable", spec, factory=obj)
+    variants = baseline_variants()
+    if spec in variants:
+        return PolicySpec("baseline", spec)
+    if not variants:
+        raise ValueError(
+            f"unknown policy {spec!r}: not one of the built-ins {', '.join(BUILTIN_POLICIES)}, and the scripted "
+            f"baseline (baselines.policy, for 'paper', 'first_order', 'improved', 'nominal') is not installed; "
+            f"or give 'module:callable' or 'sb3:PATH.zip'")
+    raise ValueError(f"unknown policy {spec!r}; valid names: {', '.join(BUILTIN_POLICIES + variants)}, "
+                     f"or 'module:callable', or 'sb3:PATH.zip'")
+
+
+def _check_protocol(policy: Any, spec: str):
+    for name in ("reset", "act"):
+        if not callable(getattr(policy, name, None)):
+            raise ValueError(f"policy {spec!r} built an object without a callable {name}(): {policy!r}")
+    return policy
+
+
+def make_policy(spec: "str | PolicySpec", env) -> Policy:
+    """Build the policy `spec` (see the module docstring) for `env`."""
+    ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
+    if ps.kind == "builtin":
+        if ps.text == "random":
+            return RandomPolicy(env)
+        return TrackerPolicy(env, hold=(ps.text == "hover"))
+    if ps.kind == "sb3":
+        from pathlib import Path
+
+        if (Path(ps.path).parent / "coop_aerial.json").is_file():   # a checkpoint of agents.train
+            try:
+                from agents.policy import TrainedPolicy
+            except ImportError as exc:
+                raise ValueError(f"policy {ps.text!r} is an agents.train checkpoint, and agents.policy "
+                                 f"cannot be imported: {exc}") from None
+            return _check_protocol(TrainedPolicy(env, Path(ps.path).parent), ps.text)
+        return SB3Policy(env, ps.path)
+    if ps.kind == "callable":
+        try:
+            built = ps.factory(env)
+        except Exception as exc:   # any failure of user code: report it as a bad policy spec
+            raise ValueError(f"policy {ps.text!r}: calling it with the env raised "
+                             f"{type(exc).__name__}: {exc}") from exc
+        return _check_protocol(built, ps.text)
+    try:
+        from baselines.policy import make_policy as make_baseline
+    except ImportError as exc:
+        raise ValueError(f"policy {ps.text!r} needs the scripted baseline baselines.policy: {exc}") from None
+    return _check_protocol(make_baseline(ps.text, env), ps.text)
+
+
+def is_privileged(policy) -> bool:
+    """True for a policy that reads the simulator's true state (its `privileged` attribute)."""
+    return bool(getattr(policy, "privileged", False))

@@ -1,0 +1,115 @@
+"""The evaluate command end to end: results.json per scenario, resume, clean failures.
+
+Shortened scenarios (tests/data/eval_*.toml: 2 s PE, 2.5 s transport, window t >= 2.5 s) flown by the privileged
+`tracker` reference (the scripted baseline is tested by its own suite); every registered
+estimator runs side by side, and their errors are checked against the simulator's ground truth.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines.evaluation.cli import evaluate_main
+from baselines.evaluation.results import validate_results
+from baselines.evaluation.runner import EvalConfig, load_episodes, load_series, resolve_estimators, run_evaluation
+from coop_aerial_env.estimation import registry
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.mark.parametrize("scenario,workers", [("eval_two_bar", 1), ("eval_three_triangle", 2)])
+def test_two_episode_run_writes_valid_results(tmp_path, scenario, workers):
+    out = tmp_path / scenario
+    status = evaluate_main(["--scenario", str(DATA / f"{scenario}.toml"), "--policy", "tracker", "--episodes", "2",
+                            "--noise", "paper", "--t-eval", "2.5", "--workers", str(workers), "--out", str(out),
+                            "--no-progress"])
+    assert status == 0
+    res = validate_results(json.loads((out / "results.json").read_text()))
+    assert res["episodes"] == 2 and res["policy"] == "tracker" and res["privileged"] is True
+    assert set(res["estimators"]) == set(registry.available())
+    # the true mass is 0.5 kg: the paper's eq. 29 must be within a fraction of it, with samples in the window
+    mass = res["estimators"]["mass_paper"]["mass"]
+    assert mass["E_ae"]["n"] == 2 and 0.0 < mass["E_ae"]["mean"] < 0.25
+    assert res["crash_rate"] == 0.0
+    for name in ("flight", "tracking_error", "estimates_mass", "estimates_rho", "estimates_com"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 1000
+    assert (out / "results.md").read_text().count("| mass_paper |") == 1
+    # per-episode records, and the stored series hold the truth the errors were taken against
+    recs = load_episodes(out)
+    assert [r["index"] for r in recs] == [0, 1] and [r["seed"] for r in recs] == [0, 1]
+    s = load_series(out, 0)
+    n = 2 if "two" in scenario else 3
+    assert s["true/rho"].shape[1:] == (n, n, 3) and s["est/rho_paper"].shape[1:] == (n, n, 3)
+    np.testing.assert_allclose(s["true/mass"], 0.5)
+    assert np.allclose(np.linalg.norm(s["true/rho"][:, 0, 1], axis=1), 0.8, atol=0.01)   # grasp points 0.8 m apart
+
+
+def _config(**kw):
+    base = dict(scenario=str(DATA / "short_hover.toml"), policy="random", estimators=("mass_paper", "rho_paper"),
+                episodes=3, noise="paper", seed=5, t_eval=1.0)
+    base.update(kw)
+    return EvalConfig(**base)
+
+
+def test_resume_after_interruption_runs_only_missing_episodes(tmp_path):
+    out = tmp_path / "run"
+    cfg = _config(policy="hover")
+    seen = []
+
+    def interrupt(rec):
+        seen.append(rec.index)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_evaluation(cfg, out, workers=1, progress=False, on_episode=interrupt)
+    assert seen == [0] and [r["index"] for r in load_episodes(out)] == [0]
+    assert not (out / "results.json").exists()
+    first = load_episodes(out)[0]
+    seen.clear()
+    res = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: seen.append(rec.index))
+    assert seen == [1, 2]                           # only the missing episodes ran
+    assert res["episodes"] == 3 and load_episodes(out)[0] == first   # the kept one untouched
+    validate_results(json.loads((out / "results.json").read_text()))
+    # seeded per episode: episode 0 flown alone elsewhere gives the same record
+    alone = run_evaluation(_config(policy="hover", episodes=1), tmp_path / "alone", workers=1, progress=False)
+    rec = load_episodes(tmp_path / "alone")[0]
+    assert rec["errors"] == first["errors"] and rec["return"] == first["return"]
+    assert alone["estimators"]["mass_paper"]["mass"]["E_ae"]["n"] == 1
+    # a different identity in the same folder is refused, naming the key
+    with pytest.raises(ValueError, match="noise"):
+        run_evaluation(_config(policy="hover", noise="none"), out, workers=1, progress=False)
+
+
+def test_bad_scenario_or_policy_fails_cleanly(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((DATA / "short_hover.toml").read_text().replace("mass = 0.5", "mass = 0.5\ncolour = 'red'"))
+    out = tmp_path / "out_bad_scenario"
+    assert evaluate_main(["--scenario", str(bad), "--policy", "hover", "--out", str(out), "--no-progress"]) == 2
+    assert "colour" in capsys.readouterr().err and not out.exists()
+    out = tmp_path / "out_bad_policy"
+    assert evaluate_main(["--scenario", "two_bar", "--policy", "no_such_policy", "--out", str(out)]) == 2
+    assert "no_such_policy" in capsys.readouterr().err and not out.exists()
+    assert evaluate_main(["--scenario", "two_bar", "--policy", "math:no_such_fn", "--out", str(out)]) == 2
+    assert "no_such_fn" in capsys.readouterr().err and not out.exists()
+    assert evaluate_main(["--scenario", "two_bar", "--policy", "hover", "--estimators", "mass_magic",
+                          "--out", str(out)]) == 2
+    assert "mass_magic" in capsys.readouterr().err and not out.exists()
+
+
+def test_policy_built_by_a_callable_fails_in_preflight_without_files(tmp_path, capsys):
+    # a 'module:callable' whose object lacks act(): refused before the folder exists
+    out = tmp_path / "out"
+    assert evaluate_main(["--scenario", str(DATA / "short_hover.toml"), "--policy", "builtins:id",
+                          "--estimators", "none", "--out", str(out)]) == 2
+    assert "reset()" in capsys.readouterr().err and not out.exists()
+
+
+def test_callable_policy_spec_and_estimator_names(tmp_path):
+    assert resolve_estimators("all") == tuple(registry.available())
+    assert resolve_estimators("none") == ()
+    assert resolve_estimators("mass_rls, rho_lsq") == ("mass_rls", "rho_lsq")
+    cfg = _config(policy="baselines.evaluation.policies:RandomPolicy", estimators=(), episodes=1)
+    res = run_evaluation(cfg, tmp_path / "cb", workers=1, progress=False)
+    assert res["estimators"] == {} and res["privileged"] is False
