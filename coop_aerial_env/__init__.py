@@ -25,7 +25,16 @@ __all__ = ["parallel_env", "env", "raw_env", "__version__"]
 
 
 def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render_mode=None, **options):
-    """The PettingZoo ParallelEnv (`coop_aerial_env.envs.transport.CoopAerialParallelEnv`)."""
+    """The PettingZoo ParallelEnv (`coop_aerial_env.envs.transport.CoopAerialParallelEnv`).
+
+    `scenario="random"` gives the randomised-payload task family
+    (`coop_aerial_env.envs.random_family`; `random_config=RandomPayloadConfig(...)` overrides its ranges).
+    """
+    if isinstance(scenario, str) and scenario == "random":
+        from coop_aerial_env.envs.random_family import make_random_env
+
+        return make_random_env(config=options.pop("random_config", None), action_mode=action_mode, noise=noise,
+                               render_mode=render_mode, **options)
     from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 
     return CoopAerialParallelEnv(scenario=scenario, action_mode=action_mode, noise=noise,

@@ -1,0 +1,183 @@
+"""A trained agent as a policy: the checkpoint format, and acting from it.
+
+Checkpoint directory (written by `agents.train`):
+
+| file | content |
+|---|---|
+| `model.zip` | the Stable-Baselines3 model (PPO or SAC; per-agent observation (D,), action (A,)) |
+| `obs_norm.npz` | observation normalisation: `mean` (D,), `var` (D,), `clip` (), `epsilon` (); the model sees clip((obs - mean) / sqrt(var + epsilon), -clip, clip) |
+| `coop_aerial.json` | `{"format": "coop_aerial_sb3/1", "algo": ..., "env": EnvSpec.to_dict(), ...}`: the env and wrappers the model was trained on (`coop_aerial_env/wrappers/factory.py`) |
+
+`WrappedEnvPolicy(model_dir)` acts on the observations of `EnvSpec.make()` (the wrapped env:
+what the model was trained on), returning the model's actions (for a residual agent: the
+correction, which the env's `ResidualActionWrapper` adds to the base policy's).
+
+`TrainedPolicy(env, model_dir)` is the leaderboard form: the evaluation's `reset(seed)` /
+`act(observations)` protocol on the BARE env's observations (a `CoopAerialParallelEnv` or the
+random family). It rebuilds inside itself exactly what the wrappers append (random-family
+padding comes from the env itself; estimates from its own `EstimationPipeline`; the agent index)
+and, for a residual agent, returns base + scale x correction, clipped to [-1, 1].
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from coop_aerial_env.wrappers import EnvSpec, pipeline_config
+from coop_aerial_env.wrappers import _layout
+from coop_aerial_env.wrappers._base import core_env, n_slots
+
+FORMAT = "coop_aerial_sb3/1"
+SPEC_FILE, NORM_FILE, MODEL_FILE = "coop_aerial.json", "obs_norm.npz", "model.zip"
+
+
+class ObsNorm:
+    """Observation normalisation of a checkpoint (see the module docstring)."""
+
+    def __init__(self, mean, var, clip=10.0, epsilon=1e-8):
+        self.mean, self.var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
+        self.clip, self.epsilon = float(clip), float(epsilon)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip, self.clip).astype(np.float32)
+
+    def save(self, path) -> None:
+        np.savez(path, mean=self.mean, var=self.var, clip=self.clip, epsilon=self.epsilon)
+
+    @classmethod
+    def load(cls, path) -> "ObsNorm":
+        d = np.load(path)
+        return cls(d["mean"], d["var"], float(d["clip"]), float(d["epsilon"]))
+
+
+def model_dir_of(path) -> Path:
+    """The checkpoint directory of `DIR` or `DIR/model.zip` (or a checkpoint zip beside its norm)."""
+    p = Path(path)
+    return p.parent if p.suffix == ".zip" else p
+
+
+def read_meta(path) -> dict:
+    d = model_dir_of(path)
+    f = d / SPEC_FILE
+    if not f.is_file():
+        raise ValueError(f"{d}: no {SPEC_FILE} (not a coop-aerial SB3 checkpoint directory)")
+    meta = json.loads(f.read_text())
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{f}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    return meta
+
+
+def load_model(path, algo: str | None = None):
+    """(SB3 model, ObsNorm, EnvSpec, meta) of a checkpoint `DIR` or `DIR/<name>.zip`."""
+    import stable_baselines3 as sb3
+
+    p = Path(path)
+    zip_path = p if p.suffix == ".zip" else p / MODEL_FILE
+    meta = read_meta(zip_path)
+    algo = algo or meta["algo"]
+    cls = {"ppo": sb3.PPO, "sac": sb3.SAC}.get(algo)
+    if cls is None:
+        raise ValueError(f"{zip_path}: unknown algo {algo!r}")
+    model = cls.load(str(zip_path), device="cpu")
+    norm_path = zip_path.with_name(zip_path.stem + "_" + NORM_FILE) if zip_path.name != MODEL_FILE else None
+    if norm_path is None or not norm_path.is_file():
+        norm_path = zip_path.parent / NORM_FILE
+    return model, ObsNorm.load(norm_path), EnvSpec.from_dict(meta["env"]), meta
+
+
+class WrappedEnvPolicy:
+    """Acts on the wrapped env's observations (`EnvSpec.make()`), one model for every agent."""
+
+    privileged = False
+
+    def __init__(self, path, deterministic: bool = True, model=None, norm=None):
+        if model is None:
+            model, norm, self.spec, self.meta = load_model(path)
+        self.model, self.norm, self.deterministic = model, norm, deterministic
+
+    def reset(self, seed: int) -> None:
+        self.model.set_random_seed(int(seed))
+
+    def act(self, observations: dict) -> dict:
+        names = list(observations)
+        batch = self.norm(np.stack([np.asarray(observations[a], dtype=np.float64) for a in names]))
+        act, _ = self.model.predict(batch, deterministic=self.deterministic)
+        act = np.clip(np.asarray(act, dtype=np.float32), -1.0, 1.0)
+        return {a: act[k] for k, a in enumerate(names)}
+
+
+class TrainedPolicy:
+    """A checkpoint acting on the BARE env's observations (module docstring).
+
+    env: the env the evaluation flies (`CoopAerialParallelEnv` of the checkpoint's scenario, or
+    the random family for `scenario="random"`); its per-agent observation shape must be the
+    checkpoint's base shape. Call `reset(seed)` at every episode start, after `env.reset`.
+    """
+
+    def __init__(self, env, path, deterministic: bool = True):
+        self.model, self.norm, self.spec, self.meta = load_model(path)
+        self.inner = WrappedEnvPolicy(path, deterministic, self.model, self.norm)
+        if "privileged" in self.spec.observation:
+            raise ValueError(f"{path}: trained on privileged observations; evaluate it on EnvSpec.make() instead")
+        self.privileged = self.spec.residual and self.spec.residual_base in ("tracker", "hover")
+        self.env = env
+        self.m = n_slots(env)
+        self._pipe_core, self.pipeline = None, None
+        self._base_core, self.base_policy = None, None
+        self._fresh, self._seed = True, 0
+
+    def reset(self, seed: int) -> None:
+        self._fresh, self._seed = True, int(seed)
+        self.inner.reset(seed)
+
+    def _core_obs(self, observations):
+        b = self.env
+        return b.core_observations() if hasattr(b, "core_observations") else observations
+
+    def act(self, observations: dict) -> dict:
+        core = core_env(self.env)
+        core_obs = self._core_obs(observations)
+        spec = self.spec
+        extra = {a: [] for a in observations}
+        if spec.residual:
+            from coop_aerial_env.wrappers.residual import make_base_policy
+
+            if self.base_policy is None or self._base_core is not core:
+                self.base_policy, self._base_core = make_base_policy(spec.residual_base, core), core
+            if self._fresh:
+                self.base_policy.reset(self._seed)
+            base = self.base_policy.act(dict(core_obs))
+        if "estimates" in spec.observation:
+            from coop_aerial_env.estimation.pipeline import EstimationPipeline
+
+            if self.pipeline is None or self._pipe_core is not core:
+                self.pipeline, self._pipe_core = EstimationPipeline(core, pipeline_config(spec.pipeline)), core
+            if self._fresh:
+                self.pipeline.reset(core_obs)
+                est = None
+            else:
+                est = self.pipeline.update(core_obs)
+            for a in observations:
+                i = self.env.possible_agents.index(a)
+                if est is None:
+                    extra[a].append(_layout.zeros(self.m))
+                else:
+                    e = est.agents[i]
+                    extra[a].append(_layout.pack(i, self.m, e.mass, e.com, e.shares[i], e.centroid, e.rho,
+                                                 e.heading, e.valid))
+        if spec.agent_index:
+            for a in observations:
+                onehot = np.zeros(self.m)
+                onehot[self.env.possible_agents.index(a)] = 1.0
+                extra[a].append(onehot)
+        self._fresh = False
+        full = {a: np.concatenate([np.asarray(o, dtype=float)] + extra[a]) for a, o in observations.items()}
+        act = self.inner.act(full)
+        if spec.residual:
+            act = {a: np.clip(np.asarray(base[a], dtype=np.float32) + spec.residual_scale * act[a], -1.0, 1.0)
+                   for a in act}
+        return act
+

@@ -1,0 +1,252 @@
+"""`coop-aerial train`: Stable-Baselines3 PPO / SAC with parameter sharing across agents.
+
+    coop-aerial train --algo ppo --scenario two_bar --wrapper estimates --residual \
+        --timesteps 50000 --seed 0 --out runs/ppo_two_bar_est
+
+One network acts for every agent on its own observation (the wrapped env of `EnvSpec`,
+`coop_aerial_env/wrappers/factory.py`, with the agent one-hot appended); `agents/sb3_adaptor.py`
+turns n_envs teams of M agents into n_envs x M SB3 environments. Observations are normalised by a
+running mean / variance (SB3's VecNormalize; rewards too, for learning only). `--timesteps` counts
+agent-slot transitions (SB3's convention: n_envs x M per team step); the team steps flown are
+timesteps / M.
+
+Written to --out: `model.zip`, `obs_norm.npz`, `coop_aerial.json` (the checkpoint: `agents/policy.py`),
+`checkpoints/step_<t>.zip` (+ `step_<t>_obs_norm.npz`) every --checkpoint-freq, `best/` (best
+evaluation), `eval.csv` (periodic evaluation on fixed seeds, deterministic actions), `progress.csv`
+and `events.out.tfevents.*` (TensorBoard: `tensorboard --logdir DIR`), `throughput.json` (agent-slot
+steps per second, wall time including the evaluations).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from coop_aerial_env.wrappers import EnvSpec
+from coop_aerial_env.wrappers.factory import OBSERVATIONS
+
+ALGOS = ("ppo", "sac")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="coop-aerial train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", choices=ALGOS, default="ppo")
+    p.add_argument("--scenario", default="two_bar", help="built-in name, TOML path, or 'random'")
+    p.add_argument("--wrapper", choices=OBSERVATIONS + ("none",), default="plain",
+                   help="observation: plain (= none), estimates, privileged, estimates+privileged")
+    p.add_argument("--pipeline", default="paper", help="estimates preset: paper, first_order, improved")
+    p.add_argument("--residual", action="store_true", help="residual actions over --residual-base")
+    p.add_argument("--residual-base", default="paper", help="base policy spec (paper, ..., tracker = privileged)")
+    p.add_argument("--residual-scale", type=float, default=0.2)
+    p.add_argument("--action-mode", default="thrust", choices=("thrust", "wrench"))
+    p.add_argument("--noise", default="paper", help="none, paper or a scale")
+    p.add_argument("--frames", default="local", choices=("local", "shared"))
+    p.add_argument("--random-config", default="{}", help="JSON overrides of RandomPayloadConfig")
+    p.add_argument("--no-agent-index", action="store_true", help="do not append the agent one-hot")
+    p.add_argument("--timesteps", type=int, default=50_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--n-envs", type=int, default=1, help="teams simulated in parallel")
+    p.add_argument("--subproc", choices=("auto", "yes", "no"), default="auto",
+                   help="teams in subprocesses (auto: when n-envs > 1)")
+    p.add_argument("--eval-freq", type=int, default=10_000,
+                   help="timesteps between evaluations, and one at the end (0: no evaluation at all)")
+    p.add_argument("--eval-episodes", type=int, default=2)
+    p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed (seeds s, s+1, ...)")
+    p.add_argument("--checkpoint-freq", type=int, default=10_000)
+    p.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per slot")
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--log-std-init", type=float, default=-1.0, help="initial log std of the Gaussian policy")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def spec_from_args(args) -> EnvSpec:
+    noise = args.noise
+    try:
+        noise = float(noise)
+    except ValueError:
+        pass
+    obs = "plain" if args.wrapper == "none" else args.wrapper
+    return EnvSpec(scenario=args.scenario, action_mode=args.action_mode, noise=noise, frames=args.frames,
+                   observation=obs, pipeline=args.pipeline, residual=args.residual,
+                   residual_base=args.residual_base, residual_scale=args.residual_scale,
+                   agent_index=not args.no_agent_index, random_config=json.loads(args.random_config))
+
+
+def evaluate(model, norm, spec: EnvSpec, seeds, env=None) -> dict:
+    """Deterministic episodes on `seeds` with the wrapped env: mean team return, length, crashes,
+    final payload position error (m)."""
+    from agents.policy import WrappedEnvPolicy
+
+    own = env is None
+    env = env or spec.make()
+    pol = WrappedEnvPolicy(None, True, model, norm)
+    rets, lens, crashes, final_err = [], [], 0, []
+    try:
+        for s in seeds:
+            obs, infos = env.reset(seed=int(s))
+            pol.reset(int(s))
+            ret, n = 0.0, 0
+            while env.agents:
+                active = list(env.agents)
+                obs, rew, term, trunc, infos = env.step(pol.act({a: obs[a] for a in active}))
+                ret += float(np.mean([rew[a] for a in active]))
+                n += 1
+            first = infos[active[0]]
+            crashes += first.get("crash") is not None
+            final_err.append(-first["reward_terms"]["position"])
+            rets.append(ret), lens.append(n)
+    finally:
+        if own:
+            env.close()
+    return {"mean_return": float(np.mean(rets)), "std_return": float(np.std(rets)), "mean_length": float(np.mean(lens)),
+            "crashes": int(crashes), "final_position_error": float(np.mean(final_err)), "episodes": len(rets)}
+
+
+def _callbacks(args, spec, out: Path, vec_norm):
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    from agents.policy import ObsNorm
+
+    def norm_of():
+        return ObsNorm(vec_norm.obs_rms.mean, vec_norm.obs_rms.var, vec_norm.clip_obs, vec_norm.epsilon)
+
+    class Periodic(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_eval = args.eval_freq if args.eval_freq > 0 else None
+            self.next_ckpt = args.checkpoint_freq if args.checkpoint_freq > 0 else None
+            self.best = -np.inf
+            self.last, self.last_t = None, None
+            self.bar = None
+            self.eval_env = None
+            self.t0 = time.time()
+            self.csv = out / "eval.csv"
+            with open(self.csv, "w", newline="") as f:
+                csv.writer(f).writerow(["timesteps", "wall_s", "mean_return", "std_return", "mean_length", "crashes",
+                                        "final_position_error", "episodes"])
+
+        def _on_training_start(self):
+            if not args.no_progress:
+                self.bar = tqdm(total=args.timesteps, unit="step", desc=f"{args.algo} {spec.scenario}")
+
+        def _on_step(self):
+            t = self.num_timesteps
+            if self.bar is not None:
+                self.bar.n = min(t, args.timesteps)
+                self.bar.refresh() if t % 512 == 0 else None
+            if self.next_ckpt is not None and t >= self.next_ckpt:
+                ck = out / "checkpoints"
+                ck.mkdir(exist_ok=True)
+                self.model.save(ck / f"step_{t}.zip")
+                norm_of().save(ck / f"step_{t}_obs_norm.npz")
+                self.next_ckpt += args.checkpoint_freq
+            if self.next_eval is not None and t >= self.next_eval:
+                self.run_eval(t)
+                self.next_eval += args.eval_freq
+            return True
+
+        def run_eval(self, t):
+            if self.eval_env is None:
+                self.eval_env = spec.make()
+            seeds = range(args.eval_seed, args.eval_seed + args.eval_episodes)
+            res = evaluate(self.model, norm_of(), spec, seeds, self.eval_env)
+            self.last, self.last_t = res, t
+            for k, v in res.items():
+                self.logger.record(f"eval/{k}", v)
+            self.logger.dump(t)
+            with open(self.csv, "a", newline="") as f:
+                csv.writer(f).writerow([t, round(time.time() - self.t0, 1), res["mean_return"], res["std_return"],
+                                        res["mean_length"], res["crashes"], res["final_position_error"],
+                                        res["episodes"]])
+            if res["mean_return"] > self.best:
+                self.best = res["mean_return"]
+                (out / "best").mkdir(exist_ok=True)
+                self.model.save(out / "best" / "model.zip")
+                norm_of().save(out / "best" / "obs_norm.npz")
+            return res
+
+        def _on_training_end(self):
+            if self.bar is not None:
+                self.bar.n = self.num_timesteps
+                self.bar.close()
+
+    return Periodic(), norm_of
+
+
+def train_main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.timesteps <= 0:
+        raise ValueError(f"--timesteps must be > 0, currently {args.timesteps}")
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.policy import FORMAT, MODEL_FILE, NORM_FILE, SPEC_FILE
+    from agents.sb3_adaptor import SharedPolicyVecEnv
+
+    torch.set_num_threads(1)
+    spec = spec_from_args(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    subproc = args.n_envs > 1 if args.subproc == "auto" else args.subproc == "yes"
+    venv = SharedPolicyVecEnv(spec, n_envs=args.n_envs, subproc=subproc, seed=args.seed)
+    vec = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
+    policy_kwargs = dict(net_arch=[64, 64], log_std_init=args.log_std_init)
+    if args.algo == "ppo":
+        model = PPO("MlpPolicy", vec, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=5,
+                    learning_rate=args.lr, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+                    policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)
+    else:
+        model = SAC("MlpPolicy", vec, learning_rate=args.lr, buffer_size=200_000, batch_size=256,
+                    learning_starts=min(2_000, args.timesteps // 2), train_freq=4, gradient_steps=1,
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=args.log_std_init), seed=args.seed,
+                    device="cpu", verbose=0)
+    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
+    meta = {"format": FORMAT, "algo": args.algo, "env": spec.to_dict(), "seed": args.seed,
+            "timesteps": args.timesteps, "n_envs": args.n_envs, "subproc": subproc, "slots_per_team": venv.m,
+            "argv": list(argv) if argv is not None else None}
+    (out / SPEC_FILE).write_text(json.dumps(meta, indent=2))
+    cb, norm_of = _callbacks(args, spec, out, vec)
+    t0 = time.time()
+    try:
+        model.learn(total_timesteps=args.timesteps, callback=cb)
+        wall = time.time() - t0
+        model.save(out / MODEL_FILE)
+        norm_of().save(out / NORM_FILE)
+        for name in (SPEC_FILE,):
+            if (out / "best").is_dir():
+                shutil.copy(out / name, out / "best" / name)
+        if args.eval_freq <= 0:
+            final = None
+        elif cb.last is not None and cb.last_t >= args.timesteps:
+            final = cb.last  # the last periodic evaluation is already at the requested budget
+        else:
+            final = cb.run_eval(model.num_timesteps)
+    finally:
+        if cb.eval_env is not None:
+            cb.eval_env.close()
+        vec.close()
+    if (out / "checkpoints").is_dir():
+        shutil.copy(out / SPEC_FILE, out / "checkpoints" / SPEC_FILE)
+    thr = {"timesteps": int(model.num_timesteps), "team_steps": int(model.num_timesteps // venv.m),
+           "wall_s_incl_eval": round(wall, 1),
+           "slot_steps_per_s_incl_eval": round(model.num_timesteps / wall, 1), "n_envs": args.n_envs,
+           "subproc": subproc}
+    (out / "throughput.json").write_text(json.dumps(thr, indent=2))
+    print(json.dumps({"out": str(out), "final_eval": final, **thr}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(train_main())

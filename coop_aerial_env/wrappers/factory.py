@@ -1,0 +1,92 @@
+"""`EnvSpec`: one picklable, JSON-able description of a (wrapped) env, and `make()` to build it.
+
+Subprocess vector envs pickle the spec (a frozen dataclass of plain values), never a live env
+(a PyBullet client does not cross processes); each worker calls `spec.make()`. The checkpoint
+JSON beside an agent's `model.zip` is `spec.to_dict()` (see `docs/agents.md`).
+
+Wrapper order built by `make()` (innermost first): base env (`scenario`; `"random"` = the
+randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual`) ->
+`EstimatesWrapper` (if `observation` has `estimates`) -> `PrivilegedTruthWrapper` (if it has
+`privileged`) -> `AgentIndexWrapper` (if `agent_index`).
+
+| field | default | meaning |
+|---|---|---|
+| scenario | "two_bar" | built-in name, TOML path, or "random" |
+| action_mode, noise, frames | "thrust", "paper", "local" | the transport env's |
+| observation | "plain" | "plain", "estimates", "privileged" or "estimates+privileged" |
+| pipeline | "paper" | estimates preset: "paper", "first_order", "improved" |
+| residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy |
+| agent_index | True | append the agent one-hot (parameter sharing) |
+| random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+OBSERVATIONS = ("plain", "estimates", "privileged", "estimates+privileged")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    scenario: str = "two_bar"
+    action_mode: str = "thrust"
+    noise: "str | float" = "paper"
+    frames: str = "local"
+    observation: str = "plain"
+    pipeline: str = "paper"
+    residual: bool = False
+    residual_base: str = "paper"
+    residual_scale: float = 0.2
+    agent_index: bool = True
+    random_config: tuple = ()  # ((field, value), ...): hashable form of the overrides
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, currently {self.observation!r}")
+        if isinstance(self.random_config, dict):
+            object.__setattr__(self, "random_config", tuple(sorted(self.random_config.items())))
+
+    def random(self):
+        from coop_aerial_env.envs.random_family import RandomPayloadConfig
+
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(self.random_config).items()}
+        return RandomPayloadConfig(**kw)
+
+    def make_base(self, render_mode=None):
+        kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, render_mode=render_mode)
+        if self.scenario == "random":
+            from coop_aerial_env.envs.random_family import make_random_env
+
+            return make_random_env(config=self.random(), **kw)
+        from coop_aerial_env.envs.transport import CoopAerialParallelEnv
+
+        return CoopAerialParallelEnv(scenario=self.scenario, **kw)
+
+    def make(self, render_mode=None):
+        from coop_aerial_env.wrappers import (AgentIndexWrapper, EstimatesWrapper, PrivilegedTruthWrapper,
+                                              ResidualActionWrapper)
+
+        env = self.make_base(render_mode)
+        if self.residual:
+            env = ResidualActionWrapper(env, base=self.residual_base, scale=self.residual_scale)
+        if "estimates" in self.observation:
+            env = EstimatesWrapper(env, self.pipeline)
+        if "privileged" in self.observation:
+            env = PrivilegedTruthWrapper(env)
+        if self.agent_index:
+            env = AgentIndexWrapper(env)
+        return env
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["random_config"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.random_config}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EnvSpec":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown EnvSpec keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**d)
