@@ -1,0 +1,285 @@
+"""The rerunnable mission check of the baseline policy: seeded episodes per scenario and variant.
+
+    PYTHONPATH=. python -m baselines.mission_check --scenarios two_bar three_triangle --episodes 30
+    PYTHONPATH=. python -m baselines.mission_check --bench 600      # controller cost per agent per step
+
+Episode k of every (scenario, variant) uses `env.reset(seed=k)`: the same odometry frames and the
+same noise draws for every variant (the env draws the noise from its own seeded generator, a fixed
+number of draws per step), so the rows compare like with like.
+
+Per episode, from the simulator's ground truth (the policy never sees it):
+- success: no crash and the payload (geometric centroid) within `SUCCESS_RADIUS` = 0.1 m of the
+  goal at the episode's end (SPEC "Metrics");
+- final error: |p_o - goal| at the end, m;
+- tracking RMSE after the PE phase: RMS over t >= pe_duration of |p_o - p_d(t)| (the env's
+  `reward_terms["position"]` with its weight 1 per m), m;
+- internal grasp force: mean and max over the episode of GroundTruth.internal_force, N;
+- saturation: fraction of (agent, step) pairs whose command was clipped (rotors, or in `wrench`
+  mode the normalised action);
+- the largest base tilt over the episode, deg.
+
+`run_check` returns one row (dict) per (scenario, variant) with the means/stds over episodes;
+`main(argv)` prints them as a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing as mp
+import sys
+import time
+
+import numpy as np
+
+SUCCESS_RADIUS = 0.1  # m
+
+
+@dataclasses.dataclass
+class EpisodeResult:
+    """One episode's figures (module docstring); units m, N, deg, s."""
+
+    scenario: str
+    variant: str
+    seed: int
+    crashed: str | None
+    final_error: float
+    tracking_rmse: float
+    internal_force_mean: float
+    internal_force_max: float
+    saturation: float
+    max_tilt_deg: float
+    steps: int
+    wall_time: float
+
+    @property
+    def success(self) -> bool:
+        return self.crashed is None and self.final_error <= SUCCESS_RADIUS
+
+
+def run_episode(scenario, variant: str, seed: int, noise="paper", action_mode: str = "thrust",
+                frames: str = "local", policy_kwargs: dict | None = None) -> EpisodeResult:
+    """Fly one seeded episode of `variant` on `scenario` and measure it against ground truth."""
+    import coop_aerial_env
+    from baselines.policy import make_policy
+
+    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise, frames=frames)
+    try:
+        policy = make_policy(variant, env, **(policy_kwargs or {}))
+        obs, infos = env.reset(seed=seed)
+        policy.reset(seed)
+        pe = env.scenario.mission.pe_duration
+        goal = np.asarray(env.scenario.mission.goal, float)
+        t0 = time.perf_counter()
+        errs, fint, sat, tilt = [], [], [], []
+        crashed, final = None, float("nan")
+        steps = 0
+        while env.agents:
+            obs, rewards, terms, truncs, infos = env.step(policy.act(obs))
+            steps += 1
+            info = infos[env.possible_agents[0]]
+            sat.append(np.mean(policy.stats["saturated"]))
+            if "crash" in info:
+                crashed = str(info["crash"])
+                break
+            gt = info["ground_truth"]
+            if info["time"] >= pe - 1e-9:
+                errs.append(-info["reward_terms"]["position"])
+            fint.append(gt.internal_force)
+            tilt.append(float(np.degrees(np.max(np.abs(gt.q[:, 3:5])))))
+            final = float(np.linalg.norm(gt.payload_position - goal))
+        wall = time.perf_counter() - t0
+    finally:
+        env.close()
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
+    errs = np.asarray(errs)
+    return EpisodeResult(str(name), variant, int(seed), crashed, final,
+                         float(np.sqrt(np.mean(errs ** 2))) if errs.size else float("nan"),
+                         float(np.mean(fint)) if fint else float("nan"), float(np.max(fint)) if fint else float("nan"),
+                         float(np.mean(sat)) if sat else float("nan"), float(np.max(tilt)) if tilt else float("nan"),
+                         steps, wall)
+
+
+def _run(args) -> EpisodeResult:
+    return run_episode(*args)
+
+
+def _stat(values) -> dict:
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    if v.size == 0:
+        return {"mean": float("nan"), "std": float("nan")}
+    return {"mean": float(v.mean()), "std": float(v.std())}
+
+
+def summarise(results: list[EpisodeResult]) -> list[dict]:
+    """One row per (scenario, variant), in first-seen order."""
+    keys = list(dict.fromkeys((r.scenario, r.variant) for r in results))
+    rows = []
+    for scen, var in keys:
+        rs = [r for r in results if (r.scenario, r.variant) == (scen, var)]
+        rows.append({
+            "scenario": scen, "variant": var, "episodes": len(rs),
+            "success_rate": float(np.mean([r.success for r in rs])),
+            "crashes": int(sum(r.crashed is not None for r in rs)),
+            "crash_kinds": sorted({r.crashed for r in rs if r.crashed is not None}),
+            "final_error": _stat([r.final_error for r in rs]),
+            "tracking_rmse": _stat([r.tracking_rmse for r in rs]),
+            "internal_force_mean": _stat([r.internal_force_mean for r in rs]),
+            "internal_force_max": _stat([r.internal_force_max for r in rs]),
+            "saturation": _stat([r.saturation for r in rs]),
+            "max_tilt_deg": _stat([r.max_tilt_deg for r in rs]),
+            "wall_time_per_episode": _stat([r.wall_time for r in rs]),
+        })
+    return rows
+
+
+def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise="paper", action_mode: str = "thrust",
+              variants=("paper", "nominal"), workers: int = 2, frames: str = "local", seed0: int = 0,
+              policy_kwargs: dict | None = None, log_path=None) -> list[dict]:
+    """Run `episodes` seeded episodes (seeds seed0 .. seed0 + episodes - 1) of every variant on
+    every scenario; return the summary rows (`summarise`). workers > 1 uses a process pool. Jobs
+    run seed by seed (every scenario and variant of seed k before seed k + 1); with `log_path`,
+    each finished episode is appended to that file as one JSON line (`load_log` reads it back)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    jobs = [(s, v, seed0 + k, noise, action_mode, frames, policy_kwargs)
+            for k in range(episodes) for s in scenarios for v in variants]
+    results = []
+
+    def keep(r: EpisodeResult) -> None:
+        results.append(r)
+        if log_path is not None:
+            with open(log_path, "a") as f:
+                f.write(json.dumps(dataclasses.asdict(r)) + "\n")
+
+    if workers == 1:
+        for j in jobs:
+            keep(_run(j))
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for r in pool.imap_unordered(_run, jobs, chunksize=1):
+                keep(r)
+    order = {(str(s) if isinstance(s, str) else getattr(s, "name", str(s)), v): n
+             for n, (s, v) in enumerate((s, v) for s in scenarios for v in variants)}
+    results.sort(key=lambda r: (order.get((r.scenario, r.variant), 0), r.seed))
+    return summarise(results)
+
+
+def load_log(path) -> list[EpisodeResult]:
+    """The episodes a `run_check(..., log_path=path)` run has written so far."""
+    with open(path) as f:
+        return [EpisodeResult(**json.loads(line)) for line in f if line.strip()]
+
+
+def markdown(rows: list[dict]) -> str:
+    """The rows as a Markdown table (means +- stds over episodes)."""
+    def f(d, scale=1.0, digits=3):
+        return f"{d['mean'] * scale:.{digits}f} +- {d['std'] * scale:.{digits}f}"
+
+    head = ("| scenario | variant | episodes | success | crashes | final error (m) | tracking RMSE after PE (m) "
+            "| internal force mean / max (N) | saturated ticks | max tilt (deg) |")
+    lines = [head, "|" + "---|" * 10]
+    for r in rows:
+        crashes = f"{r['crashes']}" + (f" ({', '.join(r['crash_kinds'])})" if r["crash_kinds"] else "")
+        lines.append(f"| {r['scenario']} | {r['variant']} | {r['episodes']} | {100 * r['success_rate']:.0f} % | {crashes} "
+                     f"| {f(r['final_error'])} | {f(r['tracking_rmse'])} | {f(r['internal_force_mean'], digits=2)} / "
+                     f"{f(r['internal_force_max'], digits=1)} | {f(r['saturation'], 100, 1)} % | {f(r['max_tilt_deg'], digits=1)} |")
+    return "\n".join(lines)
+
+
+def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, noise="paper",
+              action_mode: str = "thrust", seed: int = 0) -> dict:
+    """Controller cost: CPU seconds (time.process_time, robust on a shared machine) per agent per
+    control step of the policy's per-agent part (filter, frame relation, planner, IK, eqs. 34-36,
+    cascade and allocation: `AgentController.measure` + `act`), and of the estimation pipeline's
+    update per agent per step, over `steps` steps of a seeded episode."""
+    import coop_aerial_env
+    from baselines.policy import make_policy
+
+    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise)
+    try:
+        policy = make_policy(variant, env)
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed)
+        names = env.possible_agents
+        t_ctl = t_est = 0.0
+        n = 0
+        for k in range(steps):
+            if not env.agents:
+                break
+            c0 = time.process_time()
+            if policy.pipeline is not None and k > 0:
+                policy.estimates = policy.pipeline.update(obs)
+            elif policy.pipeline is not None:
+                policy.pipeline.reset(obs)
+            c1 = time.process_time()
+            for a, name in zip(policy.agents, names):
+                a.measure(obs[name])
+            leader = policy.agents[0].leader_message()
+            actions = {}
+            for i, (a, name) in enumerate(zip(policy.agents, names)):
+                est = policy.estimates.agents[i] if policy.estimates is not None else None
+                actions[name] = a.act(est, leader)[0]
+            c2 = time.process_time()
+            t_est += c1 - c0
+            t_ctl += c2 - c1
+            n += 1
+            obs, *_ = env.step(actions)
+    finally:
+        env.close()
+    agents = len(names)
+    return {"scenario": str(scenario), "variant": variant, "steps": n, "agents": agents,
+            "controller_ms_per_agent_step": 1e3 * t_ctl / (n * agents),
+            "estimation_ms_per_agent_step": 1e3 * t_est / (n * agents)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m baselines.mission_check", description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", nargs="+", default=["two_bar", "three_triangle"])
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--noise", default="paper", help="'none', 'paper' or a scale")
+    p.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
+    p.add_argument("--variants", nargs="+", default=["paper", "nominal"])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--frames", default="local", choices=["local", "shared"])
+    p.add_argument("--seed0", type=int, default=0)
+    p.add_argument("--kinematics", default=None, choices=["estimated", "layout"],
+                   help="override the policy's source of rho/heading (default: the variant's)")
+    p.add_argument("--log", default=None, help="append every finished episode to this JSON-lines file")
+    p.add_argument("--from-log", default=None, help="print the table of the episodes in this log and exit")
+    p.add_argument("--bench", type=int, default=0, metavar="STEPS",
+                   help="instead of the check, time the controller per agent per step over STEPS steps")
+    a = p.parse_args(argv)
+    if a.from_log:
+        results = load_log(a.from_log)
+        print(markdown(summarise(results)))
+        print(f"\n{len(results)} episodes from {a.from_log}")
+        return 0
+    if a.bench:
+        for scen in a.scenarios:
+            for var in a.variants:
+                b = benchmark(scen, var, a.bench, a.noise, a.action_mode)
+                print(f"{b['scenario']} {b['variant']}: controller {b['controller_ms_per_agent_step']:.3f} ms CPU "
+                      f"per agent per step, estimation pipeline {b['estimation_ms_per_agent_step']:.3f} ms "
+                      f"({b['steps']} steps, {b['agents']} agents)")
+        return 0
+    noise = a.noise
+    try:
+        noise = float(noise)
+    except ValueError:
+        pass
+    kw = {"kinematics": a.kinematics} if a.kinematics else None
+    t0 = time.perf_counter()
+    rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames, a.seed0, kw,
+                     a.log)
+    print(markdown(rows))
+    print(f"\n{a.episodes} episodes per row, noise={a.noise}, action_mode={a.action_mode}, frames={a.frames}, "
+          f"seeds {a.seed0}..{a.seed0 + a.episodes - 1}; {time.perf_counter() - t0:.0f} s wall")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,337 @@
+"""The paper's sliding-mode controller (eqs. 34-36) with the payload terms of eqs. 8-10, and its
+realisation on an underactuated quadrotor (thrust-vector / geometric-attitude cascade + rotor
+allocation with saturation).
+
+Coordinates: Pinocchio's free-flyer coordinates of one vehicle (`dynamics/robot_model.py`), in the
+agent's own odometry frame: q (9,) [position m, quaternion (x, y, z, w), joints rad], v (8,)
+[base linear velocity, base angular velocity (both BASE axes), joint rates]; the generalized
+force tau (8,) = [body-axes force at the base COM (N), body torque (N m), joint torques (N m)].
+Pinocchio computes M, C (dM/dt = C + C^T), g, the gripper Jacobian J (LOCAL_WORLD_ALIGNED: the
+gripper's twist in odometry axes) and its time variation.
+
+Control law (eq. 34), for agent i:
+
+    tau = D_hat a_r + C_hat v_r + G_hat - (K + delta) s
+    D = M + J^T (c E^+) H_o E^-T J,            G = g + J^T (c E^+) G_o
+    C = C_robot + J^T (c E^+) mu_o E^-T J + J^T (c E^+) H_o E^-T Jdot          (eqs. 8-10)
+    delta = c/2 J^T E^+ (dH_o/dt - 2 mu_o) E^-T J                              (eq. 35)
+
+with c E^+ of eq. 6 (Pi = I + sum_k c_k S(r_k) S(r_k)^T over all grasp points), E^-T = [[I, S(r)],
+[0, I]] (so E^-T J v is the payload COM's twist), r_k the vector from the payload COM to gripper k
+(odometry axes), H_o = diag(m I, J_o), G_o = [0, 0, m g, 0, 0, 0] about the COM, mu_o =
+diag(0, S(omega) J_o). The payload's inertia J_o is not estimated by the paper; `PayloadModel`
+takes it from the estimated mass spread over the grasp points (documented approximation).
+Eq. 9's D is not symmetric (eq. 6's E^+ with Pi is not E^-1 for one grasp); it is used as printed.
+
+Sliding variables (eq. 36), written per block so that the attitude error is geometric:
+
+    translation (odometry axes): e_p = p - p_d,  s_p = (pdot - pdot_d) + Lambda_p e_p
+    attitude (body axes): e_R = vee(R_d^T R - R^T R_d) / 2, e_w = w - R^T R_d w_d, s_R = e_w + Lambda_R e_R
+    joints: e_eta = eta - eta_d, s_eta = (etadot - etadot_d) + Lambda_eta e_eta
+
+v_r = v - s (in v's coordinates: the translational block rotated into base axes), and the
+reference acceleration a_r = [R^T (p_dd - Lambda_p (pdot - pdot_d)) - w x R^T v_r,lin,
+R^T R_d alpha_d - Lambda_R e_w, eta_dd - Lambda_eta (etadot - etadot_d)].
+K = diag(k_pos D_ii (3), k_att D_ii (3), k_joint D_ii (2)): gains per unit of the diagonal of D.
+
+Realisation (`ThrustCascade`, ALGORITHM-NOTES section 3): only tau in range(B) can be applied.
+1. The translational rows of eq. 34, with the attitude block of eq. 36 taken at the present
+   attitude and rate (no attitude feedback into the force), give the desired force
+   F_d = R tau[:3] (odometry axes), including the arm coupling and the payload share.
+2. Thrust T = F_d . R e3; desired body z axis b3_d = F_d / |F_d|; with the planned yaw this fixes
+   R_d (Lee, Leok, McClamroch, CDC 2010).
+3. The attitude rows of eq. 34 are evaluated again with R_d as the attitude target: the geometric
+   attitude loop with the model's feed-forward (arm reaction, payload moment). The joint torques
+   are those of step 1 (the arm is not asked to help turn the body: through D's coupling, the
+   attitude references would saturate the joints, whose reaction exceeds the rotors' authority).
+4. Yaw torque capped at `yaw_torque_limit` (a welded team yaws as one body and shares its yaw
+   authority), rotor allocation A^-1 [T, M], then the yaw torque is reduced until the rotors fit in
+   [0, max_thrust] if possible, then clipped (roll/pitch authority first).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+
+from coop_aerial_env.sim.rotations import skew
+from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
+
+__all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "SlidingModeController", "ThrustCascade",
+           "allocate_rotors"]
+
+
+def _cross(a, b) -> np.ndarray:
+    """a x b for two (3,) vectors (np.cross is ~20x slower on single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+
+@dataclasses.dataclass(frozen=True)
+class SlidingModeGains:
+    """Gains of eqs. 34-36 (SI units).
+
+    lam_pos (1/s), k_pos (1/s per unit mass): translation; closed loop m s^2 + K s + K Lambda ->
+    natural frequency sqrt(k_pos lam_pos) = 2.8 rad/s, damping 0.7.
+    lam_att (1/s), k_att (1/s per unit inertia): attitude, ~12 rad/s (the inner loop of the
+    cascade must be faster than the translation).
+    lam_joint (1/s), k_joint (1/s per unit joint inertia): arm joints. The joints' total damping is
+    (k_joint + lam_joint) D_jj (K s plus the D Lambda e_dot inside D a_r); with the grasp welded the
+    arm's internal mode (shoulder against elbow) is far lighter than D_jj, and at 120 Hz a damping
+    of (5 + 10) D_jj already limit-cycles noise-free on two_bar (measured); (2 + 8) D_jj does not.
+    yaw_torque_limit: N m. max_tilt: rad, limit of the cascade's thrust direction.
+    """
+
+    lam_pos: float = 2.0
+    k_pos: float = 4.0
+    lam_att: float = 6.0
+    k_att: float = 25.0
+    lam_joint: float = 8.0
+    k_joint: float = 2.0
+    yaw_torque_limit: float = 0.1
+    max_tilt: float = 0.5
+
+
+@dataclasses.dataclass
+class PayloadModel:
+    """The estimated payload as agent i's controller uses it (odometry axes, SI units).
+
+    mass: kg. r: (N, 3) vectors from the payload COM to every gripper, m. shares: (N,) c_k, sum 1.
+    inertia: (3, 3) kg m^2 about the COM. index: i."""
+
+    mass: float
+    r: np.ndarray
+    shares: np.ndarray
+    inertia: np.ndarray
+    index: int
+
+    @classmethod
+    def point_masses(cls, mass: float, r: np.ndarray, shares: np.ndarray, index: int) -> "PayloadModel":
+        """J_o of the mass split equally over the grasp points about the COM (a documented
+        approximation: the paper does not estimate J_o), plus a small floor for two points."""
+        r = np.asarray(r, float)
+        n = len(r)
+        J = sum((mass / n) * (np.dot(rk, rk) * np.eye(3) - np.outer(rk, rk)) for rk in r)
+        J = J + 1e-4 * np.eye(3)
+        return cls(float(mass), r, np.asarray(shares, float), J, int(index))
+
+
+@dataclasses.dataclass
+class ControlTarget:
+    """Desired state for eq. 36, own odometry frame: position (3,) m, velocity (3,) m/s,
+    acceleration (3,) m/s^2; rotation (3, 3) odometry <- desired base, angular_velocity (3,) and
+    angular_acceleration (3,) rad/s, rad/s^2 in the desired body axes; joints, joint_rates,
+    joint_accelerations (2,) rad, rad/s, rad/s^2."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    rotation: np.ndarray
+    angular_velocity: np.ndarray
+    angular_acceleration: np.ndarray
+    joints: np.ndarray
+    joint_rates: np.ndarray
+    joint_accelerations: np.ndarray
+
+
+@dataclasses.dataclass
+class ModelTerms:
+    """D (8, 8), C (8, 8), G (8,), delta (8, 8) of eqs. 8-10 and 35 at one state (Pinocchio
+    coordinates), and the base rotation R (3, 3) odometry <- base."""
+
+    D: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+    delta: np.ndarray
+    R: np.ndarray
+
+
+def _vee(E: np.ndarray) -> np.ndarray:
+    return np.array([E[2, 1], E[0, 2], E[1, 0]])
+
+
+def allocate_rotors(vehicle: VehicleParams, thrust: float, torque: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Rotor thrusts (4,) N in [0, max_thrust] for [T, Mx, My, Mz] (N, N m, base axes), and
+    whether the command saturated. The yaw torque is reduced first (toward 0) to fit the limits;
+    what still does not fit is clipped."""
+    Ainv = vehicle.allocation_inverse
+    base = Ainv @ np.array([thrust, torque[0], torque[1], 0.0])
+    col = Ainv[:, 3]
+    mz = float(torque[2])
+    lo, hi = 0.0, vehicle.max_thrust
+    if mz != 0.0:
+        # largest scale s in [0, 1] with lo <= base + s mz col <= hi
+        s = 1.0
+        step = mz * col
+        for b, c in zip(base, step):
+            if c > 0 and b + c > hi:
+                s = min(s, max(0.0, (hi - b) / c))
+            elif c < 0 and b + c < lo:
+                s = min(s, max(0.0, (lo - b) / c))
+        rotors = base + s * step
+    else:
+        rotors = base
+    saturated = bool(np.any(rotors < lo - 1e-9) or np.any(rotors > hi + 1e-9))
+    return np.clip(rotors, lo, hi), saturated
+
+
+class SlidingModeController:
+    """Eqs. 34-36 for one agent (module docstring).
+
+    Args: urdf_path (the vehicle URDF), gains (`SlidingModeGains`).
+    """
+
+    def __init__(self, urdf_path: str, gains: SlidingModeGains | None = None):
+        self._model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
+        self._model.gravity = pin.Motion(np.array([0.0, 0.0, -GRAVITY]), np.zeros(3))
+        self._data = self._model.createData()
+        self._gid = self._model.getFrameId("gripper")
+        self.gains = gains or SlidingModeGains()
+
+    def model_terms(self, q: np.ndarray, v: np.ndarray, payload: PayloadModel | None) -> ModelTerms:
+        """D, C, G, delta of eqs. 8-10/35 at (q, v); payload None = robot alone."""
+        m, d = self._model, self._data
+        pin.computeAllTerms(m, d, q, v)
+        M = np.triu(d.M) + np.triu(d.M, 1).T
+        C = pin.computeCoriolisMatrix(m, d, q, v).copy()
+        G = np.array(d.g)
+        quat = q[3:7] / np.linalg.norm(q[3:7])
+        R = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).toRotationMatrix()
+        delta = np.zeros((8, 8))
+        if payload is None or payload.mass <= 0.0:
+            return ModelTerms(M, C, G, delta, R)
+        pin.updateFramePlacements(m, d)
+        J = pin.getFrameJacobian(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
+        dJ = pin.getFrameJacobianTimeVariation(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
+        i, c = payload.index, payload.shares[payload.index]
+        r_i = payload.r[i]
+        S = [skew(rk) for rk in payload.r]
+        Pi = np.eye(3) + sum(ck * Sk @ Sk.T for ck, Sk in zip(payload.shares, S))
+        Pi_inv = np.linalg.inv(Pi)
+        cEp = np.zeros((6, 6))  # eq. 6
+        cEp[:3, :3] = c * np.eye(3)
+        cEp[:3, 3:] = -c * S[i] @ Pi_inv
+        cEp[3:, 3:] = c * Pi_inv
+        EmT = np.eye(6)
+        EmT[:3, 3:] = S[i]
+        H = np.zeros((6, 6))
+        H[:3, :3] = payload.mass * np.eye(3)
+        H[3:, 3:] = payload.inertia
+        w = (J @ v)[3:]  # payload angular velocity = gripper's (rigid grasp), odometry axes
+        Sw = skew(w)
+        mu = np.zeros((6, 6))
+        mu[3:, 3:] = Sw @ payload.inertia
+        Hdot = np.zeros((6, 6))
+        Hdot[3:, 3:] = Sw @ payload.inertia - payload.inertia @ Sw
+        Go = np.array([0.0, 0.0, payload.mass * GRAVITY, 0.0, 0.0, 0.0])
+        JEm = EmT @ J
+        D = M + J.T @ cEp @ H @ JEm
+        Cc = C + J.T @ cEp @ mu @ JEm + J.T @ cEp @ H @ EmT @ dJ
+        Gg = G + J.T @ cEp @ Go
+        delta = 0.5 * J.T @ cEp @ (Hdot - 2.0 * mu) @ JEm
+        return ModelTerms(D, Cc, Gg, delta, R)
+
+    def reference(self, terms: ModelTerms, v: np.ndarray, p: np.ndarray, target: ControlTarget,
+                  blocks: slice = slice(0, 8)) -> tuple[np.ndarray, np.ndarray]:
+        """(v_r (8,), a_r (8,)) of eq. 36 in v's coordinates (module docstring)."""
+        g = self.gains
+        R = terms.R
+        pdot = R @ v[:3]
+        w = v[3:6]
+        eta, etad = target.joints, target.joint_rates
+        e_p = p[:3] - target.position
+        ed_p = pdot - target.velocity
+        vr_lin_w = target.velocity - g.lam_pos * e_p
+        ar_lin_w = target.acceleration - g.lam_pos * ed_p
+        Rd = target.rotation
+        e_R = _vee(0.5 * (Rd.T @ R - R.T @ Rd))
+        w_d = R.T @ Rd @ target.angular_velocity
+        e_w = w - w_d
+        vr_ang = w_d - g.lam_att * e_R
+        ar_ang = R.T @ Rd @ target.angular_acceleration - g.lam_att * e_w
+        e_eta = p[3:5] - eta
+        ed_eta = v[6:8] - etad
+        vr_j = etad - g.lam_joint * e_eta
+        ar_j = target.joint_accelerations - g.lam_joint * ed_eta
+        vr_lin = R.T @ vr_lin_w
+        ar_lin = R.T @ ar_lin_w - _cross(w, vr_lin)
+        return np.concatenate([vr_lin, vr_ang, vr_j]), np.concatenate([ar_lin, ar_ang, ar_j])
+
+    def gain_matrix(self, terms: ModelTerms) -> np.ndarray:
+        """K (8,) diagonal, per unit of D's diagonal (module docstring)."""
+        g = self.gains
+        k = np.array([g.k_pos] * 3 + [g.k_att] * 3 + [g.k_joint] * 2)
+        return k * np.abs(np.diag(terms.D))
+
+    def generalized_force(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget) -> np.ndarray:
+        """Eq. 34: tau (8,) in Pinocchio coordinates. q (9,) Pinocchio (position, quaternion,
+        joints), v (8,)."""
+        p = np.concatenate([q[:3], q[7:9]])
+        v_r, a_r = self.reference(terms, v, p, target)
+        s = v - v_r
+        K = self.gain_matrix(terms)
+        return terms.D @ a_r + terms.C @ v_r + terms.G - K * s - terms.delta @ s
+
+
+@dataclasses.dataclass
+class CascadeOutput:
+    """Result of one `ThrustCascade` step: rotors (4,) N, joint_torques (2,) N m, saturated (bool:
+    the rotor command did not fit the limits), tau_desired (8,) the eq.-34 vector of step 1
+    (Pinocchio coordinates), desired_rotation (3, 3) R_d, odometry <- desired base."""
+
+    rotors: np.ndarray
+    joint_torques: np.ndarray
+    saturated: bool
+    tau_desired: np.ndarray
+    desired_rotation: np.ndarray
+
+
+class ThrustCascade:
+    """Eq. 34 realised by rotor thrusts and joint torques (module docstring, "Realisation")."""
+
+    def __init__(self, controller: SlidingModeController, vehicle: VehicleParams):
+        self.ctl, self.vehicle = controller, vehicle
+
+    def desired_rotation(self, force: np.ndarray, yaw: float) -> np.ndarray:
+        """R_d (3, 3) with body z along `force` (odometry axes, tilt limited to max_tilt) and the
+        heading `yaw` (rad)."""
+        f = np.asarray(force, float)
+        if f[2] <= 1e-6:
+            f = np.array([f[0], f[1], 1e-6])
+        tilt = np.arctan2(np.hypot(f[0], f[1]), f[2])
+        if tilt > self.ctl.gains.max_tilt:
+            h = np.hypot(f[0], f[1])
+            f = np.array([f[0] / h * np.sin(self.ctl.gains.max_tilt), f[1] / h * np.sin(self.ctl.gains.max_tilt),
+                          np.cos(self.ctl.gains.max_tilt)])
+        b3 = f / np.linalg.norm(f)
+        c = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        b2 = _cross(b3, c)
+        b2 /= np.linalg.norm(b2)
+        return np.column_stack([_cross(b2, b3), b2, b3])
+
+    def command(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget,
+                yaw: float) -> CascadeOutput:
+        """One cascade step for the planned heading `yaw` (rad); `target` as for eq. 36 (its
+        rotation is replaced by the present attitude in step 1 and by R_d in step 3)."""
+        ctl = self.ctl
+        R = terms.R
+        # stage 1, the translational rows: the attitude block of eq. 36 taken at the present attitude
+        # and rate (no attitude feedback into the force: the attitude loop is the inner one)
+        tgt1 = dataclasses.replace(target, rotation=R, angular_velocity=np.asarray(v[3:6], float).copy(),
+                                   angular_acceleration=np.zeros(3))
+        tau_lvl = ctl.generalized_force(terms, q, v, tgt1)
+        F_d = R @ tau_lvl[:3]
+        Rd = self.desired_rotation(F_d, yaw)
+        tau = ctl.generalized_force(terms, q, v, dataclasses.replace(target, rotation=Rd))
+        thrust = float(F_d @ R[:, 2])
+        torque = tau[3:6].copy()
+        lim = ctl.gains.yaw_torque_limit
+        torque[2] = np.clip(torque[2], -lim, lim)
+        rotors, sat = allocate_rotors(self.vehicle, thrust, torque)
+        # joint torques from stage 1: through D's arm-body coupling, stage 2's attitude references
+        # (-Lambda_R e_w, large while the body turns to R_d) would drive the arm, and the arm's
+        # reaction on the base (up to 3 N m) exceeds the rotors' pitch authority (~2.1 N m)
+        joints = np.clip(tau_lvl[6:8], -self.vehicle.max_joint_torque, self.vehicle.max_joint_torque)
+        return CascadeOutput(rotors, joints, sat, tau_lvl, Rd)
