@@ -77,7 +77,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from coop_aerial_env.envs.transport import CoopAerialParallelEnv
+from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
 from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MissionSpec, PayloadSpec, Scenario,
                                           ScenarioError, validate)
 
@@ -202,13 +202,8 @@ class RandomPayloadParallelEnv(ParallelEnv):
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
         m = self.n_max
-        sizes = [("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)), ("payload_desired", 12),
-                 ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)]
-        out, k = {}, 0
-        for name, size in sizes:
-            out[name] = slice(k, k + size)
-            k += size
-        return out
+        return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)),
+                             ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:

@@ -104,6 +104,15 @@ _COS_TILT_LIMIT = float(np.cos(TILT_LIMIT))
 GRASP_BROKEN = 0.05                     # m
 
 
+def slice_layout(sizes) -> dict[str, slice]:
+    """Consecutive named slices of a flat vector from (name, size) pairs."""
+    out, k = {}, 0
+    for name, size in sizes:
+        out[name] = slice(k, k + size)
+        k += size
+    return out
+
+
 class RewardWeights:
     """Weights of the reward terms (see the module docstring)."""
 
@@ -157,13 +166,8 @@ class CoopAerialParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
-        sizes = [("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (self.n - 1)),
-                 ("payload_desired", 12), ("phase", 3)]
-        out, k = {}, 0
-        for name, size in sizes:
-            out[name] = slice(k, k + size)
-            k += size
-        return out
+        return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (self.n - 1)),
+                             ("payload_desired", 12), ("phase", 3)])
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
