@@ -44,16 +44,10 @@ EPISODES = {
 }
 TILTED = [k for k in EPISODES if k.endswith("tilt")]
 
-# two_bar on the paper's (yaw-only) mission: the heading is limited by the simulated grasp's
-# rotational compliance. PyBullet's fixed grasp constraints (default 50 solver iterations) let the
-# two grippers tilt ~5 mrad relative to each other about the bar during the swing, while the swing
-# tilts the grippers only ~0.05 rad: each tilt-direction sample is then off by ~0.1 rad, and the
-# estimate settles 1.04 deg off (heading_lsq; heading_paper 0.45 deg but 1.4 deg right after the
-# PE phase). rho_y inherits it (heading error x |rho| = 0.018 rad x 0.8 m = 14 mm). With
-# numSolverIterations=200 in world.py the relative tilt falls to 0.15 mrad (measured); the tilted
-# missions (0.17 rad of tilt) meet the tolerances as they are.
-_COMPLIANCE = pytest.mark.xfail(strict=True, reason="grasp-constraint compliance: two_bar yaw-only "
-                                "heading 1.04 deg, rho_y 14 mm (see module comment)")
+# two_bar on the paper's (yaw-only) mission is the hardest case for the heading: the swing tilts
+# the grippers only ~0.05 rad, so any relative tilt the grasp constraints allow shows up directly.
+# With PyBullet's default 50 solver iterations that compliance (~5 mrad) put the heading 1.04 deg
+# off; world.SOLVER_ITERATIONS = 200 removes it (0.15 mrad).
 
 
 def _scenario(name, tilt):
@@ -99,22 +93,15 @@ def flown(request):
     return out
 
 
-def _xfail_compliance(request, flown, quantities):
-    if flown["episode"] == "two_bar-paper" and request.node.originalname in quantities:
-        request.applymarker(_COMPLIANCE)
-
-
 def test_flags_valid_after_pe(flown):
     assert flown["valid"].all()
 
 
-def test_heading_within_1_deg(flown, request):
-    _xfail_compliance(request, flown, ("test_heading_within_1_deg",))
+def test_heading_within_1_deg(flown):
     assert flown["heading"].max() < HEADING_TOL_DEG, f"{flown['episode']}: {flown['heading'].max():.3f} deg"
 
 
-def test_rho_xy_within_5_mm(flown, request):
-    _xfail_compliance(request, flown, ("test_rho_xy_within_5_mm",))
+def test_rho_xy_within_5_mm(flown):
     worst = flown["rho"][:, :2].max(axis=0)
     assert np.all(worst < RHO_TOL), f"{flown['episode']}: rho x, y error {worst * 1e3} mm"
 

@@ -35,6 +35,10 @@ from coop_aerial_env.sim.scenario import Scenario, initial_base_layout
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
 
 GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's default is 500 N)
+# Constraint-solver iterations per physics step. PyBullet's default (50) leaves the closed chain
+# compliant: on the two_bar yaw swing the two grippers tilt ~5 mrad relative to each other, which
+# is larger than the tilt the heading estimators observe. 200 iterations cut it to ~0.15 mrad.
+SOLVER_ITERATIONS = 200
 _ROBOT_GROUP, _PLANE_GROUP = 1, 2
 
 
@@ -167,7 +171,8 @@ class World:
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSolverIterations=SOLVER_ITERATIONS,
+                                    physicsClientId=c)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
         p.setCollisionFilterGroupMask(self.plane, -1, _PLANE_GROUP, _ROBOT_GROUP, physicsClientId=c)
