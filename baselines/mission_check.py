@@ -194,7 +194,7 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
               action_mode: str = "thrust", seed: int = 0) -> dict:
     """Controller cost: CPU seconds (time.process_time, robust on a shared machine) per agent per
     control step of the policy's per-agent part (filter, frame relation, planner, IK, eqs. 34-36,
-    cascade and allocation: `AgentController.measure` + `act`), and of the estimation pipeline's
+    cascade and allocation: `BaselinePolicy.control`), and of the estimation pipeline's
     update per agent per step, over `steps` steps of a seeded episode."""
     import coop_aerial_env
     from baselines.policy import make_policy
@@ -211,18 +211,9 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
             if not env.agents:
                 break
             c0 = time.process_time()
-            if policy.pipeline is not None and k > 0:
-                policy.estimates = policy.pipeline.update(obs)
-            elif policy.pipeline is not None:
-                policy.pipeline.reset(obs)
+            policy.estimate(obs)
             c1 = time.process_time()
-            for a, name in zip(policy.agents, names):
-                a.measure(obs[name])
-            leader = policy.agents[0].leader_message()
-            actions = {}
-            for i, (a, name) in enumerate(zip(policy.agents, names)):
-                est = policy.estimates.agents[i] if policy.estimates is not None else None
-                actions[name] = a.act(est, leader)[0]
+            actions = policy.control(obs)
             c2 = time.process_time()
             t_est += c1 - c0
             t_ctl += c2 - c1

@@ -17,7 +17,10 @@ from observations[agent_i] only, plus these explicit messages of the same step:
 - `LeaderMessage` (leader -> followers): the leader's filtered gripper position (m) and yaw (rad)
   in its own frame, which is the world frame. With rho^j_0 and psi^j_0 (see "Kinematics" below)
   and its own gripper pose, a follower relates its odometry frame to the world
-  (`planner.FrameEstimator`), as the paper's planner needs.
+  (`planner.FrameEstimator`), as the paper's planner needs;
+- in `thrust` mode, each agent's desired body roll (one scalar: `AgentController.prepare` returns
+  it), from which every agent takes its row of the team-consistent roll (`sliding_mode`, "Consistent
+  roll"; `consistent_roll=False` lets each agent fly its own roll, the behaviour before this fix).
 
 Static facts the policy reads (known by construction, never ground truth): env.dt, env.grasp_points
 and the grasp layout (assumption 3), env.vehicle (URDF, limits, rotor allocation), env.action_mode,
@@ -67,7 +70,7 @@ from baselines.inverse_kinematics import ArmInverseKinematics
 from baselines.planner import (FrameEstimator, PayloadPlanner, ReferenceSmoother, geometric_centroid, grasp_yaws,
                                nominal_heading, nominal_rho, plan_gripper)
 from baselines.sliding_mode import (ControlTarget, PayloadModel, SlidingModeController, SlidingModeGains,
-                                    ThrustCascade)
+                                    ThrustCascade, roll_projection)
 from baselines.state_filter import AgentStateFilter, FilterParams
 
 __all__ = ["VARIANTS", "KINEMATICS", "NOMINAL_MASS", "LeaderMessage", "AgentController", "BaselinePolicy", "make_policy"]
@@ -196,8 +199,10 @@ class AgentController:
         p, R = self._gripper
         return LeaderMessage(p.copy(), yaw_of(R))
 
-    def act(self, est: AgentEstimates | None, leader: LeaderMessage) -> tuple[np.ndarray, StepDiagnostics]:
-        """This agent's normalised action for the env and the step's diagnostics."""
+    def prepare(self, est: AgentEstimates | None, leader: LeaderMessage) -> float:
+        """Plan this step up to the force demand (call after `measure`); return the body roll
+        (rad) this agent's force demand asks for (`thrust` mode; 0 in `wrench` mode) - the
+        scalar it sends for the team-consistent roll (module docstring)."""
         q, v = self._qv
         p_e, R_e = self._gripper
         rho, heading = self._kinematics(est)
@@ -222,6 +227,16 @@ class AgentController:
         mass, com, shares = self._payload(est)
         payload = self._payload_model(mass, com, shares, rho, centroid, R_e)
         terms = self.ctl.model_terms(q, v, payload)
+        demand = self.cascade.force_demand(terms, q, v, target) if self.mode == "thrust" else None
+        self._prepared = (terms, target, traj.yaw, demand)
+        return ThrustCascade.roll_of(demand[0], traj.yaw) if demand is not None else 0.0
+
+    def finish(self, roll: float | None = None) -> tuple[np.ndarray, StepDiagnostics]:
+        """This agent's normalised action for the env and the step's diagnostics (after
+        `prepare`). roll (rad): the team-consistent body roll (`thrust` mode), or None for the
+        roll of its own force demand."""
+        terms, target, yaw, demand = self._prepared
+        q, v = self._qv
         veh = self.vehicle
         if self.mode == "wrench":
             tau = self.ctl.generalized_force(terms, q, v, target)
@@ -232,11 +247,18 @@ class AgentController:
             sat = bool(np.any(np.abs(a) > 1.0))
             diag = StepDiagnostics(sat, float(np.arccos(np.clip(terms.R[2, 2], -1, 1))), tau)
         else:
-            out = self.cascade.command(terms, q, v, target, traj.yaw)
+            out = self.cascade.command(terms, q, v, target, yaw, roll, demand)
             a = np.concatenate([2.0 * out.rotors / veh.max_thrust - 1.0, out.joint_torques / veh.max_joint_torque])
             sat = out.saturated or bool(np.any(np.abs(out.joint_torques) >= veh.max_joint_torque))
             diag = StepDiagnostics(sat, float(np.arccos(np.clip(out.desired_rotation[2, 2], -1, 1))), out.tau_desired)
         return np.clip(a, -1.0, 1.0).astype(np.float32), diag
+
+    def act(self, est: AgentEstimates | None, leader: LeaderMessage,
+            roll: float | None = None) -> tuple[np.ndarray, StepDiagnostics]:
+        """`prepare` then `finish(roll)`: one agent on its own (no team-consistent roll unless
+        `roll` is given)."""
+        self.prepare(est, leader)
+        return self.finish(roll)
 
     def _payload_model(self, mass, com, shares, rho, centroid, R_e) -> PayloadModel:
         """r_k (odometry axes) from this agent's gripper attitude, r_g, rho and the COM estimate."""
@@ -255,14 +277,15 @@ class BaselinePolicy:
     ("layout", the default: rho and heading of the known grasp layout; "estimated": the pipeline's
     rho and heading once it marks them valid, the paper's planner as written - see the module
     docstring for why it is not the default), smoothing
-    (rad/s, `planner.ReferenceSmoother`; None disables it).
+    (rad/s, `planner.ReferenceSmoother`; None disables it), consistent_roll (`thrust` mode: the
+    team-consistent body roll, default True; False: each agent its own roll).
 
     `stats` after each `act`: saturated (N,) bool and tilt (N,) rad of the step.
     """
 
     def __init__(self, env, variant: str = "paper", gains: SlidingModeGains | None = None,
                  filter_params: FilterParams | None = None, nominal_mass: float = NOMINAL_MASS,
-                 kinematics: str | None = None, smoothing: float | None = 2.0):
+                 kinematics: str | None = None, smoothing: float | None = 2.0, consistent_roll: bool = True):
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {sorted(VARIANTS)}, currently {variant!r}")
         if not nominal_mass >= 0:
@@ -282,6 +305,8 @@ class BaselinePolicy:
         self.estimates = None
         self.stats: dict = {}
         self._fresh = True
+        use_roll = consistent_roll and env.action_mode == "thrust"
+        self.roll_projection = roll_projection(grasp_yaws(env.scenario)) if use_roll else None
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode (the policy is deterministic; `seed` is accepted for the API)."""
@@ -291,22 +316,33 @@ class BaselinePolicy:
         self._fresh = True
 
     def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Actions {agent: (6,) or (8,) float32 in [-1, 1]} for one ParallelEnv step."""
-        obs = [observations[name] for name in self.agent_names]
+        """Actions {agent: (6,) or (8,) float32 in [-1, 1]} for one ParallelEnv step
+        (`estimate`, then `control`)."""
+        self.estimate(observations)
+        return self.control(observations)
+
+    def estimate(self, observations: Mapping[str, np.ndarray]) -> None:
+        """The estimation half of `act`: every agent's pipeline update (sets `estimates`)."""
         if self.pipeline is not None:
+            obs = {name: observations[name] for name in self.agent_names}
             if self._fresh:
-                self.pipeline.reset(dict(zip(self.agent_names, obs)))
+                self.pipeline.reset(obs)
                 self.estimates = None
             else:
-                self.estimates = self.pipeline.update(dict(zip(self.agent_names, obs)))
+                self.estimates = self.pipeline.update(obs)
         self._fresh = False
-        for a, o in zip(self.agents, obs):
-            a.measure(o)
+
+    def control(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The control half of `act` (after `estimate`): filter, plan, consistent roll, controller."""
+        for a, name in zip(self.agents, self.agent_names):
+            a.measure(observations[name])
         leader = self.agents[0].leader_message()
+        est = self.estimates.agents if self.estimates is not None else [None] * len(self.agents)
+        rolls = np.array([a.prepare(e, leader) for a, e in zip(self.agents, est)])
+        team_rolls = self.roll_projection @ rolls if self.roll_projection is not None else [None] * len(rolls)
         actions, sat, tilt = {}, [], []
-        for i, (a, name) in enumerate(zip(self.agents, self.agent_names)):
-            est = self.estimates.agents[i] if self.estimates is not None else None
-            act, diag = a.act(est, leader)
+        for a, name, roll in zip(self.agents, self.agent_names, team_rolls):
+            act, diag = a.finish(roll)
             actions[name] = act
             sat.append(diag.saturated)
             tilt.append(diag.tilt)

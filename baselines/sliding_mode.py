@@ -44,9 +44,24 @@ Realisation (`ThrustCascade`, ALGORITHM-NOTES section 3): only tau in range(B) c
    attitude loop with the model's feed-forward (arm reaction, payload moment). The joint torques
    are those of step 1 (the arm is not asked to help turn the body: through D's coupling, the
    attitude references would saturate the joints, whose reaction exceeds the rotors' authority).
+   With the team-consistent roll (below), R_d takes the force's pitch but the team's roll.
 4. Yaw torque capped at `yaw_torque_limit` (a welded team yaws as one body and shares its yaw
    authority), rotor allocation A^-1 [T, M], then the yaw torque is reduced until the rotors fit in
    [0, max_thrust] if possible, then clipped (roll/pitch authority first).
+
+Consistent roll (`roll_projection`). The grasp is rigid and the arm's joints turn about the body y
+axis only, so a body cannot roll (about its arm axis x_k) without rolling the payload: body k's
+roll is phi_k = theta . x_k, theta the payload's tilt (checked against the simulator in
+tests/test_baseline_controller.py). Rolls the agents ask for independently - to make a tangential
+force for a yaw swing, or from independent measurement noise - are in general not of that form;
+the vehicles then fight through the payload with roll torques that cancel. Measured on
+three_triangle, seed 3, paper noise: rotors at a limit on 75 % of the ticks, a growing roll/pitch
+oscillation and a crash at 17 s; noise-free the PE swing saturated them too. Each agent therefore
+sends the roll its force demand asks for (one scalar per step) and takes its row of the least-
+squares feasible pattern phi = X^T (X X^T)^+ X phi_d (the grasp yaws are the known layout); the
+pitch, free through the shoulder joint, stays its own. What the projection removes (a uniform
+roll pattern) is a yaw moment the rolls cannot produce anyway; the team yaws on its rotors' yaw
+torques.
 """
 
 from __future__ import annotations
@@ -60,7 +75,7 @@ from coop_aerial_env.sim.rotations import skew
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
 
 __all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "SlidingModeController", "ThrustCascade",
-           "allocate_rotors"]
+           "allocate_rotors", "roll_projection"]
 
 
 def _cross(a, b) -> np.ndarray:
@@ -294,9 +309,11 @@ class ThrustCascade:
     def __init__(self, controller: SlidingModeController, vehicle: VehicleParams):
         self.ctl, self.vehicle = controller, vehicle
 
-    def desired_rotation(self, force: np.ndarray, yaw: float) -> np.ndarray:
+    def desired_rotation(self, force: np.ndarray, yaw: float, roll: float | None = None) -> np.ndarray:
         """R_d (3, 3) with body z along `force` (odometry axes, tilt limited to max_tilt) and the
-        heading `yaw` (rad)."""
+        heading `yaw` (rad). With `roll` (rad) the body z axis keeps the force's pitch in the
+        heading frame but takes this roll about the heading x axis (the team-consistent roll,
+        module docstring "Consistent roll")."""
         f = np.asarray(force, float)
         if f[2] <= 1e-6:
             f = np.array([f[0], f[1], 1e-6])
@@ -305,25 +322,48 @@ class ThrustCascade:
             h = np.hypot(f[0], f[1])
             f = np.array([f[0] / h * np.sin(self.ctl.gains.max_tilt), f[1] / h * np.sin(self.ctl.gains.max_tilt),
                           np.cos(self.ctl.gains.max_tilt)])
-        b3 = f / np.linalg.norm(f)
         c = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        if roll is None:
+            b3 = f / np.linalg.norm(f)
+        else:
+            fx, fz = c[0] * f[0] + c[1] * f[1], f[2]  # the force in the heading frame's x-z plane
+            pitch = np.arctan2(fx, fz)
+            cr, sr = np.cos(roll), np.sin(roll)
+            h = np.array([np.sin(pitch) * cr, -sr, np.cos(pitch) * cr])  # heading frame
+            b3 = np.array([c[0] * h[0] - c[1] * h[1], c[1] * h[0] + c[0] * h[1], h[2]])
         b2 = _cross(b3, c)
         b2 /= np.linalg.norm(b2)
         return np.column_stack([_cross(b2, b3), b2, b3])
 
+    @staticmethod
+    def roll_of(force: np.ndarray, yaw: float) -> float:
+        """The roll (rad) about the heading x axis that puts body z along `force` (odometry axes)."""
+        f = np.asarray(force, float)
+        fy = -np.sin(yaw) * f[0] + np.cos(yaw) * f[1]
+        fx = np.cos(yaw) * f[0] + np.sin(yaw) * f[1]
+        return float(np.arctan2(-fy, np.hypot(fx, max(f[2], 1e-6))))
+
+    def force_demand(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray,
+                     target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
+        """Stage 1: (F_d (3,) N odometry axes, tau_lvl (8,)), the translational rows of eq. 34 with
+        the attitude block of eq. 36 taken at the present attitude and rate (no attitude feedback
+        into the force: the attitude loop is the inner one)."""
+        tgt1 = dataclasses.replace(target, rotation=terms.R, angular_velocity=np.asarray(v[3:6], float).copy(),
+                                   angular_acceleration=np.zeros(3))
+        tau_lvl = self.ctl.generalized_force(terms, q, v, tgt1)
+        return terms.R @ tau_lvl[:3], tau_lvl
+
     def command(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget,
-                yaw: float) -> CascadeOutput:
+                yaw: float, roll: float | None = None,
+                demand: tuple[np.ndarray, np.ndarray] | None = None) -> CascadeOutput:
         """One cascade step for the planned heading `yaw` (rad); `target` as for eq. 36 (its
-        rotation is replaced by the present attitude in step 1 and by R_d in step 3)."""
+        rotation is replaced by the present attitude in stage 1 and by R_d in stage 3). `roll`
+        (rad): the team-consistent roll, or None for the roll of the force itself. `demand`: stage
+        1's result (`force_demand`) if already computed for this step."""
         ctl = self.ctl
         R = terms.R
-        # stage 1, the translational rows: the attitude block of eq. 36 taken at the present attitude
-        # and rate (no attitude feedback into the force: the attitude loop is the inner one)
-        tgt1 = dataclasses.replace(target, rotation=R, angular_velocity=np.asarray(v[3:6], float).copy(),
-                                   angular_acceleration=np.zeros(3))
-        tau_lvl = ctl.generalized_force(terms, q, v, tgt1)
-        F_d = R @ tau_lvl[:3]
-        Rd = self.desired_rotation(F_d, yaw)
+        F_d, tau_lvl = demand if demand is not None else self.force_demand(terms, q, v, target)
+        Rd = self.desired_rotation(F_d, yaw, roll)
         tau = ctl.generalized_force(terms, q, v, dataclasses.replace(target, rotation=Rd))
         thrust = float(F_d @ R[:, 2])
         torque = tau[3:6].copy()
@@ -335,3 +375,15 @@ class ThrustCascade:
         # reaction on the base (up to 3 N m) exceeds the rotors' pitch authority (~2.1 N m)
         joints = np.clip(tau_lvl[6:8], -self.vehicle.max_joint_torque, self.vehicle.max_joint_torque)
         return CascadeOutput(rotors, joints, sat, tau_lvl, Rd)
+
+
+def roll_projection(grasp_yaws: np.ndarray) -> np.ndarray:
+    """(N, N) P: the team's feasible body rolls closest (least squares) to the desired ones, phi = P phi_d.
+
+    With a rigid grasp and pitch-only arm joints, vehicle k's body roll about its arm axis x_k is
+    the payload's tilt theta (a small rotation vector, horizontal) projected on x_k: phi_k =
+    theta . x_k. Feasible rolls are therefore phi = X^T theta with X = [x_1 ... x_N] (2, N) from the
+    known grasp yaws (payload frame), and the closest to phi_d is X^T (X X^T)^+ X phi_d."""
+    y = np.asarray(grasp_yaws, float)
+    X = np.vstack([np.cos(y), np.sin(y)])
+    return X.T @ np.linalg.pinv(X @ X.T) @ X

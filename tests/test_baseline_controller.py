@@ -91,3 +91,57 @@ def test_state_filter_passes_noise_free_data_and_beats_paper_noise(make_env):
     filt_rms = np.sqrt(np.mean(np.square(filt), axis=0))
     assert np.all(raw_rms[:2] > 0.15)
     assert np.all(filt_rms < 0.05), filt_rms
+
+
+def test_roll_projection_keeps_feasible_rolls_and_removes_the_fight():
+    """P = X^T (X X^T)^+ X: idempotent, symmetric; a roll pattern of a payload tilt passes unchanged;
+    the uniform pattern (every body rolled the same way: a yaw moment the grasp cannot take) is
+    removed on a symmetric triangle; on a bar only opposite rolls survive."""
+    from baselines.sliding_mode import roll_projection
+
+    tri = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
+    P = roll_projection(tri)
+    np.testing.assert_allclose(P @ P, P, atol=1e-12)
+    np.testing.assert_allclose(P, P.T, atol=1e-12)
+    X = np.vstack([np.cos(tri), np.sin(tri)])
+    feasible = X.T @ np.array([0.03, -0.05])
+    np.testing.assert_allclose(P @ feasible, feasible, atol=1e-12)
+    np.testing.assert_allclose(P @ np.full(3, 0.1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(roll_projection(np.array([0.0, np.pi])) @ np.array([0.1, 0.02]), [0.04, -0.04],
+                               atol=1e-12)
+
+
+def test_body_rolls_follow_the_payload_tilt_in_the_simulator(make_env):
+    """Ground truth for the assumption behind the consistent roll: with rigid grasps and pitch-only arm
+    joints, each body's joint axis (body y) stays the gripper's y axis, and the measured body rolls
+    form a feasible pattern (P phi = phi) while the payload tilts (three_triangle, 0.17 rad
+    horizontal-axis manoeuvre, flown by the tracking controller, noise-free)."""
+    from baselines.planner import grasp_yaws
+    from baselines.sliding_mode import roll_projection
+    from coop_aerial_env.control.tracking import TeamTracker
+    from coop_aerial_env.sim.rotations import euler_to_matrix, rot_z
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    env = make_env(scenario=load_scenario("three_triangle").with_mission(pe_tilt_amplitude=0.17), noise="none")
+    env.reset(seed=0)
+    tracker = TeamTracker(env)
+    yaws = grasp_yaws(env.scenario)
+    P = roll_projection(yaws)
+    worst_axis, worst_rel, peak = 0.0, 0.0, 0.0
+    for _ in range(int(4.0 / env.dt)):
+        _, _, term, _, infos = env.step(tracker.act())
+        assert not any(term.values())
+        gt = infos["drone_0"]["ground_truth"]
+        for k in range(env.n):
+            R_b = euler_to_matrix(gt.q[k, 3:6])
+            y_grip = gt.payload_rotation @ rot_z(yaws[k]) @ np.array([0.0, 1.0, 0.0])
+            worst_axis = max(worst_axis, float(np.linalg.norm(R_b[:, 1] - y_grip)))
+        phi = gt.q[:, 3]
+        if np.linalg.norm(phi) > 0.05:
+            worst_rel = max(worst_rel, float(np.linalg.norm(P @ phi - phi) / np.linalg.norm(phi)))
+        peak = max(peak, float(np.abs(phi).max()))
+    assert peak > 0.1, f"the manoeuvre did not roll the bodies ({peak:.3f} rad)"
+    assert worst_axis < 2e-3, f"body y left the gripper's y axis by {worst_axis:.2e}"
+    # phi_k = theta . x_k is first order in the tilt: at 0.17 rad the second-order terms are ~0.17 of
+    # it; a fighting (uniform) pattern would give 1
+    assert worst_rel < 0.1, f"measured rolls are not a payload-tilt pattern: {worst_rel:.3f}"
