@@ -321,6 +321,16 @@ class BaselinePolicy:
         self.estimate(observations)
         return self.control(observations)
 
+    def adopt_pipeline(self, pipeline: EstimationPipeline) -> bool:
+        """Use `pipeline` as this policy's own estimator if its main configuration is this
+        policy's (its extra methods then ride along, computed once - the evaluation's side-by-side
+        pipeline); True if adopted. Call `estimate` after each env step, `control` to act."""
+        if self.pipeline is None or dataclasses.replace(pipeline.config, extra=()) != \
+                dataclasses.replace(self.pipeline.config, extra=()):
+            return False
+        self.pipeline = pipeline
+        return True
+
     def estimate(self, observations: Mapping[str, np.ndarray]) -> None:
         """The estimation half of `act`: every agent's pipeline update (sets `estimates`)."""
         if self.pipeline is not None:

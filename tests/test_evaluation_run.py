@@ -113,3 +113,39 @@ def test_callable_policy_spec_and_estimator_names(tmp_path):
     cfg = _config(policy="baselines.evaluation.policies:RandomPolicy", estimators=(), episodes=1)
     res = run_evaluation(cfg, tmp_path / "cb", workers=1, progress=False)
     assert res["estimators"] == {} and res["privileged"] is False
+
+
+def test_baseline_sharing_the_side_by_side_pipeline_changes_no_number():
+    """The scripted baseline adopts the evaluation's pipeline when its own estimator is that
+    pipeline's main configuration: one update per step instead of two, and every figure of the
+    episode (return, flight, every method's errors) identical to two separate pipelines."""
+    import coop_aerial_env
+    from baselines.evaluation.episode import run_episode
+    from baselines.evaluation.runner import pipeline_config
+    from baselines.policy import make_policy
+    from coop_aerial_env.estimation.pipeline import EstimationPipeline
+
+    methods = ("mass_first_order", "rho_lsq", "com_full_wrench")
+    quantities = {m: registry.get(m).quantity for m in methods}
+    records = []
+    for share in (False, True):
+        env = coop_aerial_env.parallel_env(str(DATA / "eval_two_bar.toml"), noise="paper")
+        try:
+            policy = make_policy("paper", env)
+            pipeline = EstimationPipeline(env, pipeline_config("paper", methods))
+            shared = policy.adopt_pipeline(pipeline) if share else False
+            assert shared == share
+            records.append(run_episode(env, policy, pipeline, methods, quantities, 0, 3, shared=shared))
+        finally:
+            env.close()
+    separate, together = records
+    assert together.steps == separate.steps > 100
+    assert together.return_ == separate.return_
+    assert together.errors == separate.errors
+    np.testing.assert_array_equal(together.series["payload"], separate.series["payload"])
+    # a pipeline of another main configuration is not adopted
+    env = coop_aerial_env.parallel_env(str(DATA / "eval_two_bar.toml"), noise="paper")
+    try:
+        assert not make_policy("paper", env).adopt_pipeline(EstimationPipeline(env, pipeline_config("improved", methods)))
+    finally:
+        env.close()

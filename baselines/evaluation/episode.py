@@ -160,15 +160,20 @@ def component_errors(t, errors: np.ndarray, quantity: str, t_eval: float) -> dic
 
 
 def run_episode(env, policy, pipeline, methods: Sequence[str], quantities: dict, index: int, seed: int,
-                settings: EpisodeSettings = EpisodeSettings()) -> EpisodeRecord:
+                settings: EpisodeSettings = EpisodeSettings(), shared: bool = False) -> EpisodeRecord:
     """Fly one seeded episode. `pipeline` is an EstimationPipeline running at least `methods`
-    (None when no method is named); `quantities[name]` the registry quantity of each method."""
+    (None when no method is named); `quantities[name]` the registry quantity of each method.
+    shared: the policy has adopted `pipeline` as its own estimator (`BaselinePolicy.adopt_pipeline`):
+    it is then updated once per step, by `policy.estimate`, and the policy acts by `policy.control`
+    - the same estimates and actions as two separate pipelines, computed once."""
     t0 = time.perf_counter()
     n = env.n
     agents = list(env.possible_agents)
     obs, infos = env.reset(seed=seed)
     policy.reset(seed)
-    if pipeline is not None:
+    if shared:
+        policy.estimate(obs)
+    elif pipeline is not None:
         pipeline.reset(obs)
     stride = max(1, int(round(1.0 / (env.dt * settings.record_hz))))
     times, pay, des, internal = [], [], [], []
@@ -177,7 +182,7 @@ def run_episode(env, policy, pipeline, methods: Sequence[str], quantities: dict,
     true_series = {q: [] for q in set(quantities[m] for m in methods)}
     ret, steps, crash = 0.0, 0, None
     while env.agents:
-        actions = policy.act(obs)
+        actions = policy.control(obs) if shared else policy.act(obs)
         obs, rewards, terms, truncs, infos = env.step(actions)
         steps += 1
         ret += float(np.mean([rewards[a] for a in agents]))
@@ -193,7 +198,11 @@ def run_episode(env, policy, pipeline, methods: Sequence[str], quantities: dict,
         internal.append(float(gt.internal_force))
         keep = (steps - 1) % stride == 0
         if pipeline is not None:
-            team = pipeline.update(obs)
+            if shared:
+                policy.estimate(obs)
+                team = policy.estimates
+            else:
+                team = pipeline.update(obs)
             truths = {q: truth_of(gt, q, n) for q in true_series}
             for m in methods:
                 q = quantities[m]

@@ -136,11 +136,15 @@ class _Evaluator:
             from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
 
             self.pipeline = EstimationPipeline(self.env, pipeline_config(config.pipeline, self.methods))
+        # a scripted baseline whose own estimator is the side-by-side pipeline's main configuration
+        # shares it (one pipeline update per step instead of two; same numbers)
+        adopt = getattr(self.policy, "adopt_pipeline", None)
+        self.shared = bool(self.pipeline is not None and adopt is not None and adopt(self.pipeline))
         self.settings = EpisodeSettings(t_eval=config.t_eval, record_hz=config.record_hz)
 
     def run(self, index: int) -> EpisodeRecord:
         return run_episode(self.env, self.policy, self.pipeline, self.methods, self.quantities, index,
-                           self.config.seed + index, self.settings)
+                           self.config.seed + index, self.settings, shared=self.shared)
 
     def preflight(self) -> None:
         """One step of the whole chain, so that a broken policy fails before any file is written."""
