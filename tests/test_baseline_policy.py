@@ -35,6 +35,16 @@ def test_noise_free_mission_reaches_the_goal(scenario, action_mode, data_dir, re
     assert res.tracking_rmse < 0.1
 
 
+@pytest.mark.parametrize("kinematics", ["layout", "estimated"])
+def test_shared_frames_mission_reaches_the_goal(kinematics, data_dir):
+    """frames="shared" (every agent measures in the world frame), noise-free, thrust mode: the
+    baseline needs no frame offsets to be zero or non-zero - both settings reach the goal."""
+    res = run_episode(str(data_dir / "baseline_three_triangle_short.toml"), "paper", seed=2, noise="none",
+                      action_mode="thrust", frames="shared", policy_kwargs={"kinematics": kinematics})
+    assert res.crashed is None
+    assert res.final_error < 0.05, f"final error {res.final_error:.3f} m"
+
+
 def test_paper_noise_smoke_two_bar_through_run_check(data_dir):
     """run_check on one seeded paper-noise episode (thrust mode): it completes without a crash and
     reports every figure."""
