@@ -13,8 +13,13 @@ which a machine shared with other jobs inflates less):
   `TeamTracker` (the representative flying state; only `env.step` is timed; `flying` = a second pass
   over the same mission times, `flying_cold` = the first, see `_env_rows`); the same scene's raw
   `stepSimulation` cost measured in the same run from a saved flying state (batches of physics
-  steps, each from `restoreState`, no forces applied - the physics floor of one substep); and the
-  ratio env step time / (substeps x raw physics step), for the flying and the random-action steps.
+  steps, each from `restoreState`, with the flight's last actuation applied before each step and
+  only `stepSimulation` timed - the physics floor of one substep, `physics`, wall and CPU
+  (`step_cpu_us`, against which `env_step_cpu_over_physics_cpu` is taken); and without forces,
+  `physics_unloaded`, the figure earlier versions reported: with no thrust the team falls freely,
+  the grasp constraints carry almost no load, and the step is about 4x cheaper than a loaded one -
+  24 against 106 us on two_bar at 200 solver iterations - presumably the solver's early exit); and
+  the ratio env step time / (substeps x raw physics step), for the flying and the random-action steps.
 - `reset`: `env.reset(seed)` time, ms, after a few flown steps.
 - `pipeline`: cost per agent per control step of the estimators (`EstimationPipeline`, paper
   preset), of the baseline's controller alone (`BaselinePolicy("nominal")`: filter, planner, IK,
@@ -150,21 +155,39 @@ def polygon_scenario(n: int, radius: float = POLYGON_RADIUS, mass: float = 0.5):
     return scenario_from_dict(raw, source=f"<polygon {n}>")
 
 
-def _raw_physics_step(env, settings: BenchSettings) -> list:
+def _raw_physics_step(env, settings: BenchSettings, loaded: bool = False,
+                      clock: Callable[[], float] = time.perf_counter) -> list:
     """Seconds per raw `stepSimulation` of env's scene from its current state, one value per
-    repetition (batches of `physics_batch` steps, each from the same saved state)."""
+    repetition (batches of `physics_batch` steps, each from the same saved state). `loaded`: before
+    every step the env's last actuation is applied (as `World.step` does), and only the
+    `stepSimulation` calls are timed - the physics floor of the env's own substeps. Unloaded (no
+    forces) the team falls freely and the grasp constraints carry almost nothing: a far lower figure
+    than what the env's substeps cost. `clock`: `time.perf_counter` (wall) or `time.process_time`
+    (CPU, for a ratio against the env step's CPU time)."""
     import pybullet as p
 
     c = env.world.client
+    act = env.world.last_actuation if loaded else None
+    if loaded and act is None:
+        raise ValueError("loaded raw physics needs a flown env (world.last_actuation is None)")
     state = p.saveState(physicsClientId=c)
     out = []
     try:
         for _ in range(settings.repeats):
             p.restoreState(state, physicsClientId=c)
-            t0 = time.perf_counter()
-            for _ in range(settings.physics_batch):
-                p.stepSimulation(physicsClientId=c)
-            out.append((time.perf_counter() - t0) / settings.physics_batch)
+            total = 0.0
+            if act is None:
+                t0 = clock()
+                for _ in range(settings.physics_batch):
+                    p.stepSimulation(physicsClientId=c)
+                total = clock() - t0
+            else:
+                for _ in range(settings.physics_batch):
+                    env.world.apply_actuation(act)
+                    t0 = clock()
+                    p.stepSimulation(physicsClientId=c)
+                    total += clock() - t0
+            out.append(total / settings.physics_batch)
         p.restoreState(state, physicsClientId=c)
     finally:
         p.removeState(state, physicsClientId=c)
@@ -222,7 +245,9 @@ def _env_rows(settings: BenchSettings) -> list:
                     tracker.reset()
                     _fly(env, tracker.act, settings.warmup_steps)
                     if kind == "cold":
-                        physics = _raw_physics_step(env, settings)
+                        physics = _raw_physics_step(env, settings, loaded=True)
+                        physics_cpu = _raw_physics_step(env, settings, loaded=True, clock=time.process_time)
+                        unloaded = _raw_physics_step(env, settings)
                     fw, fc = [], []
                     for _ in range(settings.repeats):
                         w, c = _fly(env, tracker.act, max(1, settings.fly_steps // settings.repeats))
@@ -233,6 +258,8 @@ def _env_rows(settings: BenchSettings) -> list:
                 cold_wall, cold_cpu = flights["cold"]
                 sub, dt = env.world.substeps, env.dt
                 phys_ctrl = float(np.median(physics)) * sub
+                unloaded_ctrl = float(np.median(unloaded)) * sub
+                phys_cpu_ctrl = float(np.median(physics_cpu)) * sub
                 rows.append({
                     "scenario": scenario, "action_mode": mode, "agents": env.n,
                     "physics_hz": env.world.physics_hz, "control_hz": env.world.control_hz, "substeps": sub,
@@ -248,7 +275,9 @@ def _env_rows(settings: BenchSettings) -> list:
                         "env_step_cpu_us": _stats(np.array(fly_cpu) * 1e6),
                         "env_steps_per_s": _inverse_stats(fly_wall),
                         "real_time_factor": _inverse_stats(fly_wall, dt),
-                        "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl)},
+                        "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl),
+                        "env_step_cpu_over_physics_cpu": _stats(np.array(fly_cpu) / phys_cpu_ctrl),
+                        "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl)},
                     "flying_cold": {
                         "env_step_us": _stats(np.array(cold_wall) * 1e6),
                         "env_step_cpu_us": _stats(np.array(cold_cpu) * 1e6),
@@ -257,7 +286,11 @@ def _env_rows(settings: BenchSettings) -> list:
                         "step_us": _stats(np.array(physics) * 1e6),
                         "per_control_step_us": _stats(np.array(physics) * sub * 1e6),
                         "steps_per_s": _inverse_stats(physics),
-                        "real_time_factor_bound": _inverse_stats(np.array(physics) * sub, dt)},
+                        "real_time_factor_bound": _inverse_stats(np.array(physics) * sub, dt),
+                        "step_cpu_us": _stats(np.array(physics_cpu) * 1e6)},
+                    "physics_unloaded": {
+                        "step_us": _stats(np.array(unloaded) * 1e6),
+                        "per_control_step_us": _stats(np.array(unloaded) * sub * 1e6)},
                 })
             finally:
                 env.close()
@@ -379,7 +412,7 @@ def _scaling_rows(settings: BenchSettings) -> list:
             env.reset(seed=settings.seed)
             tracker.reset()
             _fly(env, tracker.act, settings.warmup_steps)
-            physics = _raw_physics_step(env, settings)
+            physics = _raw_physics_step(env, settings, loaded=True)
             walls = []
             for _ in range(settings.repeats):
                 w, _ = _fly(env, tracker.act, per_rep)
@@ -469,17 +502,20 @@ def format_tables(res: dict) -> str:
              f"median [min, max] of {st['repeats']} repetitions; {res['wall_s']:.0f} s"]
     if "env" in res:
         lines += ["", f"Random actions (noise paper, {st['steps']} steps a repetition) and flying the mission "
-                  "(TeamTracker; only env.step timed); raw physics = stepSimulation from a saved flying state",
+                  "(TeamTracker; only env.step timed); raw physics = stepSimulation from a saved flying state, "
+                  "the flight's actuation applied (unloaded: none)",
                   "| scenario | mode | env steps/s (random) | real-time factor (random) | env step us (flying) | "
-                  "env step us (flying, first pass) | raw stepSimulation us | env step / physics (flying) | "
+                  "env step us (flying, first pass) | env step CPU us (flying) | raw stepSimulation us | "
+                  "raw stepSimulation us, unloaded | env step / physics (flying) | env step CPU / physics CPU (flying) | "
                   "env step / physics (random) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["env"]:
             ra, fl, ph = r["random_actions"], r["flying"], r["physics"]
             lines.append(f"| {r['scenario']} | {r['action_mode']} | {_fmt(ra['env_steps_per_s'])} | "
                          f"{_fmt(ra['real_time_factor'], 1)}x | {_fmt(fl['env_step_us'])} | "
-                         f"{_fmt(r['flying_cold']['env_step_us'])} | "
-                         f"{_fmt(ph['step_us'], 1)} | {_fmt(fl['env_step_over_physics'], 2)} | "
+                         f"{_fmt(r['flying_cold']['env_step_us'])} | {_fmt(fl['env_step_cpu_us'])} | "
+                         f"{_fmt(ph['step_us'], 1)} | {_fmt(r['physics_unloaded']['step_us'], 1)} | "
+                         f"{_fmt(fl['env_step_over_physics'], 2)} | {_fmt(fl['env_step_cpu_over_physics_cpu'], 2)} | "
                          f"{_fmt(ra['env_step_over_physics'], 2)} |")
     if "reset" in res:
         lines += ["", "| scenario | reset ms |", "|---|---|"]

@@ -33,16 +33,13 @@ coordinates tau = B u with the constant B (8, 6) of `RobotModel.B`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pinocchio as pin
 
 from coop_aerial_env.sim.rotations import (
     euler_rate_matrix,
-    euler_to_matrix,
+    euler_to_matrix_quat_rate_batch,
     matrix_to_euler,
-    matrix_to_quat,
     quat_to_matrix,
 )
 from coop_aerial_env.sim.vehicle import GRAVITY, load_vehicle
@@ -58,33 +55,6 @@ def _vector(x, n: int, name: str) -> np.ndarray:
     if a.shape != (n,):
         raise ValueError(f"{name} must be shape ({n},), currently {a.shape}")
     return a
-
-
-def _paper_rotations(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For (K, 3) ZYX angles: (R (K, 3, 3) = `rotations.euler_to_matrix`, quaternion (K, 4) =
-    `rotations.matrix_to_quat(R)`, W (K, 3, 3) = `rotations.euler_rate_matrix`), row by row with
-    the same arithmetic as those functions (bit-identical): one numpy pass for the trigonometry,
-    then plain floats - for the few rows of a team, far cheaper than numpy's per-call overhead."""
-    rots, quats, rates = [], [], []
-    for (cf, ct, cp), (sf, st, sp) in zip(np.cos(rpy).tolist(), np.sin(rpy).tolist()):
-        m = ((cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
-             (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
-             (-st, ct * sf, ct * cf))
-        rots.append(m)
-        rates.append(((1.0, 0.0, -st), (0.0, cf, sf * ct), (0.0, -sf, cf * ct)))
-        tr = m[0][0] + m[1][1] + m[2][2]
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
-        else:
-            diag = (m[0][0], m[1][1], m[2][2])
-            i = max(range(3), key=diag.__getitem__)  # the first largest, as np.argmax
-            j, k = (i + 1) % 3, (i + 2) % 3
-            s = 2.0 * math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
-            q = [0.0, 0.0, 0.0, (m[k][j] - m[j][k]) / s]
-            q[i], q[j], q[k] = 0.25 * s, (m[j][i] + m[i][j]) / s, (m[k][i] + m[i][k]) / s
-        quats.append(q if q[3] >= 0 else [-x for x in q])
-    return np.array(rots), np.array(quats), np.array(rates)
 
 
 class RobotModel:
@@ -234,10 +204,10 @@ class RobotModel:
         """
         q_paper = _vector(q_paper, 8, "q_paper")
         qdot_paper = _vector(qdot_paper, 8, "qdot_paper")
-        rpy = q_paper[3:6]
-        R = euler_to_matrix(rpy)
-        q = np.concatenate([q_paper[:3], matrix_to_quat(R), q_paper[6:]])
-        v = np.concatenate([R.T @ qdot_paper[:3], euler_rate_matrix(rpy) @ qdot_paper[3:6], qdot_paper[6:]])
+        # = euler_to_matrix, matrix_to_quat and euler_rate_matrix of q_paper[3:6] (bit-identical)
+        R, quat, W = euler_to_matrix_quat_rate_batch(q_paper[None, 3:6])
+        q = np.concatenate([q_paper[:3], quat[0], q_paper[6:]])
+        v = np.concatenate([R[0].T @ qdot_paper[:3], W[0] @ qdot_paper[3:6], qdot_paper[6:]])
         return q, v
 
     def from_paper_batch(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +217,7 @@ class RobotModel:
         if qp.ndim != 2 or qp.shape[1] != 8 or qdp.shape != qp.shape:
             raise ValueError(f"q_paper, qdot_paper must be shape (K, 8), currently {qp.shape}, {qdp.shape}")
         k = len(qp)
-        R, quat, W = _paper_rotations(qp[:, 3:6])
+        R, quat, W = euler_to_matrix_quat_rate_batch(qp[:, 3:6])
         q = np.empty((k, self.nq))
         q[:, :3], q[:, 3:7], q[:, 7:] = qp[:, :3], quat, qp[:, 6:]
         v = np.empty((k, self.nv))

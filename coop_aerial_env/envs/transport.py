@@ -84,6 +84,8 @@ than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at
 from __future__ import annotations
 
 import functools
+import math
+import types
 
 import numpy as np
 from gymnasium import spaces
@@ -92,9 +94,9 @@ from pettingzoo import ParallelEnv
 from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
-from coop_aerial_env.sim.rotations import matrix_to_euler, wrap_angle
+from coop_aerial_env.sim.rotations import matrix_to_euler, roll_pitch_batch, wrap_angle
 from coop_aerial_env.sim.scenario import Scenario, load_scenario
-from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state, rotation_to_euler_batch
+from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
 from coop_aerial_env.sim.world import Actuation, World
 
 ACTION_MODES = ("thrust", "wrench")
@@ -153,6 +155,7 @@ class CoopAerialParallelEnv(ParallelEnv):
         self.max_steps = int(round(self.scenario.mission.duration / self.dt))
         self.grasp_points = self.scenario.payload.grasp_points.copy()
         self.obs_slices = self._obs_slices()
+        self._slices = types.SimpleNamespace(**self.obs_slices)  # attribute access in the hot path
         self._obs_dim = self.obs_slices["phase"].stop
         self._act_dim = 6 if action_mode == "thrust" else 8
         self._rng = np.random.default_rng()
@@ -202,10 +205,10 @@ class CoopAerialParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         a = self._actions(actions)
-        self.world.step(self._actuation(a))
+        reading = self.world.step_and_read(self._actuation(a))
         self._steps += 1
-        team, payload = self.world.team_state(), self.world.payload_state()
-        crash = self._crash(team, payload)
+        team, payload = reading.team, reading.payload
+        crash = self._crash(team, payload, reading.finite)
         if crash == "non_finite":
             obs = {ag: np.zeros(self._obs_dim) for ag in self.agents}
             truth = None
@@ -260,7 +263,7 @@ class CoopAerialParallelEnv(ParallelEnv):
         misshaped or non-finite action."""
         try:
             a = np.array([actions[ag] for ag in self.possible_agents], dtype=float).reshape(self.n, -1)
-            ok = a.shape[1] == self._act_dim and bool(np.isfinite(a).all())
+            ok = a.shape[1] == self._act_dim and bool(np.logical_and.reduce(np.isfinite(a), axis=None))
         except (KeyError, ValueError, TypeError):
             ok = False
         if not ok:  # the slow path only to name the bad action
@@ -273,7 +276,7 @@ class CoopAerialParallelEnv(ParallelEnv):
                 if not np.all(np.isfinite(act)):
                     raise ValueError(f"action of {agent!r} is not finite: {act.tolist()}")
             raise ValueError(f"actions must be shape ({self._act_dim},) per agent, currently {actions!r}")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # = np.clip(a, -1, 1) for finite a
 
     def _reference(self) -> tuple:
         """The mission at the world's time, as (desired (12,) observation block, phase (3,) block,
@@ -301,12 +304,10 @@ class CoopAerialParallelEnv(ParallelEnv):
         if self.action_mode == "thrust":
             rotors = (a[:, :4] + 1.0) * 0.5 * veh.max_thrust
             w = rotors @ veh.allocation.T  # [Fz, Mx, My, Mz] body
-            force = np.zeros((self.n, 3))
-            force[:, 2] = w[:, 0]
-            torque = w[:, 1:4]
-            joints = a[:, 4:6] * veh.max_joint_torque
-            self._tau_applied = np.column_stack([force, torque, joints])
-            return Actuation(force, torque, joints)
+            tau = np.zeros((self.n, 8))  # [force (3), torque (3), joints (2)], base axes
+            tau[:, 2], tau[:, 3:6], tau[:, 6:8] = w[:, 0], w[:, 1:4], a[:, 4:6] * veh.max_joint_torque
+            self._tau_applied = tau
+            return Actuation(tau[:, 0:3], tau[:, 3:6], tau[:, 6:8])
         f_odom = a[:, :3] * veh.wrench_max_force
         f_world = (self.offsets.rotations() @ f_odom[:, :, None])[:, :, 0]
         torque = a[:, 3:6] * veh.wrench_max_torque
@@ -319,39 +320,44 @@ class CoopAerialParallelEnv(ParallelEnv):
         """Every agent's observation from the true state `team` and its paper form `paper` = (q, qdot)
         (world frame; not modified)."""
         q_world, qd_world = paper
-        n, sl = self.n, self.obs_slices
+        n, sl = self.n, self._slices
         rt = self.offsets.rotations().transpose(0, 2, 1)  # odometry <- world
-        q, qd = q_world.copy(), qd_world.copy()
+        full = np.empty((n, self._obs_dim))
+        q, qd = full[:, sl.q], full[:, sl.qdot]  # written in place: true state, then + noise
+        q[:] = q_world
+        qd[:] = qd_world
         # to each agent's odometry frame
         q[:, :3] = (rt @ (q_world[:, :3] - self.offsets.translation)[:, :, None])[:, :, 0]
         q[:, 5] = wrap_angle(q_world[:, 5] - self.offsets.yaw)
         qd[:, :3] = (rt @ qd_world[:, :3, None])[:, :, 0]
         nq, nqd = self.noise.sample(self._rng, n)
-        q_meas, qd_meas = q + nq, qd + nqd
-        q_meas[:, 5] = wrap_angle(q_meas[:, 5])
+        q += nq
+        qd += nqd
+        q[:, 5] = wrap_angle(q[:, 5])
         # what each agent communicates: its gripper twist (gripper axes) and tilt, from its measurements
-        qp, vp = self.model.from_paper_batch(q_meas, qd_meas)
+        qp, vp = self.model.from_paper_batch(q, qd)
         _, r_g, lin, ang = self.model.gripper_pose_twist_batch(qp, vp)
         comm = np.empty((n, 8))
-        comm[:, 0:3], comm[:, 3:6], comm[:, 6:8] = lin, ang, rotation_to_euler_batch(r_g)[:, :2]
+        comm[:, 0:3], comm[:, 3:6], comm[:, 6:8] = lin, ang, roll_pitch_batch(r_g)
         desired, phase, _, _ = self._reference()
-        full = np.empty((n, self._obs_dim))
-        full[:, sl["q"]], full[:, sl["qdot"]], full[:, sl["tau_applied"]] = q_meas, qd_meas, self._tau_applied
-        full[:, sl["others"]] = comm[self._others_index].reshape(n, -1)
-        full[:, sl["payload_desired"]], full[:, sl["phase"]] = desired, phase
-        obs = {ag: full[i] for i, ag in enumerate(self.possible_agents)}
+        full[:, sl.tau_applied] = self._tau_applied
+        full[:, sl.others] = comm[self._others_index].reshape(n, -1)
+        full[:, sl.payload_desired], full[:, sl.phase] = desired, phase
+        obs = dict(zip(self.possible_agents, full))
         self._last_obs = obs
         return obs
 
-    def _crash(self, team, payload) -> str | None:
-        if not (team.is_finite() and payload.is_finite()):
+    def _crash(self, team, payload, finite: bool | None = None) -> str | None:
+        """The crash's name, or None. `finite`: whether team and payload are finite, if known."""
+        if not (finite if finite is not None else (team.is_finite() and payload.is_finite())):
             return "non_finite"
-        if (team.position[:, 2] < FLOOR_BASE).any() or payload.position[2] < FLOOR_PAYLOAD:
+        # Python floats for the comparisons (the state is finite here): cheaper than numpy's any()
+        if min(team.position[:, 2].tolist()) < FLOOR_BASE or payload.position[2] < FLOOR_PAYLOAD:
             return "floor"
-        if (team.rotation[:, 2, 2] < _COS_TILT_LIMIT).any():
+        if min(team.rotation[:, 2, 2].tolist()) < _COS_TILT_LIMIT:
             return "tilt"
         d = team.gripper_position - (payload.position + self.grasp_points @ payload.rotation.T)
-        if (np.sqrt((d * d).sum(axis=1)) > GRASP_BROKEN).any():  # = np.linalg.norm(d, axis=1)
+        if math.sqrt(max((d * d).sum(axis=1).tolist())) > GRASP_BROKEN:  # = any(np.linalg.norm(d, axis=1) > ...)
             return "grasp_broken"
         return None
 
@@ -361,8 +367,10 @@ class CoopAerialParallelEnv(ParallelEnv):
             pos_err, att_err = 0.0, 0.0
         else:
             _, _, ref_position, ref_rotation = self._reference()
-            pos_err = float(np.linalg.norm(payload.position - ref_position))
-            c = (np.trace(ref_rotation.T @ payload.rotation) - 1.0) / 2.0
+            d = payload.position - ref_position
+            pos_err = math.sqrt(float(d @ d))  # = np.linalg.norm (its 1-d float path is sqrt(dot))
+            m = (ref_rotation.T @ payload.rotation).tolist()
+            c = (m[0][0] + m[1][1] + m[2][2] - 1.0) / 2.0  # = np.trace (summed in the same order)
             att_err = float(np.arccos(min(max(c, -1.0), 1.0)))  # = np.clip(c, -1, 1)
         return {"healthy": w.healthy_reward, "position": -w.position * pos_err, "attitude": -w.attitude * att_err,
                 "control": -w.control * ((a * a).sum(axis=1) / a.shape[1]),  # = np.mean(a * a, axis=1)

@@ -15,6 +15,7 @@ psi_Oi = psi_W - gamma_i; roll and pitch are gravity-referenced and common to al
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -49,8 +50,15 @@ class NoiseModel:
         return not (np.any(self.q_std) or np.any(self.qdot_std))
 
     def sample(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n, 8) noise on q and (n, 8) on qdot."""
-        return rng.standard_normal((n, 8)) * self.q_std, rng.standard_normal((n, 8)) * self.qdot_std
+        """(n, 8) noise on q and (n, 8) on qdot (the q draws first: one draw of (2, n, 8) standard
+        normals is the same stream as two of (n, 8))."""
+        z = rng.standard_normal((2, n, 8)) * self._stds
+        return z[0], z[1]
+
+    @functools.cached_property
+    def _stds(self) -> np.ndarray:
+        """(2, 1, 8): q_std and qdot_std stacked, broadcast over agents."""
+        return np.stack([np.asarray(self.q_std, dtype=float), np.asarray(self.qdot_std, dtype=float)])[:, None, :]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix
+from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix_batch
 from coop_aerial_env.sim.scenario import PayloadSpec, inside_polygon
 
 BLOCK_SIZE = 0.04  # m, side of the concentrated block in the horizontal plane
@@ -100,7 +100,7 @@ class PayloadBody:
 
     def payload_pose_from_inertial(self, com_position: np.ndarray, quat_xyzw: np.ndarray):
         """World (position (3,), rotation (3,3)) of the payload frame from PyBullet's base pose."""
-        r_inertial = quat_to_matrix(quat_xyzw)
+        r_inertial = quat_to_matrix_batch(np.asarray(quat_xyzw, dtype=float)[None])[0]  # = quat_to_matrix
         rotation = r_inertial @ self.principal_axes.T
         return com_position - rotation @ self.com, rotation
 

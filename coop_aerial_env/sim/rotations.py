@@ -8,6 +8,8 @@ Rx(phi); quaternions are PyBullet's and Pinocchio's (x, y, z, w) order.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -96,3 +98,87 @@ def wrap_angle(a):
 def yaw_of(R: np.ndarray) -> float:
     """Heading (rad) of a frame: the angle of its x axis projected on the horizontal plane."""
     return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+# ------------------------------------------------------------------ batched (K rows at once)
+# The batched helpers below are the single-row functions above applied row by row, with the same
+# arithmetic (bit-identical), for the few rows of a team (K = N agents): they run every control
+# step, so each is a handful of numpy passes (or, where that is cheaper for small K, plain floats).
+
+# quat_to_matrix_batch, numpy form: entry k of R (row-major) is K[k] * (q_a q_b + S[k] q_c q_d),
+# plus 1 on the diagonal, with (a, b) = _QA[k], (c, d) = _QB[k] as flat indices 4 a + b of q q^T.
+_QA = np.array([5, 1, 2, 1, 0, 6, 2, 6, 0])      # yy, xy, xz, xy, xx, yz, xz, yz, xx
+_QB = np.array([10, 11, 7, 11, 10, 3, 7, 3, 5])  # zz, zw, yw, zw, zz, xw, yw, xw, yy
+_QS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_QK = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
+_FLOAT_ROWS_MAX = 6  # up to this many rows plain floats are cheaper than the numpy passes (measured)
+
+
+def quat_to_matrix_batch(q: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotations of (K, 4) unit quaternions (x, y, z, w): `quat_to_matrix` row by row
+    (bit-identical: the same float operations), C-contiguous. Few rows: plain floats, one array
+    built; more: a few numpy passes over the (K, 16) outer products (cost nearly flat in K)."""
+    q = np.asarray(q, dtype=float)
+    n = len(q)
+    if n <= _FLOAT_ROWS_MAX:
+        rows = [(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+                for x, y, z, w in q.tolist()]
+        return np.array(rows, dtype=float).reshape(n, 3, 3)
+    outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+    r = _QK * (outer.take(_QA, axis=1) + _QS * outer.take(_QB, axis=1))
+    r[:, ::4] += 1.0  # the diagonal
+    return np.ascontiguousarray(r).reshape(n, 3, 3)  # take may leave r in Fortran order
+
+
+def matrix_to_euler_batch(R: np.ndarray) -> np.ndarray:
+    """(K, 3) ZYX angles (phi, theta, psi), rad, of (K, 3, 3) rotations: `matrix_to_euler` row by
+    row (bit-identical)."""
+    out = np.empty((len(R), 3))
+    out[:, 0] = np.arctan2(R[:, 2, 1], R[:, 2, 2])  # phi = atan2(R21, R22)
+    out[:, 1] = -np.arcsin(np.minimum(np.maximum(R[:, 2, 0], -1.0), 1.0))  # theta = -asin(R20), = np.clip
+    out[:, 2] = np.arctan2(R[:, 1, 0], R[:, 0, 0])  # psi = atan2(R10, R00)
+    return out
+
+
+def roll_pitch_batch(R: np.ndarray) -> np.ndarray:
+    """(K, 2) ZYX roll and pitch (phi, theta), rad, of (K, 3, 3) rotations: the first two columns
+    of `matrix_to_euler_batch` (bit-identical), without the yaw."""
+    out = np.empty((len(R), 2))
+    out[:, 0] = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+    out[:, 1] = -np.arcsin(np.minimum(np.maximum(R[:, 2, 0], -1.0), 1.0))  # = np.clip, NaN kept
+    return out
+
+
+def euler_to_matrix_quat_rate_batch(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For (K, 3) ZYX angles: (R (K, 3, 3) = `euler_to_matrix`, quaternion (K, 4) =
+    `matrix_to_quat(R)`, W (K, 3, 3) = `euler_rate_matrix`), row by row (bit-identical): one numpy
+    pass for the trigonometry, then plain floats (the quaternion's branch differs per row), one
+    array built at the end. For K <= 8 this is about 2x cheaper than a masked numpy version."""
+    rots, quats, rates = [], [], []
+    sqrt = math.sqrt
+    for (cf, ct, cp), (sf, st, sp) in zip(np.cos(rpy).tolist(), np.sin(rpy).tolist()):
+        m00, m01, m02 = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+        m10, m11, m12 = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+        m20, m21, m22 = -st, ct * sf, ct * cf
+        tr = m00 + m11 + m22
+        if tr > 0:
+            s = 2.0 * sqrt(tr + 1.0)
+            qx, qy, qz, qw = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+        else:
+            m = ((m00, m01, m02), (m10, m11, m12), (m20, m21, m22))
+            i = 0 if (m00 >= m11 and m00 >= m22) else (1 if m11 >= m22 else 2)  # first largest, as np.argmax
+            j, k = (i + 1) % 3, (i + 2) % 3
+            s = 2.0 * sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
+            q = [0.0, 0.0, 0.0, (m[k][j] - m[j][k]) / s]
+            q[i], q[j], q[k] = 0.25 * s, (m[j][i] + m[i][j]) / s, (m[k][i] + m[i][k]) / s
+            qx, qy, qz, qw = q
+        if not qw >= 0:
+            qx, qy, qz, qw = -qx, -qy, -qz, -qw
+        rots.append(((m00, m01, m02), (m10, m11, m12), (m20, m21, m22)))
+        quats.append((qx, qy, qz, qw))
+        rates.append(((1.0, 0.0, -st), (0.0, cf, sf * ct), (0.0, -sf, cf * ct)))
+    k = len(quats)
+    return (np.array(rots, dtype=float).reshape(k, 3, 3), np.array(quats, dtype=float).reshape(k, 4),
+            np.array(rates, dtype=float).reshape(k, 3, 3))

@@ -11,7 +11,10 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.sim.noise import OdometryFrames
+from coop_aerial_env.sim.rotations import matrix_to_euler_batch
 from coop_aerial_env.sim.world import PayloadState, TeamState, World
+
+rotation_to_euler_batch = matrix_to_euler_batch  # the former name (one implementation, in rotations.py)
 
 
 def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
@@ -22,28 +25,28 @@ def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
     q, qd = np.empty((n, 8)), np.empty((n, 8))
     q[:, :3], q[:, 6:] = team.position, team.joint_position
     rpy = q[:, 3:6]
-    rpy[:] = rotation_to_euler_batch(R)
+    rpy[:] = matrix_to_euler_batch(R)
     omega_body = R.transpose(0, 2, 1) @ team.angular_velocity[:, :, None]  # (N, 3, 1), base axes
-    cos, sin = np.cos(rpy[:, :2]), np.sin(rpy[:, :2])  # phi, theta
+    cs = np.cos(rpy[:, :2]), np.sin(rpy[:, :2])  # phi, theta
+    (cf, ct), (sf, st) = cs[0].T, cs[1].T
     W = np.zeros((n, 9))  # rotations.euler_rate_matrix, batched, row-major
-    W[:, 0], W[:, 2], W[:, 4], W[:, 5], W[:, 7], W[:, 8] = 1.0, -sin[:, 1], cos[:, 0], sin[:, 0] * cos[:, 1], \
-        -sin[:, 0], cos[:, 0] * cos[:, 1]
+    W[:, 0], W[:, 2], W[:, 4], W[:, 5], W[:, 7], W[:, 8] = 1.0, -st, cf, sf * ct, -sf, cf * ct
     qd[:, :3], qd[:, 6:] = team.linear_velocity, team.joint_velocity
-    qd[:, 3:6] = np.linalg.solve(W.reshape(n, 3, 3), omega_body)[:, :, 0]
+    qd[:, 3:6] = _solve(W.reshape(n, 3, 3), omega_body)[:, :, 0]
     return q, qd
 
 
-_EULER_Y, _EULER_X = (np.array([2, 1]), np.array([1, 0])), (np.array([2, 0]), np.array([2, 0]))
+try:  # np.linalg.solve's own gufunc and error state, without its per-call argument checks (~4 us)
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_singular
 
-
-def rotation_to_euler_batch(R: np.ndarray) -> np.ndarray:
-    """(N, 3) ZYX angles (phi, theta, psi), rad, of (N, 3, 3) rotations: `rotations.matrix_to_euler`
-    row by row, with the same arithmetic."""
-    out = np.empty((len(R), 3))
-    # phi = atan2(R21, R22), psi = atan2(R10, R00); theta = -asin(R20)
-    out[:, 0::2] = np.arctan2(R[:, _EULER_Y[0], _EULER_Y[1]], R[:, _EULER_X[0], _EULER_X[1]])
-    out[:, 1] = -np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))
-    return out
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """np.linalg.solve(a, b) for float64 stacks a (K, 3, 3), b (K, 3, 1): the same LAPACK call."""
+        with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
+                         under="ignore"):
+            return _umath_linalg.solve(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - another numpy layout
+    _solve = np.linalg.solve
 
 
 @dataclasses.dataclass(eq=False)
@@ -88,20 +91,40 @@ class GroundTruth:
 
     __hash__ = None
 
+    # `ground_truth` leaves the fields derived from the grippers' poses and the grasp wrenches
+    # (`_DERIVED`) to be computed on their first read, from the step's values it holds: a training
+    # loop that never reads them does not pay for them. Reading, comparing, copying or pickling
+    # computes them; the values are those an eager computation gives.
+    def __getattr__(self, name: str):
+        pending = self.__dict__.get("_pending")
+        if pending is None or name not in _DERIVED:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        self._materialise()
+        return self.__dict__[name]
 
-def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames,
-                 paper: tuple[np.ndarray, np.ndarray] | None = None) -> GroundTruth:
-    """The `GroundTruth` of the world's current step. `paper`: `paper_state(team)` if the caller has
-    it already (it is not recomputed; the arrays are taken over, not copied)."""
-    gp, gr = team.gripper_position, team.gripper_rotation
+    def _materialise(self) -> None:
+        pending = self.__dict__.pop("_pending", None)
+        if pending is not None:
+            self.__dict__.update(_derived_fields(*pending))
+
+    def __getstate__(self) -> dict:
+        self._materialise()
+        return dict(self.__dict__)
+
+
+_DERIVED = frozenset({"rho", "heading", "centroid", "grasp_wrench_odom", "force_share", "internal_force"})
+
+
+def _derived_fields(gp: np.ndarray, gr: np.ndarray, w: np.ndarray, odom_rot: np.ndarray) -> dict:
+    """The `_DERIVED` fields from the gripper positions gp (N, 3) and rotations gr (N, 3, 3), world,
+    the grasp wrenches w (N, 6), world axes, and the odometry rotations (N, 3, 3) world <- odometry."""
     n = len(gp)
     diff = gp[None, :, :] - gp[:, None, :]                    # [i, j] = p_j - p_i, world
     rho = np.einsum("iba,ijb->ija", gr, diff)                 # into gripper i's frame
     rel = np.einsum("iba,jbc->ijac", gr, gr)                  # R_gi^T R_gj
     heading = np.arctan2(rel[:, :, 1, 0], rel[:, :, 0, 0])
     centroid = rho[0].sum(axis=0) / n                         # = mean, same arithmetic
-    w = world.grasp_wrench.copy()
-    rt = frames.rotations().transpose(0, 2, 1)                # odometry <- world
+    rt = odom_rot.transpose(0, 2, 1)                          # odometry <- world
     w_odom = np.empty_like(w)
     w_odom[:, :3], w_odom[:, 3:] = (rt @ w[:, :3, None])[:, :, 0], (rt @ w[:, 3:, None])[:, :, 0]
     fz = w[:, 2]
@@ -110,12 +133,23 @@ def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: O
     f = w[:, :3]
     dev = f - f.sum(axis=0) / n
     internal = float(np.sqrt((dev * dev).sum(axis=1)).max())  # = max of np.linalg.norm rows
+    return {"rho": rho, "heading": heading, "centroid": centroid, "grasp_wrench_odom": w_odom,
+            "force_share": share, "internal_force": internal}
+
+
+def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames,
+                 paper: tuple[np.ndarray, np.ndarray] | None = None) -> GroundTruth:
+    """The `GroundTruth` of the world's current step. `paper`: `paper_state(team)` if the caller has
+    it already (it is not recomputed; the arrays are taken over, not copied). The fields derived
+    from the gripper poses and grasp wrenches are computed when first read (see `GroundTruth`)."""
     q, qd = paper_state(team) if paper is None else paper
     spec = world.scenario.payload
-    return GroundTruth(
+    truth = GroundTruth.__new__(GroundTruth)
+    w = world.grasp_wrench  # `World.step` replaces the array every step (never writes into it)
+    truth.__dict__.update(
         payload_mass=float(spec.mass), payload_com_offset=np.asarray(spec.com, dtype=float).copy(),
         payload_com=payload.com_position, payload_position=payload.position, payload_rotation=payload.rotation,
-        rho=rho, heading=heading, centroid=centroid, frame_translation=frames.translation.copy(),
-        frame_yaw=frames.yaw.copy(), grasp_wrench=w, grasp_wrench_odom=w_odom, force_share=share,
-        internal_force=internal, q=q, qdot=qd,
+        frame_translation=frames.translation.copy(), frame_yaw=frames.yaw.copy(), grasp_wrench=w.copy(), q=q, qdot=qd,
+        _pending=(team.gripper_position, team.gripper_rotation, w, frames.rotations()),
     )
+    return truth

@@ -30,7 +30,7 @@ import pybullet as p
 import pybullet_data
 
 from coop_aerial_env.sim.payload import PayloadBody, create_payload_multibody
-from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix, rot_z
+from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix, quat_to_matrix_batch, rot_z
 from coop_aerial_env.sim.scenario import Scenario, initial_base_layout
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
 
@@ -40,25 +40,6 @@ GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's def
 # is larger than the tilt the heading estimators observe. 200 iterations cut it to ~0.15 mrad.
 SOLVER_ITERATIONS = 200
 _ROBOT_GROUP, _PLANE_GROUP = 1, 2
-
-
-# quat_to_matrix_batch: entry k of R (row-major) is K[k] * (q_a q_b + S[k] q_c q_d), plus 1 on the
-# diagonal, with (a, b) = _QA[k], (c, d) = _QB[k] as flat indices 4 a + b of the outer product q q^T.
-_QA = np.array([5, 1, 2, 1, 0, 6, 2, 6, 0])      # yy, xy, xz, xy, xx, yz, xz, yz, xx
-_QB = np.array([10, 11, 7, 11, 10, 3, 7, 3, 5])  # zz, zw, yw, zw, zz, xw, yw, xw, yy
-_QS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
-_QK = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
-_DIAG = np.array([0, 4, 8])
-
-
-def quat_to_matrix_batch(q: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations of (N, 4) unit quaternions (x, y, z, w): `rotations.quat_to_matrix`
-    applied row by row, with the same arithmetic (bit-identical), in a few numpy passes."""
-    n = len(q)
-    outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
-    r = _QK * (outer[:, _QA] + _QS * outer[:, _QB])
-    r[:, _DIAG] += 1.0
-    return np.ascontiguousarray(r).reshape(n, 3, 3)  # C order: matmul then takes the BLAS path, as before
 
 
 @dataclasses.dataclass
@@ -125,6 +106,16 @@ class Actuation:
     force_in_world: bool = False
 
 
+@dataclasses.dataclass
+class StepReading:
+    """What `World.step_and_read` returns: the team and payload state after the step, and whether
+    every value read from PyBullet is finite (= `team.is_finite() and payload.is_finite()`)."""
+
+    team: TeamState
+    payload: PayloadState
+    finite: bool
+
+
 class World:
     """A PyBullet scene of one scenario.
 
@@ -165,6 +156,7 @@ class World:
             raise
         self.time = 0.0
         self.grasp_wrench = np.zeros((self.n_agents, 6))
+        self.last_actuation: Actuation | None = None  # the last `step`'s input
 
     # ------------------------------------------------------------------ build
     def _build(self) -> None:
@@ -271,26 +263,41 @@ class World:
         Afterwards `grasp_wrench` (N, 6) holds, averaged over the substeps, the force (N) and the
         moment (N m, about the grasp point) that each gripper applies on the payload, world axes.
         """
+        self._advance(act)
+
+    def step_and_read(self, act: Actuation) -> StepReading:
+        """`step(act)`, then the state it ends in: equal to `team_state()` and `payload_state()`
+        called right after `step`, from fewer PyBullet queries (the gripper link states that
+        `step` reads for the grasp torques are reused)."""
+        links, gripper_rot = self._advance(act)
+        team, team_raw = self._read_team(links, gripper_rot)
+        payload, payload_raw = self._read_payload()
+        all_of = np.logical_and.reduce  # = ndarray.all, without its Python-level wrapper
+        finite = bool(all_of(np.isfinite(team_raw), axis=None) and all_of(np.isfinite(payload_raw), axis=None))
+        return StepReading(team, payload, finite)
+
+    def _advance(self, act: Actuation) -> tuple[list, np.ndarray]:
+        """The physics of `step`; returns the grippers' `getLinkState` results (with velocities)
+        at the end and their (N, 3, 3) rotations world <- gripper."""
         # Hot loop: Python floats converted once per control period (PyBullet parses lists faster
         # than numpy arrays), PyBullet functions bound locally, positional arguments.
-        c, n = self.client, self.n_agents
-        force = np.asarray(act.force, dtype=float).tolist()
-        torque = np.asarray(act.torque, dtype=float).tolist()
-        jt = np.asarray(act.joint_torque, dtype=float).tolist()
+        c = self.client
         in_world = act.force_in_world
         frame = p.WORLD_FRAME if in_world else p.LINK_FRAME
         robots, joints, constraints = self.robots, self.arm_joint_ids, self.constraints
+        commands = list(zip(robots, np.asarray(act.force, dtype=float).tolist(),
+                            np.asarray(act.torque, dtype=float).tolist(),
+                            np.asarray(act.joint_torque, dtype=float).tolist()))
         apply_force, apply_torque, motors = p.applyExternalForce, p.applyExternalTorque, p.setJointMotorControlArray
         base_pose, constraint_state, step_simulation = p.getBasePositionAndOrientation, p.getConstraintState, \
             p.stepSimulation
         link_frame, torque_control, origin = p.LINK_FRAME, p.TORQUE_CONTROL, (0.0, 0.0, 0.0)
         states = []
         for _ in range(self.substeps):
-            for i in range(n):
-                uid = robots[i]
-                apply_force(uid, -1, force[i], base_pose(uid, c)[0] if in_world else origin, frame, c)
-                apply_torque(uid, -1, torque[i], link_frame, c)
-                motors(uid, joints, torque_control, forces=jt[i], physicsClientId=c)
+            for uid, force, torque, jt in commands:
+                apply_force(uid, -1, force, base_pose(uid, c)[0] if in_world else origin, frame, c)
+                apply_torque(uid, -1, torque, link_frame, c)
+                motors(uid, joints, torque_control, forces=jt, physicsClientId=c)
             step_simulation(c)
             states.append([constraint_state(cid, c) for cid in constraints])
         per_substep = np.array(states)  # (substeps, N, 6)
@@ -300,32 +307,77 @@ class World:
         # getConstraintState: the constraint's wrench on the parent (gripper), force in world axes,
         # torque in the gripper frame; the gripper's wrench on the payload is its opposite.
         acc /= -self.substeps
-        g = self.gripper_link
-        quat = np.array([p.getLinkState(uid, g, 0, 1, c)[1] for uid in robots])
-        acc[:, 3:] = (quat_to_matrix_batch(quat) @ acc[:, 3:, None])[:, :, 0]
+        g, link_state = self.gripper_link, p.getLinkState
+        links = [link_state(uid, g, 1, 1, c) for uid in robots]
+        gripper_rot = quat_to_matrix_batch(np.array([ls[1] for ls in links]))
+        acc[:, 3:] = (gripper_rot @ acc[:, 3:, None])[:, :, 0]
         self.grasp_wrench = acc
         self.time += self.dt
+        self.last_actuation = act
+        return links, gripper_rot
+
+    def apply_actuation(self, act: Actuation) -> None:
+        """Apply `act` for the next `stepSimulation` only (what `step` does before each substep);
+        for measuring the physics of a loaded scene (`coop_aerial_env.bench`)."""
+        c = self.client
+        frame = p.WORLD_FRAME if act.force_in_world else p.LINK_FRAME
+        for uid, force, torque, jt in zip(self.robots, np.asarray(act.force, dtype=float).tolist(),
+                                          np.asarray(act.torque, dtype=float).tolist(),
+                                          np.asarray(act.joint_torque, dtype=float).tolist()):
+            at = p.getBasePositionAndOrientation(uid, c)[0] if act.force_in_world else (0.0, 0.0, 0.0)
+            p.applyExternalForce(uid, -1, force, at, frame, c)
+            p.applyExternalTorque(uid, -1, torque, p.LINK_FRAME, c)
+            p.setJointMotorControlArray(uid, self.arm_joint_ids, p.TORQUE_CONTROL, forces=jt, physicsClientId=c)
 
     # ------------------------------------------------------------------ read
     def team_state(self) -> TeamState:
         """The true state of every vehicle, read from PyBullet now (nothing is cached)."""
-        c, g, joints = self.client, self.gripper_link, self.arm_joint_ids
-        base_pose, base_vel, joint_states, link_state = (p.getBasePositionAndOrientation, p.getBaseVelocity,
-                                                         p.getJointStates, p.getLinkState)
-        pos, quat, lin, ang, jp, jv, gp, gq, gl, ga = [], [], [], [], [], [], [], [], [], []
-        for uid in self.robots:
-            b = base_pose(uid, c)
-            v = base_vel(uid, c)
-            js = joint_states(uid, joints, c)
-            ls = link_state(uid, g, 1, 1, c)
-            pos.append(b[0]); quat.append(b[1]); lin.append(v[0]); ang.append(v[1])
-            jp.append([s[0] for s in js]); jv.append([s[1] for s in js])
-            gp.append(ls[0]); gq.append(ls[1]); gl.append(ls[6]); ga.append(ls[7])
-        n = len(pos)
-        rot = quat_to_matrix_batch(np.array(quat + gq))  # bases, then grippers
-        arr = np.array
-        return TeamState(arr(pos), arr(quat), rot[:n], arr(lin), arr(ang), arr(jp), arr(jv), arr(gp), rot[n:],
-                         arr(gl), arr(ga))
+        c, g = self.client, self.gripper_link
+        links = [p.getLinkState(uid, g, 1, 1, c) for uid in self.robots]
+        return self._read_team(links, None)[0]
+
+    def _read_team(self, links: list, gripper_rot: np.ndarray | None) -> tuple[TeamState, np.ndarray]:
+        """TeamState from the bases and joints read now and the grippers' `getLinkState` results
+        `links` (with velocities; `gripper_rot` their rotations if already computed); also the
+        flat array of every value read (all finite iff every field is)."""
+        c, joints = self.client, self.arm_joint_ids
+        base_pose, base_vel, joint_states = p.getBasePositionAndOrientation, p.getBaseVelocity, p.getJointStates
+        bases = [base_pose(uid, c) for uid in self.robots]
+        vels = [base_vel(uid, c) for uid in self.robots]
+        js = [joint_states(uid, joints, c) for uid in self.robots]
+        # one flat array, field after field, each field's (N, k) block C-contiguous (as separately
+        # built arrays: matmul on them takes the same path, to the last bit)
+        flat: list = []
+        ext = flat.extend
+        for b in bases:
+            ext(b[0])
+        for b in bases:
+            ext(b[1])
+        for v in vels:
+            ext(v[0])
+        for v in vels:
+            ext(v[1])
+        for s in js:
+            ext([j[0] for j in s])
+        for s in js:
+            ext([j[1] for j in s])
+        for key in (0, 6, 7, 1):  # gripper position, linear, angular velocity, quaternion
+            for ls in links:
+                ext(ls[key])
+        a = np.array(flat)
+        n, nj = len(bases), len(joints)
+        fields, k = [], 0
+        for size in (3, 4, 3, 3, nj, nj, 3, 3, 3, 4):
+            fields.append(a[k:k + n * size].reshape(n, size))
+            k += n * size
+        pos, quat, lin, ang, jp, jv, gp, gl, ga, gq = fields
+        if gripper_rot is None:
+            rot = quat_to_matrix_batch(np.concatenate([quat, gq]))
+            base_rot, gripper_rot = rot[:n], rot[n:]  # bases, then grippers
+        else:
+            base_rot = quat_to_matrix_batch(quat)
+        team = TeamState(pos, quat, base_rot, lin, ang, jp, jv, gp, gripper_rot, gl, ga)
+        return team, a
 
     def base_rotations(self) -> np.ndarray:
         """(N, 3, 3) base attitudes world <- base, read from PyBullet now (cheaper than `team_state`)."""
@@ -334,13 +386,18 @@ class World:
                                               for uid in self.robots]))
 
     def payload_state(self) -> PayloadState:
+        """The true payload state, read from PyBullet now."""
+        return self._read_payload()[0]
+
+    def _read_payload(self) -> tuple[PayloadState, np.ndarray]:
+        """PayloadState and the (13,) array of the values read (all finite iff every field is)."""
         c = self.client
         com, q = p.getBasePositionAndOrientation(self.payload, c)
         lin, ang = p.getBaseVelocity(self.payload, c)
         a = np.array(com + q + lin + ang)
         com = a[0:3]
         pos, rot = self.payload_body.payload_pose_from_inertial(com, a[3:7])
-        return PayloadState(pos, rot, com, a[7:10], a[10:13])
+        return PayloadState(pos, rot, com, a[7:10], a[10:13]), a
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
