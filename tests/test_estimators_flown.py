@@ -34,6 +34,9 @@ CHECK_S = 1.0
 TILT = math.radians(10.0)
 FOUR_POINT = Path(__file__).parent / "data" / "four_point_flown.toml"
 HEADING_TOL_DEG, RHO_TOL, MASS_TOL, COM_TOL, SHARE_TOL = 1.0, 0.005, 0.01, 0.005, 0.01
+# run beside the improved preset: the prefiltered measurement-only fit and the known-configuration
+# fit (rho.py); same 5 mm tolerance (rho_z: the layout's 0 always, the free fit's only when tilted)
+NEW_RHO = ("rho_lsq_filtered", "rho_layout")
 
 EPISODES = {
     "two_bar-paper": ("two_bar", 0.0),
@@ -77,10 +80,22 @@ def _fly(scenario, noise="none", seed=1, flight_s=FLIGHT_S, extra=()):
 def flown(request):
     """One noise-free flight per episode; errors of every agent over the last CHECK_S s."""
     name, tilt = EPISODES[request.param]
-    rec = _fly(_scenario(name, tilt))
+    rec = _fly(_scenario(name, tilt), extra=NEW_RHO + ("com_full_wrench",))
     k0 = len(rec["steps"]) - int(round(CHECK_S / rec["dt"]))
     err = {"heading": [], "rho": [], "mass": [], "com": [], "shares": [], "valid": []}
+    for m in NEW_RHO:
+        err[m] = []
+        err[m + "/valid"] = []
+    err["com_full_wrench"], err["com_full_wrench/valid"] = [], []
     for est, gt in rec["steps"][k0:]:
+        for i in range(rec["n"]):
+            cf = est.methods["com_full_wrench"]
+            err["com_full_wrench"].append(np.abs(cf.values[i] - gt.payload_com_offset[:2]).max())
+            err["com_full_wrench/valid"].append(bool(cf.valid[i]))
+        for m in NEW_RHO:
+            for i in range(rec["n"]):
+                err[m].append(np.abs(est.methods[m].values[i] - gt.rho[i]).max(axis=0))
+                err[m + "/valid"].append(bool(est.methods[m].valid[i]))
         for i, a in enumerate(est.agents):
             err["heading"].append(np.degrees(np.abs(wrap_angle(a.heading - gt.heading[i]))).max())
             err["rho"].append(np.abs(a.rho - gt.rho[i]).max(axis=0))
@@ -111,6 +126,31 @@ def test_rho_z_within_5_mm_with_tilt(flown):
         pytest.skip("rho_z is observable only with the horizontal-axis manoeuvre")
     worst = flown["rho"][:, 2].max()
     assert worst < RHO_TOL, f"{flown['episode']}: rho_z error {worst * 1e3:.2f} mm"
+
+
+@pytest.mark.parametrize("method", NEW_RHO)
+def test_new_rho_methods_within_5_mm(flown, method):
+    assert np.all(flown[method + "/valid"]), f"{flown['episode']}: {method} not valid at the end"
+    worst = flown[method].max(axis=0)
+    axes = 3 if (method == "rho_layout" or flown["episode"] in TILTED) else 2
+    assert np.all(worst[:axes] < RHO_TOL), f"{flown['episode']}: {method} error {worst * 1e3} mm"
+
+
+def test_full_wrench_com_within_5_mm(flown):
+    """The full-wrench COM fit (payload axes from the improved preset's rho), noise-free. It is a
+    running least squares of a quasi-static balance, fed from the start of transport: on these
+    10 s flights (5 s of transport) it still carries the end-of-swing transient (the payload's
+    angular acceleration, which the balance omits) on three_triangle and four_point (measured
+    5.9 mm, 37.8 mm and over 5 mm at 9-10 s); on the 25 s paper-noise flights that memory washes
+    out (README/report figures). Expected to fail there (xfail; a pass fails the test, so that a
+    fix shows up)."""
+    assert np.all(flown["com_full_wrench/valid"]), f"{flown['episode']}: com_full_wrench not valid"
+    worst = flown["com_full_wrench"].max()
+    if not flown["episode"].startswith("two_bar"):
+        if worst < COM_TOL:
+            pytest.fail(f"{flown['episode']}: now within {1e3 * worst:.2f} mm - remove this xfail")
+        pytest.xfail(f"quasi-static running fit keeps the end-of-swing transient: {1e3 * worst:.1f} mm")
+    assert worst < COM_TOL, f"{flown['episode']}: {1e3 * worst:.2f} mm"
 
 
 def test_mass_within_1_percent(flown):

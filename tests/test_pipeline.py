@@ -98,7 +98,7 @@ def test_methods_hold_every_configured_method(flight):
         for v in m.values:
             assert np.all(np.isfinite(v)), name
     # main methods are the agents' fields
-    assert np.array_equal(est.methods["rho_lsq"][1], est.agents[1].rho)
+    assert np.array_equal(est.methods[PipelineConfig.improved().rho][1], est.agents[1].rho)
     assert est.methods["mass_paper"][0] == est.agents[0].mass
 
 

@@ -2,10 +2,10 @@
 
 Our numbers come from `evaluate` runs (one per scenario, the same episodes for every method):
 
-    coop-aerial table2 [--policy paper] [--episodes 30] [--noise paper] [--workers N] [--out out/table2]
+    coop-aerial table2 [--policy paper] [--episodes 30] [--noise paper] [--pipeline improved] [--workers N] [--out out/table2]
 
 which is `coop-aerial evaluate --scenario S --policy paper --estimators <TABLE2_METHODS> --episodes 30
---noise paper --action-mode thrust --seed 0 --out out/table2/S` for S in two_bar, three_triangle, then
+--noise paper --action-mode thrust --seed 0 --pipeline improved --out out/table2/S` for S in two_bar, three_triangle, then
 `out/table2/TABLE2.md` and `table2.json`.
 
 The paper's Table 2 (Lee & Kim 2021) gives E_ae (std) and E_me for the mass and rho (x, y, z) of the
@@ -58,6 +58,12 @@ TABLE2_ROWS = (
     ("rho_lsq", "rho_x", "rho_x [m], compensated LSQ (ours)"),
     ("rho_lsq", "rho_y", "rho_y [m], compensated LSQ (ours)"),
     ("rho_lsq", "rho_z", "rho_z [m], compensated LSQ (ours)"),
+    ("rho_lsq_filtered", "rho_x", "rho_x [m], prefiltered LSQ, noise-derived floor (ours)"),
+    ("rho_lsq_filtered", "rho_y", "rho_y [m], prefiltered LSQ (ours)"),
+    ("rho_lsq_filtered", "rho_z", "rho_z [m], prefiltered LSQ (ours)"),
+    ("rho_layout", "rho_x", "rho_x [m], known configuration + one fitted angle (ours)"),
+    ("rho_layout", "rho_y", "rho_y [m], known configuration (ours)"),
+    ("rho_layout", "rho_z", "rho_z [m], known configuration (ours)"),
     ("com_eq33", "com_x", "o_x [m], eq. 33 (paper)"),
     ("com_eq33", "com_y", "o_y [m], eq. 33 (paper)"),
     ("com_moment", "com_x", "o_x [m], moment-inclusive (ours)"),
@@ -96,7 +102,8 @@ def _f(x, d=4):
 
 def format_table(rows: list[dict], meta: dict) -> str:
     lines = [f"# Table 2 redone: {meta['episodes']} runs per scenario, noise {meta['noise']}, "
-             f"{meta['action_mode']} mode, policy `{meta['policy']}`, frames {meta['frames']}, "
+             f"{meta['action_mode']} mode, policy `{meta['policy']}`, side-by-side pipeline "
+             f"`{meta.get('pipeline', 'paper')}`, frames {meta['frames']}, "
              f"window t >= {meta['t_eval']:g} s", "",
              "Ours: E_ae and E_me per run, then mean (std) over runs. Paper: as printed in its Table 2 "
              "(two robots only; its E_me has no std and is below its E_ae in the rho rows). "
@@ -122,7 +129,7 @@ def main(argv=None) -> int:
     import time
 
     from baselines.evaluation.results import machine
-    from baselines.evaluation.runner import EvalConfig, atomic_write_text, default_pipeline, run_evaluation
+    from baselines.evaluation.runner import EvalConfig, atomic_write_text, run_evaluation
 
     ap = argparse.ArgumentParser(prog="coop-aerial table2", description="The paper's Table 2, redone side by side")
     ap.add_argument("--policy", default="paper", help="the policy flying the team (default: the paper's baseline)")
@@ -133,6 +140,10 @@ def main(argv=None) -> int:
     ap.add_argument("--t-eval", type=float, default=metrics.DEFAULT_T_EVAL)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--pipeline", default="improved",
+                    help="preset of the side-by-side pipeline; its main rho gives every COM method its payload "
+                         "axes (default improved: the known-configuration rho, so the COM rows compare the "
+                         "formulas on equal axes)")
     ap.add_argument("--out", default="out/table2")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     args = ap.parse_args(argv)
@@ -147,12 +158,13 @@ def main(argv=None) -> int:
     for scen in args.scenarios.split(","):
         cfg = EvalConfig(scenario=scen, policy=args.policy, estimators=TABLE2_METHODS, episodes=args.episodes,
                          noise=noise, action_mode="thrust", seed=args.seed, frames=args.frames, t_eval=args.t_eval,
-                         pipeline=default_pipeline(args.policy))
+                         pipeline=args.pipeline)
         results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress)
         workers = results[scen].get("workers")
     wall = time.perf_counter() - t0
     rows = build_table(results)
     meta = {"episodes": args.episodes, "noise": noise, "action_mode": "thrust", "policy": args.policy,
+            "pipeline": args.pipeline,
             "frames": args.frames, "t_eval": args.t_eval, "wall_time_s": wall, "workers": workers,
             "machine": machine(), "seed": args.seed,
             "episode_wall_time_s": sum(r.get("episode_wall_time_s") or 0.0 for r in results.values())}

@@ -205,8 +205,15 @@ class PipelineConfig:
 
     @classmethod
     def improved(cls, **kw) -> "PipelineConfig":
-        """The best measured: super-twisting observer, LSQ heading, compensated LSQ rho, eq. 29 mass,
-        moment-inclusive COM.
+        """The best measured: super-twisting observer, LSQ heading, the known-configuration rho
+        (`rho_layout`), eq. 29 mass, moment-inclusive COM.
+
+        rho: `rho_layout` uses the known grasp layout (the paper's assumption 3) and estimates one
+        angle per agent from the velocity constraint; under the paper's noise the measurement-only
+        fits cannot reach 0.05 m on the excitation the team flies (their Cramer-Rao floor is
+        0.056-0.064 m per axis on three_triangle; README "Table 2"), so the measurement-only
+        `rho_lsq_filtered` is the one to run beside it (`extra`). The COM methods take their payload
+        axes from this main rho.
 
         Mass: eq. 29 (mass_paper) measured best of the registry's mass methods on the flown
         missions of tests/test_estimators_flown.py: noise-free it meets 1 % in every episode one
@@ -216,7 +223,7 @@ class PipelineConfig:
         transport second on four_point_flown - and an integrating estimator keeps that error);
         with the paper's noise (three_triangle, tilted swing, last 2 s of 10) their rms errors were
         5.9 % (eq. 29), 5.8 % (mass_accel), 14.6 % (mass_rls)."""
-        return cls(observer="sosm", heading="heading_lsq", rho="rho_lsq", mass="mass_paper",
+        return cls(observer="sosm", heading="heading_lsq", rho="rho_layout", mass="mass_paper",
                    com="com_moment", shares="shares_paper", **kw)
 
 

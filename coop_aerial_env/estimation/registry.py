@@ -86,9 +86,10 @@ class EstimatorSpec:
     """One registered method.
 
     name; quantity (one of QUANTITIES); description; origin ("paper (corrected)", "ref. [10]
-    (reconstruction)", "ref. [4] (reconstruction)", "ref. [14] comparator", "ours");
-    observer: the momentum observer whose forces feed it ("sosm" | "first_order"), None for the
-    kinematic methods; inputs: its update signature; factory(context, **options) -> estimator;
+    (reconstruction)", "ref. [4] (reconstruction)", "ref. [14] comparator", "ours", "ours (known
+    configuration)" - a rho method that also uses the known grasp layout's shape, unlike the
+    measurement-only ones); observer: the momentum observer whose forces feed it ("sosm" |
+    "first_order"), None for the kinematic methods; inputs: its update signature; factory(context, **options) -> estimator;
     presets: the constructor arguments the name fixes (read-only).
     """
 
@@ -131,6 +132,13 @@ def _rho_factory(cls):
         kw.setdefault("omega_cov", ctx.omega_cov)
         return cls(ctx.n_agents, ctx.agent_index, **kw)
     return make
+
+
+def _rho_layout_factory(ctx: EstimatorContext, **kw):
+    if ctx.layout is None:
+        raise ValueError("RhoLayout needs context.layout, the (N, 3) grasp points")
+    kw.setdefault("omega_cov", ctx.omega_cov)
+    return _rho.RhoLayout(ctx.n_agents, ctx.agent_index, layout=ctx.layout, **kw)
 
 
 def _mass_factory(cls, with_index: bool = False):
@@ -180,6 +188,18 @@ _SPECS = (
     _spec("rho_lsq_plain", "rho",
           "the same least squares without the bias compensation (ablation)", "ours",
           _rho_factory(_rho.RhoLSQ), compensate=False),
+    _spec("rho_lsq_filtered", "rho",
+          "least squares on the prefiltered constraint (same low-pass on omega and c), bias "
+          "compensated with the filtered noise covariance, solved only along directions whose "
+          "eigenvalue clears the compensation's own noise; instrument = the rates shrunk by "
+          "their excitation-to-noise ratio; prefilter tau 0.05 s (measurement only)", "ours",
+          _rho_factory(_rho.RhoFilteredLSQ), tau=0.05, instrument=True),
+    _spec("rho_layout", "rho",
+          "KNOWN CONFIGURATION (assumption 3): the known grasp layout turned by one angle per "
+          "agent, fitted to the prefiltered velocity constraint and fused over the team through "
+          "the headings; rho_z = 0 (flat payload); prefilter tau 0.05 s (the ~1 Hz roll wobble "
+          "carries much of the angle's information)", "ours (known configuration)",
+          _rho_layout_factory, fuse=True, tau=0.05),
     _spec("mass_paper", "mass",
           "eq. 29 corrected, sum f_z / g, from the super-twisting observer's forces",
           "paper (corrected)", _mass_factory(_pp.MassEq29), observer="sosm"),

@@ -22,7 +22,7 @@ Conventions
 - The regressor is this agent's own measured omega_i (not R_ij omega_j), so that the noise of the
   regressor is this agent's angular-rate noise, whose covariance the caller knows.
 
-Estimators (all three share `PEMonitor`, eq. 18)
+Estimators (all share `PEMonitor`, eq. 18)
 -----------------------------------------------
 - `RhoGradient` - the paper's gradient law (eqs. 15-17 corrected). The cost
   J = a_e/2 |e|^2 + a_r/2 (|rho^i_j| - |rho^j_i|)^2 has the gradient
@@ -47,11 +47,19 @@ Estimators (all three share `PEMonitor`, eq. 18)
   subtracts that term each sample (and, if the caller gives the cross-covariance of the own
   linear- and angular-rate noise, the matching term of the right-hand side).
 
+- `RhoFilteredLSQ` - ours, measurement only: `RhoLSQ` on the prefiltered constraint (the same
+  low-pass on omega and c keeps it exact), compensated with the filtered noise covariance, solved
+  only along directions whose eigenvalue clears the compensation's own fluctuation (the cause of
+  `RhoLSQ`'s divergence under the paper's noise: see its docstring).
+- `RhoLayout` - ours, KNOWN CONFIGURATION (assumption 3): the known layout differences turned by
+  one fitted angle per agent (the payload frame's yaw in Sigma_{e,i}), fused over the team through
+  the headings. It uses more prior knowledge than the others; report it separately.
+
 PE (eq. 18): S(omega)^T S(omega) = |omega|^2 I - omega omega^T has omega in its null space, so a
 yaw-only swing (omega along z) never excites rho_z; `PEMonitor` reports the eigenvalues of the
 windowed sum so the unexcited directions are visible, and the estimators leave them at the prior.
 
-Interface (all three): `reset()`; `update(v, omega, v_others, omega_others, psi, dt,
+Interface (all): `reset()`; `update(v, omega, v_others, omega_others, psi, dt,
 rho_others=None, omega_cov=None) -> None`; `estimate` -> (N, 3) rho^i_j, m; `valid` -> bool (see
 each class); `pe` -> the `PEMonitor`.
 """
@@ -63,7 +71,8 @@ import math
 
 import numpy as np
 
-__all__ = ["PEMonitor", "RhoGradient", "RhoLSQ", "RhoRef10", "eigvalsh3", "rate_noise_bias"]
+__all__ = ["PEMonitor", "RhoFilteredLSQ", "RhoGradient", "RhoLSQ", "RhoLayout", "RhoRef10", "eigvalsh3",
+           "rate_noise_bias"]
 
 _TWO_PI_3 = 2.0 * math.pi / 3.0
 _RESUM_EVERY = 4096  # pushes between exact re-summations of a sliding window (float drift)
@@ -786,3 +795,439 @@ class RhoLSQ(_RhoBase):
     def normal_matrix(self) -> np.ndarray:
         """(3, 3) A (rad^2/s)."""
         return self._A.copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# (d) ours: prefiltered, bias-compensated least squares with a noise-referenced solve floor
+# ---------------------------------------------------------------------------------------------
+def _ar1_fluctuation_gain(a: float) -> float:
+    """(1 + r^2) / (1 - r^2) with r = 1 - a: how much the correlation of a one-pole-filtered white
+    noise (pole r) inflates the variance of a running sum of its squares (1 for a = 1, no filter)."""
+    r = 1.0 - a
+    return (1.0 + r * r) / max(1.0 - r * r, 1e-12)
+
+
+class RhoFilteredLSQ(_RhoBase):
+    """Least squares on the prefiltered velocity constraint, bias-compensated, with a solve floor
+    referenced to the noise (ours; replaces `RhoLSQ`'s fixed eig_floor).
+
+    Why (measured on paper-noise flights of the scripted baseline, frames local): `RhoLSQ` fits
+    S(omega)^T S(omega) of the raw 120 Hz rates. The gripper's pitch rate carries the joint-rate
+    noise (std 0.28 rad/s, variance 0.08 rad^2/s^2), while the flown yaw swing is only ~0.2 rad/s
+    on two_bar (the team does not follow the commanded +-30 deg) and ~0.05 rad/s on three_triangle.
+    The compensation subtracts the noise's *mean* contribution, but its *fluctuation* over an
+    episode (std ~0.05 rad^2/s for the 25 s sum) is as large as the three_triangle excitation
+    itself (compensated eigenvalues 0.005-0.05 rad^2/s). The fixed eig_floor (0.02 rad^2/s) then
+    lets directions whose compensated eigenvalue is noise into the solve, and b / lambda with lambda
+    ~ noise is the divergence (1-5 m errors in three_triangle seeds 1 and 5).
+
+    What this does instead:
+
+    1. Prefilter. Both sides of c = S(omega_i) rho (c = R_ij v_j - v_i) pass through the same
+       first-order low-pass (time constant `tau`): for a constant rho the filtered signals satisfy
+       the same relation exactly, the slow swing (0.2 Hz) passes, and the white rate noise above the
+       cutoff - the part that carries no information - is removed before it enters the regressor.
+       The noise covariance of the filtered rate follows P <- (1 - a)^2 P + a^2 Sigma_k
+       (a = dt / (tau + dt)), and the errors-in-variables terms subtracted are those of P (and of
+       the filtered own twist cross-covariance), so the compensation is exact for white noise.
+    2. Solve floor from the noise. The running std of the compensation's fluctuation,
+       s_A = sqrt(sum_k dt_k^2 2 lambda_max(B_k)^2 (1 + r^2) / (1 - r^2)) (r = 1 - a; B_k =
+       tr(P_k) I - P_k), is tracked; only eigen-directions of A with eigenvalue >= max(eig_floor,
+       kappa s_A) enter the solve, the rest keep the prior rho0 (0: in particular rho_z, which a
+       yaw swing never excites, stays at the flat payload's 0).
+
+    Everything else is `RhoLSQ`'s: A rho_j = b_j with A = sum_k dt [S(wf)^T S(wf) - B_k],
+    b_j = sum_k dt [S(wf)^T cf_j - beta_k], regressor this agent's own omega_i, sign convention of
+    the module docstring, lazy solve when `estimate` is read.
+
+    Args:
+        n_agents, agent_index: as `RhoGradient`.
+        tau: s, prefilter time constant (>= 0; 0 = no prefilter). Default 0.25 s (0.64 Hz).
+        kappa: significance of the solve floor (in units of s_A), >= 0.
+        eig_floor: rad^2/s, absolute lower bound of the floor, > 0.
+        forgetting: per-sample factor in (0, 1] on A, b (and s_A^2 by its square).
+        omega_cov, omega_vel_cov: as `RhoLSQ` (constant defaults; per-sample values in `update`).
+            Without them (noise-free) nothing is compensated and the floor is eig_floor.
+        row_std: (3,) relative noise std of the constraint's rows (gripper axes) for a weighted
+            fit, or None (unweighted). Measured: no gain on the recorded flights.
+        instrument: use u = K wf as the instrument (sum S(u)^T S(wf) rho = sum S(u)^T cf), with
+            K_a = snr_a / (1 + snr_a), snr_a the running excitation-to-noise power ratio of rate
+            axis a (the gripper pitch rate, noise 0.28 rad/s, carries little excitation): the
+            noise x noise products of that axis leave the normal equations; compensated terms
+            tr(K P) I - P K and E[(K n_w) x n_v]. Needs omega_cov (ignored without it).
+        pe_window, pe_threshold: the `PEMonitor`, fed with the compensated filtered matrix.
+        rho0: (N, 3) prior, m.
+
+    `valid`: at least two directions of A pass the floor now (a yaw swing excites two); the
+    `PEMonitor` (eq. 18 on the compensated filtered matrix) is kept for reporting. `observed`: (3, 3) projector on
+    the solved directions. `floor`: the current floor, rad^2/s. `normal_matrix`, `rhs`: A, b.
+    Cost (update + estimate read, N = 3, measured on the shared 2-core machine under load ~4):
+    216 us, against 104 us for `RhoLSQ` and 220 us for `RhoRef10` in the same run.
+    """
+
+    def __init__(self, n_agents: int, agent_index: int = 0, tau: float = 0.25, kappa: float = 4.0,
+                 eig_floor: float = 0.005, forgetting: float = 1.0, omega_cov=None,
+                 omega_vel_cov=None, row_std=None, instrument: bool = False, pe_window: float = 5.0,
+                 pe_threshold: float = 0.02, rho0=None) -> None:
+        if not tau >= 0.0:
+            raise ValueError(f"tau must be >= 0 s, got {tau!r}")
+        if not kappa >= 0.0:
+            raise ValueError(f"kappa must be >= 0, got {kappa!r}")
+        if not eig_floor > 0.0:
+            raise ValueError(f"eig_floor must be > 0 rad^2/s, got {eig_floor!r}")
+        if not 0.0 < forgetting <= 1.0:
+            raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov)
+        self.tau, self.kappa, self.eig_floor = float(tau), float(kappa), float(eig_floor)
+        self.forgetting = float(forgetting)
+        self.omega_vel_cov = None if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
+        if row_std is None:
+            self._lam = None
+        else:
+            rs = np.asarray(row_std, dtype=float)
+            if rs.shape != (3,) or not np.all(np.isfinite(rs)) or np.any(rs <= 0.0):
+                raise ValueError(f"row_std must be 3 positive numbers, got {row_std!r}")
+            w = (rs.min() / rs) ** 2  # weights, largest 1
+            self._lam = w
+            # E[S(n)^T L S(n)] = sum_ab P_ab S(e_a)^T L S(e_b): the (a, b) -> (3, 3) kernel
+            E = np.array([_skew(e) for e in _I3])
+            self._bias_kernel = np.einsum("aki,k,bkj->abij", E, w, E)
+        self.row_std = None if row_std is None else tuple(float(x) for x in row_std)
+        self.instrument = bool(instrument)
+        self.reset()
+
+    def reset(self) -> None:
+        self._A = np.zeros((3, 3))
+        self._b = np.zeros((self.n_agents, 3))
+        self._var = 0.0  # s_A^2, (rad^2/s)^2
+        self._pow = np.zeros(3)  # running sums of wf_a^2 and P_aa (instrument gains)
+        self._noi = np.zeros(3)
+        self._wf = None  # filtered omega_i (3,), filtered c (N, 3)
+        self._cf = None
+        self._P = None  # (3, 3) covariance of the filtered omega noise
+        self._C = None  # (3, 3) cross-covariance of the filtered own omega / v noise
+        self._rho = self.rho0.copy()
+        self._proj = np.zeros((3, 3))
+        self._n_obs = 0
+        self._dirty = False
+        self.pe.reset()
+
+    @staticmethod
+    def _filter(x, prev, a):
+        # from a zero state: the relation cf = S(wf) rho stays exact (linear, same start), and
+        # the first raw sample's noise is not carried unfiltered for ~tau
+        return a * x if prev is None else prev + a * (x - prev)
+
+    def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
+               omega_cov=None, omega_vel_cov=None) -> None:
+        """One control step; arguments as `RhoLSQ.update` (omega_others, rho_others unused)."""
+        v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
+        a = 1.0 if self.tau == 0.0 else dt / (self.tau + dt)
+        c = self._rotate_z(psi, v_others) - v
+        first = self._wf is None
+        self._wf = self._filter(omega, self._wf, a)
+        self._cf = self._filter(c, self._cf, a)
+        sig = self.omega_cov if omega_cov is None else self._cov3(omega_cov)
+        cross = self.omega_vel_cov if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
+        if sig is not None:
+            self._P = a * a * sig if (first or self._P is None) else (1 - a) ** 2 * self._P + a * a * sig
+        if cross is not None:
+            self._C = a * a * cross if (first or self._C is None) else (1 - a) ** 2 * self._C + a * a * cross
+        wf = self._wf
+        Sw = _skew(wf)
+        M0 = _sts(wf)
+        B = None if self._P is None else rate_noise_bias(self._P)
+        if self._P is not None:
+            lam_b = self._P[0, 0] + self._P[1, 1] + self._P[2, 2]  # >= lambda_max(B), P PSD
+            self._var = (self.forgetting ** 2) * self._var + 2.0 * (dt * lam_b) ** 2 * _ar1_fluctuation_gain(a)
+        self.pe.push((M0 if B is None else M0 - B) * dt, dt)  # eq. 18, unweighted
+        if self.instrument and self._P is not None:
+            # instrument u = K wf, K_a = snr_a / (1 + snr_a): the rate axes whose excitation is
+            # below their noise are shrunk out of the instrument (not of the regressor)
+            self._pow += wf * wf
+            self._noi += np.diag(self._P)
+            snr = np.maximum(self._pow - self._noi, 0.0) / np.maximum(self._noi, 1e-300)
+            k = snr / (1.0 + snr)
+            u = k * wf
+            Su = _skew(u)
+            M = Su.T @ Sw - (float(np.dot(k, np.diag(self._P))) * _I3 - self._P * k[None, :])
+            s = (self._cf @ Su) * self._mask
+            if self._C is not None:
+                s = s - _cross_bias(k[:, None] * self._C)[None, :] * self._mask
+        elif self._lam is None:
+            M = M0 if B is None else M0 - B
+            s = (self._cf @ Sw) * self._mask  # row j: S(wf)^T cf_j
+            if self._C is not None:
+                s = s - _cross_bias(self._C)[None, :] * self._mask
+        else:  # row-weighted: S^T L S and S^T L c, with their noise terms
+            SL = Sw.T * self._lam  # S^T L
+            M = SL @ Sw
+            if self._P is not None:
+                M = M - np.einsum("ab,abij->ij", self._P, self._bias_kernel)
+            s = (self._cf @ SL.T) * self._mask
+            if self._C is not None:
+                s = s - _cross_bias(self._C * self._lam[None, :])[None, :] * self._mask
+        if self.forgetting < 1.0:
+            self._A *= self.forgetting
+            self._b *= self.forgetting
+        self._A += M * dt
+        self._b += s * dt
+        self._dirty = True
+
+    @staticmethod
+    def _cov3(cov) -> np.ndarray:
+        """A per-sample covariance: (3, 3) arrays pass as they are (checked finite), the rest
+        through `_as_cov`."""
+        if isinstance(cov, np.ndarray) and cov.shape == (3, 3):
+            if not np.isfinite(cov).all():
+                raise ValueError(f"omega_cov must be finite, got {cov!r}")
+            return cov
+        return _as_cov(cov, "omega_cov")
+
+    @property
+    def floor(self) -> float:
+        """rad^2/s: eigenvalues of A below max(eig_floor, kappa s_A) are not solved for."""
+        return max(self.eig_floor, self.kappa * math.sqrt(self._var))
+
+    def _solve(self) -> None:
+        A = self._A
+        lam, V = np.linalg.eigh(0.5 * (A + A.T))
+        keep = lam >= self.floor
+        self._n_obs = int(np.count_nonzero(keep))
+        if keep.all():
+            self._rho = (self._b @ _inv3(A).T) * self._mask  # rows: (A^-1 b_j)^T
+            self._proj = _I3.copy()
+        elif keep.any():
+            Vk = V[:, keep]
+            Ak = Vk.T @ A @ Vk  # the equations projected on the kept directions
+            resid = self._b - self.rho0 @ A.T  # rows (b_j - A rho0_j)^T
+            self._rho = (self.rho0 + (resid @ Vk) @ np.linalg.inv(Ak).T @ Vk.T) * self._mask
+            self._proj = Vk @ Vk.T
+        else:
+            self._rho = self.rho0.copy()
+            self._proj = np.zeros((3, 3))
+        self._dirty = False
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); directions below the floor hold rho0."""
+        if self._dirty:
+            self._solve()
+        return self._rho.copy()
+
+    @property
+    def observed(self) -> np.ndarray:
+        """(3, 3) projector onto the directions of Sigma_{e,i} the fit solved for."""
+        if self._dirty:
+            self._solve()
+        return self._proj.copy()
+
+    @property
+    def valid(self) -> bool:
+        """At least two directions of A above the noise floor (a yaw swing excites two; this is
+        the PE test of this estimator - eq. 18's full rank is not needed for those two)."""
+        if self._dirty:
+            self._solve()
+        return self._n_obs >= 2
+
+    @property
+    def normal_matrix(self) -> np.ndarray:
+        """(3, 3) A, rad^2/s (compensated, prefiltered)."""
+        return self._A.copy()
+
+    @property
+    def rhs(self) -> np.ndarray:
+        """(N, 3) b, rad m / s^2 ... (row j: b_j, compensated, prefiltered)."""
+        return self._b.copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# (e) ours, known configuration: the layout's shape, one yaw per agent from the constraint
+# ---------------------------------------------------------------------------------------------
+class RhoLayout(_RhoBase):
+    """rho^i_j from the KNOWN grasp layout and one estimated angle (ours; a known-configuration
+    estimator - keep it apart from the measurement-only ones).
+
+    Assumption 3 of the paper: the payload's configuration (the grasp points l_j in the payload
+    frame) is known, the relative distances and headings are not. With the flat payload held
+    rigidly (end-effector z parallel to the payload's z, assumption 2), every rho^i_j is the known
+    layout difference d_ij = l_j - l_i turned by one unknown angle, the payload frame's yaw in
+    Sigma_{e,i}, gamma_i (R_{P<-e,i} = Rz(gamma_i), as `payload_params.grasp_yaw`):
+
+        rho^i_j = Rz(-gamma_i) d_ij      (so rho^i_j,z = d_ij,z = 0 for the flat payload).
+
+    gamma_i is fitted to the velocity constraint through the normal equations A, b_j of a
+    `RhoFilteredLSQ` run on the same data (prefiltered, bias-compensated): the least-squares cost
+    sum_j rho_j^T A rho_j - 2 b_j^T rho_j restricted to rho_j = Rz(-gamma) d_ij is a trigonometric
+    polynomial in gamma, a0 + a1 cos 2g + a2 sin 2g + b1 cos g + b2 sin g, minimised on a grid and
+    refined by Newton steps. The errors-in-variables shrinkage that biases the free fit scales
+    |rho| but hardly turns it, and the scale is known here, so the fit is nearly unbiased; one
+    angle for N - 1 vectors has far less variance than 3 (N - 1) free components.
+
+    Team fusion (`fuse=True`): R_{e,i}^T R_{e,j} = Rz(-gamma_i) Rz(gamma_j), so the heading is
+    psi^i_j = gamma_j - gamma_i; each other agent's estimate rho^j_i (sent in `rho_others`) gives
+    gamma_j = the angle turning rho^j_i onto d_ji = l_i - l_j, hence a candidate gamma_j - psi^i_j
+    for gamma_i; the estimate is the circular mean of
+    this agent's own angle (weight 2) and the candidates (weight 1 each). Run by every agent on
+    the others' fused values this settles at own 2/(N+1), others 1/(N+1) each, close to the plain
+    average of the N local angles (variance 0.375 of one for N = 3, against 1/3 for the average).
+    A received rho^j_i that is exactly the prior (gamma_j = gamma0: agent j not informed yet, or
+    informed only through this agent) is left out.
+
+    Args:
+        n_agents, agent_index: as `RhoGradient`. layout: (N, 3) grasp points, payload frame, m.
+        fuse: fuse with the others' angles through the heading (needs rho_others).
+        min_information: m^2 rad^2/s, the least information of the angle, I = mean over gamma of
+            sum_j t_j^T A t_j (t_j = d rho_j / d gamma), for the own angle to be fitted; the
+            floor used is max(min_information, fit.floor * sum_j |t_j|^2), the inner fit's noise
+            floor carried to the angle (below it the own angle is the prior gamma0).
+        gamma0: rad, the prior angle (the estimate before the fit is informed).
+        fit options (tau, kappa, eig_floor, forgetting, omega_cov, omega_vel_cov, row_std,
+        pe_window, pe_threshold) go to the inner `RhoFilteredLSQ`.
+
+    `estimate` (N, 3) m; `gamma` this agent's angle (rad, own fit, fused if `fuse`);
+    `gamma_local` the own fit alone; `information` (m^2 rad^2/s); `valid`: the own angle's
+    information clears its floor, or (fuse) another agent's angle has been received.
+    `pe`: the inner fit's monitor.
+    """
+
+    _GRID = np.linspace(-math.pi, math.pi, 73)[:-1]
+    _C1, _S1, _C2, _S2 = np.cos(_GRID), np.sin(_GRID), np.cos(2 * _GRID), np.sin(2 * _GRID)
+
+    def __init__(self, n_agents: int, agent_index: int = 0, layout=None, fuse: bool = True,
+                 min_information: float = 0.01, gamma0: float = 0.0, tau: float = 0.25,
+                 kappa: float = 4.0, eig_floor: float = 0.005, forgetting: float = 1.0,
+                 omega_cov=None, omega_vel_cov=None, row_std=None, pe_window: float = 5.0,
+                 pe_threshold: float = 0.02) -> None:
+        if layout is None:
+            raise ValueError("RhoLayout needs layout, the (N, 3) grasp points in the payload frame")
+        lay = np.array(layout, dtype=float)
+        if lay.shape != (int(n_agents), 3) or not np.all(np.isfinite(lay)):
+            raise ValueError(f"layout must be a finite ({n_agents}, 3) array, got shape {lay.shape}")
+        if not min_information > 0.0:
+            raise ValueError(f"min_information must be > 0, got {min_information!r}")
+        super().__init__(n_agents, agent_index, None, pe_window, pe_threshold, omega_cov)
+        self.layout = lay
+        self.fuse, self.min_information, self.gamma0 = bool(fuse), float(min_information), float(gamma0)
+        self.fit = RhoFilteredLSQ(n_agents, agent_index, tau=tau, kappa=kappa, eig_floor=eig_floor,
+                                  forgetting=forgetting, omega_cov=omega_cov,
+                                  omega_vel_cov=omega_vel_cov, row_std=row_std,
+                                  pe_window=pe_window, pe_threshold=pe_threshold)
+        self.pe = self.fit.pe
+        self._d = (lay - lay[self.agent_index]) * self._mask  # (N, 3) d_ij, payload frame
+        self._q = np.stack([-self._d[:, 1], self._d[:, 0], np.zeros(self.n_agents)], axis=1)  # Rz(90) d
+        self._d2 = float(np.sum(self._d[:, :2] ** 2))  # sum_j |t_j|^2, m^2
+        # d_ji = l_i - l_j = -d_ij: what agent j's rho^j_i is turned onto
+        self.reset()
+
+    def reset(self) -> None:
+        self.fit.reset()
+        self._gamma_local = self.gamma0
+        self._gamma = self.gamma0
+        self._info = 0.0
+        self._info_floor = self.min_information
+        self._others_gamma = np.full(self.n_agents, np.nan)
+        self._psi = np.zeros(self.n_agents)
+        cg, sg = math.cos(self.gamma0), math.sin(self.gamma0)
+        self._rho = (cg * self._d - sg * self._q) * self._mask
+        self._dirty = False
+
+    def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
+               omega_cov=None, omega_vel_cov=None) -> None:
+        """One control step; arguments as `RhoLSQ.update`; rho_others (N, 3), row j = rho^j_i as
+        agent j estimates it (NaN rows: not received), used when `fuse`."""
+        self.fit.update(v, omega, v_others, omega_others, psi, dt, omega_cov=omega_cov,
+                        omega_vel_cov=omega_vel_cov)
+        self._psi = np.asarray(psi, dtype=float)
+        if self.fuse and rho_others is not None:
+            ro = np.asarray(rho_others, dtype=float)
+            if ro.shape != (self.n_agents, 3):
+                raise ValueError(f"rho_others must be shape ({self.n_agents}, 3), currently {ro.shape}")
+            # gamma_j with Rz(gamma_j) rho^j_i = d_ji = -d_ij (2-D angle of one vector pair)
+            dx, dy = -self._d[:, 0], -self._d[:, 1]
+            cr = ro[:, 0] * dy - ro[:, 1] * dx
+            dot = ro[:, 0] * dx + ro[:, 1] * dy
+            ok = self._others & np.isfinite(cr) & np.isfinite(dot) & (np.hypot(cr, dot) > 1e-9)
+            g = np.full(self.n_agents, np.nan)
+            g[ok] = np.arctan2(cr[ok], dot[ok])
+            # an agent whose own angle is not informed yet sends the prior: leave it out
+            g[np.abs(np.angle(np.exp(1j * (g - self.gamma0)))) < 1e-12] = np.nan
+            self._others_gamma = g
+        self._dirty = True
+
+    def _fit_gamma(self) -> None:
+        A = 0.5 * (self.fit._A + self.fit._A.T)
+        b = self.fit._b
+        p, q = self._d, self._q
+        # rho_j(g) = cos g p_j - sin g q_j  (= Rz(-g) d_j)
+        pA, qA = p @ A, q @ A
+        pAp, qAq, pAq = float(np.sum(pA * p)), float(np.sum(qA * q)), float(np.sum(pA * q))
+        bp = float(np.sum(b * p))
+        bq = float(np.sum(b * q))
+        # J(g) = c^2 pAp - 2 c s pAq + s^2 qAq - 2 (c bp - s bq)
+        self._info = float(qAq + pAp) * 0.5  # mean of t^T A t over g (t_j = -sin g p - cos g q)
+        self._info_floor = max(self.min_information, self.fit.floor * self._d2)
+        if self._info < self._info_floor:
+            self._gamma_local = self.gamma0
+            return
+        a1, a2 = 0.5 * (pAp - qAq), -pAq
+        b1, b2 = -2.0 * bp, 2.0 * bq
+
+        grid = a1 * self._C2 + a2 * self._S2 + b1 * self._C1 + b2 * self._S1
+        g = float(self._GRID[int(np.argmin(grid))])
+        for _ in range(4):  # Newton on J'(g) = 0
+            d1 = -2 * a1 * math.sin(2 * g) + 2 * a2 * math.cos(2 * g) - b1 * math.sin(g) + b2 * math.cos(g)
+            d2 = -4 * a1 * math.cos(2 * g) - 4 * a2 * math.sin(2 * g) - b1 * math.cos(g) - b2 * math.sin(g)
+            if d2 <= 0.0:
+                break
+            g -= d1 / d2
+        self._gamma_local = math.atan2(math.sin(g), math.cos(g))
+
+    def _update_estimate(self) -> None:
+        self._fit_gamma()
+        g = self._gamma_local
+        if self.fuse:
+            cand = self._others_gamma - self._psi  # gamma_j - psi^i_j
+            ok = np.isfinite(cand)
+            own_w = 2.0 if self._info >= self._info_floor else 0.0
+            s = own_w * math.sin(g) + float(np.sum(np.sin(cand[ok])))
+            c = own_w * math.cos(g) + float(np.sum(np.cos(cand[ok])))
+            if own_w > 0.0 or ok.any():
+                g = math.atan2(s, c)
+        self._gamma = g
+        cg, sg = math.cos(g), math.sin(g)
+        self._rho = (cg * self._d - sg * self._q) * self._mask
+        self._dirty = False
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """(N, 3) rho^i_j = Rz(-gamma_i) (l_j - l_i) in Sigma_{e,i}, m (row i is 0)."""
+        if self._dirty:
+            self._update_estimate()
+        return self._rho.copy()
+
+    @property
+    def gamma(self) -> float:
+        if self._dirty:
+            self._update_estimate()
+        return float(self._gamma)
+
+    @property
+    def gamma_local(self) -> float:
+        if self._dirty:
+            self._update_estimate()
+        return float(self._gamma_local)
+
+    @property
+    def information(self) -> float:
+        if self._dirty:
+            self._update_estimate()
+        return self._info
+
+    @property
+    def valid(self) -> bool:
+        """The angle's information clears its floor (own fit used), or - with `fuse` - some other
+        agent's angle is in the fused estimate."""
+        if self._dirty:
+            self._update_estimate()
+        return self._info >= self._info_floor or (self.fuse and bool(np.isfinite(self._others_gamma).any()))
