@@ -7,10 +7,13 @@
 
 `baseline` flies the residual env with a zero correction (exactly the base policy) on the
 evaluation seeds the training runs use (10000, 10001 by default), with the same metrics as
-`agents.train.evaluate`. `plot` draws, per scenario, each run's periodic evaluation (mean team
-return on the fixed seeds, deterministic actions) and its training-episode return
-(`rollout/ep_rew_mean`), against the base policy alone. `throughput` trains PPO for --timesteps
-with 1, 2, ... subprocess teams (no evaluation) and reports agent-slot and team steps per second.
+`agents.train.evaluate`. `plot` draws, per scenario, each run's periodic evaluation (top row: mean
+team return on the fixed seeds, deterministic actions) and its training-episode return (bottom
+row: `rollout/ep_rew_mean`, exploration on), against the base policy alone on the evaluation
+seeds; seed 0 solid, seed 1 dashed. `throughput` trains PPO for --timesteps
+with 1, 2, ... teams (no evaluation; n = 1 in-process unless --subproc yes, n > 1 in subprocesses) and
+reports agent-slot and team steps per wall second and per CPU second (this process plus its joined
+subprocesses), with the load average before and after each run.
 """
 
 from __future__ import annotations
@@ -77,37 +80,47 @@ def plot(args) -> None:
     reeval = {}
     for f in args.reeval or []:
         reeval.update(json.loads(Path(f).read_text()))
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(6.2 * len(scenarios), 4.4), squeeze=False)
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(6.4 * len(scenarios), 8.0), squeeze=False)
     colours = {"estimates": "tab:blue", "plain": "tab:orange", "privileged": "tab:green"}
-    for ax, scen in zip(axes[0], scenarios):
+    for k, scen in enumerate(scenarios):
+        ax, ax_tr = axes[0][k], axes[1][k]
         for r, m in zip(runs, metas):
             if m["env"]["scenario"] != scen:
                 continue
             obs = m["env"]["observation"]
             c = colours.get(obs, None)
+            seed = m.get("seed", 0)
+            mk, ls = ("o", "-") if seed == 0 else ("s", "--")
+            tag = f"{obs}, seed {seed}"
             ev = _read_csv(r / "eval.csv")
             if ev:
                 t = [int(e["timesteps"]) for e in ev]
                 y = [float(e["mean_return"]) for e in ev]
-                ax.plot(t, y, "o-", color=c, label=f"{obs}: eval (seeds {args.eval_seeds})")
+                ax.plot(t, y, marker=mk, ls=ls, color=c, label=f"{tag}")
             if r.name in reeval:
                 t_end = int(json.loads((r / "throughput.json").read_text())["timesteps"]) if (r / "throughput.json").is_file() \
                     else (int(ev[-1]["timesteps"]) if ev else 0)
+                first_star = not any(ln.get_marker() == "*" for ln in ax.get_lines())
                 ax.plot([t_end], [reeval[r.name]["mean_return"]], "*", ms=14, color=c, markeredgecolor="k",
-                        label=f"{obs}: final model re-evaluated with the current base")
+                        label="final saved model, re-evaluated (--reeval)" if first_star else None)
             pr = [p for p in _read_csv(r / "progress.csv") if p.get("rollout/ep_rew_mean")]
             if pr:
-                ax.plot([int(p["time/total_timesteps"]) for p in pr], [float(p["rollout/ep_rew_mean"]) for p in pr],
-                        ".-", color=c, alpha=0.35, lw=1, label=f"{obs}: training episodes (mean of last 100)")
-        if scen in base:
-            ax.axhline(base[scen]["mean_return"], color="k", ls="--", lw=1,
-                       label=f"base policy '{base[scen]['base']}' alone (eval seeds)")
-        ax.set_title(f"residual PPO, {scen}, paper noise")
-        ax.set_xlim(left=0)
-        ax.set_xlabel("agent-slot timesteps")
+                ax_tr.plot([int(p["time/total_timesteps"]) for p in pr], [float(p["rollout/ep_rew_mean"]) for p in pr],
+                           marker=mk, ms=3, ls=ls, color=c, lw=1, label=tag)
+        for a in (ax, ax_tr):
+            a.margins(y=0.25)
+            if scen in base:
+                a.axhline(base[scen]["mean_return"], color="k", ls=":", lw=1.5,
+                          label=f"base policy '{base[scen]['base']}' alone (eval seeds)")
+            a.set_xlim(left=0)
+            a.set_xlabel("agent-slot timesteps")
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7, loc="best", ncol=2, framealpha=0.6)
+        ax.set_title(f"residual PPO, {scen}, paper noise: deterministic evaluation, seeds {args.eval_seeds}", fontsize=9)
         ax.set_ylabel("team episode return (max 3000)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax_tr.set_title(f"{scen}: training episodes (exploration on), SB3 ep_rew_mean (mean of the finished ones)",
+                        fontsize=8)
+        ax_tr.set_ylabel("team episode return (max 3000)")
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
@@ -115,24 +128,34 @@ def plot(args) -> None:
 
 
 def throughput(args) -> list[dict]:
+    import os
+
     from agents.train import train_main
 
     rows = []
     for n in args.n_envs:
         out = Path(args.out) / f"n{n}"
+        subproc = "yes" if args.subproc == "yes" or n > 1 else "no"
         argv = ["--algo", "ppo", "--scenario", args.scenario, "--wrapper", args.wrapper, "--timesteps",
-                str(args.timesteps), "--n-envs", str(n), "--subproc", "yes", "--eval-freq", "0",
+                str(args.timesteps), "--n-envs", str(n), "--subproc", subproc, "--eval-freq", "0",
                 "--checkpoint-freq", "0", "--n-steps", str(args.n_steps), "--out", str(out), "--no-progress",
                 "--noise", "paper", "--seed", "0"]
         if args.residual:
             argv += ["--residual", "--residual-base", args.base]
+        load_before = os.getloadavg()
         train_main(argv)
+        load_after = os.getloadavg()
         thr = json.loads((out / "throughput.json").read_text())
         meta = json.loads((out / "coop_aerial.json").read_text())
         m = meta["slots_per_team"]
-        rows.append({"n_envs": n, "slot_steps_per_s": thr["slot_steps_per_s_incl_eval"],
-                     "team_steps_per_s": round(thr["slot_steps_per_s_incl_eval"] / m, 1), "wall_s": thr["wall_s_incl_eval"],
-                     "timesteps": thr["timesteps"]})
+        rows.append({"n_envs": n, "subproc": subproc == "yes", "timesteps": thr["timesteps"],
+                     "wall_s": thr["wall_s_incl_eval"], "cpu_s": thr["cpu_s"],
+                     "cpu_s_main": thr["cpu_s_main"], "cpu_s_children": thr["cpu_s_children"],
+                     "slot_steps_per_s": thr["slot_steps_per_s_incl_eval"],
+                     "team_steps_per_s": round(thr["slot_steps_per_s_incl_eval"] / m, 1),
+                     "team_steps_per_cpu_s": round(thr["timesteps"] / m / max(thr["cpu_s"], 1e-9), 1),
+                     "loadavg_1_5_15_before": [round(x, 2) for x in load_before],
+                     "loadavg_1_5_15_after": [round(x, 2) for x in load_after]})
     (Path(args.out) / "throughput.json").write_text(json.dumps(rows, indent=2))
     print(json.dumps(rows, indent=2))
     return rows
@@ -161,6 +184,8 @@ def main(argv=None) -> int:
     t.add_argument("--base", default="paper")
     t.add_argument("--timesteps", type=int, default=2048)
     t.add_argument("--n-steps", type=int, default=256)
+    t.add_argument("--subproc", choices=("yes", "auto"), default="auto",
+                   help="yes: every team in a subprocess (also n = 1); auto: n = 1 in-process")
     t.add_argument("--out", default="runs/throughput")
     args = p.parse_args(argv)
     {"baseline": baseline, "plot": plot, "throughput": throughput}[args.cmd](args)

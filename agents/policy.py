@@ -17,6 +17,12 @@ correction, which the env's `ResidualActionWrapper` adds to the base policy's).
 random family). It rebuilds inside itself exactly what the wrappers append (random-family
 padding comes from the env itself; estimates from its own `EstimationPipeline`; the agent index)
 and, for a residual agent, returns base + scale x correction, clipped to [-1, 1].
+
+A checkpoint trained on the random family (`scenario="random"`, padded to M agents) also flies a
+fixed scenario of N <= M agents (e.g. the leaderboard's `two_bar` and `three_triangle`): its
+observations are padded exactly as the family pads its own (`family_observation`). A checkpoint
+trained on a fixed scenario flies only envs with that scenario's observation size (ValueError
+otherwise).
 """
 
 from __future__ import annotations
@@ -26,9 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
+from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
 from coop_aerial_env.wrappers import EnvSpec, pipeline_config
 from coop_aerial_env.wrappers import _layout
-from coop_aerial_env.wrappers._base import core_env, n_slots
+from coop_aerial_env.wrappers._base import base_env, core_env, n_slots
 
 FORMAT = "coop_aerial_sb3/1"
 SPEC_FILE, NORM_FILE, MODEL_FILE = "coop_aerial.json", "obs_norm.npz", "model.zip"
@@ -88,6 +95,35 @@ def load_model(path, algo: str | None = None):
     return model, ObsNorm.load(norm_path), EnvSpec.from_dict(meta["env"]), meta
 
 
+def family_slices(m: int) -> dict[str, slice]:
+    """The random family's per-agent observation slices for M = m slots (`envs/random_family.py`)."""
+    return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)),
+                         ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
+
+
+def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
+    """Agent i's observation `obs` of the transport env `core` (N <= m agents) in the random
+    family's padded layout with M = m: the transport slices, `others` zero-padded to m - 1 agents,
+    `others_mask` (1 per present other agent) and `grasp_layout` (own grasp point, then the others',
+    payload frame, m; zeros for absent slots). Identical to what `RandomPayloadParallelEnv` returns
+    for the same inner env (tests/test_agents.py)."""
+    n = core.n
+    if n > m:
+        raise ValueError(f"the env has N = {n} agents, more than the checkpoint's padded team size M = {m}")
+    src, dst = core.obs_slices, family_slices(m)
+    o = np.asarray(obs, dtype=float)
+    out = np.zeros(dst["grasp_layout"].stop)
+    for name in ("q", "qdot", "tau_applied", "payload_desired", "phase"):
+        out[dst[name]] = o[src[name]]
+    k = dst["others"].start
+    out[k:k + 8 * (n - 1)] = o[src["others"]]
+    out[dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
+    order = [i] + [j for j in range(n) if j != i]
+    k = dst["grasp_layout"].start
+    out[k:k + 3 * n] = np.asarray(core.grasp_points)[order].ravel()
+    return out
+
+
 class WrappedEnvPolicy:
     """Acts on the wrapped env's observations (`EnvSpec.make()`), one model for every agent."""
 
@@ -124,7 +160,21 @@ class TrainedPolicy:
             raise ValueError(f"{path}: trained on privileged observations; evaluate it on EnvSpec.make() instead")
         self.privileged = self.spec.residual and self.spec.residual_base in ("tracker", "hover")
         self.env = env
-        self.m = n_slots(env)
+        # a random-family checkpoint on a fixed scenario: pad to the family's M, as the family does
+        self.pad = self.spec.scenario == "random" and isinstance(base_env(env), CoopAerialParallelEnv)
+        if self.pad:
+            self.m = self.spec.random().n_max
+            if core_env(env).n > self.m:
+                raise ValueError(f"{path}: trained on teams of at most {self.m}; the env has {core_env(env).n} agents")
+            base_dim = family_slices(self.m)["grasp_layout"].stop
+        else:
+            self.m = n_slots(env)
+            base_dim = env.observation_space(env.possible_agents[0]).shape[0]
+        want = base_dim + (sum(k for _, k in _layout.layout("est", self.m)) if "estimates" in self.spec.observation
+                           else 0) + (self.m if self.spec.agent_index else 0)
+        if want != self.norm.mean.shape[0]:
+            raise ValueError(f"{path}: trained on scenario {self.spec.scenario!r} (observation {self.norm.mean.shape[0]}"
+                             f" entries); this env gives {want} (another team size or layout)")
         self._pipe_core, self.pipeline = None, None
         self._base_core, self.base_policy = None, None
         self._fresh, self._seed = True, 0
@@ -174,6 +224,9 @@ class TrainedPolicy:
                 onehot[self.env.possible_agents.index(a)] = 1.0
                 extra[a].append(onehot)
         self._fresh = False
+        if self.pad:
+            observations = {a: family_observation(core, self.m, self.env.possible_agents.index(a), o)
+                            for a, o in observations.items()}
         full = {a: np.concatenate([np.asarray(o, dtype=float)] + extra[a]) for a, o in observations.items()}
         act = self.inner.act(full)
         if spec.residual:

@@ -170,6 +170,20 @@ class SharedPolicyVecEnv(VecEnv):
                 out.append(slot)
         return obs, rews, dones, out
 
+    def worker_cpu_seconds(self) -> float:
+        """User + system CPU seconds used so far by the subprocess teams (0 in-process; Linux /proc;
+        the workers are forkserver children, not ours, so RUSAGE_CHILDREN does not see them)."""
+        if isinstance(self.teams, _LocalTeams):
+            return 0.0
+        import os
+
+        tick, total = os.sysconf("SC_CLK_TCK"), 0.0
+        for proc in self.teams.processes:
+            with open(f"/proc/{proc.pid}/stat") as f:
+                fields = f.read().rpartition(")")[2].split()
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime (fields 14, 15 of stat)
+        return total
+
     def close(self):
         self.teams.close()
 

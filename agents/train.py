@@ -12,9 +12,11 @@ timesteps / M.
 
 Written to --out: `model.zip`, `obs_norm.npz`, `coop_aerial.json` (the checkpoint: `agents/policy.py`),
 `checkpoints/step_<t>.zip` (+ `step_<t>_obs_norm.npz`) every --checkpoint-freq, `best/` (best
-evaluation), `eval.csv` (periodic evaluation on fixed seeds, deterministic actions), `progress.csv`
-and `events.out.tfevents.*` (TensorBoard: `tensorboard --logdir DIR`), `throughput.json` (agent-slot
-steps per second, wall time including the evaluations).
+evaluation), `eval.csv` (evaluation on fixed seeds, deterministic actions: at the first rollout
+boundary past every --eval-freq steps, i.e. of the model after a policy update, and of the final
+saved model), `progress.csv` and `events.out.tfevents.*` (TensorBoard: `tensorboard --logdir DIR`),
+`throughput.json` (steps, wall and CPU seconds: the whole run including the evaluations, the
+evaluations alone, this process and the subprocess teams' CPU after their start-up).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import resource
 import shutil
 import time
 from pathlib import Path
@@ -130,6 +133,7 @@ def _callbacks(args, spec, out: Path, vec_norm):
             self.bar = None
             self.eval_env = None
             self.t0 = time.time()
+            self.eval_wall, self.eval_cpu = 0.0, 0.0  # s spent in evaluations (wall, this process's CPU)
             self.csv = out / "eval.csv"
             with open(self.csv, "w", newline="") as f:
                 csv.writer(f).writerow(["timesteps", "wall_s", "mean_return", "std_return", "mean_length", "crashes",
@@ -144,18 +148,33 @@ def _callbacks(args, spec, out: Path, vec_norm):
             if self.bar is not None:
                 self.bar.n = min(t, args.timesteps)
                 self.bar.refresh() if t % 512 == 0 else None
+            return True
+
+        def _on_rollout_start(self):
+            # between rollouts, after the previous policy update: the model evaluated and saved here
+            # is the one that reached t steps (mid-rollout it would be the model before the update)
+            t = self.num_timesteps
             if self.next_ckpt is not None and t >= self.next_ckpt:
                 ck = out / "checkpoints"
                 ck.mkdir(exist_ok=True)
                 self.model.save(ck / f"step_{t}.zip")
                 norm_of().save(ck / f"step_{t}_obs_norm.npz")
-                self.next_ckpt += args.checkpoint_freq
+                while self.next_ckpt <= t:
+                    self.next_ckpt += args.checkpoint_freq
             if self.next_eval is not None and t >= self.next_eval:
                 self.run_eval(t)
-                self.next_eval += args.eval_freq
-            return True
+                while self.next_eval <= t:
+                    self.next_eval += args.eval_freq
 
         def run_eval(self, t):
+            w0, c0 = time.time(), time.process_time()
+            try:
+                return self._run_eval(t)
+            finally:
+                self.eval_wall += time.time() - w0
+                self.eval_cpu += time.process_time() - c0
+
+        def _run_eval(self, t):
             if self.eval_env is None:
                 self.eval_env = spec.make()
             seeds = range(args.eval_seed, args.eval_seed + args.eval_episodes)
@@ -218,31 +237,40 @@ def train_main(argv=None) -> int:
             "argv": list(argv) if argv is not None else None}
     (out / SPEC_FILE).write_text(json.dumps(meta, indent=2))
     cb, norm_of = _callbacks(args, spec, out, vec)
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
+    ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_workers0 = venv.worker_cpu_seconds()  # their start-up (imports, env build) is not training
     try:
         model.learn(total_timesteps=args.timesteps, callback=cb)
-        wall = time.time() - t0
         model.save(out / MODEL_FILE)
         norm_of().save(out / NORM_FILE)
         for name in (SPEC_FILE,):
             if (out / "best").is_dir():
                 shutil.copy(out / name, out / "best" / name)
-        if args.eval_freq <= 0:
-            final = None
-        elif cb.last is not None and cb.last_t >= args.timesteps:
-            final = cb.last  # the last periodic evaluation is already at the requested budget
-        else:
-            final = cb.run_eval(model.num_timesteps)
+        # the final model (after the last update; periodic evaluations run before a rollout, so none
+        # has seen it)
+        final = cb.run_eval(model.num_timesteps) if args.eval_freq > 0 else None
     finally:
         if cb.eval_env is not None:
             cb.eval_env.close()
+        cpu_workers = venv.worker_cpu_seconds() - cpu_workers0
         vec.close()
+    wall, cpu_main = time.time() - t0, time.process_time() - c0  # both include every evaluation
+    ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the subprocess teams (forkserver children: read from /proc) + any child this process waited for
+    cpu_children = cpu_workers + (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime)
     if (out / "checkpoints").is_dir():
         shutil.copy(out / SPEC_FILE, out / "checkpoints" / SPEC_FILE)
     thr = {"timesteps": int(model.num_timesteps), "team_steps": int(model.num_timesteps // venv.m),
            "wall_s_incl_eval": round(wall, 1),
-           "slot_steps_per_s_incl_eval": round(model.num_timesteps / wall, 1), "n_envs": args.n_envs,
-           "subproc": subproc}
+           "slot_steps_per_s_incl_eval": round(model.num_timesteps / wall, 1),
+           "eval_wall_s": round(cb.eval_wall, 1), "eval_cpu_s": round(cb.eval_cpu, 1),
+           "train_wall_s": round(wall - cb.eval_wall, 1),
+           "slot_steps_per_s_train": round(model.num_timesteps / max(wall - cb.eval_wall, 1e-9), 1),
+           "cpu_s_main": round(cpu_main, 1), "cpu_s_children": round(cpu_children, 1),
+           "cpu_s": round(cpu_main + cpu_children, 1),
+           "slot_steps_per_cpu_s_train": round(model.num_timesteps / max(cpu_main + cpu_children - cb.eval_cpu, 1e-9), 1),
+           "n_envs": args.n_envs, "subproc": subproc}
     (out / "throughput.json").write_text(json.dumps(thr, indent=2))
     print(json.dumps({"out": str(out), "final_eval": final, **thr}))
     return 0
