@@ -11,7 +11,7 @@ body roll), trained with paper noise, local frames (docs/agents.md, "Results").
 
 Which scenarios an entry flies: a `two_bar_*` agent only envs with two_bar's observation layout
 (N = 2); a `random_*` agent any transport env of N <= 4 agents (the random family's padding,
-`agents.policy.family_observation`), hence the leaderboard's `two_bar` and `three_triangle`.
+`coop_aerial_env.envs.random_family.family_observation`), hence the leaderboard's `two_bar` and `three_triangle`.
 """
 
 from __future__ import annotations

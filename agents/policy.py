@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
+from coop_aerial_env.envs.random_family import family_observation, family_slices
+from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 from coop_aerial_env.wrappers import EnvSpec, pipeline_config
 from coop_aerial_env.wrappers import _layout
 from coop_aerial_env.wrappers._base import base_env, core_env, n_slots
@@ -93,35 +94,6 @@ def load_model(path, algo: str | None = None):
     if norm_path is None or not norm_path.is_file():
         norm_path = zip_path.parent / NORM_FILE
     return model, ObsNorm.load(norm_path), EnvSpec.from_dict(meta["env"]), meta
-
-
-def family_slices(m: int) -> dict[str, slice]:
-    """The random family's per-agent observation slices for M = m slots (`envs/random_family.py`)."""
-    return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)),
-                         ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
-
-
-def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
-    """Agent i's observation `obs` of the transport env `core` (N <= m agents) in the random
-    family's padded layout with M = m: the transport slices, `others` zero-padded to m - 1 agents,
-    `others_mask` (1 per present other agent) and `grasp_layout` (own grasp point, then the others',
-    payload frame, m; zeros for absent slots). Identical to what `RandomPayloadParallelEnv` returns
-    for the same inner env (tests/test_agents.py)."""
-    n = core.n
-    if n > m:
-        raise ValueError(f"the env has N = {n} agents, more than the checkpoint's padded team size M = {m}")
-    src, dst = core.obs_slices, family_slices(m)
-    o = np.asarray(obs, dtype=float)
-    out = np.zeros(dst["grasp_layout"].stop)
-    for name in ("q", "qdot", "tau_applied", "payload_desired", "phase"):
-        out[dst[name]] = o[src[name]]
-    k = dst["others"].start
-    out[k:k + 8 * (n - 1)] = o[src["others"]]
-    out[dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
-    order = [i] + [j for j in range(n) if j != i]
-    k = dst["grasp_layout"].start
-    out[k:k + 3 * n] = np.asarray(core.grasp_points)[order].ravel()
-    return out
 
 
 class WrappedEnvPolicy:

@@ -115,7 +115,7 @@ def test_shared_policy_vec_env(subproc, short):
 def test_family_observation_equals_the_family_padding():
     """A fixed scenario's observation padded by `family_observation` is the random family's own
     observation of the same inner env (reset and after a step), for N = 2, 3 and 4."""
-    from agents.policy import family_observation
+    from coop_aerial_env.envs.random_family import family_observation
     from coop_aerial_env.envs.random_family import make_random_env
 
     fam = make_random_env(noise="paper")

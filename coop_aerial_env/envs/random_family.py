@@ -81,7 +81,8 @@ from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
 from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MissionSpec, PayloadSpec, Scenario,
                                           ScenarioError, validate)
 
-__all__ = ["RandomPayloadConfig", "RandomPayloadParallelEnv", "make_random_env", "draw_payload"]
+__all__ = ["RandomPayloadConfig", "RandomPayloadParallelEnv", "make_random_env", "draw_payload", "family_slices",
+           "family_observation"]
 
 _TWO_BAR_START = (0.0, 0.6, 0.6)
 _TWO_BAR_GOAL = (1.2, 1.6, 0.6)
@@ -201,9 +202,7 @@ class RandomPayloadParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
-        m = self.n_max
-        return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)),
-                             ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
+        return family_slices(self.n_max)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
@@ -271,18 +270,7 @@ class RandomPayloadParallelEnv(ParallelEnv):
         return {a: self._pad(i, obs[a]) for i, a in enumerate(self.core.possible_agents) if a in obs}
 
     def _pad(self, i: int, o: np.ndarray) -> np.ndarray:
-        n, m = self.core.n, self.n_max
-        src, dst = self.core.obs_slices, self.obs_slices
-        out = np.zeros(self._obs_dim)
-        for name in ("q", "qdot", "tau_applied", "payload_desired", "phase"):
-            out[dst[name]] = o[src[name]]
-        k = dst["others"].start
-        out[k:k + 8 * (n - 1)] = o[src["others"]]
-        out[dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
-        order = [i] + [j for j in range(n) if j != i]
-        k = dst["grasp_layout"].start
-        out[k:k + 3 * n] = self.core.grasp_points[order].ravel()
-        return out
+        return family_observation(self.core, self.n_max, i, o)
 
     def _infos(self, infos: dict) -> dict:
         out = {}
@@ -297,3 +285,31 @@ class RandomPayloadParallelEnv(ParallelEnv):
 def make_random_env(config: RandomPayloadConfig | None = None, **env_kwargs) -> RandomPayloadParallelEnv:
     """`coop_aerial_env.parallel_env(scenario="random", ...)`'s target: the randomised family."""
     return RandomPayloadParallelEnv(config=config, **env_kwargs)
+
+
+def family_slices(m: int) -> dict[str, slice]:
+    """The family's per-agent observation slices for M = m slots (module docstring)."""
+    return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (m - 1)),
+                         ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
+
+
+def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
+    """Agent i's observation `obs` of the transport env `core` (N <= m agents) in the family's
+    padded layout with M = m: the transport slices, `others` zero-padded to m - 1 agents,
+    `others_mask` (1 per present other agent) and `grasp_layout` (own grasp point, then the
+    others', payload frame; zeros for absent slots)."""
+    n = core.n
+    if n > m:
+        raise ValueError(f"the env has N = {n} agents, more than the padded team size M = {m}")
+    src, dst = core.obs_slices, family_slices(m)
+    o = np.asarray(obs, dtype=float)
+    out = np.zeros(dst["grasp_layout"].stop)
+    for name in ("q", "qdot", "tau_applied", "payload_desired", "phase"):
+        out[dst[name]] = o[src[name]]
+    k = dst["others"].start
+    out[k:k + 8 * (n - 1)] = o[src["others"]]
+    out[dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
+    order = [i] + [j for j in range(n) if j != i]
+    k = dst["grasp_layout"].start
+    out[k:k + 3 * n] = np.asarray(core.grasp_points)[order].ravel()
+    return out
