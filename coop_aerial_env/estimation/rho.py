@@ -347,6 +347,12 @@ class PEMonitor:
 class _RhoBase:
     """Input checks, the residual's right-hand side c_j and the PE monitor, shared."""
 
+    def _fresh(self) -> None:
+        """Re-solve a lazily evaluated fit (subclasses with `_dirty` and `_solve`) if new samples
+        arrived since the last read."""
+        if getattr(self, "_dirty", False):
+            self._solve()
+
     def __init__(self, n_agents: int, agent_index: int, rho0, pe_window: float,
                  pe_threshold: float, omega_cov) -> None:
         if int(n_agents) != n_agents or n_agents < 2:
@@ -780,15 +786,13 @@ class RhoLSQ(_RhoBase):
     @property
     def estimate(self) -> np.ndarray:
         """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); unexcited directions hold rho0."""
-        if self._dirty:
-            self._solve()
+        self._fresh()
         return self._rho.copy()  # the lazy solve first; otherwise as `_RhoBase.estimate`
 
     @property
     def observed(self) -> np.ndarray:
         """(3, 3) projector onto the directions of Sigma_{e,i} the fit used."""
-        if self._dirty:
-            self._solve()
+        self._fresh()
         return self._proj.copy()
 
     @property
@@ -1011,23 +1015,20 @@ class RhoFilteredLSQ(_RhoBase):
     @property
     def estimate(self) -> np.ndarray:
         """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); directions below the floor hold rho0."""
-        if self._dirty:
-            self._solve()
+        self._fresh()
         return self._rho.copy()
 
     @property
     def observed(self) -> np.ndarray:
         """(3, 3) projector onto the directions of Sigma_{e,i} the fit solved for."""
-        if self._dirty:
-            self._solve()
+        self._fresh()
         return self._proj.copy()
 
     @property
     def valid(self) -> bool:
         """At least two directions of A above the noise floor (a yaw swing excites two; this is
         the PE test of this estimator - eq. 18's full rank is not needed for those two)."""
-        if self._dirty:
-            self._solve()
+        self._fresh()
         return self._n_obs >= 2
 
     @property
@@ -1183,7 +1184,7 @@ class RhoLayout(_RhoBase):
             g -= d1 / d2
         self._gamma_local = math.atan2(math.sin(g), math.cos(g))
 
-    def _update_estimate(self) -> None:
+    def _solve(self) -> None:
         self._fit_gamma()
         g = self._gamma_local
         if self.fuse:
@@ -1202,32 +1203,27 @@ class RhoLayout(_RhoBase):
     @property
     def estimate(self) -> np.ndarray:
         """(N, 3) rho^i_j = Rz(-gamma_i) (l_j - l_i) in Sigma_{e,i}, m (row i is 0)."""
-        if self._dirty:
-            self._update_estimate()
+        self._fresh()
         return self._rho.copy()
 
     @property
     def gamma(self) -> float:
-        if self._dirty:
-            self._update_estimate()
+        self._fresh()
         return float(self._gamma)
 
     @property
     def gamma_local(self) -> float:
-        if self._dirty:
-            self._update_estimate()
+        self._fresh()
         return float(self._gamma_local)
 
     @property
     def information(self) -> float:
-        if self._dirty:
-            self._update_estimate()
+        self._fresh()
         return self._info
 
     @property
     def valid(self) -> bool:
         """The angle's information clears its floor (own fit used), or - with `fuse` - some other
         agent's angle is in the fused estimate."""
-        if self._dirty:
-            self._update_estimate()
+        self._fresh()
         return self._info >= self._info_floor or (self.fuse and bool(np.isfinite(self._others_gamma).any()))
