@@ -74,28 +74,28 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _guarded(command: str, main, argv, folder: str) -> int:
+    """Run a subcommand's `main(argv)`: Ctrl-C keeps what `folder` holds, a ValueError is reported as
+    a bad argument (exit status 2)."""
+    try:
+        return main(argv)
+    except KeyboardInterrupt:
+        return _interrupted(folder)
+    except ValueError as exc:
+        print(f"coop-aerial {command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
 def table2_main(argv: list[str] | None = None) -> int:
     from baselines.evaluation import table2
 
-    try:
-        return table2.main(argv)
-    except KeyboardInterrupt:
-        return _interrupted("the table2 output folder")
-    except ValueError as exc:
-        print(f"coop-aerial table2: error: {exc}", file=sys.stderr)
-        return 2
+    return _guarded("table2", table2.main, argv, "the table2 output folder")
 
 
 def leaderboard_main(argv: list[str] | None = None) -> int:
     from baselines.evaluation import leaderboard
 
-    try:
-        return leaderboard.main(argv)
-    except KeyboardInterrupt:
-        return _interrupted("out/leaderboard")
-    except ValueError as exc:
-        print(f"coop-aerial leaderboard: error: {exc}", file=sys.stderr)
-        return 2
+    return _guarded("leaderboard", leaderboard.main, argv, "out/leaderboard")
 
 
 if __name__ == "__main__":   # python -m baselines.evaluation.cli evaluate ...
