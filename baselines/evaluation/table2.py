@@ -2,11 +2,18 @@
 
 Our numbers come from `evaluate` runs (one per scenario, the same episodes for every method):
 
-    coop-aerial table2 [--policy paper] [--episodes 30] [--noise paper] [--pipeline improved] [--workers N] [--out out/table2]
+    coop-aerial table2 [--policy improved] [--episodes 30] [--noise paper] [--pipeline improved] [--workers N] [--out out/table2]
 
-which is `coop-aerial evaluate --scenario S --policy paper --estimators <TABLE2_METHODS> --episodes 30
+which is `coop-aerial evaluate --scenario S --policy improved --estimators <TABLE2_METHODS> --episodes 30
 --noise paper --action-mode thrust --seed 0 --pipeline improved --out out/table2/S` for S in two_bar, three_triangle, then
 `out/table2/TABLE2.md` and `table2.json`.
+
+The team is flown by the `improved` baseline, whose own estimator is the side-by-side pipeline's
+main configuration: the pipeline then runs once per step and drives the controller, and every other
+method (the paper's included) is scored on the same measurements of those flights. `--policy paper`
+flies the paper's own closed loop instead (its estimates drive the controller, the side-by-side
+pipeline runs beside it): measured on this 2-core machine, 2 workers, one episode each, two_bar
+27.9 s against 20.3 s with the default, three_triangle 39.8 s against 28.4 s.
 
 The paper's Table 2 (Lee & Kim 2021) gives E_ae (std) and E_me for the mass and rho (x, y, z) of the
 two-robot simulation only (Section 5.2, where the table is introduced); nothing for the COM or for
@@ -132,7 +139,9 @@ def main(argv=None) -> int:
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, run_evaluation
 
     ap = argparse.ArgumentParser(prog="coop-aerial table2", description="The paper's Table 2, redone side by side")
-    ap.add_argument("--policy", default="paper", help="the policy flying the team (default: the paper's baseline)")
+    ap.add_argument("--policy", default="improved",
+                    help="the policy flying the team (default: the improved baseline, which shares the side-by-side "
+                         "pipeline; 'paper' flies the paper's own closed loop, ~40 %% slower)")
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--noise", default="paper")
     ap.add_argument("--frames", default="local", choices=["local", "shared"])

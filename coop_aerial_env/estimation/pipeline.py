@@ -333,6 +333,15 @@ class AgentEstimator:
                         for name in config.method_names}
         self.quantity = {name: registry.get(name).quantity for name in self.methods}
         self.feed = {name: config.observer_of(name) for name in self.methods}
+        # method names by role, in configuration order (estimate's loops)
+        self._by_quantity = {
+            "heading": [n for n, q in self.quantity.items() if q == "heading"],
+            "rho": [n for n, q in self.quantity.items() if q == "rho"],
+            "static": [n for n, q in self.quantity.items() if q in ("mass", "shares", "com")],
+            "com": [n for n, q in self.quantity.items() if q == "com"]}
+        self._takes_vel_cov = {n: hasattr(self.methods[n], "omega_vel_cov") for n in self._by_quantity["rho"]}
+        self._nan_row = np.full(3, np.nan)
+        self._nan_row.setflags(write=False)
         self._observers = {}
         for kind in config.observers_needed:
             kw = dict(config.observer_options.get(kind, {}))
@@ -420,53 +429,59 @@ class AgentEstimator:
         dt = self.dt
         self.time += dt
         cfg = self.config
+        methods, i = self.methods, self.i
         vel_z = np.array([msg.vel_z for msg in messages])
         axes_ok = all(msg.axes_valid for msg in messages)
         out: dict[str, tuple] = {}
         # heading first (rho uses it)
-        pe_reached = self.methods[cfg.rho].pe.reached  # as of the previous step
-        for name, est in self.methods.items():
-            if self.quantity[name] == "heading":
-                est.update(m.R_e, m.tilts, dt)
-                out[name] = (est.estimate, bool(est.valid) and pe_reached)
-        psi = self.methods[cfg.heading].estimate
-        heading_ok = bool(self.methods[cfg.heading].valid) and self.methods[cfg.rho].pe.reached
-        for name, est in self.methods.items():
-            q = self.quantity[name]
-            if q == "rho":
-                ro = np.array([msg.rho[name][self.i] if j != self.i else np.full(3, np.nan)
-                               for j, msg in enumerate(messages)])
-                kw = {}
-                if m.omega_vel_cov is not None and hasattr(est, "omega_vel_cov"):
-                    kw["omega_vel_cov"] = m.omega_vel_cov
-                est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro,
-                           omega_cov=m.omega_cov, **kw)
-                out[name] = (est.estimate, bool(est.valid) and heading_ok)
-            elif q in ("mass", "shares", "com"):
-                obs_kind = self.feed[name]
-                settled = self.time >= SETTLE_TIME[obs_kind]
-                static_ok = q == "shares" or m.transport or not cfg.statics_in_transport
-                if not settled or not static_ok or (q == "com" and not axes_ok):
-                    # the observer's start-up transient would bias every running sum, and payload
-                    # axes (from rho) mean nothing before rho is valid
-                    out[name] = (est.estimate, False)
-                    continue
-                if q == "mass":
-                    est.update(np.array([msg.f_z[obs_kind] for msg in messages]), dt, vel_z=vel_z)
-                    out[name] = (float(est.estimate), bool(est.valid) and settled)
-                elif q == "shares":
-                    est.update(np.array([msg.f_z[obs_kind] for msg in messages]), dt)
-                    out[name] = (est.estimate, bool(est.valid) and settled)
-                else:
-                    est.update(np.array([msg.force_payload[obs_kind] for msg in messages]),
-                               np.array([msg.moment_payload[obs_kind] for msg in messages]), dt)
-                    out[name] = (est.estimate, None)  # validity below (needs rho's)
+        pe_reached = methods[cfg.rho].pe.reached  # as of the previous step
+        for name in self._by_quantity["heading"]:
+            est = methods[name]
+            est.update(m.R_e, m.tilts, dt)
+            out[name] = (est.estimate, bool(est.valid) and pe_reached)
+        psi = methods[cfg.heading].estimate
+        heading_ok = bool(methods[cfg.heading].valid) and pe_reached
+        nan_row = self._nan_row
+        for name in self._by_quantity["rho"]:
+            est = methods[name]
+            ro = np.array([msg.rho[name][i] if j != i else nan_row for j, msg in enumerate(messages)])
+            kw = {}
+            if m.omega_vel_cov is not None and self._takes_vel_cov[name]:
+                kw["omega_vel_cov"] = m.omega_vel_cov
+            est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro,
+                       omega_cov=m.omega_cov, **kw)
+            out[name] = (est.estimate, bool(est.valid) and heading_ok)
+        # the force-fed methods: one array of the messages' inputs per observer, shared
+        f_z, f_pay, m_pay = {}, {}, {}
+        for name in self._by_quantity["static"]:
+            est, q, obs_kind = methods[name], self.quantity[name], self.feed[name]
+            settled = self.time >= SETTLE_TIME[obs_kind]
+            static_ok = q == "shares" or m.transport or not cfg.statics_in_transport
+            if not settled or not static_ok or (q == "com" and not axes_ok):
+                # the observer's start-up transient would bias every running sum, and payload
+                # axes (from rho) mean nothing before rho is valid
+                out[name] = (est.estimate, False)
+                continue
+            if q == "com":
+                if obs_kind not in f_pay:
+                    f_pay[obs_kind] = np.array([msg.force_payload[obs_kind] for msg in messages])
+                    m_pay[obs_kind] = np.array([msg.moment_payload[obs_kind] for msg in messages])
+                est.update(f_pay[obs_kind], m_pay[obs_kind], dt)
+                out[name] = (est.estimate, None)  # validity below (needs rho's)
+                continue
+            if obs_kind not in f_z:
+                f_z[obs_kind] = np.array([msg.f_z[obs_kind] for msg in messages])
+            if q == "mass":
+                est.update(f_z[obs_kind], dt, vel_z=vel_z)
+                out[name] = (float(est.estimate), bool(est.valid) and settled)
+            else:
+                est.update(f_z[obs_kind], dt)
+                out[name] = (est.estimate, bool(est.valid) and settled)
         rho_ok = out[cfg.rho][1]
         self._rho_ok = rho_ok  # this step's payload axes came from the previous rho estimate
-        for name in self.methods:
-            if self.quantity[name] == "com":
-                settled = self.time >= SETTLE_TIME[self.feed[name]]
-                out[name] = (out[name][0], bool(self.methods[name].valid) and settled and rho_ok)
+        for name in self._by_quantity["com"]:
+            settled = self.time >= SETTLE_TIME[self.feed[name]]
+            out[name] = (out[name][0], bool(methods[name].valid) and settled and rho_ok)
         rho = out[cfg.rho][0]
         kind = cfg.observer
         settled = self.time >= SETTLE_TIME[kind]
