@@ -19,7 +19,13 @@ which a machine shared with other jobs inflates less):
   `physics_unloaded`, the figure earlier versions reported: with no thrust the team falls freely,
   the grasp constraints carry almost no load, and the step is about 4x cheaper than a loaded one -
   24 against 106 us on two_bar at 200 solver iterations - presumably the solver's early exit); and
-  the ratio env step time / (substeps x raw physics step), for the flying and the random-action steps.
+  the ratio env step time / (substeps x raw physics step), for the flying and the random-action steps;
+  and the physics inside the flying env steps themselves (`flying.physics_in_step_us`: their own
+  `stepSimulation` calls, timed by wrapping `pybullet.stepSimulation` during those steps) with
+  `flying.env_step_over_own_physics`, the env step over the physics it actually ran. The two
+  physics figures differ (two_bar thrust, idle: ~104 us a substep from the saved state, ~130 us
+  inside the flight): the saved-state batches repeat one actuation from one state, the flight's
+  constraint loads change every substep; the in-flight one is the env's true physics cost.
 - `reset`: `env.reset(seed)` time, ms, after a few flown steps.
 - `pipeline`: cost per agent per control step of the estimators (`EstimationPipeline`, paper
   preset), of the baseline's controller alone (`BaselinePolicy("nominal")`: filter, planner, IK,
@@ -208,6 +214,33 @@ def _fly(env, controller: Callable[[], dict], steps: int) -> tuple[list, list]:
     return wall, cpu
 
 
+class _StepSimulationTimer:
+    """Within the `with` block, every `pybullet.stepSimulation` call (the env's own substeps: the
+    world looks the function up on each step) is timed; `seconds` is their total wall time. The
+    wrapper itself adds well under a microsecond a call."""
+
+    def __enter__(self):
+        import pybullet
+
+        self._module, self._orig, self.seconds, self.calls = pybullet, pybullet.stepSimulation, 0.0, 0
+        orig, clock = self._orig, time.perf_counter
+
+        def timed(*args, **kwargs):
+            t0 = clock()
+            try:
+                return orig(*args, **kwargs)
+            finally:
+                self.seconds += clock() - t0
+                self.calls += 1
+
+        pybullet.stepSimulation = timed
+        return self
+
+    def __exit__(self, *exc):
+        self._module.stepSimulation = self._orig
+        return False
+
+
 # ---------------------------------------------------------------------------------------- sections
 def _env_rows(settings: BenchSettings) -> list:
     import coop_aerial_env
@@ -248,14 +281,17 @@ def _env_rows(settings: BenchSettings) -> list:
                         physics = _raw_physics_step(env, settings, loaded=True)
                         physics_cpu = _raw_physics_step(env, settings, loaded=True, clock=time.process_time)
                         unloaded = _raw_physics_step(env, settings)
-                    fw, fc = [], []
+                    fw, fc, own = [], [], []
                     for _ in range(settings.repeats):
-                        w, c = _fly(env, tracker.act, max(1, settings.fly_steps // settings.repeats))
+                        n_fly = max(1, settings.fly_steps // settings.repeats)
+                        with _StepSimulationTimer() as timer:  # the env's own substeps' physics
+                            w, c = _fly(env, tracker.act, n_fly)
                         fw.append(float(np.mean(w)))
                         fc.append(float(np.mean(c)))
-                    flights[kind] = (fw, fc)
-                fly_wall, fly_cpu = flights["warm"]
-                cold_wall, cold_cpu = flights["cold"]
+                        own.append(timer.seconds / n_fly)
+                    flights[kind] = (fw, fc, own)
+                fly_wall, fly_cpu, fly_own = flights["warm"]
+                cold_wall, cold_cpu, _ = flights["cold"]
                 sub, dt = env.world.substeps, env.dt
                 phys_ctrl = float(np.median(physics)) * sub
                 unloaded_ctrl = float(np.median(unloaded)) * sub
@@ -277,7 +313,10 @@ def _env_rows(settings: BenchSettings) -> list:
                         "real_time_factor": _inverse_stats(fly_wall, dt),
                         "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl),
                         "env_step_cpu_over_physics_cpu": _stats(np.array(fly_cpu) / phys_cpu_ctrl),
-                        "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl)},
+                        "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl),
+                        # the physics inside these very env steps (their stepSimulation calls)
+                        "physics_in_step_us": _stats(np.array(fly_own) * 1e6),
+                        "env_step_over_own_physics": _stats(np.array(fly_wall) / np.array(fly_own))},
                     "flying_cold": {
                         "env_step_us": _stats(np.array(cold_wall) * 1e6),
                         "env_step_cpu_us": _stats(np.array(cold_cpu) * 1e6),
@@ -507,8 +546,9 @@ def format_tables(res: dict) -> str:
                   "| scenario | mode | env steps/s (random) | real-time factor (random) | env step us (flying) | "
                   "env step us (flying, first pass) | env step CPU us (flying) | raw stepSimulation us | "
                   "raw stepSimulation us, unloaded | env step / physics (flying) | env step CPU / physics CPU (flying) | "
-                  "env step / physics (random) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "env step / physics (random) | stepSimulation us inside a flying env step | "
+                  "env step / its own physics (flying) |",
+                  "|" + "---|" * 14]
         for r in res["env"]:
             ra, fl, ph = r["random_actions"], r["flying"], r["physics"]
             lines.append(f"| {r['scenario']} | {r['action_mode']} | {_fmt(ra['env_steps_per_s'])} | "
@@ -516,7 +556,8 @@ def format_tables(res: dict) -> str:
                          f"{_fmt(r['flying_cold']['env_step_us'])} | {_fmt(fl['env_step_cpu_us'])} | "
                          f"{_fmt(ph['step_us'], 1)} | {_fmt(r['physics_unloaded']['step_us'], 1)} | "
                          f"{_fmt(fl['env_step_over_physics'], 2)} | {_fmt(fl['env_step_cpu_over_physics_cpu'], 2)} | "
-                         f"{_fmt(ra['env_step_over_physics'], 2)} |")
+                         f"{_fmt(ra['env_step_over_physics'], 2)} | {_fmt(fl['physics_in_step_us'])} | "
+                         f"{_fmt(fl['env_step_over_own_physics'], 2)} |")
     if "reset" in res:
         lines += ["", "| scenario | reset ms |", "|---|---|"]
         lines += [f"| {r['scenario']} | {_fmt(r['reset_ms'], 2)} |" for r in res["reset"]]

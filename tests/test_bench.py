@@ -41,6 +41,12 @@ def test_run_bench_tiny_all_sections():
     _check_stats(row["physics"]["step_us"])
     # the env step contains `substeps` physics steps: it cannot be cheaper than its raw physics
     assert row["flying"]["env_step_over_physics"]["median"] > 1.0
+    # the physics timed inside the flying steps is part of them, and the timer is removed afterwards
+    _check_stats(row["flying"]["physics_in_step_us"])
+    assert row["flying"]["physics_in_step_us"]["median"] < row["flying"]["env_step_us"]["median"]
+    assert row["flying"]["env_step_over_own_physics"]["median"] > 1.0
+    import pybullet
+    assert pybullet.stepSimulation.__module__ != bench.__name__ and not hasattr(pybullet.stepSimulation, "__wrapped__")
     (reset,) = res["reset"]
     _check_stats(reset["reset_ms"])
     assert [r["agents"] for r in res["scaling"]] == [2, 3]
