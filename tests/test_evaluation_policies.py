@@ -81,3 +81,24 @@ def test_entries_file_and_table(tmp_path):
              "entries": {"hover": {"privileged": True, "tasks": {task: row}, "versions": {"numpy": "2"}}}}
     md = leaderboard.format_leaderboard(json.loads(json.dumps(board)))
     assert "hover (privileged)" in md and "| mass_paper | mass | 0.0200 |" in md
+
+
+def test_entry_scenario_subset(tmp_path):
+    f = tmp_path / "entries.toml"
+    f.write_text('[[entry]]\nname = "bar_only"\npolicy = "random"\nscenarios = ["two_bar"]\n')
+    (e,) = leaderboard.load_entries(f)
+    assert e.scenarios == ("two_bar",)
+    assert e.tasks == (("two_bar", "none"), ("two_bar", "paper"))
+    assert leaderboard.Entry("all", "random").tasks == leaderboard.TASKS
+    for bad in ('"two_bar"', '["five_star"]', "[]"):
+        f.write_text(f'[[entry]]\nname = "x"\npolicy = "random"\nscenarios = {bad}\n')
+        with pytest.raises(ValueError, match="scenarios"):
+            leaderboard.load_entries(f)
+    # the table names the subset
+    task = leaderboard.task_id("two_bar", "none")
+    row = {"success_rate": 1.0, "tracking_rmse": {"mean": 0.1, "std": 0.01}, "crash_rate": 0.0, "wall_time_s": 3.0,
+           "return": {"mean": 10.0, "std": 1.0, "iqm": 9.5, "iqm_ci95": [9.0, 10.0]}, "episodes": 10, "estimators": {}}
+    board = {"task_set": {"version": "v1", "tasks": [task], "episodes": 10, "seeds": "0..9", "action_mode": "thrust",
+                          "frames": "local"},
+             "entries": {"bar_only": {**e.as_dict(), "tasks": {task: row}}}}
+    assert "| bar_only (two_bar only) |" in leaderboard.format_leaderboard(board)

@@ -23,8 +23,11 @@ Submit an entry: add to `baselines/evaluation/entries.toml`
     policy = "sb3:agents/checkpoints/my_agent.zip"   # or "my_pkg.my_module:make_policy"
     description = "PPO, parameter sharing, 2M steps"
     estimators = []                            # registry names your policy's estimates come from, if any
+    scenarios = ["two_bar"]                    # optional: the task set's scenarios it runs (default all)
 
-(`module:callable`: callable(env) -> object with reset(seed) and act(observations) -> actions;
+(`scenarios`: an entry that can fly only some of the task set's scenarios - e.g. a checkpoint
+trained for `two_bar`, whose observation size is fixed by its team - runs only their tasks and
+appears only in their tables; `LEADERBOARD.md` says which. `module:callable`: callable(env) -> object with reset(seed) and act(observations) -> actions;
 see `policies.py`), then run it alone - the other rows of leaderboard.json are kept:
 
     coop-aerial leaderboard --entries my_agent
@@ -67,20 +70,36 @@ def task_id(scenario: str, noise: str) -> str:
     return f"{scenario}/noise={noise}"
 
 
+SCENARIOS = tuple(dict.fromkeys(s for s, _ in TASKS))
+
+
 class Entry:
     """A leaderboard entry: name, policy spec, estimators (registry names scored for it),
-    description, privileged (reads the true state)."""
+    description, privileged (reads the true state), scenarios (the task set's scenarios it runs;
+    default all of them)."""
 
-    def __init__(self, name: str, policy: str, estimators=(), description: str = "", privileged: bool = False):
+    def __init__(self, name: str, policy: str, estimators=(), description: str = "", privileged: bool = False,
+                 scenarios=None):
         if not isinstance(name, str) or not name or "/" in name:
             raise ValueError(f"entry name must be a non-empty string without '/', got {name!r}")
         self.name, self.policy = name, policy
         self.estimators = tuple(estimators)
         self.description, self.privileged = description, bool(privileged)
+        if scenarios is None:
+            scenarios = SCENARIOS
+        if isinstance(scenarios, str) or not scenarios or any(sc not in SCENARIOS for sc in scenarios):
+            raise ValueError(f"entry {name!r}: scenarios must be a non-empty list drawn from {list(SCENARIOS)}, "
+                             f"got {scenarios!r}")
+        self.scenarios = tuple(sc for sc in SCENARIOS if sc in scenarios)
+
+    @property
+    def tasks(self) -> tuple:
+        """The (scenario, noise) tasks of the task set this entry runs."""
+        return tuple(t for t in TASKS if t[0] in self.scenarios)
 
     def as_dict(self) -> dict:
         return {"policy": self.policy, "estimators": list(self.estimators), "description": self.description,
-                "privileged": self.privileged}
+                "privileged": self.privileged, "scenarios": list(self.scenarios)}
 
 
 def builtin_entries() -> list[Entry]:
@@ -117,12 +136,12 @@ def load_entries(path: Path = ENTRIES_FILE) -> list[Entry]:
         raise ValueError(f"{path}: unknown key(s) {sorted(bad)}; expected [[entry]] tables")
     out = []
     for k, e in enumerate(raw.get("entry", [])):
-        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged"}
+        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged", "scenarios"}
         if unknown or "name" not in e or "policy" not in e:
             raise ValueError(f"{path}: entry {k} needs 'name' and 'policy' (and optionally description, "
-                             f"estimators, privileged); unknown key(s) {sorted(unknown)}")
+                             f"estimators, privileged, scenarios); unknown key(s) {sorted(unknown)}")
         out.append(Entry(e["name"], e["policy"], e.get("estimators", ()), e.get("description", ""),
-                         e.get("privileged", False)))
+                         e.get("privileged", False), e.get("scenarios")))
     return out
 
 
@@ -171,7 +190,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
         e = entries[name]
         row = {**e.as_dict(), "tasks": {}}
         t_entry = time.perf_counter()
-        for scen, noise in TASKS:
+        for scen, noise in e.tasks:
             run = Path(runs_dir) / name / f"{scen}-{noise}"
             if fresh and run.exists():
                 shutil.rmtree(run)
@@ -216,6 +235,9 @@ def format_leaderboard(board: dict) -> str:
         for n, r in rows:
             ret, ci = r["return"], r["return"].get("iqm_ci95") or [None, None]
             label = n + (" (privileged)" if entries[n].get("privileged") else "")
+            only = entries[n].get("scenarios")
+            if only and len(only) < len(SCENARIOS):
+                label += f" ({', '.join(only)} only)"
             lines.append(f"| {label} | {r['success_rate']:.2f} | {_f(r['tracking_rmse']['mean'])} +- "
                          f"{_f(r['tracking_rmse']['std'])} | {_f(ret['mean'], 1)} +- {_f(ret['std'], 1)} | "
                          f"{_f(ret.get('iqm'), 1)} [{_f(ci[0], 1)}, {_f(ci[1], 1)}] | {_f(r.get('crash_rate'), 2)} | "
