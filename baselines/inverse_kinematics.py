@@ -39,9 +39,10 @@ from coop_aerial_env.sim.rotations import euler_to_matrix
 __all__ = ["ReachError", "StateTarget", "ArmInverseKinematics"]
 
 
-def _cross(a, b) -> np.ndarray:
-    """a x b for two (3,) vectors (np.cross is ~20x slower on single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _cross_list(a, b) -> list:
+    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
+    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 
@@ -82,6 +83,14 @@ class ArmInverseKinematics:
         self.shoulder = np.array(self._model.jointPlacements[j1].translation)  # base frame, m
         self.l1 = float(np.linalg.norm(self._model.jointPlacements[j2].translation))
         self.l2 = float(np.linalg.norm(self._model.frames[self._gid].placement.translation))
+        self._offset_of: tuple = (None, None)  # (eta bytes, arm_offset) of the last solve
+
+    def _arm_offset_cached(self, eta: np.ndarray) -> np.ndarray:
+        """`arm_offset(eta)`, recomputed only when eta changes (the planned arm is mostly constant)."""
+        key = eta.tobytes()  # bitwise (a float compare would take -0.0 for 0.0)
+        if self._offset_of[0] != key:
+            self._offset_of = (key, self.arm_offset(eta))
+        return self._offset_of[1]
 
     def arm_offset(self, eta) -> np.ndarray:
         """(3,) gripper position relative to the base origin, base axes, m (Pinocchio FK)."""
@@ -128,13 +137,22 @@ class ArmInverseKinematics:
             raise ReachError(f"base pitch {pitch:.3f} rad with gripper pitch {gripper_pitch:.3f} rad needs "
                              f"shoulder {eta[0]:.3f} rad beyond the limit {self.joint_limit}")
         rpy = np.array([roll, pitch, gripper_yaw])
-        r = euler_to_matrix(rpy) @ self.arm_offset(eta)  # odometry axes
-        w = np.array([0.0, 0.0, gripper_yaw_rate])
-        al = np.array([0.0, 0.0, gripper_yaw_acceleration])
-        p = np.asarray(gripper_position, float) - r
-        v = np.asarray(gripper_velocity, float) - _cross(w, r)
-        a = np.asarray(gripper_acceleration, float) - _cross(al, r) - _cross(w, _cross(w, r))
-        q = np.concatenate([p, rpy, eta])
-        qd = np.concatenate([v, [0.0, pitch_rate, gripper_yaw_rate], [-pitch_rate, 0.0]])
-        qdd = np.concatenate([a, [0.0, 0.0, gripper_yaw_acceleration], [0.0, 0.0]])
+        r = (euler_to_matrix(rpy) @ self._arm_offset_cached(eta)).tolist()  # odometry axes
+        # element-wise in Python floats (the same operations as numpy's): w = (0, 0, yaw rate),
+        # al = (0, 0, yaw acceleration); v = v_e - w x r, a = a_e - al x r - w x (w x r)
+        w = (0.0, 0.0, float(gripper_yaw_rate))
+        al = (0.0, 0.0, float(gripper_yaw_acceleration))
+        wr = _cross_list(w, r)
+        alr = _cross_list(al, r)
+        wwr = _cross_list(w, wr)
+        pg = np.asarray(gripper_position, float).tolist()
+        vg = np.asarray(gripper_velocity, float).tolist()
+        ag = np.asarray(gripper_acceleration, float).tolist()
+        eta1, eta2 = eta.tolist()
+        q = np.array([pg[0] - r[0], pg[1] - r[1], pg[2] - r[2], float(roll), float(pitch), float(gripper_yaw),
+                      eta1, eta2])
+        qd = np.array([vg[0] - wr[0], vg[1] - wr[1], vg[2] - wr[2], 0.0, float(pitch_rate), w[2],
+                       -float(pitch_rate), 0.0])
+        qdd = np.array([ag[0] - alr[0] - wwr[0], ag[1] - alr[1] - wwr[1], ag[2] - alr[2] - wwr[2],
+                        0.0, 0.0, al[2], 0.0, 0.0])
         return StateTarget(q, qd, qdd)

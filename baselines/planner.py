@@ -35,6 +35,7 @@ Both are constants of the episode, so `FrameEstimator` low-pass filters them (ti
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -46,9 +47,20 @@ __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_ce
            "nominal_rho", "nominal_heading", "plan_gripper", "PayloadPlanner", "ReferenceSmoother"]
 
 
-def _cross(a, b) -> np.ndarray:
-    """a x b for two (3,) vectors (np.cross is ~20x slower on single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _cross_list(a, b) -> list:
+    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
+    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _clip(x, lo, hi):
+    """np.clip of one float (NaN stays NaN, ties keep x), without numpy's per-call overhead."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+def _wrap(a: float) -> float:
+    """`rotations.wrap_angle` of one Python float, rad (the same float operations)."""
+    return -((-a + math.pi) % (2.0 * math.pi) - math.pi)
 
 
 
@@ -79,7 +91,7 @@ class OdometryFrame:
         """A world-frame trajectory expressed in this odometry frame."""
         Rt = rot_z(self.yaw).T
         return GripperTrajectory(Rt @ (traj.position - self.translation), Rt @ traj.velocity, Rt @ traj.acceleration,
-                                 float(wrap_angle(traj.yaw - self.yaw)), traj.yaw_rate, traj.yaw_acceleration,
+                                 _wrap(float(traj.yaw - self.yaw)), traj.yaw_rate, traj.yaw_acceleration,
                                  traj.pitch)
 
 
@@ -109,17 +121,23 @@ def nominal_heading(yaws: np.ndarray, i: int) -> np.ndarray:
 
 
 def plan_gripper(ref: PayloadReference, angular_acceleration: np.ndarray, centroid: np.ndarray,
-                 grasp_yaw: float) -> GripperTrajectory:
+                 grasp_yaw: float, grasp_rotation: np.ndarray | None = None) -> GripperTrajectory:
     """Eq. 20 (corrected): agent i's desired gripper trajectory in the world frame from the
     payload's desired motion `ref`, its angular acceleration (3,) rad/s^2, r_g (3,) in gripper i's
-    frame (eq. 19) and gripper i's yaw in the payload frame."""
-    R_e = ref.rotation @ rot_z(grasp_yaw)
-    r = -R_e @ centroid  # from the payload origin to the gripper, world axes
-    w, al = ref.angular_velocity, angular_acceleration
-    pos = ref.position + r
-    vel = ref.linear_velocity + _cross(w, r)
-    acc = ref.linear_acceleration + _cross(al, r) + _cross(w, _cross(w, r))
-    pitch = float(-np.arcsin(np.clip(R_e[2, 0], -1.0, 1.0)))
+    frame (eq. 19) and gripper i's yaw in the payload frame. grasp_rotation: rot_z(grasp_yaw)
+    (3, 3), payload <- gripper, if the caller keeps it."""
+    Rz = rot_z(grasp_yaw) if grasp_rotation is None else grasp_rotation
+    R_e = ref.rotation @ Rz
+    r = (-R_e @ centroid).tolist()  # from the payload origin to the gripper, world axes
+    w, al = ref.angular_velocity.tolist(), np.asarray(angular_acceleration).tolist()
+    p_o, v_o, a_o = ref.position.tolist(), ref.linear_velocity.tolist(), ref.linear_acceleration.tolist()
+    wr = _cross_list(w, r)
+    alr = _cross_list(al, r)
+    wwr = _cross_list(w, wr)
+    pos = np.array([p_o[k] + r[k] for k in range(3)])
+    vel = np.array([v_o[k] + wr[k] for k in range(3)])
+    acc = np.array([a_o[k] + alr[k] + wwr[k] for k in range(3)])
+    pitch = float(-np.arcsin(_clip(R_e[2, 0], -1.0, 1.0)))
     return GripperTrajectory(pos, vel, acc, yaw_of(R_e), float(w[2]), float(al[2]), pitch)
 
 
@@ -184,7 +202,7 @@ class FrameEstimator:
         """One unfiltered frame estimate (module docstring); positions m, yaws rad;
         own_gripper_rotation (3, 3) odometry <- own gripper."""
         yaw_leader_o = own_gripper_yaw + heading_to_leader
-        gamma = float(wrap_angle(leader_yaw_world - yaw_leader_o))
+        gamma = _wrap(float(leader_yaw_world - yaw_leader_o))
         p_leader_o = np.asarray(own_gripper_position) + own_gripper_rotation @ np.asarray(rho_to_leader)
         d = np.asarray(leader_position_world) - rot_z(gamma) @ p_leader_o
         return OdometryFrame(d, gamma)
@@ -199,9 +217,9 @@ class FrameEstimator:
             a = self.alpha
             # average while few samples are in (fast start), then the fixed time constant
             a = max(a, 1.0 / (self._n + 1))
-            dyaw = float(wrap_angle(raw.yaw - self.frame.yaw))
+            dyaw = _wrap(float(raw.yaw - self.frame.yaw))
             self.frame = OdometryFrame((1 - a) * self.frame.translation + a * raw.translation,
-                                       float(wrap_angle(self.frame.yaw + a * dyaw)))
+                                       _wrap(float(self.frame.yaw + a * dyaw)))
         self._n += 1
         return self.frame
 
@@ -233,8 +251,8 @@ class ReferenceSmoother:
         if omega is not None and omega < 0:
             raise ValueError(f"omega must be >= 0 rad/s or None, got {omega!r}")
         self.dt, self.omega = float(dt), (float(omega) if omega else 0.0)
-        self._x = None
-        self._v = None
+        self._x: list | None = None  # filter state [x, y, z (m), yaw (rad)] and its rate, floats
+        self._v: list | None = None
 
     def reset(self) -> None:
         self._x = self._v = None
@@ -242,19 +260,23 @@ class ReferenceSmoother:
     def __call__(self, traj: GripperTrajectory) -> GripperTrajectory:
         if self.omega == 0.0:
             return traj
-        x = np.concatenate([traj.position, [traj.yaw]])
-        v = np.concatenate([traj.velocity, [traj.yaw_rate]])
-        a = np.concatenate([traj.acceleration, [traj.yaw_acceleration]])
+        # per component [x, y, z, yaw] in Python floats (the same float operations as numpy's)
+        x = traj.position.tolist() + [float(traj.yaw)]
+        v = traj.velocity.tolist() + [float(traj.yaw_rate)]
+        a = traj.acceleration.tolist() + [float(traj.yaw_acceleration)]
         if self._x is None:
-            self._x, self._v = x.copy(), np.zeros(4)
+            self._x, self._v = list(x), [0.0, 0.0, 0.0, 0.0]
         else:
             # yaw continuous: the raw yaw is unwrapped next to the filtered one
-            x[3] = self._x[3] + wrap_angle(x[3] - self._x[3])
+            x[3] = self._x[3] + _wrap(x[3] - self._x[3])
+        xf, vf = self._x, self._v
         w = self.omega
-        acc = a + w * w * (x - self._x) + 2.0 * w * (v - self._v)
-        out = GripperTrajectory(self._x[:3].copy(), self._v[:3].copy(), acc[:3].copy(), float(wrap_angle(self._x[3])),
-                                float(self._v[3]), float(acc[3]), traj.pitch)
+        w2, w1 = w * w, 2.0 * w
+        acc = [a[k] + w2 * (x[k] - xf[k]) + w1 * (v[k] - vf[k]) for k in range(4)]
+        out = GripperTrajectory(np.array(xf[:3]), np.array(vf[:3]), np.array(acc[:3]), _wrap(xf[3]),
+                                vf[3], acc[3], traj.pitch)
         # semi-implicit Euler step to the next control time
-        self._v = self._v + acc * self.dt
-        self._x = self._x + self._v * self.dt
+        dt = self.dt
+        self._v = vf = [vf[k] + acc[k] * dt for k in range(4)]
+        self._x = [xf[k] + vf[k] * dt for k in range(4)]
         return out

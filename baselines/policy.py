@@ -57,6 +57,7 @@ rotor allocation with saturation. In `wrench` mode the yaw torque is capped like
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Mapping
 
 import numpy as np
@@ -70,7 +71,7 @@ from baselines.inverse_kinematics import ArmInverseKinematics
 from baselines.planner import (FrameEstimator, PayloadPlanner, ReferenceSmoother, geometric_centroid, grasp_yaws,
                                nominal_heading, nominal_rho, plan_gripper)
 from baselines.sliding_mode import (ControlTarget, PayloadModel, SlidingModeController, SlidingModeGains,
-                                    ThrustCascade, roll_projection)
+                                    ThrustCascade, _clip, roll_projection)
 from baselines.state_filter import AgentStateFilter, FilterParams
 
 __all__ = ["VARIANTS", "KINEMATICS", "NOMINAL_MASS", "LeaderMessage", "AgentController", "BaselinePolicy", "make_policy"]
@@ -146,6 +147,15 @@ class AgentController:
         self.duration = float(env.scenario.mission.duration)
         self.rho_prior = nominal_rho(self.layout, self.yaws, self.i)
         self.heading_prior = nominal_heading(self.yaws, self.i)
+        self.rho_prior.flags.writeable = False  # constants of the layout (cached below)
+        self.heading_prior.flags.writeable = False
+        self._centroid_prior = geometric_centroid(self.rho_prior)  # eq. 19 of the known layout, (3,) m
+        self._grasp_rotation = rot_z(self.yaws[self.i])            # payload <- own gripper (3, 3)
+        self._payload_from_gripper = rot_z(-self.yaws[self.i])     # own gripper <- payload (3, 3)
+        self._uniform_shares = np.full(self.n, 1.0 / self.n)
+        self._uniform_shares.flags.writeable = False
+        self._prior_com = np.asarray(self.prior.com, float)
+        self._prior_com.flags.writeable = False
         self.radius = float(np.max(np.linalg.norm(self.layout[:, :2], axis=1)))
         extra_lift = self.n * (self.vehicle.max_total_thrust - self.vehicle.mass * GRAVITY)
         self.mass_limit = max(extra_lift / GRAVITY, 0.0)
@@ -165,19 +175,24 @@ class AgentController:
         return self.rho_prior, self.heading_prior
 
     def _payload(self, est: AgentEstimates | None) -> tuple[float, np.ndarray, np.ndarray]:
-        mass, com, shares = self.prior.mass, np.asarray(self.prior.com, float), np.full(self.n, 1.0 / self.n)
+        mass, com, shares = self.prior.mass, self._prior_com, self._uniform_shares
         if est is not None:
-            if est.valid.get("mass", False) and np.isfinite(est.mass):
-                mass = float(np.clip(est.mass, 0.0, self.mass_limit))
-            if est.valid.get("com", False) and np.all(np.isfinite(est.com)):
-                com = np.asarray(est.com, float)
-                norm = np.linalg.norm(com)
-                if norm > self.radius:
-                    com = com * (self.radius / norm)
-            if est.valid.get("shares", False) and np.all(np.isfinite(est.shares)):
-                c = np.clip(np.asarray(est.shares, float), 0.0, 1.0)
-                if c.sum() > 1e-6:
-                    shares = c / c.sum()
+            if est.valid.get("mass", False) and math.isfinite(est.mass):
+                mass = float(_clip(est.mass, 0.0, self.mass_limit))
+            if est.valid.get("com", False):
+                com_est = np.asarray(est.com, float)
+                if all(map(math.isfinite, com_est.tolist())):
+                    com = com_est
+                    norm = math.sqrt(com.dot(com))  # = np.linalg.norm(com)
+                    if norm > self.radius:
+                        com = com * (self.radius / norm)
+            if est.valid.get("shares", False):
+                shares_est = np.asarray(est.shares, float).tolist()
+                if all(map(math.isfinite, shares_est)):
+                    c = np.array([_clip(x, 0.0, 1.0) for x in shares_est])  # = np.clip(shares, 0, 1)
+                    total = c.sum()
+                    if total > 1e-6:
+                        shares = c / total
         return mass, com, shares
 
     # ---------------------------------------------------------------- the step
@@ -206,20 +221,22 @@ class AgentController:
         q, v = self._qv
         p_e, R_e = self._gripper
         rho, heading = self._kinematics(est)
-        centroid = geometric_centroid(rho)
+        centroid = self._centroid_prior if rho is self.rho_prior else geometric_centroid(rho)
         if self.i != 0:
             raw = FrameEstimator.raw(p_e, yaw_of(R_e), rho[0], heading[0], R_e, leader.gripper_position,
                                      leader.gripper_yaw)
             self.frame.update(raw)
         frame = self.frame.frame
         ref, alpha = self.planner.at(self._time)
-        traj = frame.to_odometry(self.smoother(plan_gripper(ref, alpha, centroid, self.yaws[self.i])))
+        traj = frame.to_odometry(self.smoother(plan_gripper(ref, alpha, centroid, self.yaws[self.i],
+                                                            self._grasp_rotation)))
         pitch = float(self.state.q[4])
         pitch_rate = float(self.state.qdot[4])
         st = self.ik.solve(traj.position, traj.yaw, traj.velocity, traj.yaw_rate, traj.acceleration,
                            traj.yaw_acceleration, gripper_pitch=traj.pitch)
         # closed chain: the shoulder absorbs the measured body pitch (the gripper's pitch is the payload's)
-        joints = np.array([traj.pitch - np.pi / 2 - pitch - self.ik.arm_nominal[1], self.ik.arm_nominal[1]])
+        nominal = float(self.ik.arm_nominal[1])
+        joints = np.array([traj.pitch - np.pi / 2 - pitch - nominal, nominal])
         joint_rates = np.array([-pitch_rate, 0.0])
         target = ControlTarget(st.q[:3], st.qdot[:3], st.qddot[:3], rot_z(traj.yaw),
                                np.array([0.0, 0.0, traj.yaw_rate]), np.array([0.0, 0.0, traj.yaw_acceleration]),
@@ -248,9 +265,13 @@ class AgentController:
             diag = StepDiagnostics(sat, float(np.arccos(np.clip(terms.R[2, 2], -1, 1))), tau)
         else:
             out = self.cascade.command(terms, q, v, target, yaw, roll, demand)
-            a = np.concatenate([2.0 * out.rotors / veh.max_thrust - 1.0, out.joint_torques / veh.max_joint_torque])
-            sat = out.saturated or bool(np.any(np.abs(out.joint_torques) >= veh.max_joint_torque))
-            diag = StepDiagnostics(sat, float(np.arccos(np.clip(out.desired_rotation[2, 2], -1, 1))), out.tau_desired)
+            # element-wise in Python floats (the same operations as numpy's on the arrays)
+            max_thrust, max_joint = veh.max_thrust, veh.max_joint_torque
+            joint_torques = out.joint_torques.tolist()
+            a = [2.0 * f / max_thrust - 1.0 for f in out.rotors.tolist()] + [t / max_joint for t in joint_torques]
+            sat = out.saturated or any(abs(t) >= max_joint for t in joint_torques)
+            diag = StepDiagnostics(sat, float(np.arccos(_clip(out.desired_rotation[2, 2], -1, 1))), out.tau_desired)
+            return np.array([_clip(x, -1.0, 1.0) for x in a], dtype=np.float32), diag
         return np.clip(a, -1.0, 1.0).astype(np.float32), diag
 
     def act(self, est: AgentEstimates | None, leader: LeaderMessage,
@@ -262,7 +283,7 @@ class AgentController:
 
     def _payload_model(self, mass, com, shares, rho, centroid, R_e) -> PayloadModel:
         """r_k (odometry axes) from this agent's gripper attitude, r_g, rho and the COM estimate."""
-        R_o = R_e @ rot_z(-self.yaws[self.i])  # odometry <- payload, from this gripper (rigid grasp)
+        R_o = R_e @ self._payload_from_gripper  # odometry <- payload, from this gripper (rigid grasp)
         com_odom = R_o @ np.array([com[0], com[1], 0.0])
         r_i = -(R_e @ centroid) - com_odom  # COM -> own gripper
         r = r_i + (R_e @ np.asarray(rho).T).T

@@ -67,21 +67,53 @@ torques.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pinocchio as pin
 
-from coop_aerial_env.sim.rotations import skew
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
+
+try:  # the gufunc behind np.linalg.inv, without its per-call wrapper (the same LAPACK call and bits)
+    from numpy.linalg import _umath_linalg as _umath_linalg
+except ImportError:  # pragma: no cover - a numpy without it
+    _umath_linalg = None
 
 __all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "SlidingModeController", "ThrustCascade",
            "allocate_rotors", "roll_projection"]
 
 
-def _cross(a, b) -> np.ndarray:
-    """a x b for two (3,) vectors (np.cross is ~20x slower on single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _cross_list(a, b) -> list:
+    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
+    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
+
+def _clip(x, lo, hi):
+    """np.clip of one float (NaN stays NaN), without numpy's per-call overhead."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+_EYE6 = np.eye(6)
+_EYE6.flags.writeable = False
+_UPPER8 = np.triu(np.ones((8, 8), dtype=bool))  # the upper triangle (with the diagonal) of an (8, 8) matrix
+_UPPER8.flags.writeable = False
+
+
+def _skew(a) -> np.ndarray:
+    """`rotations.skew` of a 3-sequence of floats (the same entries)."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _inv(A: np.ndarray) -> np.ndarray:
+    """np.linalg.inv of a float matrix that is never singular here (I + a positive semi-definite
+    sum): the same LAPACK call (bit-identical), without np.linalg.inv's error-state wrapper, which
+    costs more than the 3x3 inverse itself."""
+    if _umath_linalg is None:
+        return np.linalg.inv(A)
+    return _umath_linalg.inv(A, signature="d->d")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,8 +160,14 @@ class PayloadModel:
         approximation: the paper does not estimate J_o), plus a small floor for two points."""
         r = np.asarray(r, float)
         n = len(r)
-        J = sum((mass / n) * (np.dot(rk, rk) * np.eye(3) - np.outer(rk, rk)) for rk in r)
-        J = J + 1e-4 * np.eye(3)
+        # = sum((mass / n) * (np.dot(rk, rk) * I - np.outer(rk, rk)) for rk in r) + 1e-4 I, the same
+        # float operations (the sum from 0, term by term)
+        dots = np.matmul(r[:, None, :], r[:, :, None])  # (N, 1, 1) np.dot(rk, rk), one BLAS dot each
+        terms = (mass / n) * (dots * _EYE3 - r[:, :, None] * r[:, None, :])
+        J = 0
+        for term in terms:
+            J = J + term
+        J = J + 1e-4 * _EYE3
         return cls(float(mass), r, np.asarray(shares, float), J, int(index))
 
 
@@ -163,33 +201,31 @@ class ModelTerms:
     R: np.ndarray
 
 
-def _vee(E: np.ndarray) -> np.ndarray:
-    return np.array([E[2, 1], E[0, 2], E[1, 0]])
-
-
-def allocate_rotors(vehicle: VehicleParams, thrust: float, torque: np.ndarray) -> tuple[np.ndarray, bool]:
+def allocate_rotors(vehicle: VehicleParams, thrust: float, torque: np.ndarray,
+                    allocation_inverse: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
     """Rotor thrusts (4,) N in [0, max_thrust] for [T, Mx, My, Mz] (N, N m, base axes), and
     whether the command saturated. The yaw torque is reduced first (toward 0) to fit the limits;
-    what still does not fit is clipped."""
-    Ainv = vehicle.allocation_inverse
+    what still does not fit is clipped. allocation_inverse: `vehicle.allocation_inverse` if the
+    caller keeps it (the property inverts the (4, 4) allocation at every access)."""
+    Ainv = vehicle.allocation_inverse if allocation_inverse is None else allocation_inverse
     base = Ainv @ np.array([thrust, torque[0], torque[1], 0.0])
-    col = Ainv[:, 3]
     mz = float(torque[2])
     lo, hi = 0.0, vehicle.max_thrust
     if mz != 0.0:
         # largest scale s in [0, 1] with lo <= base + s mz col <= hi
         s = 1.0
-        step = mz * col
-        for b, c in zip(base, step):
+        step = (mz * Ainv[:, 3]).tolist()
+        rotors = base.tolist()
+        for b, c in zip(rotors, step):
             if c > 0 and b + c > hi:
                 s = min(s, max(0.0, (hi - b) / c))
             elif c < 0 and b + c < lo:
                 s = min(s, max(0.0, (lo - b) / c))
-        rotors = base + s * step
+        rotors = [b + s * c for b, c in zip(rotors, step)]
     else:
-        rotors = base
-    saturated = bool(np.any(rotors < lo - 1e-9) or np.any(rotors > hi + 1e-9))
-    return np.clip(rotors, lo, hi), saturated
+        rotors = base.tolist()
+    saturated = any(r < lo - 1e-9 or r > hi + 1e-9 for r in rotors)
+    return np.array([_clip(r, lo, hi) for r in rotors]), saturated
 
 
 class SlidingModeController:
@@ -204,75 +240,101 @@ class SlidingModeController:
         self._data = self._model.createData()
         self._gid = self._model.getFrameId("gripper")
         self.gains = gains or SlidingModeGains()
+        self._gain_of: tuple = (None, None)  # (ModelTerms, its gain_matrix) of the last call
 
     def model_terms(self, q: np.ndarray, v: np.ndarray, payload: PayloadModel | None) -> ModelTerms:
         """D, C, G, delta of eqs. 8-10/35 at (q, v); payload None = robot alone."""
         m, d = self._model, self._data
         pin.computeAllTerms(m, d, q, v)
-        M = np.triu(d.M) + np.triu(d.M, 1).T
+        # M = np.triu(d.M) + np.triu(d.M, 1).T (Pinocchio fills the upper triangle), C-ordered, with
+        # the same +0.0 added to every entry
+        M = d.M.T + 0.0
+        np.copyto(M, M.T, where=_UPPER8)
         C = pin.computeCoriolisMatrix(m, d, q, v).copy()
         G = np.array(d.g)
-        quat = q[3:7] / np.linalg.norm(q[3:7])
+        quat4 = q[3:7]
+        quat = quat4 / math.sqrt(quat4.dot(quat4))  # = q[3:7] / np.linalg.norm(q[3:7])
         R = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).toRotationMatrix()
-        delta = np.zeros((8, 8))
         if payload is None or payload.mass <= 0.0:
-            return ModelTerms(M, C, G, delta, R)
+            return ModelTerms(M, C, G, np.zeros((8, 8)), R)
         pin.updateFramePlacements(m, d)
         J = pin.getFrameJacobian(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
         dJ = pin.getFrameJacobianTimeVariation(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
         i, c = payload.index, payload.shares[payload.index]
-        r_i = payload.r[i]
-        S = [skew(rk) for rk in payload.r]
-        Pi = np.eye(3) + sum(ck * Sk @ Sk.T for ck, Sk in zip(payload.shares, S))
-        Pi_inv = np.linalg.inv(Pi)
+        shares, inertia, mass = payload.shares, payload.inertia, payload.mass
+        S = np.array([[[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+                      for a in np.asarray(payload.r, float).tolist()])  # (N, 3, 3) S(r_k)
+        # I + sum_k c_k S(r_k) S(r_k)^T: the products (c_k S_k) S_k^T stacked (one BLAS product
+        # per k, as one by one), summed from 0 in order
+        Pi = 0
+        for P_k in (np.asarray(shares, float)[:, None, None] * S) @ S.transpose(0, 2, 1):
+            Pi = Pi + P_k
+        Pi = _EYE3 + Pi
+        Pi_inv = _inv(Pi)
         cEp = np.zeros((6, 6))  # eq. 6
-        cEp[:3, :3] = c * np.eye(3)
+        cEp[:3, :3] = c * _EYE3
         cEp[:3, 3:] = -c * S[i] @ Pi_inv
         cEp[3:, 3:] = c * Pi_inv
-        EmT = np.eye(6)
+        EmT = _EYE6.copy()
         EmT[:3, 3:] = S[i]
         H = np.zeros((6, 6))
-        H[:3, :3] = payload.mass * np.eye(3)
-        H[3:, 3:] = payload.inertia
+        H[:3, :3] = mass * _EYE3
+        H[3:, 3:] = inertia
         w = (J @ v)[3:]  # payload angular velocity = gripper's (rigid grasp), odometry axes
-        Sw = skew(w)
+        Sw = _skew(w.tolist())
+        SwJ = Sw @ inertia
         mu = np.zeros((6, 6))
-        mu[3:, 3:] = Sw @ payload.inertia
+        mu[3:, 3:] = SwJ
         Hdot = np.zeros((6, 6))
-        Hdot[3:, 3:] = Sw @ payload.inertia - payload.inertia @ Sw
-        Go = np.array([0.0, 0.0, payload.mass * GRAVITY, 0.0, 0.0, 0.0])
+        Hdot[3:, 3:] = SwJ - inertia @ Sw
+        Go = np.array([0.0, 0.0, mass * GRAVITY, 0.0, 0.0, 0.0])
         JEm = EmT @ J
-        D = M + J.T @ cEp @ H @ JEm
-        Cc = C + J.T @ cEp @ mu @ JEm + J.T @ cEp @ H @ EmT @ dJ
-        Gg = G + J.T @ cEp @ Go
-        delta = 0.5 * J.T @ cEp @ (Hdot - 2.0 * mu) @ JEm
+        JTc = J.T @ cEp  # J^T (c E^+), shared by all four terms (the same products as written out)
+        JTcH = JTc @ H
+        D = M + JTcH @ JEm
+        Cc = C + JTc @ mu @ JEm + JTcH @ EmT @ dJ
+        Gg = G + JTc @ Go
+        # (0.5 J^T) cE^+ as written = 0.5 (J^T cE^+) bit for bit: a power-of-two scaling commutes
+        # with rounding (no subnormals here)
+        delta = 0.5 * JTc @ (Hdot - 2.0 * mu) @ JEm
         return ModelTerms(D, Cc, Gg, delta, R)
 
     def reference(self, terms: ModelTerms, v: np.ndarray, p: np.ndarray, target: ControlTarget,
                   blocks: slice = slice(0, 8)) -> tuple[np.ndarray, np.ndarray]:
         """(v_r (8,), a_r (8,)) of eq. 36 in v's coordinates (module docstring)."""
         g = self.gains
+        lam_pos, lam_att, lam_joint = g.lam_pos, g.lam_att, g.lam_joint
         R = terms.R
-        pdot = R @ v[:3]
-        w = v[3:6]
-        eta, etad = target.joints, target.joint_rates
-        e_p = p[:3] - target.position
-        ed_p = pdot - target.velocity
-        vr_lin_w = target.velocity - g.lam_pos * e_p
-        ar_lin_w = target.acceleration - g.lam_pos * ed_p
+        pdot = (R @ v[:3]).tolist()
+        # the element-wise parts in Python floats (the same IEEE operations as numpy's), the matrix
+        # products with numpy (BLAS) as before
+        px, py, pz, eta1, eta2 = p.tolist()
+        vel = target.velocity.tolist()
+        acc = target.acceleration.tolist()
+        pos = target.position.tolist()
+        e_p = (px - pos[0], py - pos[1], pz - pos[2])
+        vr_lin_w = [vel[k] - lam_pos * e_p[k] for k in range(3)]
+        ar_lin_w = [acc[k] - lam_pos * (pdot[k] - vel[k]) for k in range(3)]
         Rd = target.rotation
-        e_R = _vee(0.5 * (Rd.T @ R - R.T @ Rd))
-        w_d = R.T @ Rd @ target.angular_velocity
-        e_w = w - w_d
-        vr_ang = w_d - g.lam_att * e_R
-        ar_ang = R.T @ Rd @ target.angular_acceleration - g.lam_att * e_w
-        e_eta = p[3:5] - eta
-        ed_eta = v[6:8] - etad
-        vr_j = etad - g.lam_joint * e_eta
-        ar_j = target.joint_accelerations - g.lam_joint * ed_eta
-        vr_lin = R.T @ vr_lin_w
-        ar_lin = R.T @ ar_lin_w - _cross(w, vr_lin)
-        return np.concatenate([vr_lin, vr_ang, vr_j]), np.concatenate([ar_lin, ar_ang, ar_j])
+        RtRd = R.T @ Rd
+        E = (Rd.T @ R - RtRd).tolist()
+        e_R = (0.5 * E[2][1], 0.5 * E[0][2], 0.5 * E[1][0])  # vee(0.5 (Rd^T R - R^T Rd))
+        w_d = (RtRd @ target.angular_velocity).tolist()
+        w = v[3:6].tolist()
+        al_d = (RtRd @ target.angular_acceleration).tolist()
+        vr_ang = [w_d[k] - lam_att * e_R[k] for k in range(3)]
+        ar_ang = [al_d[k] - lam_att * (w[k] - w_d[k]) for k in range(3)]
+        eta_d, etad = target.joints.tolist(), target.joint_rates.tolist()
+        etadd = target.joint_accelerations.tolist()
+        v6, v7 = v[6:8].tolist()
+        vr_j = [etad[0] - lam_joint * (eta1 - eta_d[0]), etad[1] - lam_joint * (eta2 - eta_d[1])]
+        ar_j = [etadd[0] - lam_joint * (v6 - etad[0]), etadd[1] - lam_joint * (v7 - etad[1])]
+        RT = R.T
+        vr_lin = (RT @ np.array(vr_lin_w)).tolist()
+        ar_lin_b = (RT @ np.array(ar_lin_w)).tolist()
+        wxv = _cross_list(w, vr_lin)
+        ar_lin = [ar_lin_b[k] - wxv[k] for k in range(3)]
+        return np.array(vr_lin + vr_ang + vr_j), np.array(ar_lin + ar_ang + ar_j)
 
     def gain_matrix(self, terms: ModelTerms) -> np.ndarray:
         """K (8,) diagonal, per unit of D's diagonal (module docstring)."""
@@ -286,7 +348,9 @@ class SlidingModeController:
         p = np.concatenate([q[:3], q[7:9]])
         v_r, a_r = self.reference(terms, v, p, target)
         s = v - v_r
-        K = self.gain_matrix(terms)
+        if self._gain_of[0] is not terms:  # K depends on D only: once per ModelTerms (the same bits)
+            self._gain_of = (terms, self.gain_matrix(terms))
+        K = self._gain_of[1]
         return terms.D @ a_r + terms.C @ v_r + terms.G - K * s - terms.delta @ s
 
 
@@ -308,6 +372,7 @@ class ThrustCascade:
 
     def __init__(self, controller: SlidingModeController, vehicle: VehicleParams):
         self.ctl, self.vehicle = controller, vehicle
+        self._allocation_inverse = vehicle.allocation_inverse  # (4, 4), constant per vehicle
 
     def desired_rotation(self, force: np.ndarray, yaw: float, roll: float | None = None) -> np.ndarray:
         """R_d (3, 3) with body z along `force` (odometry axes, tilt limited to max_tilt) and the
@@ -320,36 +385,40 @@ class ThrustCascade:
         tilt = np.arctan2(np.hypot(f[0], f[1]), f[2])
         if tilt > self.ctl.gains.max_tilt:
             h = np.hypot(f[0], f[1])
-            f = np.array([f[0] / h * np.sin(self.ctl.gains.max_tilt), f[1] / h * np.sin(self.ctl.gains.max_tilt),
-                          np.cos(self.ctl.gains.max_tilt)])
-        c = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            sin_t, cos_t = np.sin(self.ctl.gains.max_tilt), np.cos(self.ctl.gains.max_tilt)
+            f = np.array([f[0] / h * sin_t, f[1] / h * sin_t, cos_t])
+        c = (np.cos(yaw), np.sin(yaw), 0.0)
         if roll is None:
-            b3 = f / np.linalg.norm(f)
+            b3 = (f / np.linalg.norm(f)).tolist()
         else:
-            fx, fz = c[0] * f[0] + c[1] * f[1], f[2]  # the force in the heading frame's x-z plane
+            f0, f1, f2 = f.tolist()
+            fx, fz = c[0] * f0 + c[1] * f1, f2  # the force in the heading frame's x-z plane
             pitch = np.arctan2(fx, fz)
             cr, sr = np.cos(roll), np.sin(roll)
-            h = np.array([np.sin(pitch) * cr, -sr, np.cos(pitch) * cr])  # heading frame
-            b3 = np.array([c[0] * h[0] - c[1] * h[1], c[1] * h[0] + c[0] * h[1], h[2]])
-        b2 = _cross(b3, c)
-        b2 /= np.linalg.norm(b2)
-        return np.column_stack([_cross(b2, b3), b2, b3])
+            h = (np.sin(pitch) * cr, -sr, np.cos(pitch) * cr)  # heading frame
+            b3 = [float(c[0] * h[0] - c[1] * h[1]), float(c[1] * h[0] + c[0] * h[1]), float(h[2])]
+        b2 = np.array(_cross_list(b3, c))
+        b2 = (b2 / np.linalg.norm(b2)).tolist()
+        b1 = _cross_list(b2, b3)
+        return np.array([[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]], [b1[2], b2[2], b3[2]]])
 
     @staticmethod
     def roll_of(force: np.ndarray, yaw: float) -> float:
         """The roll (rad) about the heading x axis that puts body z along `force` (odometry axes)."""
-        f = np.asarray(force, float)
-        fy = -np.sin(yaw) * f[0] + np.cos(yaw) * f[1]
-        fx = np.cos(yaw) * f[0] + np.sin(yaw) * f[1]
-        return float(np.arctan2(-fy, np.hypot(fx, max(f[2], 1e-6))))
+        f0, f1, f2 = np.asarray(force, float).tolist()
+        s, c = np.sin(yaw), np.cos(yaw)
+        fy = -s * f0 + c * f1
+        fx = c * f0 + s * f1
+        return float(np.arctan2(-fy, np.hypot(fx, max(f2, 1e-6))))
 
     def force_demand(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray,
                      target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
         """Stage 1: (F_d (3,) N odometry axes, tau_lvl (8,)), the translational rows of eq. 34 with
         the attitude block of eq. 36 taken at the present attitude and rate (no attitude feedback
         into the force: the attitude loop is the inner one)."""
-        tgt1 = dataclasses.replace(target, rotation=terms.R, angular_velocity=np.asarray(v[3:6], float).copy(),
-                                   angular_acceleration=np.zeros(3))
+        tgt1 = ControlTarget(target.position, target.velocity, target.acceleration, terms.R,
+                             np.array(v[3:6], float), np.zeros(3), target.joints, target.joint_rates,
+                             target.joint_accelerations)
         tau_lvl = self.ctl.generalized_force(terms, q, v, tgt1)
         return terms.R @ tau_lvl[:3], tau_lvl
 
@@ -364,16 +433,19 @@ class ThrustCascade:
         R = terms.R
         F_d, tau_lvl = demand if demand is not None else self.force_demand(terms, q, v, target)
         Rd = self.desired_rotation(F_d, yaw, roll)
-        tau = ctl.generalized_force(terms, q, v, dataclasses.replace(target, rotation=Rd))
+        tau = ctl.generalized_force(terms, q, v, ControlTarget(
+            target.position, target.velocity, target.acceleration, Rd, target.angular_velocity,
+            target.angular_acceleration, target.joints, target.joint_rates, target.joint_accelerations))
         thrust = float(F_d @ R[:, 2])
         torque = tau[3:6].copy()
         lim = ctl.gains.yaw_torque_limit
-        torque[2] = np.clip(torque[2], -lim, lim)
-        rotors, sat = allocate_rotors(self.vehicle, thrust, torque)
+        torque[2] = _clip(torque[2], -lim, lim)
+        rotors, sat = allocate_rotors(self.vehicle, thrust, torque, self._allocation_inverse)
         # joint torques from stage 1: through D's arm-body coupling, stage 2's attitude references
         # (-Lambda_R e_w, large while the body turns to R_d) would drive the arm, and the arm's
         # reaction on the base (up to 3 N m) exceeds the rotors' pitch authority (~2.1 N m)
-        joints = np.clip(tau_lvl[6:8], -self.vehicle.max_joint_torque, self.vehicle.max_joint_torque)
+        tj = self.vehicle.max_joint_torque
+        joints = np.array([_clip(tau_lvl[6], -tj, tj), _clip(tau_lvl[7], -tj, tj)])
         return CascadeOutput(rotors, joints, sat, tau_lvl, Rd)
 
 

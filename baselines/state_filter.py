@@ -50,27 +50,59 @@ class _LinearKF:
 
     x (C, n), P (C, n, n); F (n, n), G (n,) input column, Q (n, n), H = I (every state component
     measured except those with infinite measurement variance), R per channel (C, m) diagonal.
+
+    The covariance recursion (P, S, K) does not depend on the measurements, only on P0, F, Q, H and
+    R: its per-step gains are computed once (`_gain`) and replayed - in later episodes from the
+    same P0, and after the recursion has reached its floating-point fixed point (P_k == P_{k-1}
+    bit for bit, ~1000 steps at 120 Hz with the paper's noise), where every later gain is the
+    same. Each gain is the one the recursion itself would compute at that step (bit-identical).
     """
 
     def __init__(self, F, G, Q, H, R):
         self.F, self.G, self.Q, self.H = F, G, Q, H
         self.R = R  # (C, m) measurement variances
+        self._R_diag = np.einsum("cm,mk->cmk", self.R, np.eye(H.shape[0]))  # (C, m, m) diagonal R
         self.x = None
         self.P = None
+        self._p0 = None        # the P0 the stored gains start from
+        self._gains = []       # K (C, n, m) of step k
+        self._covs = []        # P (C, n, n) after step k
+        self._steady = False   # the last stored step is the recursion's fixed point
+        self._k = 0            # steps since reset
 
     def reset(self, x0: np.ndarray, p0: np.ndarray) -> None:
         self.x = x0.copy()
         self.P = np.repeat(p0[None], len(x0), axis=0)
+        if self._p0 is None or not np.array_equal(self._p0, self.P):
+            self._p0 = self.P.copy()
+            self._gains, self._covs, self._steady = [], [], False
+        self._k = 0
+
+    def _gain(self, k: int) -> np.ndarray:
+        """K of step k (steps counted from reset), extending the stored recursion if needed."""
+        if k < len(self._gains):
+            return self._gains[k]
+        if self._steady:
+            return self._gains[-1]
+        F, H = self.F, self.H
+        prev = self._covs[-1] if self._covs else self._p0
+        P = F @ prev @ F.T + self.Q
+        S = H @ P @ H.T + self._R_diag
+        K = P @ H.T @ np.linalg.inv(S)
+        P_post = P - K @ H @ P
+        self._steady = bool(np.array_equal(P_post, prev))
+        self._gains.append(K)
+        self._covs.append(P_post)
+        return K
 
     def step(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
-        F, H = self.F, self.H
-        x = self.x @ F.T + u[:, None] * self.G[None]
-        P = F @ self.P @ F.T + self.Q
-        S = H @ P @ H.T + np.einsum("cm,mk->cmk", self.R, np.eye(H.shape[0]))
-        K = P @ H.T @ np.linalg.inv(S)
-        innov = z - x @ H.T
+        k = self._k
+        K = self._gain(k)
+        self.P = self._covs[min(k, len(self._covs) - 1)]
+        self._k = k + 1
+        x = self.x @ self.F.T + u[:, None] * self.G[None]
+        innov = z - x @ self.H.T
         self.x = x + np.einsum("cnm,cm->cn", K, innov)
-        self.P = P - K @ H @ P
         return self.x
 
 
@@ -116,6 +148,8 @@ class AgentStateFilter:
         Hj = np.eye(2)
         Rj = np.column_stack([np.maximum(self.q_std[6:], 1e-6) ** 2, np.maximum(self.qdot_std[6:], 1e-6) ** 2])
         self._joints = _LinearKF(Fj, np.zeros(2), Qj, Hj, Rj)
+        self._gravity = np.array([0.0, 0.0, GRAVITY])  # m/s^2, odometry axes (z up)
+        self._no_input = np.zeros(2)  # the joints' filter has no input
         self.state: FilteredState | None = None
 
     def reset(self, q_meas, qdot_meas) -> FilteredState:
@@ -143,9 +177,13 @@ class AgentStateFilter:
             self.state = FilteredState(q_meas.copy(), qdot_meas.copy(), np.zeros(3))
             return self.state
         R = euler_to_matrix(q_meas[3:6])
-        u = R @ np.asarray(tau_applied, float)[:3] / self.mass - np.array([0.0, 0.0, GRAVITY])
-        xb = self._base.step(u, np.column_stack([q_meas[:3], qdot_meas[:3]]))
-        xj = self._joints.step(np.zeros(2), np.column_stack([q_meas[6:], qdot_meas[6:]]))
+        u = R @ np.asarray(tau_applied, float)[:3] / self.mass - self._gravity
+        z = np.empty((3, 2))  # = np.column_stack([q_meas[:3], qdot_meas[:3]])
+        z[:, 0], z[:, 1] = q_meas[:3], qdot_meas[:3]
+        xb = self._base.step(u, z)
+        zj = np.empty((2, 2))
+        zj[:, 0], zj[:, 1] = q_meas[6:], qdot_meas[6:]
+        xj = self._joints.step(self._no_input, zj)
         q = q_meas.copy()
         qd = qdot_meas.copy()
         q[:3], qd[:3] = xb[:, 0], xb[:, 1]

@@ -118,6 +118,10 @@ class _HeadingBase:
             raise ValueError(f"R_e must be shape (3, 3), currently {R_e.shape}")
         if tilts.shape != (self.n_agents, 2):
             raise ValueError(f"tilts must be shape ({self.n_agents}, 2), currently {tilts.shape}")
+        self._step(R_e, tilts)
+
+    def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
+        """`update` on checked inputs (float arrays (3, 3) and (N, 2)); the pipeline's path."""
         b = R_e[2]  # gravity direction in Sigma_{e,i}
         z_i = complex(b[0], b[1])
         phi, theta = tilts[:, 0], tilts[:, 1]

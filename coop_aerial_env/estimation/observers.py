@@ -108,15 +108,17 @@ class _MomentumBalance:
         beta = self.model.coriolis(q, v).T @ v - self.model.gravity(q)
         return p, beta
 
-    def _begin(self, q, v, tau_applied, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-        """Validate an update's inputs; return (p, tau, beta_prev, beta, dt) and roll beta forward."""
+    def _begin(self, q, v, tau_applied, dt, terms=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """Validate an update's inputs; return (p, tau, beta_prev, beta, dt) and roll beta forward.
+        terms: `_terms(q, v)` if already formed (e.g. by another observer of the same model and
+        state, as the estimation pipeline does), else None."""
         if self._beta_prev is None:
             raise RuntimeError(f"{type(self).__name__}.update called before reset(q, v)")
         dt = _dt(dt)
         tau = np.asarray(tau_applied, dtype=float)
         if tau.shape != (NV,):
             raise ValueError(f"tau_applied must be shape ({NV},), currently {tau.shape}")
-        p, beta = self._terms(q, v)
+        p, beta = self._terms(q, v) if terms is None else terms
         beta_prev, self._beta_prev = self._beta_prev, beta
         return p, tau, beta_prev, beta, dt
 
@@ -154,7 +156,11 @@ class MomentumObserver(_MomentumBalance):
     def update(self, q, v, tau_applied, dt) -> np.ndarray:
         """Advance by dt (s) to the measured state (q (9,), v (8,)); `tau_applied` (8,) is the
         generalized force held over that interval. Returns tau_ext_hat (8,) = r (N, N m)."""
-        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt)
+        return self._update(q, v, tau_applied, dt, None)
+
+    def _update(self, q, v, tau_applied, dt, terms) -> np.ndarray:
+        """`update` with the model terms (p, beta) of (q, v) given (None: formed here)."""
+        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt, terms)
         # z_k = z_prev + tau dt + dt/2 (beta_prev + beta) + dt/2 (r_prev + r_k), r_k = K (p_k - z_k):
         z_star = self._z + tau * dt + 0.5 * dt * (beta_prev + beta + self._estimate)
         c = 0.5 * dt * self.gain
@@ -256,7 +262,11 @@ class SuperTwistingObserver(_MomentumBalance):
     def update(self, q, v, tau_applied, dt) -> np.ndarray:
         """Advance by dt (s) to the measured state (q (9,), v (8,)); `tau_applied` (8,) is the
         generalized force held over that interval. Returns tau_ext_hat (8,) = sigma (N, N m)."""
-        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt)
+        return self._update(q, v, tau_applied, dt, None)
+
+    def _update(self, q, v, tau_applied, dt, terms) -> np.ndarray:
+        """`update` with the model terms (p, beta) of (q, v) given (None: formed here)."""
+        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt, terms)
         n = self.substeps
         if n == 1:
             self._implicit_step(p, tau * dt + 0.5 * dt * (beta_prev + beta), dt)

@@ -86,6 +86,10 @@ __all__ = [
 # ---------------------------------------------------------------------------------------------
 # pure kernels
 # ---------------------------------------------------------------------------------------------
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
+
 def _check_n(n_agents) -> int:
     if int(n_agents) != n_agents or n_agents < 2:
         raise ValueError(f"n_agents must be an integer >= 2, got {n_agents!r}")
@@ -191,9 +195,13 @@ def grasp_yaw(rho_i, layout, agent_index: int) -> float:
     r = _mat(rho_i, n, "rho_i")
     if not 0 <= agent_index < n:
         raise ValueError(f"agent_index must be in [0, {n}), got {agent_index!r}")
-    d = lay - lay[agent_index]
-    cross = np.sum(r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0])
-    dot = np.sum(r[:, 0] * d[:, 0] + r[:, 1] * d[:, 1])
+    return _grasp_yaw(r, lay - lay[agent_index])
+
+
+def _grasp_yaw(r: np.ndarray, d: np.ndarray) -> float:
+    """`grasp_yaw` on checked inputs: r (N, 3) rho^i_j, d (N, 3) l_j - l_i, m."""
+    cross = (r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0]).sum()
+    dot = (r[:, 0] * d[:, 0] + r[:, 1] * d[:, 1]).sum()
     return float(math.atan2(cross, dot))
 
 
@@ -206,13 +214,18 @@ def to_payload_axes(vec_odom, R_e, gamma: float) -> np.ndarray:
     R_e = np.asarray(R_e, dtype=float)
     if R_e.shape != (3, 3):
         raise ValueError(f"R_e must be shape (3, 3), currently {R_e.shape}")
-    c, s = math.cos(gamma), math.sin(gamma)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    M = Rz @ R_e.T
+    M = _payload_axes_matrix(R_e, gamma)
     w = np.asarray(vec_odom, dtype=float)
     if w.shape[-1] != 3:
         raise ValueError(f"vec_odom must end in 3 components, currently {w.shape}")
     return w @ M.T
+
+
+def _payload_axes_matrix(R_e: np.ndarray, gamma: float) -> np.ndarray:
+    """(3, 3) Rz(gamma) R_e^T, payload axes <- odometry axes (`to_payload_axes` = w @ it.T)."""
+    c, s = math.cos(gamma), math.sin(gamma)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ R_e.T
 
 
 def vertical_velocity(R_e, v_e) -> float:
@@ -594,11 +607,15 @@ class MassRef4Agent:
     def update(self, f_z_own, theta_others, dt, accel_z=None) -> None:
         dt = _check_dt(dt)
         th = _vec(theta_others, self.n_agents, "theta_others")
-        ok = self._others & np.isfinite(th)
+        self._step(f_z_own, th, np.isfinite(th), dt, accel_z)
+
+    def _step(self, f_z_own, th: np.ndarray, finite: np.ndarray, dt: float, accel_z) -> None:
+        """`update` on checked inputs; finite = np.isfinite(th) (shared by a `MassRef4` team)."""
+        ok = self._others & finite
         Y = self.gravity + (0.0 if accel_z is None else float(accel_z))
         n_nb = int(np.count_nonzero(ok))
         rate = -self.gamma * Y * (Y * self._theta - float(f_z_own))
-        rate -= self.k_c * float(np.sum(self._theta - th[ok]))
+        rate -= self.k_c * float((self._theta - th[ok]).sum())
         h = dt * (self.gamma * Y * Y + self.k_c * n_nb)
         self._theta += rate * dt * (1.0 if h <= 1.0 else 1.0 / h)
         self.elapsed += dt
@@ -644,9 +661,11 @@ class MassRef4:
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
         f = _vec(f_z, self.n_agents, "f_z")
+        dt = _check_dt(dt)
         th = np.array([a.theta for a in self.agents])
+        finite = np.isfinite(th)
         for i, a in enumerate(self.agents):
-            a.update(f[i], th, dt, accel_z)
+            a._step(f[i], th, finite, dt, accel_z)
 
     @property
     def estimate(self) -> float:
@@ -821,7 +840,7 @@ class ComFullWrench:
             self._A *= self.forgetting
             self._b *= self.forgetting
         # S(F)^T S(F) = |F|^2 I - F F^T;  S(F)^T M = -F x M = M x F
-        self._A += dt * (np.dot(F, F) * np.eye(3) - np.outer(F, F))
+        self._A += dt * (np.dot(F, F) * _I3 - F[:, None] * F)  # F[:, None] * F: np.outer's product
         self._b -= dt * np.array([M[1] * F[2] - M[2] * F[1], M[2] * F[0] - M[0] * F[2],
                                   M[0] * F[1] - M[1] * F[0]])
         self.samples += 1

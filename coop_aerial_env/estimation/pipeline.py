@@ -32,8 +32,9 @@ Per step, per agent (`AgentEstimator`)
    gripper axes (J_local v, equal to `RobotModel.gripper_twist`); the noise covariance of that
    twist (see "Angular-rate noise"); the wrench in payload axes (`payload_params.to_payload_axes`
    with gamma_i = `grasp_yaw` of the agent's latest rho estimate); the vertical grasp-point
-   velocity (R_e v_e)_z. Pinocchio: from_paper (none), one observer update (M, C, g), one frame
-   Jacobian, one forward kinematics - once per agent per step, shared by every method.
+   velocity (R_e v_e)_z. Pinocchio: from_paper (none), one evaluation of the observers' model
+   terms (M, C, g; shared by both observers when both run), one frame Jacobian, one forward
+   kinematics - once per agent per step, shared by every method.
 2. `estimate(messages) -> AgentEstimates`: every configured method of this agent, fed with its own
    measurement and the messages of the others.
 
@@ -87,6 +88,14 @@ Outputs
 - `MethodEstimates` of every method run (main and extra): `values[i]` agent i's estimate (the same
 shape as the quantity's field of `AgentEstimates`), `valid` (N,) bool.
 
+Shared work (same values as every method run alone through its public `update`; tests/
+test_estimation_speed_equivalence.py checks it bit for bit): the rho methods of an agent get one
+`rho._Step` per step (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias and the PE sample
+formed once, the covariances checked once); RhoGradient, RhoRef10 and RhoLSQ without a
+constructor covariance and with equal PE window and threshold share one `PEMonitor` (theirs see the
+same samples); prefiltered fits in the same state (rho_lsq_filtered and rho_layout's inner fit)
+share their prefilter's arrays; rho_others is formed only for the methods that read it.
+
 Validity (`AgentEstimates.valid`, quantity -> bool; "settled" = `SETTLE_TIME[observer]` s since
 reset, before which the force-fed methods are not fed at all, so that the observer's start-up
 transient does not enter their running sums - measured: mass_rls 6 % low on two_bar without this):
@@ -115,8 +124,9 @@ import numpy as np
 from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.estimation import payload_params as pp
 from coop_aerial_env.estimation import registry
+from coop_aerial_env.estimation import rho as _rho
 from coop_aerial_env.estimation.observers import DEFAULT_FIRST_ORDER_GAIN, MomentumObserver, SuperTwistingObserver
-from coop_aerial_env.sim.rotations import euler_rate_matrix, euler_to_matrix, matrix_to_euler
+from coop_aerial_env.sim.rotations import euler_rate_matrix, euler_to_matrix
 
 __all__ = ["AgentEstimates", "AgentEstimator", "AgentMessage", "EstimationPipeline", "MethodEstimates",
            "OBSERVERS", "PipelineConfig", "TeamEstimates"]
@@ -348,14 +358,49 @@ class AgentEstimator:
             cls = SuperTwistingObserver if kind == "sosm" else MomentumObserver
             self._observers[kind] = cls(self.model, **kw)
         self._others_idx = [j for j in range(self.n) if j != self.i]
+        # per-step constants and method lists of `measure` / `estimate` (configuration order)
+        self._sl = tuple(self.slices[k] for k in ("q", "qdot", "tau_applied", "others", "phase"))
+        self._d = self.layout - self.layout[self.i]  # l_j - l_i (grasp_yaw), payload frame
+        self._cov_v = np.zeros((8, 8))  # Cov[v] buffer (_twist_cov; its off-block zeros stay)
+        self._qd_var_parts = (self._qd_var[:3], self._qd_var[3:6], self._qd_var[6], self._qd_var[7])
+        self._oth_rows = np.array(self._others_idx, dtype=np.intp)  # rows of the others
+        self._rho_names = list(self._by_quantity["rho"])
+        self._heading_list = [(n, self.methods[n], not getattr(self.methods[n], "printed", False))
+                              for n in self._by_quantity["heading"]]
+        self._rho_list = [(n, self.methods[n], self._takes_vel_cov[n], hasattr(self.methods[n], "_step"),
+                           bool(getattr(self.methods[n], "uses_rho_others", True)))
+                          for n in self._by_quantity["rho"]]
+        self._static_list = [(n, self.methods[n], self.quantity[n], self.feed[n], SETTLE_TIME[self.feed[n]])
+                             for n in self._by_quantity["static"]]
+        self._com_list = [(n, self.methods[n], SETTLE_TIME[self.feed[n]]) for n in self._by_quantity["com"]]
+        self._share_pe_monitors()
         self.time = 0.0
         self._meas: _Measurement | None = None
         self._rho_ok = False
 
     # ------------------------------------------------------------------ helpers
+    def _share_pe_monitors(self) -> None:
+        """One `PEMonitor` for the rho methods whose monitors see the same samples.
+
+        RhoGradient, RhoRef10 and RhoLSQ each feed their monitor dt (S(omega)^T S(omega) - B)
+        of the same omega and covariance (B from the step's omega_cov, or from the constructor's
+        when the step has none - so only methods without a constructor covariance qualify); with
+        equal window and threshold their monitors hold equal sums, eigenvalues and latches. They
+        share the first one's monitor, which takes each step's sample once (`_push_once`)."""
+        kinds = (_rho.RhoGradient, _rho.RhoRef10, _rho.RhoLSQ)
+        shared: dict = {}
+        for name in self._by_quantity["rho"]:
+            est = self.methods[name]
+            if type(est) not in kinds or est._bias_const is not None or est.pe._bias is not None:
+                continue
+            key = (est.pe.window, est.pe.threshold)
+            if key in shared:
+                est.pe = shared[key]
+            else:
+                shared[key] = est.pe
     def _state(self, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         obs = np.asarray(obs, dtype=float)
-        return (obs[self.slices["q"]], obs[self.slices["qdot"]], obs[self.slices["tau_applied"]])
+        return (obs[self._sl[0]], obs[self._sl[1]], obs[self._sl[2]])
 
     def reset(self, obs) -> None:
         """Start an episode from this agent's first observation (observers at tau_ext = 0)."""
@@ -375,23 +420,29 @@ class AgentEstimator:
             return None, None
         rpy = qp[3:6]
         E = euler_rate_matrix(rpy)
-        cov_v = np.zeros((8, 8))
-        cov_v[:3, :3] = (R.T * self._qd_var[:3]) @ R
-        cov_v[3:6, 3:6] = (E * self._qd_var[3:6]) @ E.T
-        cov_v[6, 6], cov_v[7, 7] = self._qd_var[6], self._qd_var[7]
+        cov_v = self._cov_v  # only the blocks below are written; the rest stays 0
+        var_lin, var_ang, var_6, var_7 = self._qd_var_parts
+        cov_v[:3, :3] = (R.T * var_lin) @ R
+        cov_v[3:6, 3:6] = (E * var_ang) @ E.T
+        cov_v[6, 6], cov_v[7, 7] = var_6, var_7
         c = J_local @ cov_v @ J_local.T
         return c[3:, 3:], c[3:, :3]
 
     # ------------------------------------------------------------------ phase 1: local
     def measure(self, obs) -> AgentMessage:
         """Process this agent's observation of the step just taken; return its message."""
-        qp, qdp, tau = self._state(obs)
+        obs = np.asarray(obs, dtype=float)
+        sl_q, sl_qd, sl_tau, sl_oth, sl_phase = self._sl
+        qp, qdp, tau = obs[sl_q], obs[sl_qd], obs[sl_tau]
         q, v = self.model.from_paper(qp, qdp)
         forces, moments = {}, {}
         J = self.model.gripper_jacobian(q, "world_aligned")
         JJt = J @ J.T
+        terms = None  # the model terms p = M v, C^T v - g: one evaluation for every observer
         for kind, ob in self._observers.items():
-            tau_ext = ob.update(q, v, tau, self.dt)
+            if terms is None:
+                terms = ob._terms(q, v)
+            tau_ext = ob._update(q, v, tau, self.dt, terms)
             lam = -np.linalg.solve(JJt, J @ tau_ext)  # grasp_wrench.grasp_wrench's formula
             forces[kind], moments[kind] = lam[:3], lam[3:]
         _, R_e = self.model.gripper_pose(q)
@@ -401,18 +452,25 @@ class AgentEstimator:
         v_e, w_e = twist[:3], twist[3:]
         omega_cov, omega_vel_cov = self._twist_cov(qp, euler_to_matrix(qp[3:6]), J_local)
         # the others' communicated twists and tilts (env's `others` slice, same step)
-        oth = np.asarray(obs, dtype=float)[self.slices["others"]].reshape(self.n - 1, 8)
+        oth = obs[sl_oth].reshape(self.n - 1, 8)
         v_o, w_o, tilts = np.empty((self.n, 3)), np.empty((self.n, 3)), np.empty((self.n, 2))
-        v_o[self._others_idx], w_o[self._others_idx], tilts[self._others_idx] = oth[:, :3], oth[:, 3:6], oth[:, 6:8]
-        own_tilt = matrix_to_euler(R_e)[:2]
+        rows = self._oth_rows
+        v_o[rows], w_o[rows], tilts[rows] = oth[:, :3], oth[:, 3:6], oth[:, 6:8]
+        # = matrix_to_euler(R_e)[:2] (its roll and pitch formulas; np.clip as minimum/maximum)
+        own_tilt = np.array([np.arctan2(R_e[2, 1], R_e[2, 2]),
+                             -np.arcsin(np.minimum(np.maximum(R_e[2, 0], -1.0), 1.0))])
         v_o[self.i], w_o[self.i], tilts[self.i] = v_e, w_e, own_tilt
-        transport = bool(np.asarray(obs, dtype=float)[self.slices["phase"]][1] > 0.5)
+        transport = bool(obs[sl_phase][1] > 0.5)
         self._meas = _Measurement(R_e, v_e, w_e, own_tilt, transport, forces, moments, omega_cov,
                                   omega_vel_cov, v_o, w_o, tilts)
-        gamma = pp.grasp_yaw(self.methods[self.config.rho].estimate, self.layout, self.i)
-        fp = {k: pp.to_payload_axes(f, R_e, gamma) for k, f in forces.items()}
-        mp = {k: pp.to_payload_axes(m, R_e, gamma) for k, m in moments.items()}
-        rho_msg = {name: est.estimate for name, est in self.methods.items() if self.quantity[name] == "rho"}
+        # pp.grasp_yaw and pp.to_payload_axes, their checks (of data built here) left out and the
+        # rotation Rz(gamma) R_e^T formed once for the four vectors
+        gamma = pp._grasp_yaw(self.methods[self.config.rho].estimate, self._d)
+        to_pay = pp._payload_axes_matrix(R_e, gamma).T
+        fp = {k: f @ to_pay for k, f in forces.items()}
+        mp = {k: m @ to_pay for k, m in moments.items()}
+        methods = self.methods
+        rho_msg = {name: methods[name].estimate for name in self._rho_names}
         return AgentMessage(self.i, {k: float(f[2]) for k, f in forces.items()}, fp, mp,
                             float(R_e[2] @ v_e), rho_msg, self._rho_ok)
 
@@ -421,48 +479,74 @@ class AgentEstimator:
         """Run every method with this step's messages (list by sender, own included).
 
         Returns (AgentEstimates of the main methods, {name: (value, valid)} of every method)."""
-        m = self._meas
-        if m is None:
+        if self._meas is None:
             raise RuntimeError("AgentEstimator.estimate called before measure()")
         if len(messages) != self.n or any(msg.sender != j for j, msg in enumerate(messages)):
             raise ValueError(f"messages must be the list of the {self.n} agents' messages in index order")
+        return self._estimate(messages)
+
+    def _estimate(self, messages) -> tuple[AgentEstimates, dict]:
+        """`estimate` on messages the pipeline built (their order is not re-checked)."""
+        m = self._meas
+        if m is None:
+            raise RuntimeError("AgentEstimator.estimate called before measure()")
         dt = self.dt
         self.time += dt
+        time = self.time
         cfg = self.config
         methods, i = self.methods, self.i
-        vel_z = np.array([msg.vel_z for msg in messages])
-        axes_ok = all(msg.axes_valid for msg in messages)
         out: dict[str, tuple] = {}
         # heading first (rho uses it)
         pe_reached = methods[cfg.rho].pe.reached  # as of the previous step
-        for name in self._by_quantity["heading"]:
-            est = methods[name]
-            est.update(m.R_e, m.tilts, dt)
+        for name, est, fast in self._heading_list:
+            if fast:
+                est._step(m.R_e, m.tilts)
+            else:
+                est.update(m.R_e, m.tilts, dt)
             out[name] = (est.estimate, bool(est.valid) and pe_reached)
-        psi = methods[cfg.heading].estimate
-        heading_ok = bool(methods[cfg.heading].valid) and pe_reached
+        psi = methods[cfg.heading].estimate  # its own copy (the rho methods may keep it)
+        heading_ok = out[cfg.heading][1]
         nan_row = self._nan_row
-        for name in self._by_quantity["rho"]:
-            est = methods[name]
-            ro = np.array([msg.rho[name][i] if j != i else nan_row for j, msg in enumerate(messages)])
-            kw = {}
-            if m.omega_vel_cov is not None and self._takes_vel_cov[name]:
-                kw["omega_vel_cov"] = m.omega_vel_cov
-            est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro,
-                       omega_cov=m.omega_cov, **kw)
+        # one `rho._Step` for every rho method: S(omega), S^T S, c, the rate-noise bias and the PE
+        # sample formed once; the covariances checked once here as each method's update checks them
+        omega_cov, vel_cov = m.omega_cov, m.omega_vel_cov
+        if omega_cov is not None:
+            omega_cov = _rho._as_cov(omega_cov, "omega_cov")
+        if vel_cov is not None:
+            vel_cov = _rho.RhoLSQ._cross_cov(vel_cov)
+        step = _rho._Step(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, omega_cov, None, _rho.rate_noise_bias)
+        for name, est, takes_vel_cov, fast, uses_ro in self._rho_list:
+            if uses_ro:
+                ro = np.array([msg.rho[name][i] if j != i else nan_row for j, msg in enumerate(messages)])
+            else:
+                ro = None  # the method does not read it
+            if fast:
+                step.omega_vel_cov = vel_cov if takes_vel_cov else None
+                est._step(step, ro)
+            else:
+                kw = {}
+                if m.omega_vel_cov is not None and takes_vel_cov:
+                    kw["omega_vel_cov"] = m.omega_vel_cov
+                est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro,
+                           omega_cov=m.omega_cov, **kw)
             out[name] = (est.estimate, bool(est.valid) and heading_ok)
         # the force-fed methods: one array of the messages' inputs per observer, shared
         f_z, f_pay, m_pay = {}, {}, {}
-        for name in self._by_quantity["static"]:
-            est, q, obs_kind = methods[name], self.quantity[name], self.feed[name]
-            settled = self.time >= SETTLE_TIME[obs_kind]
-            static_ok = q == "shares" or m.transport or not cfg.statics_in_transport
-            if not settled or not static_ok or (q == "com" and not axes_ok):
-                # the observer's start-up transient would bias every running sum, and payload
-                # axes (from rho) mean nothing before rho is valid
+        vel_z = None
+        axes_ok = None
+        static_any = m.transport or not cfg.statics_in_transport
+        for name, est, q, obs_kind, settle in self._static_list:
+            settled = time >= settle
+            if not settled or not (static_any or q == "shares"):
+                # the observer's start-up transient would bias every running sum
                 out[name] = (est.estimate, False)
                 continue
             if q == "com":
+                if axes_ok is None:
+                    axes_ok = all(msg.axes_valid for msg in messages)
+                if not axes_ok:  # payload axes (from rho) mean nothing before rho is valid
+                    out[name] = (est.estimate, False)
+                    continue
                 if obs_kind not in f_pay:
                     f_pay[obs_kind] = np.array([msg.force_payload[obs_kind] for msg in messages])
                     m_pay[obs_kind] = np.array([msg.moment_payload[obs_kind] for msg in messages])
@@ -472,6 +556,8 @@ class AgentEstimator:
             if obs_kind not in f_z:
                 f_z[obs_kind] = np.array([msg.f_z[obs_kind] for msg in messages])
             if q == "mass":
+                if vel_z is None:
+                    vel_z = np.array([msg.vel_z for msg in messages])
                 est.update(f_z[obs_kind], dt, vel_z=vel_z)
                 out[name] = (float(est.estimate), bool(est.valid) and settled)
             else:
@@ -479,18 +565,18 @@ class AgentEstimator:
                 out[name] = (est.estimate, bool(est.valid) and settled)
         rho_ok = out[cfg.rho][1]
         self._rho_ok = rho_ok  # this step's payload axes came from the previous rho estimate
-        for name in self._by_quantity["com"]:
-            settled = self.time >= SETTLE_TIME[self.feed[name]]
-            out[name] = (out[name][0], bool(methods[name].valid) and settled and rho_ok)
+        for name, est, settle in self._com_list:
+            out[name] = (out[name][0], bool(est.valid) and time >= settle and rho_ok)
         rho = out[cfg.rho][0]
         kind = cfg.observer
-        settled = self.time >= SETTLE_TIME[kind]
-        valid = {"heading": out[cfg.heading][1], "rho": rho_ok, "centroid": rho_ok,
+        settled = time >= SETTLE_TIME[kind]
+        valid = {"heading": heading_ok, "rho": rho_ok, "centroid": rho_ok,
                  "mass": out[cfg.mass][1], "com": out[cfg.com][1], "shares": out[cfg.shares][1],
                  "grasp_wrench": settled}
         agent = AgentEstimates(mass=out[cfg.mass][0], com=np.asarray(out[cfg.com][0]), rho=rho,
                                heading=np.asarray(out[cfg.heading][0]), shares=np.asarray(out[cfg.shares][0]),
-                               centroid=pp.geometric_centroid(rho), grasp_force=m.force[kind].copy(),
+                               centroid=rho.mean(axis=0),  # pp.geometric_centroid without its checks
+                               grasp_force=m.force[kind].copy(),
                                grasp_moment=m.moment[kind].copy(), valid=valid)
         return agent, out
 
@@ -522,9 +608,10 @@ class EstimationPipeline:
     def update(self, obs: Mapping[str, np.ndarray]) -> TeamEstimates:
         """One control step: every agent measures, the messages are exchanged, every agent estimates."""
         self.messages = [a.measure(obs[name]) for a, name in zip(self.agents, self.agent_names)]
-        results = [a.estimate(self.messages) for a in self.agents]
+        results = [a._estimate(self.messages) for a in self.agents]  # messages in index order
         methods = {}
-        for name, q in self._quantity.items():
-            methods[name] = MethodEstimates(name, q, [r[1][name][0] for r in results],
-                                            np.array([r[1][name][1] for r in results], dtype=bool))
+        outs = [r[1] for r in results]
+        valid = np.array([[o[name][1] for o in outs] for name in self._quantity], dtype=bool)  # (methods, N)
+        for k, (name, q) in enumerate(self._quantity.items()):
+            methods[name] = MethodEstimates(name, q, [o[name][0] for o in outs], valid[k])
         return TeamEstimates([r[0] for r in results], methods, self.agents[0].time)

@@ -67,6 +67,7 @@ each class); `pe` -> the `PEMonitor`.
 from __future__ import annotations
 
 import collections
+import functools
 import math
 
 import numpy as np
@@ -79,6 +80,8 @@ _RESUM_EVERY = 4096  # pushes between exact re-summations of a sliding window (f
 _GATES = ("full", "partial", "none")
 _I3 = np.eye(3)
 _I3.setflags(write=False)
+# columns of [c, s k_x, s k_y, s k_z, -s k_x, -s k_y, -s k_z] giving c I + s S(k), row-major
+_RODRIGUES_TAKE = np.array([0, 6, 2, 3, 0, 4, 5, 1, 0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -110,7 +113,7 @@ def eigvalsh3(A) -> tuple[float, float, float]:
 
 def _sts(w: np.ndarray) -> np.ndarray:
     """S(w)^T S(w) = |w|^2 I - w w^T, (3, 3)."""
-    return np.dot(w, w) * _I3 - np.outer(w, w)
+    return np.dot(w, w) * _I3 - w[:, None] * w  # w[:, None] * w: np.outer's own product
 
 
 def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -122,8 +125,20 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rotate_z(psi: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Row-wise Rz(psi_j) x_j for x (N, 3)."""
+    c, s = np.cos(psi), np.sin(psi)
+    out = np.empty_like(x)
+    out[:, 0] = c * x[:, 0] - s * x[:, 1]
+    out[:, 1] = s * x[:, 0] + c * x[:, 1]
+    out[:, 2] = x[:, 2]
+    return out
+
+
 def _skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """S(w) (3, 3), S(w) b = w x b (entries as Python floats: the same values, fewer numpy scalars)."""
+    w0, w1, w2 = w.tolist() if isinstance(w, np.ndarray) else w
+    return np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
 
 
 def _as_cov(cov, name: str) -> np.ndarray | None:
@@ -132,12 +147,12 @@ def _as_cov(cov, name: str) -> np.ndarray | None:
         return None
     c = np.asarray(cov, dtype=float)
     if c.ndim == 0:
-        c = float(c) * np.eye(3)
+        c = float(c) * _I3
     elif c.shape == (3,):
         c = np.diag(c)
-    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+    if c.shape != (3, 3) or not np.isfinite(c).all():
         raise ValueError(f"{name} must be a variance, a (3,) diagonal or a (3, 3) matrix, got {cov!r}")
-    if np.any(np.diag(c) < 0.0):
+    if (c.diagonal() < 0.0).any():
         raise ValueError(f"{name} must have a non-negative diagonal, got {np.diag(c)}")
     return c
 
@@ -148,7 +163,7 @@ def rate_noise_bias(omega_cov: np.ndarray) -> np.ndarray:
     It is what one noisy sample adds on average to S(omega)^T S(omega) (errors-in-variables bias).
     """
     c = np.asarray(omega_cov, dtype=float)
-    return np.trace(c) * np.eye(3) - 0.5 * (c + c.T)
+    return c.trace() * _I3 - 0.5 * (c + c.T)  # c.trace(): what np.trace calls
 
 
 def _inv3(A: np.ndarray) -> np.ndarray:
@@ -204,6 +219,87 @@ def _cross_bias(omega_vel_cov: np.ndarray) -> np.ndarray:
     """E[n_w x n_v] for C = E[n_w n_v^T]: the bias of S(omega_meas)^T c_meas when c contains -v_i."""
     C = omega_vel_cov
     return np.array([C[1, 2] - C[2, 1], C[2, 0] - C[0, 2], C[0, 1] - C[1, 0]])
+
+
+class _Step:
+    """One control step's inputs of the rho methods (already checked), and the terms several of
+    them form from those inputs, each computed once on first use (private).
+
+    The public `update`s check their arguments and build one per call; the estimation pipeline
+    builds one per agent step and hands it to every rho method of that agent (`_step`), so that
+    S(omega), S(omega)^T S(omega), c = R_ij v_j - v_i, the rate-noise bias and the PE monitors'
+    sample dt (S^T S - B) are formed once instead of once per method - the same operations on the
+    same inputs, hence the same values.
+
+    v, omega (3,) m/s, rad/s, own end-effector twist in Sigma_{e,i}; v_others, omega_others (N, 3)
+    every agent's twist in its own Sigma_{e,j} (omega_others may be None); psi (N,) rad; dt s > 0;
+    omega_cov: None or this sample's (3, 3) omega noise covariance (rad^2/s^2) as the method uses
+    it; omega_vel_cov: None or the checked (3, 3) E[n_w n_v^T]; bias_of: cov -> tr(cov) I - cov
+    (a `_BiasCache` or `rate_noise_bias`). memo: a dict where a method may leave what another
+    method in the same state would form from this step (see `RhoFilteredLSQ._step`).
+    """
+
+    __slots__ = ("v", "omega", "v_others", "omega_others", "psi", "dt", "omega_cov", "omega_vel_cov",
+                 "_bias_of", "_S", "_M", "_w2", "_c", "_bias", "_pe", "memo")
+
+    def __init__(self, v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of) -> None:
+        self.v, self.omega, self.v_others, self.omega_others = v, omega, v_others, omega_others
+        self.psi, self.dt, self.omega_cov, self.omega_vel_cov = psi, dt, omega_cov, omega_vel_cov
+        self._bias_of = bias_of
+        self._S = self._M = self._w2 = self._c = self._bias = None
+        self._pe = None
+        self.memo = {}  # terms of one method's state shared with another in the same state
+
+    @property
+    def S(self) -> np.ndarray:
+        """(3, 3) S(omega)."""
+        if self._S is None:
+            self._S = _skew(self.omega)
+        return self._S
+
+    @property
+    def M(self) -> np.ndarray:
+        """(3, 3) S(omega)^T S(omega), rad^2/s^2."""
+        if self._M is None:
+            self._M = _sts(self.omega)
+        return self._M
+
+    @property
+    def w2(self) -> float:
+        """|omega|^2, rad^2/s^2."""
+        if self._w2 is None:
+            self._w2 = float(np.dot(self.omega, self.omega))
+        return self._w2
+
+    @property
+    def c(self) -> np.ndarray:
+        """(N, 3) c_j = R_ij v_j - v_i, m/s, Sigma_{e,i}."""
+        if self._c is None:
+            self._c = _rotate_z(self.psi, self.v_others) - self.v
+        return self._c
+
+    def bias(self, default):
+        """tr(Sigma) I - Sigma of this sample's omega_cov; `default` (the method's constant bias or
+        None) when the step has none."""
+        if self.omega_cov is None:
+            return default
+        if self._bias is None:
+            self._bias = self._bias_of(self.omega_cov)
+        return self._bias
+
+    def pe_term(self, default):
+        """dt (S^T S - B) (3, 3) rad^2/s, the PE monitor's sample, B = `bias(default)` (none: dt S^T S);
+        formed once per distinct B."""
+        b = self.bias(default)
+        key = id(b)
+        if self._pe is None:
+            self._pe = {}
+        term = self._pe.get(key)
+        if term is None:
+            term = (self.M * self.dt) if b is None else (self.M - b) * self.dt
+            self._pe[key] = (term, b)  # b kept alive so that its id stays unique
+            return term
+        return term[0]
 
 
 class _WindowSum:
@@ -292,6 +388,7 @@ class PEMonitor:
         self._win.reset()
         self._eig = (0.0, 0.0, 0.0)
         self._reached = False
+        self._last_term = None
 
     def update(self, omega: np.ndarray, dt: float, omega_cov=None) -> bool:
         """Push one angular-rate sample omega (3,) rad/s held for dt s; returns `excited`."""
@@ -302,6 +399,16 @@ class PEMonitor:
         if bias is not None:
             M = M - bias
         return self.push(M * dt, dt)
+
+    def _push_once(self, M_dt: np.ndarray, dt: float) -> None:
+        """`push`, unless this very array was the last one pushed: the rho methods' `_step`
+        path, so that one monitor shared by several methods of an agent (the pipeline shares
+        those that would see the same samples, `_Step.pe_term` being one array per step) takes
+        each sample once."""
+        if M_dt is self._last_term:
+            return
+        self._last_term = M_dt
+        self.push(M_dt, dt)
 
     def push(self, M_dt: np.ndarray, dt: float) -> bool:
         """Push an already formed dt * (S^T S - B) (3, 3); used by estimators that build it."""
@@ -359,6 +466,9 @@ class PEMonitor:
 class _RhoBase:
     """Input checks, the residual's right-hand side c_j and the PE monitor, shared."""
 
+    # whether `update` reads rho_others (the pipeline forms that array only for those that do)
+    uses_rho_others = False
+
     def _fresh(self) -> None:
         """Re-solve a lazily evaluated fit (subclasses with `_dirty` and `_solve`) if new samples
         arrived since the last read."""
@@ -407,20 +517,7 @@ class _RhoBase:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         return v, omega, v_others, omega_others, psi
 
-    @staticmethod
-    def _rotate_z(psi: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Row-wise Rz(psi_j) x_j for x (N, 3)."""
-        c, s = np.cos(psi), np.sin(psi)
-        out = np.empty_like(x)
-        out[:, 0] = c * x[:, 0] - s * x[:, 1]
-        out[:, 1] = s * x[:, 0] + c * x[:, 1]
-        out[:, 2] = x[:, 2]
-        return out
-
-    def _bias(self, omega_cov) -> np.ndarray | None:
-        if omega_cov is None:
-            return self._bias_const
-        return self._cache(omega_cov)
+    _rotate_z = staticmethod(_rotate_z)
 
     def _gate_open(self) -> bool:
         """Whether `self.gate` lets this step adapt ("full": eq. 18 holds now; "partial": some
@@ -508,13 +605,19 @@ class RhoGradient(_RhoBase):
         omega_cov: (3, 3) (or variance) of this sample's omega noise, for the PE monitor.
         """
         v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
-        self.pe.update(omega, dt, self._bias_cov(omega_cov))
+        self._step(_Step(v, omega, v_others, None, psi, dt, omega_cov, None, self._cache), rho_others)
+
+    def _step(self, x: _Step, rho_others) -> None:
+        """`update` on checked inputs (`_Step`)."""
+        # PE monitor on dt (S^T S - B), B from this sample's omega_cov, else the constructor's
+        self.pe._push_once(x.pe_term(self._bias_const), x.dt)
         if not self._gate_open():
             return
-        S = _skew(omega)
-        c = self._rotate_z(psi, v_others) - v  # (N, 3): R_ij v_j - v_i
-        w2 = float(np.dot(omega, omega))
-        alpha = self.gain * dt
+        S = x.S
+        c = x.c  # (N, 3): R_ij v_j - v_i
+        w2 = x.w2
+        v = x.v
+        alpha = self.gain * x.dt
         lim = self.step_limit / max(self.a_e * w2, self.a_r, 1e-300)
         alpha = min(alpha, lim)
         rho = self._rho
@@ -538,8 +641,10 @@ class RhoGradient(_RhoBase):
         self._rho = rho + alpha * step * self._mask
         self.steps += 1
 
-    def _bias_cov(self, omega_cov):
-        return self.omega_cov if omega_cov is None else omega_cov
+    @property
+    def uses_rho_others(self) -> bool:
+        """The consensus term (a_r > 0) reads rho_others."""
+        return self.a_r > 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -615,18 +720,25 @@ class RhoRef10(_RhoBase):
         v, omega, v_others, omega_others, psi = self._check(v, omega, v_others, omega_others, psi, dt)
         if omega_others is None:
             raise ValueError("omega_others is required by RhoRef10 (it estimates R_ij from omega_j)")
-        self.pe.update(omega, dt, self.omega_cov if omega_cov is None else omega_cov)
+        self._step(_Step(v, omega, v_others, omega_others, psi, dt, omega_cov, None, self._cache), rho_others)
+
+    def _step(self, x: _Step, rho_others) -> None:
+        """`update` on checked inputs (`_Step`, omega_others given)."""
+        self.pe._push_once(x.pe_term(self._bias_const), x.dt)
         if not self._gate_open():
             return
+        v, omega, dt = x.v, x.omega, x.dt
         R = self._R
-        X = np.stack((omega_others, v_others), axis=2)  # (N, 3, 2)
+        X = np.empty((self.n_agents, 3, 2))  # (N, 3, 2), = np.stack((omega_others, v_others), axis=2)
+        X[:, :, 0] = x.omega_others
+        X[:, :, 1] = x.v_others
         RX = R @ X
         a_w, a_v = RX[:, :, 0], RX[:, :, 1]  # R_hat omega_j, R_hat v_j
-        S = _skew(omega)
+        S = x.S
         e_w = a_w - omega
         e_v = a_v - v - self._rho @ S.T
         # rho step
-        w2 = float(np.dot(omega, omega))
+        w2 = x.w2
         alpha_rho = min(self.gain_rho * dt, self.step_limit / max(w2, 1e-300))
         rho = self._rho + alpha_rho * (e_v @ S) * self._mask
         # rotation step: R_hat <- exp(S(d)) R_hat, d = -alpha_R grad (batched Rodrigues)
@@ -640,16 +752,9 @@ class RhoRef10(_RhoBase):
             k = d / np.where(moving, th, 1.0)[:, None]
             c, sn = np.cos(th), np.sin(th)
             dR = (1.0 - c)[:, None, None] * (k[:, :, None] * k[:, None, :])
-            dR[:, 0, 0] += c
-            dR[:, 1, 1] += c
-            dR[:, 2, 2] += c
+            # + c I + sin(th) S(k), one addition per entry (x - y is x + (-y) exactly)
             sk = sn[:, None] * k
-            dR[:, 0, 1] -= sk[:, 2]
-            dR[:, 0, 2] += sk[:, 1]
-            dR[:, 1, 2] -= sk[:, 0]
-            dR[:, 1, 0] += sk[:, 2]
-            dR[:, 2, 0] -= sk[:, 1]
-            dR[:, 2, 1] += sk[:, 0]
+            dR += np.concatenate((c[:, None], sk, -sk), axis=1)[:, _RODRIGUES_TAKE].reshape(-1, 3, 3)
             R = dR @ R
         self.steps += 1
         if self.steps % 64 == 0:  # re-orthonormalise (polar factor) against round-off drift
@@ -730,7 +835,7 @@ class RhoLSQ(_RhoBase):
     @staticmethod
     def _cross_cov(c) -> np.ndarray:
         c = np.asarray(c, dtype=float)
-        if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        if c.shape != (3, 3) or not np.isfinite(c).all():
             raise ValueError(f"omega_vel_cov must be a finite (3, 3) matrix, got {c!r}")
         return c
 
@@ -748,22 +853,23 @@ class RhoLSQ(_RhoBase):
         """One control step; arguments as `RhoGradient.update` (omega_others, rho_others unused),
         plus omega_vel_cov, this sample's (3, 3) E[n_w n_v^T] (overrides the constructor's)."""
         v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
-        S = _skew(omega)
-        M = _sts(omega)
-        c = self._rotate_z(psi, v_others) - v
-        s = (c @ S) * self._mask  # row j: S^T c_j
-        bias = self._bias(omega_cov)
-        if bias is not None:
-            Mc = M - bias
-        else:
-            Mc = M
+        cross = None if (omega_vel_cov is None or not self.compensate) else self._cross_cov(omega_vel_cov)
+        self._step(_Step(v, omega, v_others, None, psi, dt, omega_cov, cross, self._cache), rho_others)
+
+    def _step(self, x: _Step, rho_others) -> None:
+        """`update` on checked inputs (`_Step`)."""
+        dt = x.dt
+        s = (x.c @ x.S) * self._mask  # row j: S^T c_j
+        Mc_dt = x.pe_term(self._bias_const)  # dt (S^T S - B), dt S^T S without a covariance
         if self.compensate:
-            M = Mc
-            cross = self.omega_vel_cov if omega_vel_cov is None else self._cross_cov(omega_vel_cov)
+            Mdt = Mc_dt
+            cross = self.omega_vel_cov if x.omega_vel_cov is None else x.omega_vel_cov
             if cross is not None:
                 s = s - _cross_bias(cross)[None, :] * self._mask
-        self.pe.push(Mc * dt, dt)  # eq. 18 on the compensated matrix whatever the fit does
-        Mdt, sdt = M * dt, s * dt
+        else:
+            Mdt = x.M * dt
+        self.pe._push_once(Mc_dt, dt)  # eq. 18 on the compensated matrix whatever the fit does
+        sdt = s * dt
         if self.mode == "recursive":
             if self.forgetting < 1.0:
                 self._A *= self.forgetting
@@ -816,9 +922,11 @@ class RhoLSQ(_RhoBase):
 # ---------------------------------------------------------------------------------------------
 # (d) ours: prefiltered, bias-compensated least squares with a noise-referenced solve floor
 # ---------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=64)
 def _ar1_fluctuation_gain(a: float) -> float:
     """(1 + r^2) / (1 - r^2) with r = 1 - a: how much the correlation of a one-pole-filtered white
-    noise (pole r) inflates the variance of a running sum of its squares (1 for a = 1, no filter)."""
+    noise (pole r) inflates the variance of a running sum of its squares (1 for a = 1, no filter).
+    Cached: a depends only on tau and dt, constant over an episode."""
     r = 1.0 - a
     return (1.0 + r * r) / max(1.0 - r * r, 1e-12)
 
@@ -938,40 +1046,61 @@ class RhoFilteredLSQ(_RhoBase):
                omega_cov=None, omega_vel_cov=None) -> None:
         """One control step; arguments as `RhoLSQ.update` (omega_others, rho_others unused)."""
         v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
+        cov = None if omega_cov is None else self._cov3(omega_cov)
+        cross = None if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
+        self._step(_Step(v, omega, v_others, None, psi, dt, cov, cross, rate_noise_bias), rho_others)
+
+    def _step(self, x: _Step, rho_others) -> None:
+        """`update` on checked inputs (`_Step`; its omega_cov a (3, 3) array or None)."""
+        dt = x.dt
         a = 1.0 if self.tau == 0.0 else dt / (self.tau + dt)
-        c = self._rotate_z(psi, v_others) - v
         first = self._wf is None
-        self._wf = self._filter(omega, self._wf, a)
-        self._cf = self._filter(c, self._cf, a)
-        sig = self.omega_cov if omega_cov is None else self._cov3(omega_cov)
-        cross = self.omega_vel_cov if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
-        if sig is not None:
-            self._P = a * a * sig if (first or self._P is None) else (1 - a) ** 2 * self._P + a * a * sig
+        sig = self.omega_cov if x.omega_cov is None else x.omega_cov
+        cross = self.omega_vel_cov if x.omega_vel_cov is None else x.omega_vel_cov
+        # The prefilter, the filtered noise covariance P, s_A^2 and the monitor's sample depend
+        # only on (their state, a, forgetting, this step's omega, c and covariance): another fit
+        # of this agent in the same state (the very same state arrays, as after sharing them the
+        # step before - e.g. rho_lsq_filtered and rho_layout's inner fit) reuses what the first
+        # one formed this step (`_Step.memo`); the state arrays are never changed in place.
+        key = ("filtered", id(self._wf), id(self._cf), id(self._P), self._var, a, self.forgetting, id(sig))
+        shared = x.memo.get(key)
+        if shared is None:
+            wf = self._filter(x.omega, self._wf, a)
+            cf = self._filter(x.c, self._cf, a)
+            P = self._P
+            if sig is not None:
+                P = a * a * sig if (first or P is None) else (1 - a) ** 2 * P + a * a * sig
+            Sw = _skew(wf)
+            M0 = _sts(wf)
+            B = None if P is None else rate_noise_bias(P)
+            var = self._var
+            if P is not None:
+                lam_b = P[0, 0] + P[1, 1] + P[2, 2]  # >= lambda_max(B), P PSD
+                var = (self.forgetting ** 2) * var + 2.0 * (dt * lam_b) ** 2 * _ar1_fluctuation_gain(a)
+            pe_dt = (M0 if B is None else M0 - B) * dt
+            # the previous state kept too, so that the ids in the key stay unique this step
+            shared = (wf, cf, P, var, Sw, pe_dt, (self._wf, self._cf, self._P, sig))
+            x.memo[key] = shared
+        self._wf, self._cf, self._P, self._var, Sw, pe_dt, _ = shared
         if cross is not None:
             self._C = a * a * cross if (first or self._C is None) else (1 - a) ** 2 * self._C + a * a * cross
         wf = self._wf
-        Sw = _skew(wf)
-        M0 = _sts(wf)
-        B = None if self._P is None else rate_noise_bias(self._P)
-        if self._P is not None:
-            lam_b = self._P[0, 0] + self._P[1, 1] + self._P[2, 2]  # >= lambda_max(B), P PSD
-            self._var = (self.forgetting ** 2) * self._var + 2.0 * (dt * lam_b) ** 2 * _ar1_fluctuation_gain(a)
-        self.pe.push((M0 if B is None else M0 - B) * dt, dt)  # eq. 18, unweighted
+        self.pe.push(pe_dt, dt)  # eq. 18, unweighted
         if self.instrument and self._P is not None:
             # instrument u = K wf, K_a = snr_a / (1 + snr_a): the rate axes whose excitation is
             # below their noise are shrunk out of the instrument (not of the regressor)
             self._pow += wf * wf
-            self._noi += np.diag(self._P)
+            self._noi += self._P.diagonal()
             snr = np.maximum(self._pow - self._noi, 0.0) / np.maximum(self._noi, 1e-300)
             k = snr / (1.0 + snr)
             u = k * wf
             Su = _skew(u)
-            M = Su.T @ Sw - (float(np.dot(k, np.diag(self._P))) * _I3 - self._P * k[None, :])
+            M = Su.T @ Sw - (float(np.dot(k, self._P.diagonal())) * _I3 - self._P * k[None, :])
             s = (self._cf @ Su) * self._mask
             if self._C is not None:
                 s = s - _cross_bias(k[:, None] * self._C)[None, :] * self._mask
         elif self._lam is None:
-            M = M0 if B is None else M0 - B
+            M = None  # M dt = pe_dt (M = M0 - B, the monitor's matrix)
             s = (self._cf @ Sw) * self._mask  # row j: S(wf)^T cf_j
             if self._C is not None:
                 s = s - _cross_bias(self._C)[None, :] * self._mask
@@ -986,7 +1115,7 @@ class RhoFilteredLSQ(_RhoBase):
         if self.forgetting < 1.0:
             self._A *= self.forgetting
             self._b *= self.forgetting
-        self._A += M * dt
+        self._A += pe_dt if M is None else M * dt
         self._b += s * dt
         self._dirty = True
 
@@ -1130,7 +1259,8 @@ class RhoLayout(_RhoBase):
         self._d = (lay - lay[self.agent_index]) * self._mask  # (N, 3) d_ij, payload frame
         self._q = np.stack([-self._d[:, 1], self._d[:, 0], np.zeros(self.n_agents)], axis=1)  # Rz(90) d
         self._d2 = float(np.sum(self._d[:, :2] ** 2))  # sum_j |t_j|^2, m^2
-        # d_ji = l_i - l_j = -d_ij: what agent j's rho^j_i is turned onto
+        # d_ji = l_i - l_j = -d_ij: what agent j's rho^j_i is turned onto (x, y components)
+        self._d_ji = (-self._d[:, 0], -self._d[:, 1])
         self.reset()
 
     def reset(self) -> None:
@@ -1151,13 +1281,26 @@ class RhoLayout(_RhoBase):
         agent j estimates it (NaN rows: not received), used when `fuse`."""
         self.fit.update(v, omega, v_others, omega_others, psi, dt, omega_cov=omega_cov,
                         omega_vel_cov=omega_vel_cov)
-        self._psi = np.asarray(psi, dtype=float)
+        self._after_fit(np.asarray(psi, dtype=float), rho_others)
+
+    def _step(self, x: _Step, rho_others) -> None:
+        """`update` on checked inputs (`_Step`, as `RhoFilteredLSQ._step`)."""
+        self.fit._step(x, None)
+        self._after_fit(x.psi, rho_others)
+
+    @property
+    def uses_rho_others(self) -> bool:
+        """The team fusion reads rho_others."""
+        return self.fuse
+
+    def _after_fit(self, psi: np.ndarray, rho_others) -> None:
+        self._psi = psi
         if self.fuse and rho_others is not None:
             ro = np.asarray(rho_others, dtype=float)
             if ro.shape != (self.n_agents, 3):
                 raise ValueError(f"rho_others must be shape ({self.n_agents}, 3), currently {ro.shape}")
             # gamma_j with Rz(gamma_j) rho^j_i = d_ji = -d_ij (2-D angle of one vector pair)
-            dx, dy = -self._d[:, 0], -self._d[:, 1]
+            dx, dy = self._d_ji  # -d_ij's x and y components
             cr = ro[:, 0] * dy - ro[:, 1] * dx
             dot = ro[:, 0] * dx + ro[:, 1] * dy
             ok = self._others & np.isfinite(cr) & np.isfinite(dot) & (np.hypot(cr, dot) > 1e-9)
@@ -1174,9 +1317,9 @@ class RhoLayout(_RhoBase):
         p, q = self._d, self._q
         # rho_j(g) = cos g p_j - sin g q_j  (= Rz(-g) d_j)
         pA, qA = p @ A, q @ A
-        pAp, qAq, pAq = float(np.sum(pA * p)), float(np.sum(qA * q)), float(np.sum(pA * q))
-        bp = float(np.sum(b * p))
-        bq = float(np.sum(b * q))
+        pAp, qAq, pAq = float((pA * p).sum()), float((qA * q).sum()), float((pA * q).sum())
+        bp = float((b * p).sum())
+        bq = float((b * q).sum())
         # J(g) = c^2 pAp - 2 c s pAq + s^2 qAq - 2 (c bp - s bq)
         self._info = float(qAq + pAp) * 0.5  # mean of t^T A t over g (t_j = -sin g p - cos g q)
         self._info_floor = max(self.min_information, self.fit.floor * self._d2)
@@ -1203,8 +1346,8 @@ class RhoLayout(_RhoBase):
             cand = self._others_gamma - self._psi  # gamma_j - psi^i_j
             ok = np.isfinite(cand)
             own_w = 2.0 if self._info >= self._info_floor else 0.0
-            s = own_w * math.sin(g) + float(np.sum(np.sin(cand[ok])))
-            c = own_w * math.cos(g) + float(np.sum(np.cos(cand[ok])))
+            s = own_w * math.sin(g) + float(np.sin(cand[ok]).sum())
+            c = own_w * math.cos(g) + float(np.cos(cand[ok]).sum())
             if own_w > 0.0 or ok.any():
                 g = math.atan2(s, c)
         self._gamma = g

@@ -1,0 +1,125 @@
+"""The estimation pipeline's shared-work paths give exactly (bit for bit) what the methods' public
+`update`s give on the same inputs.
+
+The pipeline forms some terms once per agent step instead of once per method: one `rho._Step`
+for every rho method (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias, the PE sample),
+one PE monitor shared by the rho methods whose monitors see the same samples, one evaluation of
+the model terms (p = M v, C^T v - g) for both momentum observers, and the heading methods'
+unchecked `_step`. Here agent 1 of a three-agent team (paper noise, so the covariance terms are
+in play; agent 1 so that rho_paper's consensus reads rho_others) is run by the pipeline on a
+TeamTracker flight while a second set of the same registry methods and observers, built alone
+(own PE monitors, own model terms), is fed through the public `update`s with the inputs the
+pipeline had: every estimate, validity, PE eigenvalue and observer output must be equal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import coop_aerial_env
+from coop_aerial_env.control.tracking import TeamTracker
+from coop_aerial_env.dynamics.robot_model import RobotModel
+from coop_aerial_env.estimation import registry
+from coop_aerial_env.estimation.observers import MomentumObserver, SuperTwistingObserver
+from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
+
+FLIGHT_S = 4.0
+AGENT = 1
+HEADINGS = ("heading_lsq", "heading_paper")
+RHOS = ("rho_layout", "rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_plain", "rho_lsq_filtered")
+
+
+@pytest.fixture(scope="module")
+def run():
+    env = coop_aerial_env.parallel_env("three_triangle", noise="paper", frames="local")
+    try:
+        obs, _ = env.reset(seed=2)
+        tracker = TeamTracker(env)
+        # rho_paper gated on "partial" excitation, so that its gradient steps run within the flight
+        opts = {"rho_paper": {"gate": "partial"}}
+        pipe = EstimationPipeline(env, PipelineConfig.improved(extra=HEADINGS + RHOS + ("mass_first_order",),
+                                                               options=opts))
+        pipe.reset(obs)
+        ag = pipe.agents[AGENT]
+        ctx = registry.EstimatorContext(n_agents=env.n, agent_index=AGENT, layout=env.grasp_points,
+                                        attitude_noise=ag.methods["heading_lsq"].attitude_noise)
+        ref = {name: registry.create(name, ctx, **opts.get(name, {})) for name in HEADINGS + RHOS}
+        model = RobotModel(env.model.urdf_path)
+        ref_obs = {"sosm": SuperTwistingObserver(model), "first_order": MomentumObserver(model)}
+        sl = env.obs_slices
+        name = pipe.agent_names[AGENT]
+
+        def state(o):
+            o = np.asarray(o, dtype=float)
+            q, v = model.from_paper(o[sl["q"]], o[sl["qdot"]])
+            return q, v, o[sl["tau_applied"]]
+
+        q, v, _ = state(obs[name])
+        for ob in ref_obs.values():
+            ob.reset(q, v)
+        mismatches, checked, pe_reached = [], 0, False
+        for k in range(int(round(FLIGHT_S / env.dt))):
+            obs, _, term, _, infos = env.step(tracker.act())
+            assert not any(term.values()), infos["drone_0"].get("crash")
+            pipe.update(obs)
+            m = ag._meas
+            q, v, tau = state(obs[name])
+            for kind, ob in ref_obs.items():
+                if not np.array_equal(ob.update(q, v, tau, env.dt), ag._observers[kind].tau_ext_hat):
+                    mismatches.append((k, kind))
+            for h in HEADINGS:
+                ref[h].update(m.R_e, m.tilts, env.dt)
+            psi = ref[pipe.config.heading].estimate
+            for r in RHOS:
+                ro = np.array([msg.rho[r][AGENT] if j != AGENT else np.full(3, np.nan)
+                               for j, msg in enumerate(pipe.messages)])
+                kw = {"omega_vel_cov": m.omega_vel_cov} if r in ("rho_lsq", "rho_lsq_plain", "rho_lsq_filtered") else {}
+                ref[r].update(m.v_e, m.w_e, m.v_others, m.w_others, psi, env.dt, rho_others=ro,
+                              omega_cov=m.omega_cov, **kw)
+            for n in HEADINGS + RHOS:
+                a, b = ref[n], ag.methods[n]
+                if not (np.array_equal(a.estimate, b.estimate) and a.valid == b.valid):
+                    mismatches.append((k, n))
+            for r in RHOS:
+                if ref[r].pe.eigenvalues.tolist() != ag.methods[r].pe.eigenvalues.tolist():
+                    mismatches.append((k, r + ".pe"))
+            pe_reached = pe_reached or ag.methods["rho_paper"].pe.reached
+            checked += 1
+        yield {"mismatches": mismatches, "checked": checked, "ag": ag, "ref": ref, "pe_reached": pe_reached}
+    finally:
+        env.close()
+
+
+def test_every_estimate_equal_bit_for_bit(run):
+    assert run["checked"] > 400
+    assert run["mismatches"] == [], run["mismatches"][:10]
+
+
+def test_the_comparison_is_not_vacuous(run):
+    """The fits moved off their priors and the estimates differ between methods, so equality
+    above compares real numbers, not zeros."""
+    ag = run["ag"]
+    for r in ("rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_filtered"):
+        assert np.any(ag.methods[r].estimate != 0.0), r
+    assert not np.array_equal(ag.methods["rho_lsq"].estimate, ag.methods["rho_lsq_plain"].estimate)
+    assert ag.methods["rho_paper"].steps > 0
+    assert np.any(ag._observers["sosm"].tau_ext_hat != ag._observers["first_order"].tau_ext_hat)
+
+
+def test_pipeline_shares_the_identical_pe_monitors(run):
+    ag, ref = run["ag"], run["ref"]
+    shared = {id(ag.methods[r].pe) for r in ("rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_plain")}
+    assert len(shared) == 1
+    assert ag.methods["rho_layout"].pe is not ag.methods["rho_paper"].pe
+    assert len({id(ref[r].pe) for r in RHOS}) == len(RHOS)  # the stand-alone ones are separate
+
+
+def test_pipeline_shares_the_prefilter_of_fits_in_the_same_state(run):
+    """rho_lsq_filtered and rho_layout's inner fit (same tau, same samples) end each step with the
+    very same prefiltered state; the stand-alone ones hold equal but separate arrays."""
+    ag, ref = run["ag"], run["ref"]
+    a, b = ag.methods["rho_lsq_filtered"], ag.methods["rho_layout"].fit
+    assert a._wf is b._wf and a._cf is b._cf and a._P is b._P
+    ra, rb = ref["rho_lsq_filtered"], ref["rho_layout"].fit
+    assert ra._wf is not rb._wf and np.array_equal(ra._wf, rb._wf)
