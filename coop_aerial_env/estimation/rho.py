@@ -178,15 +178,10 @@ def _inv3(A: np.ndarray) -> np.ndarray:
 
 class _BiasCache:
     """`rate_noise_bias` of the last covariance given, recomputed only when the value changes
-    (callers often pass the same constant every step).
-
-    The last array computed by ANY cache is also kept (`_LAST`): the estimation pipeline passes the
-    same covariance array to every rho method and PE monitor of an agent in a step, so one of them
-    computes its bias and the others reuse it (matched by identity, then checked equal, so an
-    array changed in place is recomputed)."""
+    (callers often pass the same constant every step; within one pipeline step the bias is formed
+    once by `_Step`)."""
 
     __slots__ = ("_key", "_bias")
-    _LAST: list = [None, None, None]  # [array given, its value, bias]
 
     def __init__(self) -> None:
         self._key = None
@@ -200,18 +195,12 @@ class _BiasCache:
             if isinstance(self._key, float) and key == self._key:
                 return self._bias
         else:
-            last = _BiasCache._LAST
-            if cov is last[0] and np.array_equal(cov, last[1]):
-                self._key, self._bias = last[1], last[2]
-                return last[2]
             key = np.array(cov, dtype=float)
             if (isinstance(self._key, np.ndarray) and key.shape == self._key.shape
                     and np.array_equal(key, self._key)):
                 return self._bias
         self._bias = rate_noise_bias(_as_cov(cov, "omega_cov"))
         self._key = key
-        if isinstance(cov, np.ndarray):
-            _BiasCache._LAST[:] = [cov, key, self._bias]
         return self._bias
 
 
