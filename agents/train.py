@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--action-mode", default="thrust", choices=("thrust", "wrench"))
     p.add_argument("--noise", default="paper", help="none, paper or a scale")
     p.add_argument("--frames", default="local", choices=("local", "shared"))
+    p.add_argument("--grasp", default="constraint", choices=("constraint", "tree"),
+                   help="grasp model: PyBullet constraints (default) or the multibody tree (~7x cheaper physics)")
     p.add_argument("--random-config", default="{}", help="JSON overrides of RandomPayloadConfig")
     p.add_argument("--no-agent-index", action="store_true", help="do not append the agent one-hot")
     p.add_argument("--timesteps", type=int, default=50_000)
@@ -81,7 +83,8 @@ def spec_from_args(args) -> EnvSpec:
     return EnvSpec(scenario=args.scenario, action_mode=args.action_mode, noise=noise, frames=args.frames,
                    observation=obs, pipeline=args.pipeline, residual=args.residual,
                    residual_base=args.residual_base, residual_scale=args.residual_scale,
-                   agent_index=not args.no_agent_index, random_config=json.loads(args.random_config))
+                   agent_index=not args.no_agent_index, random_config=json.loads(args.random_config),
+                   grasp=args.grasp)
 
 
 def evaluate(model, norm, spec: EnvSpec, seeds, env=None) -> dict:

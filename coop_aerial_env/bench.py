@@ -49,6 +49,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import itertools
 import json
 import os
 import platform
@@ -70,7 +71,8 @@ POLYGON_RADIUS = 0.5  # m, circumradius of the scaling payloads
 class BenchSettings:
     """What `run_bench` measures and how long.
 
-    scenarios, action_modes: the `env` section's grid. steps: env steps per repetition (random
+    scenarios, action_modes: the `env` section's grid. grasps: the grasp models every section is run
+    with (`parallel_env(grasp=...)`: "constraint", "tree"). steps: env steps per repetition (random
     actions). fly_steps: env steps flown per repetition for the flying-state timings (env, scaling),
     after `warmup_steps` untimed ones. physics_batch: raw stepSimulation calls per timed batch.
     repeats: repetitions of every figure. pipeline_steps: control steps of the baseline per
@@ -81,6 +83,7 @@ class BenchSettings:
 
     scenarios: tuple = ("two_bar", "three_triangle")
     action_modes: tuple = ("thrust", "wrench")
+    grasps: tuple = ("constraint", "tree")
     steps: int = 2000
     fly_steps: int = 400
     warmup_steps: int = 120
@@ -103,6 +106,11 @@ class BenchSettings:
         for n in self.scaling_n:
             if not 2 <= int(n) <= 8:
                 raise ValueError(f"scaling_n entries must be 2 to 8 agents, currently {n!r}")
+        from coop_aerial_env.sim.world import GRASP_MODELS
+
+        for g in self.grasps:
+            if g not in GRASP_MODELS:
+                raise ValueError(f"grasps entries must be one of {GRASP_MODELS}, currently {g!r}")
         for k in self.vector_processes:
             if int(k) < 1:
                 raise ValueError(f"vector_processes entries must be >= 1, currently {k!r}")
@@ -247,92 +255,91 @@ def _env_rows(settings: BenchSettings) -> list:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for scenario in settings.scenarios:
-        for mode in settings.action_modes:
-            env = coop_aerial_env.parallel_env(scenario=scenario, action_mode=mode, noise="paper")
-            try:
-                rng = np.random.default_rng(settings.seed)
+    for grasp, scenario, mode in itertools.product(settings.grasps, settings.scenarios, settings.action_modes):
+        env = coop_aerial_env.parallel_env(scenario=scenario, action_mode=mode, noise="paper", grasp=grasp)
+        try:
+            rng = np.random.default_rng(settings.seed)
+            env.reset(seed=settings.seed)
+            rand_wall, rand_cpu, resets = [], [], 0
+            for rep in range(settings.repeats):
+                wall = cpu = 0.0
+                for k in range(settings.steps):
+                    act = _random_actions(env, rng)
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    env.step(act)
+                    cpu += time.process_time() - c0
+                    wall += time.perf_counter() - t0
+                    if not env.agents:
+                        env.reset(seed=settings.seed + 1 + rep * settings.steps + k)
+                        resets += 1
+                rand_wall.append(wall / settings.steps)
+                rand_cpu.append(cpu / settings.steps)
+            # the representative flying state: the mission under the tracking controller, flown
+            # twice from the same seed - "cold" (the env's first pass over these mission times)
+            # and "warm" (times seen before: the env's memo of the mission reference hits, as
+            # in every episode of a training run after the first)
+            tracker = TeamTracker(env)
+            flights = {}
+            for kind in ("cold", "warm"):
                 env.reset(seed=settings.seed)
-                rand_wall, rand_cpu, resets = [], [], 0
-                for rep in range(settings.repeats):
-                    wall = cpu = 0.0
-                    for k in range(settings.steps):
-                        act = _random_actions(env, rng)
-                        t0, c0 = time.perf_counter(), time.process_time()
-                        env.step(act)
-                        cpu += time.process_time() - c0
-                        wall += time.perf_counter() - t0
-                        if not env.agents:
-                            env.reset(seed=settings.seed + 1 + rep * settings.steps + k)
-                            resets += 1
-                    rand_wall.append(wall / settings.steps)
-                    rand_cpu.append(cpu / settings.steps)
-                # the representative flying state: the mission under the tracking controller, flown
-                # twice from the same seed - "cold" (the env's first pass over these mission times)
-                # and "warm" (times seen before: the env's memo of the mission reference hits, as
-                # in every episode of a training run after the first)
-                tracker = TeamTracker(env)
-                flights = {}
-                for kind in ("cold", "warm"):
-                    env.reset(seed=settings.seed)
-                    tracker.reset()
-                    _fly(env, tracker.act, settings.warmup_steps)
-                    if kind == "cold":
-                        physics = _raw_physics_step(env, settings, loaded=True)
-                        physics_cpu = _raw_physics_step(env, settings, loaded=True, clock=time.process_time)
-                        unloaded = _raw_physics_step(env, settings)
-                    fw, fc, own = [], [], []
-                    for _ in range(settings.repeats):
-                        n_fly = max(1, settings.fly_steps // settings.repeats)
-                        with _StepSimulationTimer() as timer:  # the env's own substeps' physics
-                            w, c = _fly(env, tracker.act, n_fly)
-                        fw.append(float(np.mean(w)))
-                        fc.append(float(np.mean(c)))
-                        own.append(timer.seconds / n_fly)
-                    flights[kind] = (fw, fc, own)
-                fly_wall, fly_cpu, fly_own = flights["warm"]
-                cold_wall, cold_cpu, _ = flights["cold"]
-                sub, dt = env.world.substeps, env.dt
-                phys_ctrl = float(np.median(physics)) * sub
-                unloaded_ctrl = float(np.median(unloaded)) * sub
-                phys_cpu_ctrl = float(np.median(physics_cpu)) * sub
-                rows.append({
-                    "scenario": scenario, "action_mode": mode, "agents": env.n,
-                    "physics_hz": env.world.physics_hz, "control_hz": env.world.control_hz, "substeps": sub,
-                    "random_actions": {
-                        "env_step_us": _stats(np.array(rand_wall) * 1e6),
-                        "env_step_cpu_us": _stats(np.array(rand_cpu) * 1e6),
-                        "env_steps_per_s": _inverse_stats(rand_wall),
-                        "real_time_factor": _inverse_stats(rand_wall, dt),
-                        "env_step_over_physics": _stats(np.array(rand_wall) / phys_ctrl),
-                        "episodes_reset": resets, "steps": settings.steps * settings.repeats},
-                    "flying": {
-                        "env_step_us": _stats(np.array(fly_wall) * 1e6),
-                        "env_step_cpu_us": _stats(np.array(fly_cpu) * 1e6),
-                        "env_steps_per_s": _inverse_stats(fly_wall),
-                        "real_time_factor": _inverse_stats(fly_wall, dt),
-                        "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl),
-                        "env_step_cpu_over_physics_cpu": _stats(np.array(fly_cpu) / phys_cpu_ctrl),
-                        "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl),
-                        # the physics inside these very env steps (their stepSimulation calls)
-                        "physics_in_step_us": _stats(np.array(fly_own) * 1e6),
-                        "env_step_over_own_physics": _stats(np.array(fly_wall) / np.array(fly_own))},
-                    "flying_cold": {
-                        "env_step_us": _stats(np.array(cold_wall) * 1e6),
-                        "env_step_cpu_us": _stats(np.array(cold_cpu) * 1e6),
-                        "env_step_over_physics": _stats(np.array(cold_wall) / phys_ctrl)},
-                    "physics": {
-                        "step_us": _stats(np.array(physics) * 1e6),
-                        "per_control_step_us": _stats(np.array(physics) * sub * 1e6),
-                        "steps_per_s": _inverse_stats(physics),
-                        "real_time_factor_bound": _inverse_stats(np.array(physics) * sub, dt),
-                        "step_cpu_us": _stats(np.array(physics_cpu) * 1e6)},
-                    "physics_unloaded": {
-                        "step_us": _stats(np.array(unloaded) * 1e6),
-                        "per_control_step_us": _stats(np.array(unloaded) * sub * 1e6)},
-                })
-            finally:
-                env.close()
+                tracker.reset()
+                _fly(env, tracker.act, settings.warmup_steps)
+                if kind == "cold":
+                    physics = _raw_physics_step(env, settings, loaded=True)
+                    physics_cpu = _raw_physics_step(env, settings, loaded=True, clock=time.process_time)
+                    unloaded = _raw_physics_step(env, settings)
+                fw, fc, own = [], [], []
+                for _ in range(settings.repeats):
+                    n_fly = max(1, settings.fly_steps // settings.repeats)
+                    with _StepSimulationTimer() as timer:  # the env's own substeps' physics
+                        w, c = _fly(env, tracker.act, n_fly)
+                    fw.append(float(np.mean(w)))
+                    fc.append(float(np.mean(c)))
+                    own.append(timer.seconds / n_fly)
+                flights[kind] = (fw, fc, own)
+            fly_wall, fly_cpu, fly_own = flights["warm"]
+            cold_wall, cold_cpu, _ = flights["cold"]
+            sub, dt = env.world.substeps, env.dt
+            phys_ctrl = float(np.median(physics)) * sub
+            unloaded_ctrl = float(np.median(unloaded)) * sub
+            phys_cpu_ctrl = float(np.median(physics_cpu)) * sub
+            rows.append({
+                "scenario": scenario, "action_mode": mode, "grasp": grasp, "agents": env.n,
+                "physics_hz": env.world.physics_hz, "control_hz": env.world.control_hz, "substeps": sub,
+                "random_actions": {
+                    "env_step_us": _stats(np.array(rand_wall) * 1e6),
+                    "env_step_cpu_us": _stats(np.array(rand_cpu) * 1e6),
+                    "env_steps_per_s": _inverse_stats(rand_wall),
+                    "real_time_factor": _inverse_stats(rand_wall, dt),
+                    "env_step_over_physics": _stats(np.array(rand_wall) / phys_ctrl),
+                    "episodes_reset": resets, "steps": settings.steps * settings.repeats},
+                "flying": {
+                    "env_step_us": _stats(np.array(fly_wall) * 1e6),
+                    "env_step_cpu_us": _stats(np.array(fly_cpu) * 1e6),
+                    "env_steps_per_s": _inverse_stats(fly_wall),
+                    "real_time_factor": _inverse_stats(fly_wall, dt),
+                    "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl),
+                    "env_step_cpu_over_physics_cpu": _stats(np.array(fly_cpu) / phys_cpu_ctrl),
+                    "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl),
+                    # the physics inside these very env steps (their stepSimulation calls)
+                    "physics_in_step_us": _stats(np.array(fly_own) * 1e6),
+                    "env_step_over_own_physics": _stats(np.array(fly_wall) / np.array(fly_own))},
+                "flying_cold": {
+                    "env_step_us": _stats(np.array(cold_wall) * 1e6),
+                    "env_step_cpu_us": _stats(np.array(cold_cpu) * 1e6),
+                    "env_step_over_physics": _stats(np.array(cold_wall) / phys_ctrl)},
+                "physics": {
+                    "step_us": _stats(np.array(physics) * 1e6),
+                    "per_control_step_us": _stats(np.array(physics) * sub * 1e6),
+                    "steps_per_s": _inverse_stats(physics),
+                    "real_time_factor_bound": _inverse_stats(np.array(physics) * sub, dt),
+                    "step_cpu_us": _stats(np.array(physics_cpu) * 1e6)},
+                "physics_unloaded": {
+                    "step_us": _stats(np.array(unloaded) * 1e6),
+                    "per_control_step_us": _stats(np.array(unloaded) * sub * 1e6)},
+            })
+        finally:
+            env.close()
     return rows
 
 
@@ -340,8 +347,8 @@ def _reset_rows(settings: BenchSettings) -> list:
     import coop_aerial_env
 
     rows = []
-    for scenario in settings.scenarios:
-        env = coop_aerial_env.parallel_env(scenario=scenario, noise="paper")
+    for grasp, scenario in itertools.product(settings.grasps, settings.scenarios):
+        env = coop_aerial_env.parallel_env(scenario=scenario, noise="paper", grasp=grasp)
         try:
             rng = np.random.default_rng(settings.seed)
             env.reset(seed=settings.seed)
@@ -357,7 +364,8 @@ def _reset_rows(settings: BenchSettings) -> list:
                     env.reset(seed=settings.seed + rep * settings.reset_count + k)
                     times.append(time.perf_counter() - t0)
                 per_rep.append(float(np.mean(times)))
-            rows.append({"scenario": scenario, "agents": env.n, "reset_ms": _stats(np.array(per_rep) * 1e3)})
+            rows.append({"scenario": scenario, "grasp": grasp, "agents": env.n,
+                         "reset_ms": _stats(np.array(per_rep) * 1e3)})
         finally:
             env.close()
     return rows
@@ -373,8 +381,8 @@ def _pipeline_rows(settings: BenchSettings) -> dict:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for scenario in settings.scenarios:
-        env = coop_aerial_env.parallel_env(scenario=scenario, action_mode="thrust", noise="paper")
+    for grasp, scenario in itertools.product(settings.grasps, settings.scenarios):
+        env = coop_aerial_env.parallel_env(scenario=scenario, action_mode="thrust", noise="paper", grasp=grasp)
         try:
             n, dt = env.n, env.dt
             policy = BaselinePolicy(env, "paper")
@@ -421,7 +429,7 @@ def _pipeline_rows(settings: BenchSettings) -> dict:
                 return [float(np.mean(a[i * m:(i + 1) * m])) for i in range(settings.repeats)]
             loop = np.array(reps("baseline")) + np.array(reps("env_step"))
             rows.append({
-                "scenario": scenario, "agents": n, "action_mode": "thrust", "noise": "paper",
+                "scenario": scenario, "grasp": grasp, "agents": n, "action_mode": "thrust", "noise": "paper",
                 "estimators_us_per_agent": _stats(np.array(reps("estimators")) * 1e6 / n),
                 "controller_us_per_agent": _stats(np.array(reps("controller")) * 1e6 / n),
                 "baseline_us_per_agent": _stats(np.array(reps("baseline")) * 1e6 / n),
@@ -441,8 +449,9 @@ def _scaling_rows(settings: BenchSettings) -> list:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for n in settings.scaling_n:
-        env = coop_aerial_env.parallel_env(scenario=polygon_scenario(int(n)), action_mode="thrust", noise="paper")
+    for grasp, n in itertools.product(settings.grasps, settings.scaling_n):
+        env = coop_aerial_env.parallel_env(scenario=polygon_scenario(int(n)), action_mode="thrust", noise="paper",
+                                           grasp=grasp)
         try:
             tracker = TeamTracker(env, hold=True)
             per_rep = max(1, settings.fly_steps // settings.repeats)
@@ -458,7 +467,7 @@ def _scaling_rows(settings: BenchSettings) -> list:
                 walls.append(float(np.mean(w)))
             sub = env.world.substeps
             env_us, phys_us = np.array(walls) * 1e6, np.array(physics) * sub * 1e6
-            rows.append({"agents": int(n), "scenario": env.scenario.name,
+            rows.append({"agents": int(n), "grasp": grasp, "scenario": env.scenario.name,
                          "env_step_us": _stats(env_us), "physics_per_control_step_us": _stats(phys_us),
                          "overhead_us": _stats(env_us - np.median(phys_us)),
                          "env_step_us_per_agent": _stats(env_us / n),
@@ -466,28 +475,28 @@ def _scaling_rows(settings: BenchSettings) -> list:
                          "real_time_factor": _inverse_stats(walls, env.dt)})
         finally:
             env.close()
-    if rows:
-        base = rows[0]
-        for r in rows:
-            r["env_step_relative"] = r["env_step_us"]["median"] / base["env_step_us"]["median"]
-            r["agents_relative"] = r["agents"] / base["agents"]
+    for grasp in settings.grasps:  # relative to the smallest team of the same grasp model
+        same = [r for r in rows if r["grasp"] == grasp]
+        for r in same:
+            r["env_step_relative"] = r["env_step_us"]["median"] / same[0]["env_step_us"]["median"]
+            r["agents_relative"] = r["agents"] / same[0]["agents"]
     return rows
 
 
-def _make_gym_env(scenario: str):
+def _make_gym_env(scenario: str, grasp: str = "constraint"):
     import gymnasium
 
     import coop_aerial_env  # noqa: F401  (registers CoopAerial-v0)
 
-    return gymnasium.make("CoopAerial-v0", scenario=scenario, noise="paper")
+    return gymnasium.make("CoopAerial-v0", scenario=scenario, noise="paper", grasp=grasp)
 
 
 def _vector_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
     from gymnasium.vector import AsyncVectorEnv
 
     rows = []
-    for k in settings.vector_processes:
-        venv = AsyncVectorEnv([functools.partial(_make_gym_env, scenario) for _ in range(int(k))])
+    for grasp, k in itertools.product(settings.grasps, settings.vector_processes):
+        venv = AsyncVectorEnv([functools.partial(_make_gym_env, scenario, grasp) for _ in range(int(k))])
         try:
             venv.action_space.seed(settings.seed)
             venv.reset(seed=settings.seed)
@@ -500,7 +509,7 @@ def _vector_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
                     venv.step(venv.action_space.sample())
                 times.append((time.perf_counter() - t0) / (settings.vector_steps * int(k)))
             dt = venv.get_attr("dt")[0]
-            rows.append({"scenario": scenario, "processes": int(k), "env_steps_per_s": _inverse_stats(times),
+            rows.append({"scenario": scenario, "grasp": grasp, "processes": int(k), "env_steps_per_s": _inverse_stats(times),
                          "real_time_factor": _inverse_stats(times, dt)})
         finally:
             venv.close()
@@ -543,15 +552,15 @@ def format_tables(res: dict) -> str:
         lines += ["", f"Random actions (noise paper, {st['steps']} steps a repetition) and flying the mission "
                   "(TeamTracker; only env.step timed); raw physics = stepSimulation from a saved flying state, "
                   "the flight's actuation applied (unloaded: none)",
-                  "| scenario | mode | env steps/s (random) | real-time factor (random) | env step us (flying) | "
+                  "| grasp | scenario | mode | env steps/s (random) | real-time factor (random) | env step us (flying) | "
                   "env step us (flying, first pass) | env step CPU us (flying) | raw stepSimulation us | "
                   "raw stepSimulation us, unloaded | env step / physics (flying) | env step CPU / physics CPU (flying) | "
                   "env step / physics (random) | stepSimulation us inside a flying env step | "
                   "env step / its own physics (flying) |",
-                  "|" + "---|" * 14]
+                  "|" + "---|" * 15]
         for r in res["env"]:
             ra, fl, ph = r["random_actions"], r["flying"], r["physics"]
-            lines.append(f"| {r['scenario']} | {r['action_mode']} | {_fmt(ra['env_steps_per_s'])} | "
+            lines.append(f"| {r['grasp']} | {r['scenario']} | {r['action_mode']} | {_fmt(ra['env_steps_per_s'])} | "
                          f"{_fmt(ra['real_time_factor'], 1)}x | {_fmt(fl['env_step_us'])} | "
                          f"{_fmt(r['flying_cold']['env_step_us'])} | {_fmt(fl['env_step_cpu_us'])} | "
                          f"{_fmt(ph['step_us'], 1)} | {_fmt(r['physics_unloaded']['step_us'], 1)} | "
@@ -559,33 +568,33 @@ def format_tables(res: dict) -> str:
                          f"{_fmt(ra['env_step_over_physics'], 2)} | {_fmt(fl['physics_in_step_us'])} | "
                          f"{_fmt(fl['env_step_over_own_physics'], 2)} |")
     if "reset" in res:
-        lines += ["", "| scenario | reset ms |", "|---|---|"]
-        lines += [f"| {r['scenario']} | {_fmt(r['reset_ms'], 2)} |" for r in res["reset"]]
+        lines += ["", "| grasp | scenario | reset ms |", "|---|---|---|"]
+        lines += [f"| {r['grasp']} | {r['scenario']} | {_fmt(r['reset_ms'], 2)} |" for r in res["reset"]]
     if "pipeline" in res:
         pl = res["pipeline"]
         if not pl.get("available"):
             lines += ["", f"pipeline: not measured ({pl.get('reason')})"]
         else:
             lines += ["", "Cost per agent per control step, us (baseline 'paper' flying the mission, thrust, noise paper)",
-                      "| scenario | estimators | controller (nominal baseline) | whole baseline | TeamTracker | "
-                      "env step | baseline + env real-time factor |", "|---|---|---|---|---|---|---|"]
+                      "| grasp | scenario | estimators | controller (nominal baseline) | whole baseline | TeamTracker | "
+                      "env step | baseline + env real-time factor |", "|---|---|---|---|---|---|---|---|"]
             for r in pl["rows"]:
-                lines.append(f"| {r['scenario']} | {_fmt(r['estimators_us_per_agent'])} | "
+                lines.append(f"| {r['grasp']} | {r['scenario']} | {_fmt(r['estimators_us_per_agent'])} | "
                              f"{_fmt(r['controller_us_per_agent'])} | {_fmt(r['baseline_us_per_agent'])} | "
                              f"{_fmt(r['tracker_us_per_agent'])} | {_fmt(r['env_step_us'])} | "
                              f"{_fmt(r['pipeline_real_time_factor'], 1)}x |")
     if "scaling" in res:
         lines += ["", "Scaling in N (regular-polygon payloads, hovering, thrust, noise paper)",
-                  "| N | env step us | physics us / control step | overhead us | env step us / agent | "
-                  "overhead us / agent | step relative to N=2 (agents relative) |", "|---|---|---|---|---|---|---|"]
+                  "| grasp | N | env step us | physics us / control step | overhead us | env step us / agent | "
+                  "overhead us / agent | step relative to N=2 (agents relative) |", "|---|---|---|---|---|---|---|---|"]
         for r in res["scaling"]:
-            lines.append(f"| {r['agents']} | {_fmt(r['env_step_us'])} | {_fmt(r['physics_per_control_step_us'])} | "
+            lines.append(f"| {r['grasp']} | {r['agents']} | {_fmt(r['env_step_us'])} | {_fmt(r['physics_per_control_step_us'])} | "
                          f"{_fmt(r['overhead_us'])} | {_fmt(r['env_step_us_per_agent'])} | "
                          f"{_fmt(r['overhead_us_per_agent'])} | {r['env_step_relative']:.2f} ({r['agents_relative']:.1f}) |")
     if "vector" in res:
         lines += ["", "gymnasium AsyncVectorEnv of CoopAerial-v0 (two_bar, random actions)",
-                  "| processes | total env steps/s | real-time factor |", "|---|---|---|"]
-        lines += [f"| {r['processes']} | {_fmt(r['env_steps_per_s'])} | {_fmt(r['real_time_factor'], 1)}x |"
+                  "| grasp | processes | total env steps/s | real-time factor |", "|---|---|---|---|"]
+        lines += [f"| {r['grasp']} | {r['processes']} | {_fmt(r['env_steps_per_s'])} | {_fmt(r['real_time_factor'], 1)}x |"
                   for r in res["vector"]]
     return "\n".join(lines)
 
@@ -598,13 +607,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=BenchSettings.repeats)
     ap.add_argument("--scenarios", default=",".join(BenchSettings.scenarios))
     ap.add_argument("--action-modes", default=",".join(BenchSettings.action_modes))
+    ap.add_argument("--grasps", default=",".join(BenchSettings.grasps), help="comma list of constraint, tree")
     ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
     ap.add_argument("--quick", action="store_true", help="a short run (smoke check; figures are noisy)")
     args = ap.parse_args(argv)
     kw = dict(steps=args.steps, repeats=args.repeats, scenarios=tuple(s for s in args.scenarios.split(",") if s),
-              action_modes=tuple(s for s in args.action_modes.split(",") if s))
+              action_modes=tuple(s for s in args.action_modes.split(",") if s),
+              grasps=tuple(s for s in args.grasps.split(",") if s))
     if args.quick:
         kw.update(steps=min(args.steps, 200), repeats=min(args.repeats, 3), fly_steps=60, warmup_steps=30,
                   pipeline_steps=20, reset_count=3, vector_steps=50)

@@ -25,7 +25,7 @@ def _demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = coop_aerial_env.parallel_env(scenario=args.scenario, action_mode=args.action_mode, noise=args.noise,
-                                       render_mode="rgb_array", frames=args.frames)
+                                       render_mode="rgb_array", frames=args.frames, grasp=args.grasp)
     obs, infos = env.reset(seed=args.seed)
     if args.policy == "tracker":
         from coop_aerial_env.control.tracking import TeamTracker
@@ -204,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
     d.add_argument("--noise", default="paper", help="none, paper or a scale factor (default paper)")
     d.add_argument("--frames", default="local", choices=["local", "shared"])
+    d.add_argument("--grasp", default="constraint", choices=["constraint", "tree"],
+                   help="grasp model: PyBullet constraints (default) or the multibody tree (sim/tree_world.py)")
     d.add_argument("--policy", default="paper", choices=["paper", "first_order", "improved", "nominal", "tracker"],
                    help="scripted baseline variant, or the simple tracking controller (default paper)")
     d.add_argument("--seed", type=int, default=0)

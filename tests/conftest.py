@@ -23,6 +23,31 @@ from coop_aerial_env.control.tracking import TeamTracker  # noqa: E402
 DATA = Path(__file__).parent / "data"
 
 
+def pytest_addoption(parser):
+    parser.addoption("--grasp", default="constraint", choices=("constraint", "tree"),
+                     help="the envs' default grasp model for this run: `pytest --grasp tree` runs the suite on "
+                          "the multibody tree (in this process; explicit grasp= arguments are kept)")
+
+
+def pytest_configure(config):
+    """`--grasp tree`: make "tree" the default of `CoopAerialParallelEnv(grasp=...)` for the run."""
+    grasp = config.getoption("--grasp")
+    if grasp == "constraint":
+        return
+    from coop_aerial_env.envs.transport import CoopAerialParallelEnv
+
+    init = CoopAerialParallelEnv.__init__
+    code = init.__code__
+    names = code.co_varnames[1:code.co_argcount]  # positional-or-keyword parameters after self
+    defaults = list(init.__defaults__)
+    defaults[names.index("grasp") - (len(names) - len(defaults))] = grasp
+    init.__defaults__ = tuple(defaults)
+
+
+def pytest_report_header(config):
+    return f"coop-aerial grasp model (default of the envs): {config.getoption('--grasp')}"
+
+
 @pytest.fixture
 def make_env():
     """Factory `make_env(**kwargs)` -> a CoopAerialParallelEnv that is closed at teardown."""

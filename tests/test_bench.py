@@ -14,7 +14,7 @@ from coop_aerial_env.sim.scenario import initial_base_layout
 
 TINY = bench.BenchSettings(scenarios=("two_bar",), action_modes=("thrust",), steps=20, fly_steps=6, warmup_steps=5,
                            physics_batch=4, repeats=2, pipeline_steps=3, reset_count=2, scaling_n=(2, 3),
-                           vector_processes=(1,), vector_steps=3)
+                           vector_processes=(1,), vector_steps=3, grasps=("constraint", "tree"))
 
 
 def _check_stats(s: dict, positive: bool = True):
@@ -29,34 +29,37 @@ def test_run_bench_tiny_all_sections():
     res = bench.run_bench(TINY, sections=("env", "reset", "scaling", "vector"))
     json.dumps(res)  # JSON-ready
     assert res["machine"]["cpus"] >= 1 and res["machine"]["cpu_model"]
-    (row,) = res["env"]
-    assert (row["scenario"], row["action_mode"], row["agents"], row["substeps"]) == ("two_bar", "thrust", 2, 2)
-    for part in ("random_actions", "flying"):
-        for key in ("env_step_us", "env_steps_per_s", "real_time_factor", "env_step_over_physics"):
-            _check_stats(row[part][key])
-        # steps/s and real-time factor are two views of the same times: rtf = steps/s * dt
-        assert row[part]["real_time_factor"]["median"] == pytest.approx(
-            row[part]["env_steps_per_s"]["median"] / row["control_hz"], rel=1e-9)
-    assert row["random_actions"]["steps"] == TINY.steps * TINY.repeats
-    _check_stats(row["physics"]["step_us"])
-    # the env step contains `substeps` physics steps: it cannot be cheaper than its raw physics
-    assert row["flying"]["env_step_over_physics"]["median"] > 1.0
-    # the physics timed inside the flying steps is part of them, and the timer is removed afterwards
-    _check_stats(row["flying"]["physics_in_step_us"])
-    assert row["flying"]["physics_in_step_us"]["median"] < row["flying"]["env_step_us"]["median"]
-    assert row["flying"]["env_step_over_own_physics"]["median"] > 1.0
+    assert [r["grasp"] for r in res["env"]] == ["constraint", "tree"]
+    for row in res["env"]:
+        assert (row["scenario"], row["action_mode"], row["agents"], row["substeps"]) == ("two_bar", "thrust", 2, 2)
+        for part in ("random_actions", "flying"):
+            for key in ("env_step_us", "env_steps_per_s", "real_time_factor", "env_step_over_physics"):
+                _check_stats(row[part][key])
+            # steps/s and real-time factor are two views of the same times: rtf = steps/s * dt
+            assert row[part]["real_time_factor"]["median"] == pytest.approx(
+                row[part]["env_steps_per_s"]["median"] / row["control_hz"], rel=1e-9)
+        assert row["random_actions"]["steps"] == TINY.steps * TINY.repeats
+        _check_stats(row["physics"]["step_us"])
+        # the env step contains `substeps` physics steps: it cannot be cheaper than its raw physics
+        assert row["flying"]["env_step_over_physics"]["median"] > 1.0
+        # the physics timed inside the flying steps is part of them, and the timer is removed afterwards
+        _check_stats(row["flying"]["physics_in_step_us"])
+        assert row["flying"]["physics_in_step_us"]["median"] < row["flying"]["env_step_us"]["median"]
+        assert row["flying"]["env_step_over_own_physics"]["median"] > 1.0
     import pybullet
     assert pybullet.stepSimulation.__module__ != bench.__name__ and not hasattr(pybullet.stepSimulation, "__wrapped__")
-    (reset,) = res["reset"]
-    _check_stats(reset["reset_ms"])
-    assert [r["agents"] for r in res["scaling"]] == [2, 3]
-    assert res["scaling"][0]["env_step_relative"] == 1.0
+    assert [r["grasp"] for r in res["reset"]] == ["constraint", "tree"]
+    for reset in res["reset"]:
+        _check_stats(reset["reset_ms"])
+    assert [(r["grasp"], r["agents"]) for r in res["scaling"]] == [("constraint", 2), ("constraint", 3),
+                                                                    ("tree", 2), ("tree", 3)]
+    assert res["scaling"][0]["env_step_relative"] == 1.0 and res["scaling"][2]["env_step_relative"] == 1.0
     for r in res["scaling"]:
         _check_stats(r["env_step_us"])
         _check_stats(r["physics_per_control_step_us"])
-    (vec,) = res["vector"]
-    assert vec["processes"] == 1
-    _check_stats(vec["env_steps_per_s"])
+    assert [(v["grasp"], v["processes"]) for v in res["vector"]] == [("constraint", 1), ("tree", 1)]
+    for vec in res["vector"]:
+        _check_stats(vec["env_steps_per_s"])
     text = bench.format_tables(res)
     assert "two_bar" in text and "| 3 |" in text
 
@@ -67,10 +70,11 @@ def test_pipeline_section_reports_or_explains():
     if not pl["available"]:
         assert pl["reason"]  # says why (the baseline is not importable)
         return
-    (row,) = pl["rows"]
-    for key in ("estimators_us_per_agent", "controller_us_per_agent", "baseline_us_per_agent",
-                "tracker_us_per_agent", "env_step_us", "pipeline_real_time_factor"):
-        _check_stats(row[key])
+    assert [r["grasp"] for r in pl["rows"]] == ["constraint", "tree"]
+    for row in pl["rows"]:
+        for key in ("estimators_us_per_agent", "controller_us_per_agent", "baseline_us_per_agent",
+                    "tracker_us_per_agent", "env_step_us", "pipeline_real_time_factor"):
+            _check_stats(row[key])
 
 
 @pytest.mark.parametrize("n", bench.SCALING_N)
@@ -92,6 +96,8 @@ def test_bad_settings_raise():
         bench.BenchSettings(repeats=0)
     with pytest.raises(ValueError, match="scaling_n"):
         bench.BenchSettings(scaling_n=(9,))
+    with pytest.raises(ValueError, match="'weld'"):
+        bench.BenchSettings(grasps=("weld",))
     with pytest.raises(ValueError, match="section"):
         bench.run_bench(TINY, sections=("nope",))
 

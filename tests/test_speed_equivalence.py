@@ -135,7 +135,7 @@ def test_step_reads_the_stepped_state_after_external_changes(flown):
     env, tracker, _ = flown("two_bar", "thrust", steps=5)
     w = env.world
     act = tracker.act()
-    p.resetBaseVelocity(w.robots[1], [0.3, 0.0, 0.0], [0.0, 0.0, 0.2], physicsClientId=w.client)
+    p.resetBaseVelocity(w.payload, [0.3, 0.0, 0.0], [0.0, 0.0, 0.2], physicsClientId=w.client)  # either grasp model
     _, _, _, _, infos = env.step(act)
     team = w.team_state()
     np.testing.assert_array_equal(infos["drone_1"]["state_true"]["qdot"], paper_state(team)[1][1])

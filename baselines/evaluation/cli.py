@@ -46,6 +46,8 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", default="paper", help="none, paper or a scale (default paper)")
     p.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
     p.add_argument("--frames", default="local", choices=["local", "shared"])
+    p.add_argument("--grasp", default="constraint", choices=["constraint", "tree"],
+                   help="grasp model: PyBullet constraints (default) or the multibody tree")
     p.add_argument("--seed", type=int, default=0, help="episode k uses seed + k (default 0)")
     p.add_argument("--t-eval", type=float, default=10.0, help="start of the metric window, s (default 10)")
     p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
@@ -60,7 +62,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
                             estimators=resolve_estimators(args.estimators), episodes=args.episodes,
                             noise=_noise(args.noise), action_mode=args.action_mode, seed=args.seed,
                             frames=args.frames, t_eval=args.t_eval,
-                            pipeline=args.pipeline or default_pipeline(args.policy))
+                            pipeline=args.pipeline or default_pipeline(args.policy), grasp=args.grasp)
         res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress)
     except KeyboardInterrupt:
         return _interrupted(args.out)

@@ -51,6 +51,7 @@ class EvalConfig:
     estimators: registry names (resolved, see `resolve_estimators`); episodes >= 1; noise: "none",
     "paper" or a scale; action_mode: "thrust" | "wrench"; seed: episode k uses seed + k;
     frames: "local" | "shared"; t_eval: s, start of the metric window; record_hz: stored series rate;
+    grasp: the env's grasp model, "constraint" | "tree" (`parallel_env(grasp=...)`);
     pipeline: the side-by-side pipeline's main configuration, a `PipelineConfig` preset ("paper",
     "first_order", "improved"): it decides which observer feeds the main mass/com/shares methods
     (for a baseline variant, its own preset, so that its estimators are scored exactly as it runs
@@ -67,12 +68,15 @@ class EvalConfig:
     t_eval: float = metrics.DEFAULT_T_EVAL
     record_hz: float = 20.0
     pipeline: str = "paper"
+    grasp: str = "constraint"
 
     def identity(self) -> dict:
         """What must match for a rerun to resume (everything but the episode count)."""
         ident = {k: getattr(self, k) for k in ("scenario", "policy", "noise", "action_mode", "seed", "frames",
                                                "t_eval", "record_hz", "pipeline")}
         ident["estimators"] = list(self.estimators)
+        if self.grasp != "constraint":  # results of the default model keep their earlier identity
+            ident["grasp"] = self.grasp
         path = Path(str(self.scenario))
         ident["scenario_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
                                     if path.suffix == ".toml" and path.is_file() else None)
@@ -127,7 +131,7 @@ class _Evaluator:
 
         self.config = config
         self.env = coop_aerial_env.parallel_env(scenario=config.scenario, action_mode=config.action_mode,
-                                                noise=config.noise, frames=config.frames)
+                                                noise=config.noise, frames=config.frames, grasp=config.grasp)
         self.policy = make_policy(config.policy, self.env)
         self.methods = tuple(config.estimators)
         self.quantities = {m: registry.get(m).quantity for m in self.methods}

@@ -74,6 +74,7 @@ than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at
 | physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
 | control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
 | render_size | (int, int) | (640, 480) | rgb_array frame width, height |
+| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, ~7x cheaper physics; `sim/tree_world.py`) |
 
     env = coop_aerial_env.parallel_env(scenario="three_triangle", noise="none", frames="shared")
 
@@ -97,7 +98,7 @@ from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.rotations import matrix_to_euler, roll_pitch_batch, wrap_angle
 from coop_aerial_env.sim.scenario import Scenario, load_scenario
 from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
-from coop_aerial_env.sim.world import Actuation, World
+from coop_aerial_env.sim.world import Actuation, make_world
 
 ACTION_MODES = ("thrust", "wrench")
 FLOOR_BASE, FLOOR_PAYLOAD = 0.1, 0.05   # m
@@ -131,7 +132,7 @@ class CoopAerialParallelEnv(ParallelEnv):
 
     def __init__(self, scenario="two_bar", action_mode: str = "thrust", noise="paper", render_mode=None,
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
-                 control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480)):
+                 control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480), grasp: str = "constraint"):
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, currently {action_mode!r}")
         if frames not in ("local", "shared"):
@@ -143,8 +144,9 @@ class CoopAerialParallelEnv(ParallelEnv):
         self.noise = NoiseModel.from_option(noise)
         self.frame_ranges = frame_ranges or FrameRanges()
         self.render_size = tuple(int(v) for v in render_size)
-        self.world = World(self.scenario, physics_hz=physics_hz, control_hz=control_hz,
-                           gui=(render_mode == "human"))
+        self.grasp = grasp
+        self.world = make_world(self.scenario, grasp, physics_hz=physics_hz, control_hz=control_hz,
+                                gui=(render_mode == "human"))
         self.vehicle = self.world.vehicle
         self.model = RobotModel(self.vehicle.urdf_path)
         self.mission = Mission(self.scenario)

@@ -112,12 +112,15 @@ class GroundTruth:
         return dict(self.__dict__)
 
 
-_DERIVED = frozenset({"rho", "heading", "centroid", "grasp_wrench_odom", "force_share", "internal_force"})
+_DERIVED = frozenset({"rho", "heading", "centroid", "grasp_wrench", "grasp_wrench_odom", "force_share",
+                      "internal_force"})
 
 
-def _derived_fields(gp: np.ndarray, gr: np.ndarray, w: np.ndarray, odom_rot: np.ndarray) -> dict:
+def _derived_fields(gp: np.ndarray, gr: np.ndarray, wrench, odom_rot: np.ndarray) -> dict:
     """The `_DERIVED` fields from the gripper positions gp (N, 3) and rotations gr (N, 3, 3), world,
-    the grasp wrenches w (N, 6), world axes, and the odometry rotations (N, 3, 3) world <- odometry."""
+    the step's grasp wrenches (`wrench()`: (N, 6), world axes; `World.grasp_wrench_deferred`), and
+    the odometry rotations (N, 3, 3) world <- odometry."""
+    w = wrench()
     n = len(gp)
     diff = gp[None, :, :] - gp[:, None, :]                    # [i, j] = p_j - p_i, world
     rho = np.einsum("iba,ijb->ija", gr, diff)                 # into gripper i's frame
@@ -133,7 +136,7 @@ def _derived_fields(gp: np.ndarray, gr: np.ndarray, w: np.ndarray, odom_rot: np.
     f = w[:, :3]
     dev = f - f.sum(axis=0) / n
     internal = float(np.sqrt((dev * dev).sum(axis=1)).max())  # = max of np.linalg.norm rows
-    return {"rho": rho, "heading": heading, "centroid": centroid, "grasp_wrench_odom": w_odom,
+    return {"rho": rho, "heading": heading, "centroid": centroid, "grasp_wrench": w.copy(), "grasp_wrench_odom": w_odom,
             "force_share": share, "internal_force": internal}
 
 
@@ -145,11 +148,13 @@ def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: O
     q, qd = paper_state(team) if paper is None else paper
     spec = world.scenario.payload
     truth = GroundTruth.__new__(GroundTruth)
-    w = world.grasp_wrench  # `World.step` replaces the array every step (never writes into it)
+    # the grasp wrench too is read when first needed (`TreeWorld` computes it then); `World.step`
+    # replaces its array every step (never writes into it)
+    wrench = world.grasp_wrench_deferred()
     truth.__dict__.update(
         payload_mass=float(spec.mass), payload_com_offset=np.asarray(spec.com, dtype=float).copy(),
         payload_com=payload.com_position, payload_position=payload.position, payload_rotation=payload.rotation,
-        frame_translation=frames.translation.copy(), frame_yaw=frames.yaw.copy(), grasp_wrench=w.copy(), q=q, qdot=qd,
-        _pending=(team.gripper_position, team.gripper_rotation, w, frames.rotations()),
+        frame_translation=frames.translation.copy(), frame_yaw=frames.yaw.copy(), q=q, qdot=qd,
+        _pending=(team.gripper_position, team.gripper_rotation, wrench, frames.rotations()),
     )
     return truth

@@ -40,6 +40,7 @@ GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's def
 # is larger than the tilt the heading estimators observe. 200 iterations cut it to ~0.15 mrad.
 SOLVER_ITERATIONS = 200
 _ROBOT_GROUP, _PLANE_GROUP = 1, 2
+GRASP_MODELS = ("constraint", "tree")  # `make_world`'s choices
 
 
 @dataclasses.dataclass
@@ -316,6 +317,12 @@ class World:
         self.last_actuation = act
         return links, gripper_rot
 
+    def grasp_wrench_deferred(self):
+        """A function of no arguments returning this step's `grasp_wrench` (here already computed;
+        `TreeWorld` computes its wrenches when first read)."""
+        value = self.grasp_wrench
+        return lambda: value
+
     def apply_actuation(self, act: Actuation) -> None:
         """Apply `act` for the next `stepSimulation` only (what `step` does before each substep);
         for measuring the physics of a loaded scene (`coop_aerial_env.bench`)."""
@@ -413,3 +420,17 @@ class World:
             self.close()
         except Exception:
             pass
+
+
+def make_world(scenario: Scenario, grasp: str = "constraint", **kwargs) -> World:
+    """The world of `scenario` with the grasp model `grasp`: "constraint" (`World`: one PyBullet
+    fixed constraint per grasp) or "tree" (`coop_aerial_env.sim.tree_world.TreeWorld`: the team as
+    one multibody tree, exactly rigid). `kwargs` go to the world (physics_hz, control_hz, gui,
+    vehicle)."""
+    if grasp == "constraint":
+        return World(scenario, **kwargs)
+    if grasp == "tree":
+        from coop_aerial_env.sim.tree_world import TreeWorld
+
+        return TreeWorld(scenario, **kwargs)
+    raise ValueError(f"grasp must be one of {GRASP_MODELS}, currently {grasp!r}")

@@ -13,6 +13,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 |---|---|---|
 | scenario | "two_bar" | built-in name, TOML path, or "random" |
 | action_mode, noise, frames | "thrust", "paper", "local" | the transport env's |
+| grasp | "constraint" | the transport env's grasp model: "constraint" or "tree" |
 | observation | "plain" | "plain", "estimates", "privileged" or "estimates+privileged" |
 | pipeline | "paper" | estimates preset: "paper", "first_order", "improved" |
 | residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy |
@@ -40,6 +41,7 @@ class EnvSpec:
     residual_scale: float = 0.2
     agent_index: bool = True
     random_config: tuple = ()  # ((field, value), ...): hashable form of the overrides
+    grasp: str = "constraint"
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -54,7 +56,8 @@ class EnvSpec:
         return RandomPayloadConfig(**kw)
 
     def make_base(self, render_mode=None):
-        kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, render_mode=render_mode)
+        kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, render_mode=render_mode,
+                  grasp=self.grasp)
         if self.scenario == "random":
             from coop_aerial_env.envs.random_family import make_random_env
 
