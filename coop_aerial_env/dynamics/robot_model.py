@@ -38,7 +38,7 @@ import pinocchio as pin
 
 from coop_aerial_env.sim.rotations import (
     euler_rate_matrix,
-    euler_to_matrix_quat_rate_batch,
+    euler_to_matrix_quat_rate_floats,
     matrix_to_euler,
     quat_to_matrix,
 )
@@ -195,6 +195,21 @@ class RobotModel:
             pos[i], rot[i], lin[i], ang[i] = oMg.translation, oMg.rotation, twist.linear, twist.angular
         return pos, rot, lin, ang
 
+    def _gripper_twist_tilt_rows(self, q: np.ndarray, v: np.ndarray) -> list[tuple[list, list, list]]:
+        """For K states q (K, 9), v (K, 8) (float64, unchecked): per state (gripper linear velocity,
+        angular velocity, both 3 floats in GRIPPER axes; the bottom row (R20, R21, R22) of the
+        gripper rotation world <- gripper) as Python floats: the values of
+        `gripper_pose_twist_batch`, read straight off Pinocchio's results."""
+        model, data, gid, local = self._model, self._data, self._gripper_id, pin.LOCAL
+        fk, placement, velocity = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity
+        out = []
+        for qi, vi in zip(q, v):
+            fk(model, data, qi, vi)
+            bottom = placement(model, data, gid).rotation[2].tolist()
+            twist = velocity(model, data, gid, local)
+            out.append((twist.linear.tolist(), twist.angular.tolist(), bottom))
+        return out
+
     # ------------------------------------------------------------------ coordinate conversions
     def from_paper(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio (q (9,), v (8,)) from the paper's form.
@@ -205,9 +220,15 @@ class RobotModel:
         q_paper = _vector(q_paper, 8, "q_paper")
         qdot_paper = _vector(qdot_paper, 8, "qdot_paper")
         # = euler_to_matrix, matrix_to_quat and euler_rate_matrix of q_paper[3:6] (bit-identical)
-        R, quat, W = euler_to_matrix_quat_rate_batch(q_paper[None, 3:6])
-        q = np.concatenate([q_paper[:3], quat[0], q_paper[6:]])
-        v = np.concatenate([R[0].T @ qdot_paper[:3], W[0] @ qdot_paper[3:6], qdot_paper[6:]])
+        qp = q_paper.tolist()
+        rots, quat, rates = euler_to_matrix_quat_rate_floats((qp[3:6],))
+        # the products as numpy forms them (matmul's BLAS kernels round differently from a plain
+        # dot product in floats; R.T is a transposed view, as before)
+        lin = np.array(rots).reshape(3, 3).T @ qdot_paper[:3]
+        ang = np.array(rates).reshape(3, 3) @ qdot_paper[3:6]
+        q = np.array(qp[:3] + quat + qp[6:])
+        v = np.empty(8)
+        v[:3], v[3:6], v[6:] = lin, ang, qdot_paper[6:]
         return q, v
 
     def from_paper_batch(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
@@ -216,13 +237,25 @@ class RobotModel:
         qp, qdp = np.asarray(q_paper, dtype=float), np.asarray(qdot_paper, dtype=float)
         if qp.ndim != 2 or qp.shape[1] != 8 or qdp.shape != qp.shape:
             raise ValueError(f"q_paper, qdot_paper must be shape (K, 8), currently {qp.shape}, {qdp.shape}")
-        k = len(qp)
-        R, quat, W = euler_to_matrix_quat_rate_batch(qp[:, 3:6])
-        q = np.empty((k, self.nq))
-        q[:, :3], q[:, 3:7], q[:, 7:] = qp[:, :3], quat, qp[:, 6:]
+        return self._from_paper_rows(qp.tolist(), qdp)
+
+    def _from_paper_rows(self, rows: list, qdp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`from_paper_batch` of K rows of 8 Python floats (q_paper) and the float64 (K, 8) array
+        qdp, unchecked: the rotations, quaternions and rate matrices in Python floats, q built from
+        them in one array, the two products by numpy's matmul (as `from_paper`: its BLAS kernels
+        round differently from plain floats) straight into v."""
+        k = len(rows)
+        rots, quats, rates = euler_to_matrix_quat_rate_floats([r[3:6] for r in rows])
+        flat: list = []
+        for r, i in zip(rows, range(0, 4 * k, 4)):
+            flat += r[0:3]
+            flat += quats[i:i + 4]
+            flat += r[6:8]
+        q = np.array(flat).reshape(k, self.nq)
         v = np.empty((k, self.nv))
-        v[:, :3] = (R.transpose(0, 2, 1) @ qdp[:, :3, None])[:, :, 0]
-        v[:, 3:6] = (W @ qdp[:, 3:6, None])[:, :, 0]
+        v3 = v[:, :, None]
+        np.matmul(np.array(rots).reshape(k, 3, 3).transpose(0, 2, 1), qdp[:, :3, None], out=v3[:, 0:3])
+        np.matmul(np.array(rates).reshape(k, 3, 3), qdp[:, 3:6, None], out=v3[:, 3:6])
         v[:, 6:] = qdp[:, 6:]
         return q, v
 

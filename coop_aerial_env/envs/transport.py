@@ -95,7 +95,7 @@ from pettingzoo import ParallelEnv
 from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
-from coop_aerial_env.sim.rotations import matrix_to_euler, roll_pitch_batch, wrap_angle
+from coop_aerial_env.sim.rotations import matrix_to_euler
 from coop_aerial_env.sim.scenario import Scenario, load_scenario
 from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
 from coop_aerial_env.sim.world import Actuation, make_world
@@ -168,6 +168,7 @@ class CoopAerialParallelEnv(ParallelEnv):
         # others[i] = the communicated blocks of every j != i, in index order
         self._others_index = np.array([[j for j in range(self.n) if j != i] for i in range(self.n)], dtype=int)
         self._reference_cache: dict[float, tuple] = {}
+        self._allocation_t = self.vehicle.allocation.T  # a transposed view, as `allocation.T` gives
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
@@ -233,8 +234,8 @@ class CoopAerialParallelEnv(ParallelEnv):
             if crash is not None:
                 info["crash"] = crash
             infos[ag] = info
-        terminations = {ag: terminated for ag in self.agents}
-        truncations = {ag: truncated for ag in self.agents}
+        terminations = dict.fromkeys(self.agents, terminated)
+        truncations = dict.fromkeys(self.agents, truncated)
         if terminated or truncated:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
@@ -282,7 +283,9 @@ class CoopAerialParallelEnv(ParallelEnv):
 
     def _reference(self) -> tuple:
         """The mission at the world's time, as (desired (12,) observation block, phase (3,) block,
-        position (3,), rotation (3, 3)), read-only; memoised by time (an episode's times repeat
+        position (3,), rotation (3, 3), then the desired and phase blocks as one list of 15 Python
+        floats, and whether the rotation is exactly the identity), read-only (the list: never
+        modified); memoised by time (an episode's times repeat
         exactly from episode to episode)."""
         t = self.world.time
         hit = self._reference_cache.get(t)
@@ -296,6 +299,7 @@ class CoopAerialParallelEnv(ParallelEnv):
         out = (desired, phase, np.array(ref.position, dtype=float), np.array(ref.rotation, dtype=float))
         for arr in out:
             arr.setflags(write=False)
+        out = out + (desired.tolist() + phase.tolist(), bool((ref.rotation == np.eye(3)).all()))
         if len(self._reference_cache) > 4 * self.max_steps + 16:  # times off the control grid
             self._reference_cache.clear()
         self._reference_cache[t] = out
@@ -304,10 +308,16 @@ class CoopAerialParallelEnv(ParallelEnv):
     def _actuation(self, a: np.ndarray) -> Actuation:
         veh = self.vehicle
         if self.action_mode == "thrust":
-            rotors = (a[:, :4] + 1.0) * 0.5 * veh.max_thrust
-            w = rotors @ veh.allocation.T  # [Fz, Mx, My, Mz] body
-            tau = np.zeros((self.n, 8))  # [force (3), torque (3), joints (2)], base axes
-            tau[:, 2], tau[:, 3:6], tau[:, 6:8] = w[:, 0], w[:, 1:4], a[:, 4:6] * veh.max_joint_torque
+            # Python floats for the element-wise scaling (the same operations as on the arrays),
+            # numpy's matmul for the allocation (its BLAS kernel rounds differently from floats)
+            rows = a.tolist()
+            thrust, torque = veh.max_thrust, veh.max_joint_torque
+            rotors = np.array([[(r[0] + 1.0) * 0.5 * thrust, (r[1] + 1.0) * 0.5 * thrust,
+                                (r[2] + 1.0) * 0.5 * thrust, (r[3] + 1.0) * 0.5 * thrust] for r in rows])
+            w = (rotors @ self._allocation_t).tolist()  # [Fz, Mx, My, Mz] body
+            # [force (3), torque (3), joints (2)], base axes
+            tau = np.array([[0.0, 0.0, wi[0], wi[1], wi[2], wi[3], r[4] * torque, r[5] * torque]
+                            for wi, r in zip(w, rows)])
             self._tau_applied = tau
             return Actuation(tau[:, 0:3], tau[:, 3:6], tau[:, 6:8])
         f_odom = a[:, :3] * veh.wrench_max_force
@@ -315,36 +325,45 @@ class CoopAerialParallelEnv(ParallelEnv):
         torque = a[:, 3:6] * veh.wrench_max_torque
         joints = a[:, 6:8] * veh.max_joint_torque
         f_body = np.einsum("nji,nj->ni", self.world.base_rotations(), f_world)  # base axes, before the step
-        self._tau_applied = np.column_stack([f_body, torque, joints])
+        self._tau_applied = np.concatenate((f_body, torque, joints), axis=1)  # = np.column_stack of 2-d blocks
         return Actuation(f_world, torque, joints, force_in_world=True)
 
     def _observe(self, team, paper: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
         """Every agent's observation from the true state `team` and its paper form `paper` = (q, qdot)
         (world frame; not modified)."""
         q_world, qd_world = paper
-        n, sl = self.n, self._slices
-        rt = self.offsets.rotations().transpose(0, 2, 1)  # odometry <- world
-        full = np.empty((n, self._obs_dim))
-        q, qd = full[:, sl.q], full[:, sl.qdot]  # written in place: true state, then + noise
-        q[:] = q_world
-        qd[:] = qd_world
-        # to each agent's odometry frame
-        q[:, :3] = (rt @ (q_world[:, :3] - self.offsets.translation)[:, :, None])[:, :, 0]
-        q[:, 5] = wrap_angle(q_world[:, 5] - self.offsets.yaw)
-        qd[:, :3] = (rt @ qd_world[:, :3, None])[:, :, 0]
+        n, offsets = self.n, self.offsets
+        # to each agent's odometry frame: the rotations by numpy's matmul (BLAS rounds differently
+        # from plain floats), the rest in Python floats (the same operations as on the arrays)
+        rt = offsets.rotations().transpose(0, 2, 1)  # odometry <- world
+        pos = (rt @ (q_world[:, :3] - offsets.translation)[:, :, None]).tolist()
+        vel = (rt @ qd_world[:, :3, None]).tolist()
         nq, nqd = self.noise.sample(self._rng, n)
-        q += nq
-        qd += nqd
-        q[:, 5] = wrap_angle(q[:, 5])
+        pi, two_pi = math.pi, 2.0 * math.pi  # rotations.wrap_angle: -((-a + pi) % (2 pi) - pi)
+        q_rows, qd_rows = [], []  # the measurements: true state (odometry frame) + noise
+        for p, v, qw, qdw, yaw, a, b in zip(pos, vel, q_world.tolist(), qd_world.tolist(), offsets.yaw.tolist(),
+                                            nq.tolist(), nqd.tolist()):
+            psi = -((-(qw[5] - yaw) + pi) % two_pi - pi) + a[5]
+            q_rows.append([p[0][0] + a[0], p[1][0] + a[1], p[2][0] + a[2], qw[3] + a[3], qw[4] + a[4],
+                           -((-psi + pi) % two_pi - pi), qw[6] + a[6], qw[7] + a[7]])
+            qd_rows.append([v[0][0] + b[0], v[1][0] + b[1], v[2][0] + b[2], qdw[3] + b[3], qdw[4] + b[4],
+                            qdw[5] + b[5], qdw[6] + b[6], qdw[7] + b[7]])
         # what each agent communicates: its gripper twist (gripper axes) and tilt, from its measurements
-        qp, vp = self.model.from_paper_batch(q, qd)
-        _, r_g, lin, ang = self.model.gripper_pose_twist_batch(qp, vp)
-        comm = np.empty((n, 8))
-        comm[:, 0:3], comm[:, 3:6], comm[:, 6:8] = lin, ang, roll_pitch_batch(r_g)
-        desired, phase, _, _ = self._reference()
-        full[:, sl.tau_applied] = self._tau_applied
-        full[:, sl.others] = comm[self._others_index].reshape(n, -1)
-        full[:, sl.payload_desired], full[:, sl.phase] = desired, phase
+        model = self.model
+        grip = model._gripper_twist_tilt_rows(*model._from_paper_rows(q_rows, np.array(qd_rows)))
+        # = rotations.roll_pitch_batch of the gripper rotations (np.clip as min/max of floats)
+        roll = np.arctan2([g[2][1] for g in grip], [g[2][2] for g in grip]).tolist()
+        pitch = np.negative(np.arcsin([min(max(g[2][0], -1.0), 1.0) for g in grip])).tolist()
+        comm = [lin + ang + [r, t] for (lin, ang, _), r, t in zip(grip, roll, pitch)]
+        tail = self._reference()[4]  # payload_desired, then phase
+        rows = []  # q, qdot, tau_applied, others, payload_desired, phase (`_obs_slices`)
+        for i, tau in enumerate(self._tau_applied.tolist()):
+            row = q_rows[i] + qd_rows[i] + tau
+            for j in range(n):
+                if j != i:
+                    row += comm[j]
+            rows.append(row + tail)
+        full = np.array(rows, dtype=float)
         obs = dict(zip(self.possible_agents, full))
         self._last_obs = obs
         return obs
@@ -368,10 +387,13 @@ class CoopAerialParallelEnv(ParallelEnv):
         if crash == "non_finite":
             pos_err, att_err = 0.0, 0.0
         else:
-            _, _, ref_position, ref_rotation = self._reference()
+            _, _, ref_position, ref_rotation, _, level = self._reference()
             d = payload.position - ref_position
             pos_err = math.sqrt(float(d @ d))  # = np.linalg.norm (its 1-d float path is sqrt(dot))
-            m = (ref_rotation.T @ payload.rotation).tolist()
+            # R_d = I (the transport phase): the diagonal of I^T R_o is R_o's own, exactly (every
+            # other product is a zero, and adding zeros to a sum does not round; the trace below
+            # then does not depend on a zero's sign either)
+            m = payload.rotation.tolist() if level else (ref_rotation.T @ payload.rotation).tolist()
             c = (m[0][0] + m[1][1] + m[2][2] - 1.0) / 2.0  # = np.trace (summed in the same order)
             att_err = float(np.arccos(min(max(c, -1.0), 1.0)))  # = np.clip(c, -1, 1)
         return {"healthy": w.healthy_reward, "position": -w.position * pos_err, "attitude": -w.attitude * att_err,

@@ -151,14 +151,15 @@ def roll_pitch_batch(R: np.ndarray) -> np.ndarray:
     return out
 
 
-def euler_to_matrix_quat_rate_batch(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For (K, 3) ZYX angles: (R (K, 3, 3) = `euler_to_matrix`, quaternion (K, 4) =
-    `matrix_to_quat(R)`, W (K, 3, 3) = `euler_rate_matrix`), row by row (bit-identical): one numpy
-    pass for the trigonometry, then plain floats (the quaternion's branch differs per row), one
-    array built at the end. For K <= 8 this is about 2x cheaper than a masked numpy version."""
+def euler_to_matrix_quat_rate_floats(rpy_rows) -> tuple[list, list, list]:
+    """`euler_to_matrix_quat_rate_batch` as flat Python lists, from K rows (phi, theta, psi) of
+    Python floats: (R entries, 9 K, row-major; quaternion entries (x, y, z, w), 4 K; W entries,
+    9 K, row-major). The same float operations (math.cos/math.sin are the libm functions that
+    np.cos/np.sin use for float64)."""
     rots, quats, rates = [], [], []
-    sqrt = math.sqrt
-    for (cf, ct, cp), (sf, st, sp) in zip(np.cos(rpy).tolist(), np.sin(rpy).tolist()):
+    sqrt, cos, sin = math.sqrt, math.cos, math.sin
+    for phi, theta, psi in rpy_rows:
+        cf, ct, cp, sf, st, sp = cos(phi), cos(theta), cos(psi), sin(phi), sin(theta), sin(psi)
         m00, m01, m02 = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
         m10, m11, m12 = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
         m20, m21, m22 = -st, ct * sf, ct * cf
@@ -176,9 +177,19 @@ def euler_to_matrix_quat_rate_batch(rpy: np.ndarray) -> tuple[np.ndarray, np.nda
             qx, qy, qz, qw = q
         if not qw >= 0:
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
-        rots.append(((m00, m01, m02), (m10, m11, m12), (m20, m21, m22)))
-        quats.append((qx, qy, qz, qw))
-        rates.append(((1.0, 0.0, -st), (0.0, cf, sf * ct), (0.0, -sf, cf * ct)))
-    k = len(quats)
+        rots += (m00, m01, m02, m10, m11, m12, m20, m21, m22)
+        quats += (qx, qy, qz, qw)
+        rates += (1.0, 0.0, -st, 0.0, cf, sf * ct, 0.0, -sf, cf * ct)
+    return rots, quats, rates
+
+
+def euler_to_matrix_quat_rate_batch(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For (K, 3) ZYX angles: (R (K, 3, 3) = `euler_to_matrix`, quaternion (K, 4) =
+    `matrix_to_quat(R)`, W (K, 3, 3) = `euler_rate_matrix`), row by row (bit-identical): plain
+    floats (the quaternion's branch differs per row, `euler_to_matrix_quat_rate_floats`), one array
+    each built at the end. For K <= 8 this is about 2x cheaper than a masked numpy version."""
+    rpy = np.asarray(rpy, dtype=float)
+    k = len(rpy)
+    rots, quats, rates = euler_to_matrix_quat_rate_floats(rpy.tolist())
     return (np.array(rots, dtype=float).reshape(k, 3, 3), np.array(quats, dtype=float).reshape(k, 4),
             np.array(rates, dtype=float).reshape(k, 3, 3))

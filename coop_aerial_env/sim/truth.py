@@ -7,6 +7,7 @@ agents, agent 0 (the leader) first.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -24,27 +25,46 @@ def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
     n = len(R)
     q, qd = np.empty((n, 8)), np.empty((n, 8))
     q[:, :3], q[:, 6:] = team.position, team.joint_position
-    rpy = q[:, 3:6]
-    rpy[:] = matrix_to_euler_batch(R)
+    # = rotations.matrix_to_euler_batch(R), written into q's columns (elementwise: the same values)
+    np.arctan2(R[:, 2, 1], R[:, 2, 2], out=q[:, 3])  # phi = atan2(R21, R22)
+    np.negative(np.arcsin(np.minimum(np.maximum(R[:, 2, 0], -1.0), 1.0)), out=q[:, 4])  # theta = -asin(R20)
+    np.arctan2(R[:, 1, 0], R[:, 0, 0], out=q[:, 5])  # psi = atan2(R10, R00)
     omega_body = R.transpose(0, 2, 1) @ team.angular_velocity[:, :, None]  # (N, 3, 1), base axes
-    cs = np.cos(rpy[:, :2]), np.sin(rpy[:, :2])  # phi, theta
-    (cf, ct), (sf, st) = cs[0].T, cs[1].T
-    W = np.zeros((n, 9))  # rotations.euler_rate_matrix, batched, row-major
-    W[:, 0], W[:, 2], W[:, 4], W[:, 5], W[:, 7], W[:, 8] = 1.0, -st, cf, sf * ct, -sf, cf * ct
+    # rotations.euler_rate_matrix, batched, row-major, from Python floats (math.cos/sin are the
+    # libm functions np.cos/np.sin use for float64, and * and - round the same)
+    cos, sin, rows = math.cos, math.sin, []
+    for phi, theta in q[:, 3:5].tolist():
+        cf, sf, ct, st = cos(phi), sin(phi), cos(theta), sin(theta)
+        rows += (1.0, 0.0, -st, 0.0, cf, sf * ct, 0.0, -sf, cf * ct)
     qd[:, :3], qd[:, 6:] = team.linear_velocity, team.joint_velocity
-    qd[:, 3:6] = _solve(W.reshape(n, 3, 3), omega_body)[:, :, 0]
+    qd[:, 3:6] = _solve(np.array(rows).reshape(n, 3, 3), omega_body)[:, :, 0]
     return q, qd
 
 
 try:  # np.linalg.solve's own gufunc and error state, without its per-call argument checks (~4 us)
+    from numpy._core._ufunc_config import _extobj_contextvar
     from numpy.linalg import _umath_linalg
     from numpy.linalg._linalg import _raise_linalgerror_singular
 
-    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """np.linalg.solve(a, b) for float64 stacks a (K, 3, 3), b (K, 3, 1): the same LAPACK call."""
+    def _solve_extobj():
+        """The error state `np.linalg.solve` runs under, as `np.errstate` sets it (every error
+        category set explicitly; only the ufunc buffer size is taken from the state at import,
+        and a float64 gufunc call needs no buffering)."""
         with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
                          under="ignore"):
+            return _extobj_contextvar.get()
+
+    _SOLVE_EXTOBJ = _solve_extobj()
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """np.linalg.solve(a, b) for float64 stacks a (K, 3, 3), b (K, 3, 1): the same LAPACK call,
+        under the same error state (set on numpy's context variable directly: cheaper than
+        entering a new `np.errstate`)."""
+        token = _extobj_contextvar.set(_SOLVE_EXTOBJ)
+        try:
             return _umath_linalg.solve(a, b, signature="dd->d")
+        finally:
+            _extobj_contextvar.reset(token)
 except ImportError:  # pragma: no cover - another numpy layout
     _solve = np.linalg.solve
 
