@@ -1,7 +1,12 @@
 """The benchmark behind `coop-aerial bench`: how fast the environment runs, against its own physics.
 
     coop-aerial bench [--steps 2000] [--repeats 5] [--scenarios two_bar,three_triangle]
-                      [--sections env,reset,pipeline,scaling,vector] [--json] [--out FILE] [--quick]
+                      [--grasps constraint,tree] [--sections env,reset,pipeline,scaling,vector]
+                      [--json] [--out FILE] [--quick]
+
+Every section is run for each grasp model (`parallel_env(grasp=...)`: "constraint", the PyBullet
+fixed constraints; "tree", the team as one multibody tree, `sim/tree_world.py`), the two models of
+a row back to back (the machine's speed drifts from minute to minute; rows carry `grasp`).
 
 `run_bench(...) -> dict` measures, each figure as the median, min and max over `repeats`
 repetitions (wall clock, `time.perf_counter`; the env-step sections also report process CPU time,
@@ -255,7 +260,8 @@ def _env_rows(settings: BenchSettings) -> list:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for grasp, scenario, mode in itertools.product(settings.grasps, settings.scenarios, settings.action_modes):
+    # the two grasp models of a row back to back: the machine's speed drifts between rows
+    for scenario, mode, grasp in itertools.product(settings.scenarios, settings.action_modes, settings.grasps):
         env = coop_aerial_env.parallel_env(scenario=scenario, action_mode=mode, noise="paper", grasp=grasp)
         try:
             rng = np.random.default_rng(settings.seed)
@@ -347,7 +353,7 @@ def _reset_rows(settings: BenchSettings) -> list:
     import coop_aerial_env
 
     rows = []
-    for grasp, scenario in itertools.product(settings.grasps, settings.scenarios):
+    for scenario, grasp in itertools.product(settings.scenarios, settings.grasps):
         env = coop_aerial_env.parallel_env(scenario=scenario, noise="paper", grasp=grasp)
         try:
             rng = np.random.default_rng(settings.seed)
@@ -381,7 +387,7 @@ def _pipeline_rows(settings: BenchSettings) -> dict:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for grasp, scenario in itertools.product(settings.grasps, settings.scenarios):
+    for scenario, grasp in itertools.product(settings.scenarios, settings.grasps):
         env = coop_aerial_env.parallel_env(scenario=scenario, action_mode="thrust", noise="paper", grasp=grasp)
         try:
             n, dt = env.n, env.dt
@@ -449,7 +455,7 @@ def _scaling_rows(settings: BenchSettings) -> list:
     from coop_aerial_env.control.tracking import TeamTracker
 
     rows = []
-    for grasp, n in itertools.product(settings.grasps, settings.scaling_n):
+    for n, grasp in itertools.product(settings.scaling_n, settings.grasps):
         env = coop_aerial_env.parallel_env(scenario=polygon_scenario(int(n)), action_mode="thrust", noise="paper",
                                            grasp=grasp)
         try:
@@ -495,7 +501,7 @@ def _vector_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
     from gymnasium.vector import AsyncVectorEnv
 
     rows = []
-    for grasp, k in itertools.product(settings.grasps, settings.vector_processes):
+    for k, grasp in itertools.product(settings.vector_processes, settings.grasps):
         venv = AsyncVectorEnv([functools.partial(_make_gym_env, scenario, grasp) for _ in range(int(k))])
         try:
             venv.action_space.seed(settings.seed)
