@@ -1,7 +1,7 @@
 """The benchmark behind `coop-aerial bench`: how fast the environment runs, against its own physics.
 
     coop-aerial bench [--steps 2000] [--repeats 5] [--scenarios two_bar,three_triangle]
-                      [--grasps constraint,tree] [--sections env,reset,pipeline,scaling,vector]
+                      [--grasps constraint,tree] [--sections env,reset,pipeline,scaling,vector,rates]
                       [--json] [--out FILE] [--quick]
 
 Every section is run for each grasp model (`parallel_env(grasp=...)`: "constraint", the PyBullet
@@ -42,6 +42,8 @@ which a machine shared with other jobs inflates less):
   that neighbouring vehicles are more than the validator's 0.4 m apart), hovering under the
   `TeamTracker` (second pass over the times, as `flying`): env step time, raw physics per control step, the Python overhead (their
   difference), each per agent, and the step time relative to N = 2.
+- `rates`: random actions on `two_bar` (thrust) at 240 Hz physics and the control rates of
+  `rates_control_hz` (120 Hz, the default, and 30 Hz, the rate gym-pybullet-drones' figures are for).
 - `vector`: gymnasium `AsyncVectorEnv` of `CoopAerial-v0` (two_bar) with 1 and 2 worker processes,
   random actions, total env steps/s and real-time factor (worker start-up not timed).
 
@@ -67,7 +69,7 @@ import numpy as np
 
 __all__ = ["BenchSettings", "polygon_scenario", "run_bench", "main"]
 
-SECTIONS = ("env", "reset", "pipeline", "scaling", "vector")
+SECTIONS = ("env", "reset", "pipeline", "scaling", "vector", "rates")
 SCALING_N = (2, 3, 4, 6, 8)
 POLYGON_RADIUS = 0.5  # m, circumradius of the scaling payloads
 
@@ -83,7 +85,8 @@ class BenchSettings:
     repeats: repetitions of every figure. pipeline_steps: control steps of the baseline per
     repetition (after `warmup_steps`). reset_count: resets timed per repetition. scaling_n: team
     sizes of the scaling section. vector_processes, vector_steps: the vector section (steps per
-    worker per repetition). seed: every generator's seed.
+    worker per repetition). rates_control_hz: the rates section's control rates (physics 240 Hz).
+    seed: every generator's seed.
     """
 
     scenarios: tuple = ("two_bar", "three_triangle")
@@ -98,6 +101,7 @@ class BenchSettings:
     reset_count: int = 10
     scaling_n: tuple = SCALING_N
     vector_processes: tuple = (1, 2)
+    rates_control_hz: tuple = (120.0, 30.0)
     vector_steps: int = 500
     seed: int = 0
 
@@ -522,6 +526,39 @@ def _vector_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
     return rows
 
 
+def _rates_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
+    """Random actions (thrust, noise paper) on `scenario` at 240 Hz physics and each control rate of
+    `rates_control_hz`: gym-pybullet-drones' figures are for 240 / 30 Hz, this env's default is
+    240 / 120 Hz (4x the env steps per simulated second)."""
+    import coop_aerial_env
+
+    rows = []
+    for hz, grasp in itertools.product(settings.rates_control_hz, settings.grasps):
+        env = coop_aerial_env.parallel_env(scenario=scenario, action_mode="thrust", noise="paper", grasp=grasp,
+                                           control_hz=float(hz))
+        try:
+            rng = np.random.default_rng(settings.seed)
+            env.reset(seed=settings.seed)
+            walls = []
+            for rep in range(settings.repeats):
+                wall = 0.0
+                for k in range(settings.steps):
+                    act = _random_actions(env, rng)
+                    t0 = time.perf_counter()
+                    env.step(act)
+                    wall += time.perf_counter() - t0
+                    if not env.agents:
+                        env.reset(seed=settings.seed + 1 + rep * settings.steps + k)
+                walls.append(wall / settings.steps)
+            rows.append({"scenario": scenario, "grasp": grasp, "physics_hz": env.world.physics_hz,
+                         "control_hz": env.world.control_hz, "substeps": env.world.substeps,
+                         "env_step_us": _stats(np.array(walls) * 1e6),
+                         "real_time_factor": _inverse_stats(walls, env.dt)})
+        finally:
+            env.close()
+    return rows
+
+
 # ---------------------------------------------------------------------------------------- API
 def run_bench(settings: BenchSettings | None = None, sections: Sequence[str] = SECTIONS) -> dict:
     """Run the benchmark sections (`SECTIONS`) and return the JSON-ready results dict:
@@ -534,7 +571,7 @@ def run_bench(settings: BenchSettings | None = None, sections: Sequence[str] = S
     out = {"settings": dataclasses.asdict(settings), "machine": _machine(), "load_average_before": _load()}
     t0 = time.perf_counter()
     runners = {"env": _env_rows, "reset": _reset_rows, "pipeline": _pipeline_rows, "scaling": _scaling_rows,
-               "vector": _vector_rows}
+               "vector": _vector_rows, "rates": _rates_rows}
     for name in SECTIONS:
         if name in sections:
             out[name] = runners[name](settings)
@@ -602,6 +639,11 @@ def format_tables(res: dict) -> str:
                   "| grasp | processes | total env steps/s | real-time factor |", "|---|---|---|---|"]
         lines += [f"| {r['grasp']} | {r['processes']} | {_fmt(r['env_steps_per_s'])} | {_fmt(r['real_time_factor'], 1)}x |"
                   for r in res["vector"]]
+    if "rates" in res:
+        lines += ["", "Random actions (two_bar, thrust, noise paper) at other control rates",
+                  "| grasp | physics / control Hz | env step us | real-time factor |", "|---|---|---|---|"]
+        lines += [f"| {r['grasp']} | {r['physics_hz']:.0f} / {r['control_hz']:.0f} | {_fmt(r['env_step_us'])} | "
+                  f"{_fmt(r['real_time_factor'], 1)}x |" for r in res["rates"]]
     return "\n".join(lines)
 
 

@@ -26,7 +26,7 @@ def _check_stats(s: dict, positive: bool = True):
 
 
 def test_run_bench_tiny_all_sections():
-    res = bench.run_bench(TINY, sections=("env", "reset", "scaling", "vector"))
+    res = bench.run_bench(TINY, sections=("env", "reset", "scaling", "vector", "rates"))
     json.dumps(res)  # JSON-ready
     assert res["machine"]["cpus"] >= 1 and res["machine"]["cpu_model"]
     assert [r["grasp"] for r in res["env"]] == ["constraint", "tree"]
@@ -60,6 +60,10 @@ def test_run_bench_tiny_all_sections():
     assert [(v["grasp"], v["processes"]) for v in res["vector"]] == [("constraint", 1), ("tree", 1)]
     for vec in res["vector"]:
         _check_stats(vec["env_steps_per_s"])
+    assert [(r["grasp"], r["control_hz"], r["substeps"]) for r in res["rates"]] == [
+        ("constraint", 120.0, 2), ("tree", 120.0, 2), ("constraint", 30.0, 8), ("tree", 30.0, 8)]
+    for r in res["rates"]:
+        _check_stats(r["real_time_factor"])
     text = bench.format_tables(res)
     assert "two_bar" in text and "| 3 |" in text
 
