@@ -217,6 +217,14 @@ def _raw_physics_step(env, settings: BenchSettings, loaded: bool = False,
     return out
 
 
+def _step_figures(wall: Sequence[float], cpu: Sequence[float], dt: float, physics: float) -> dict:
+    """The stats of env steps timed `wall` and `cpu` s, against the control period `dt` and the
+    physics per control step `physics` s."""
+    return {"env_step_us": _stats(np.array(wall) * 1e6), "env_step_cpu_us": _stats(np.array(cpu) * 1e6),
+            "env_steps_per_s": _inverse_stats(wall), "real_time_factor": _inverse_stats(wall, dt),
+            "env_step_over_physics": _stats(np.array(wall) / physics)}
+
+
 def _fly(env, controller: Callable[[], dict], steps: int) -> tuple[list, list]:
     """Fly `steps` env steps with `controller()` actions; (wall, cpu) seconds of each env.step."""
     wall, cpu = [], []
@@ -316,19 +324,10 @@ def _env_rows(settings: BenchSettings) -> list:
             rows.append({
                 "scenario": scenario, "action_mode": mode, "grasp": grasp, "agents": env.n,
                 "physics_hz": env.world.physics_hz, "control_hz": env.world.control_hz, "substeps": sub,
-                "random_actions": {
-                    "env_step_us": _stats(np.array(rand_wall) * 1e6),
-                    "env_step_cpu_us": _stats(np.array(rand_cpu) * 1e6),
-                    "env_steps_per_s": _inverse_stats(rand_wall),
-                    "real_time_factor": _inverse_stats(rand_wall, dt),
-                    "env_step_over_physics": _stats(np.array(rand_wall) / phys_ctrl),
-                    "episodes_reset": resets, "steps": settings.steps * settings.repeats},
+                "random_actions": {**_step_figures(rand_wall, rand_cpu, dt, phys_ctrl),
+                                   "episodes_reset": resets, "steps": settings.steps * settings.repeats},
                 "flying": {
-                    "env_step_us": _stats(np.array(fly_wall) * 1e6),
-                    "env_step_cpu_us": _stats(np.array(fly_cpu) * 1e6),
-                    "env_steps_per_s": _inverse_stats(fly_wall),
-                    "real_time_factor": _inverse_stats(fly_wall, dt),
-                    "env_step_over_physics": _stats(np.array(fly_wall) / phys_ctrl),
+                    **_step_figures(fly_wall, fly_cpu, dt, phys_ctrl),
                     "env_step_cpu_over_physics_cpu": _stats(np.array(fly_cpu) / phys_cpu_ctrl),
                     "env_step_over_physics_unloaded": _stats(np.array(fly_wall) / unloaded_ctrl),
                     # the physics inside these very env steps (their stepSimulation calls)

@@ -52,13 +52,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pybullet as p
-import pybullet_data
 
 from coop_aerial_env.sim.payload import PayloadBody
 from coop_aerial_env.sim.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix_batch, rot_z
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
-from coop_aerial_env.sim.world import (_PLANE_GROUP, _ROBOT_GROUP, SOLVER_ITERATIONS, Actuation, TeamState,
-                                       World)
+from coop_aerial_env.sim.world import _PLANE_GROUP, _ROBOT_GROUP, Actuation, TeamState, World, team_from_flat
 
 # --------------------------------------------------------------------------------- URDF geometry
 
@@ -352,13 +350,7 @@ class TreeWorld(World):
 
     def _build(self) -> None:
         c = self.client
-        p.resetSimulation(physicsClientId=c)
-        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSolverIterations=SOLVER_ITERATIONS,
-                                    physicsClientId=c)
-        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
-        self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
-        p.setCollisionFilterGroupMask(self.plane, -1, _PLANE_GROUP, _ROBOT_GROUP, physicsClientId=c)
+        self._new_scene()
         veh = self.vehicle
         # the gripper's nominal pose in the base frame, from a throwaway copy of the vehicle
         probe = p.loadURDF(veh.urdf_path, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
@@ -509,19 +501,7 @@ class TreeWorld(World):
         for key in (0, 6, 7, 1):  # gripper position, linear, angular velocity, quaternion
             for ls in links:
                 ext(ls[key])
-        a = np.array(flat)
-        n, nj = self.n_agents, self.arm_joints.shape[1]
-        fields, k = [], 0
-        for size in (3, 4, 3, 3, nj, nj, 3, 3, 3, 4):
-            fields.append(a[k:k + n * size].reshape(n, size))
-            k += n * size
-        pos, quat, lin, ang, jp, jv, gp, gl, ga, gq = fields
-        if gripper_rot is None:
-            rot = quat_to_matrix_batch(np.concatenate([quat, gq]))
-            base_rot, gripper_rot = rot[:n], rot[n:]
-        else:
-            base_rot = quat_to_matrix_batch(quat)
-        return TeamState(pos, quat, base_rot, lin, ang, jp, jv, gp, gripper_rot, gl, ga), a
+        return team_from_flat(flat, self.n_agents, self.arm_joints.shape[1], gripper_rot)
 
     def base_rotations(self) -> np.ndarray:
         bases = p.getLinkStates(self.team, self.base_links, 0, 0, physicsClientId=self.client)

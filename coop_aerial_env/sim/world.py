@@ -73,6 +73,28 @@ class TeamState:
 _TEAM_FIELDS = tuple(f.name for f in dataclasses.fields(TeamState))
 
 
+def team_from_flat(flat: list, n: int, nj: int, gripper_rot: np.ndarray | None) -> tuple[TeamState, np.ndarray]:
+    """TeamState of n vehicles with nj arm joints from the values read from PyBullet, field after
+    field (base COM position, quaternion, linear and angular velocity, joint angles, joint rates,
+    gripper position, linear and angular velocity, quaternion; each (n, k) block agent-major), and
+    the flat array of them all (every field is finite iff it is). `gripper_rot`: the grippers'
+    (n, 3, 3) rotations if already computed."""
+    # one flat array, each field's (N, k) block C-contiguous (as separately built arrays: matmul on
+    # them takes the same path, to the last bit)
+    a = np.array(flat)
+    fields, k = [], 0
+    for size in (3, 4, 3, 3, nj, nj, 3, 3, 3, 4):
+        fields.append(a[k:k + n * size].reshape(n, size))
+        k += n * size
+    pos, quat, lin, ang, jp, jv, gp, gl, ga, gq = fields
+    if gripper_rot is None:
+        rot = quat_to_matrix_batch(np.concatenate([quat, gq]))
+        base_rot, gripper_rot = rot[:n], rot[n:]  # bases, then grippers
+    else:
+        base_rot = quat_to_matrix_batch(quat)
+    return TeamState(pos, quat, base_rot, lin, ang, jp, jv, gp, gripper_rot, gl, ga), a
+
+
 @dataclasses.dataclass
 class PayloadState:
     """True payload state, world frame: payload-frame origin `position` (m) and `rotation` (world <-
@@ -160,7 +182,9 @@ class World:
         self.last_actuation: Actuation | None = None  # the last `step`'s input
 
     # ------------------------------------------------------------------ build
-    def _build(self) -> None:
+    def _new_scene(self) -> None:
+        """Empty the client: gravity, the physics step and solver iterations, and the floor (which
+        collides with the robots' group only)."""
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
@@ -169,6 +193,10 @@ class World:
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
         p.setCollisionFilterGroupMask(self.plane, -1, _PLANE_GROUP, _ROBOT_GROUP, physicsClientId=c)
+
+    def _build(self) -> None:
+        c = self.client
+        self._new_scene()
         veh = self.vehicle
         self.robots: list[int] = []
         for _ in range(self.n_agents):
@@ -371,20 +399,7 @@ class World:
         for key in (0, 6, 7, 1):  # gripper position, linear, angular velocity, quaternion
             for ls in links:
                 ext(ls[key])
-        a = np.array(flat)
-        n, nj = len(bases), len(joints)
-        fields, k = [], 0
-        for size in (3, 4, 3, 3, nj, nj, 3, 3, 3, 4):
-            fields.append(a[k:k + n * size].reshape(n, size))
-            k += n * size
-        pos, quat, lin, ang, jp, jv, gp, gl, ga, gq = fields
-        if gripper_rot is None:
-            rot = quat_to_matrix_batch(np.concatenate([quat, gq]))
-            base_rot, gripper_rot = rot[:n], rot[n:]  # bases, then grippers
-        else:
-            base_rot = quat_to_matrix_batch(quat)
-        team = TeamState(pos, quat, base_rot, lin, ang, jp, jv, gp, gripper_rot, gl, ga)
-        return team, a
+        return team_from_flat(flat, len(bases), len(joints), gripper_rot)
 
     def base_rotations(self) -> np.ndarray:
         """(N, 3, 3) base attitudes world <- base, read from PyBullet now (cheaper than `team_state`)."""
