@@ -74,7 +74,7 @@ than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at
 | physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
 | control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
 | render_size | (int, int) | (640, 480) | rgb_array frame width, height |
-| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 4-7x cheaper physics; `sim/tree_world.py`) |
+| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) |
 
     env = coop_aerial_env.parallel_env(scenario="three_triangle", noise="none", frames="shared")
 

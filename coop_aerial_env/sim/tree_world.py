@@ -7,7 +7,7 @@ reverse order,
     payload --fixed (grasp i)--> gripper_i --fixed--> link2_i --joint2_i--> link1_i --joint1_i--> base_i
 
 so PyBullet's Featherstone solver integrates the rigid grasp exactly: no constraint solver, no
-compliance, a grasp error of zero (to rounding), and a physics step a quarter to a seventh of
+compliance, a grasp error of zero (to rounding), and a physics step a third to a seventh of
 `World`'s 200-iteration constraint solve (`coop-aerial bench` measures both). `TreeWorld` has `World`'s
 interface and conventions (same `TeamState`, `PayloadState`, `Actuation`, `grasp_wrench`); only
 the PyBullet scene differs. Select it with `parallel_env(..., grasp="tree")`.
