@@ -262,16 +262,15 @@ class _GraspWrenches:
         moving = [j for j in up if j.get("type") != "fixed"]
         rigid = [chain.gripper_link] + [j.find("parent").get("link") for j in up[:up.index(moving[0])]]
         base_joint = moving[-1].get("name")
-        self.first = [model.getJointId(f"{moving[0].get('name')}_{i}") for i in range(self.n)]
-        base_ids = [model.getJointId(f"{base_joint}_{i}") for i in range(self.n)]
-        self.base_ids = base_ids
+        self.first = [model.getJointId(f"{moving[0].get('name')}_{i}") for i in range(self.n)]  # below the grippers
+        self.base_ids = [model.getJointId(f"{base_joint}_{i}") for i in range(self.n)]
         self.arm_q = np.array([[model.joints[model.getJointId(f"{jn}_{i}")].idx_q for jn in vehicle.arm_joints]
                                for i in range(self.n)]).reshape(-1)
         self.arm_v = np.array([[model.joints[model.getJointId(f"{jn}_{i}")].idx_v for jn in vehicle.arm_joints]
                                for i in range(self.n)]).reshape(-1)
         # base URDF frame (= its inertial frame) in its joint's frame
         self.base_in_joint = pin.SE3(_inverse(x_of[chain.base_link]))
-        self.grasps, self.rigid = [], []
+        self.grasp_points, self.rigid = [], []  # the grasp points (payload axes) and the rigid parts' inertias
         for grasp, yaw in zip(body.spec.grasp_points, grasp_yaw):
             g = np.eye(4)
             g[:3, :3], g[:3, 3] = rot_z(float(yaw)), np.asarray(grasp, dtype=float)
@@ -280,9 +279,8 @@ class _GraspWrenches:
                 urdf_frame = new_frame @ _inverse(x_of[link])
                 inertia = inertia + chain.inertia(link, urdf_frame)
                 new_frame = urdf_frame  # the next link's reversed frame is this link's URDF frame
-            self.grasps.append(pin.SE3(g))
+            self.grasp_points.append(pin.SE3(np.eye(3), g[:3, 3].copy()))
             self.rigid.append(inertia)
-        self.grasp_points = [pin.SE3(np.eye(3), g.translation) for g in self.grasps]
         self._zero3, self._nj = np.zeros(3), len(self.arm_q)
         # the payload's COM (inertial) frame in the payload frame, and its inverse
         self.com_frame = pin.SE3(body.principal_axes.copy(), np.asarray(body.com, dtype=float).copy())
@@ -443,6 +441,7 @@ class TreeWorld(World):
         links = p.getLinkStates(self.team, self.gripper_links, 1, 1, physicsClientId=c)
         gripper_rot = quat_to_matrix_batch(np.array([ls[1] for ls in links]))
         self._wrench, self._substeps = None, (states, force, torque, in_world)
+        self._deferred = self._wrench_of(states, force, torque, in_world)
         self.time += self.dt
         self.last_actuation = act
         return links, gripper_rot
@@ -454,28 +453,32 @@ class TreeWorld(World):
         """(N, 6): as `World.grasp_wrench` (force, N, and moment about the grasp point, N m, that
         each gripper applies on the payload, world axes, averaged over the last step's substeps)."""
         if self._wrench is None:
-            self._wrench = self.grasp_wrench_deferred()()
+            self._wrench = self._deferred()
         return self._wrench
 
     @grasp_wrench.setter
     def grasp_wrench(self, value: np.ndarray) -> None:
-        self._wrench, self._substeps = value, None
+        self._wrench, self._substeps, self._deferred = value, None, None
 
     def grasp_wrench_deferred(self):
         """A function of no arguments that returns this step's `grasp_wrench`, also after later
-        steps (it holds the step's substep states)."""
+        steps (it holds the step's substep states; computed once, whoever reads it first)."""
         if self._wrench is not None:
             value = self._wrench
             return lambda: value
-        states, force, torque, in_world = self._substeps
-        wrenches, dt, k = self._wrenches, self.physics_dt, len(states) - 1
+        return self._deferred
+
+    def _wrench_of(self, states: list, force: np.ndarray, torque: np.ndarray, in_world: bool):
+        wrenches, dt, k, memo = self._wrenches, self.physics_dt, len(states) - 1, []
 
         def compute() -> np.ndarray:
-            x = [np.array(st) for st in states]
-            acc = wrenches.substep(x[0], x[1], dt, force, torque, in_world)
-            for s in range(1, k):  # summed in substep order, as World does
-                acc = acc + wrenches.substep(x[s], x[s + 1], dt, force, torque, in_world)
-            return acc / k
+            if not memo:
+                x = [np.array(st) for st in states]
+                acc = wrenches.substep(x[0], x[1], dt, force, torque, in_world)
+                for s in range(1, k):  # summed in substep order, as World does
+                    acc = acc + wrenches.substep(x[s], x[s + 1], dt, force, torque, in_world)
+                memo.append(acc / k)
+            return memo[0]
 
         return compute
 

@@ -2,7 +2,9 @@
 
 `World` owns one PyBullet client. It builds the scene once (vehicles from the URDF, the payload
 from its `PayloadBody`, one fixed constraint per grasp) and `reset()` only moves the bodies back to
-the initial hover configuration: the constraints, shapes and client are kept.
+the initial hover configuration: the constraints, shapes and client are kept. `make_world(scenario,
+grasp)` builds it (`grasp="constraint"`) or `tree_world.TreeWorld` (`grasp="tree"`: the team as one
+multibody tree, the same interface).
 
 PyBullet facts this module relies on (SPEC, "PyBullet facts"; each one is tested in
 tests/test_world.py):
