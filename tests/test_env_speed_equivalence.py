@@ -122,7 +122,8 @@ def _ref_observe(env, team, paper, rng):
     comm[:, 0:3], comm[:, 3:6], comm[:, 6:8] = lin, ang, roll_pitch_batch(r_g)
     desired, phase = env._reference()[:2]
     full[:, sl.tau_applied] = env._tau_applied
-    full[:, sl.others] = comm[env._others_index].reshape(n, -1)
+    others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=int)  # every j != i, in order
+    full[:, sl.others] = comm[others].reshape(n, -1)
     full[:, sl.payload_desired], full[:, sl.phase] = desired, phase
     return full
 

@@ -109,7 +109,7 @@ def test_grasp_wrench_closes_the_payloads_momentum_balance(scenario, action_mode
     assert root < 1e-9, f"RNEA root residual {root:.2e}"
 
 
-def test_pybullet_joint_sensor_misses_the_balance():
+def test_pybullet_joint_sensor_misses_the_balance(monkeypatch):
     """The control case for the RNEA wrench (why TreeWorld does not read PyBullet's joint
     force/torque sensor): with the sensors on the grasp joints, their forces miss the payload's
     momentum balance by far more than rounding (btMultiBody adds the velocity-product forces twice)."""
@@ -117,6 +117,8 @@ def test_pybullet_joint_sensor_misses_the_balance():
     w, m, g = env.world, env.world.payload_body.mass, np.array([0.0, 0.0, -9.81])
     for j in w.grasp_joints:
         p.enableJointForceTorqueSensor(w.team, j, 1, physicsClientId=w.client)
+    states, read = [], w._tree_state  # the substep states the world reads, recorded
+    monkeypatch.setattr(w, "_tree_state", lambda: states.append(read()) or states[-1])
     worst = 0.0
     env.reset(seed=0)
     tracker = TeamTracker(env)
@@ -128,8 +130,7 @@ def test_pybullet_joint_sensor_misses_the_balance():
         rot = w.team_state().gripper_rotation
         sensed = np.array([s[2][:3] for s in p.getJointStates(w.team, w.grasp_joints, physicsClientId=w.client)])
         f = -(rot @ sensed[:, :, None])[:, :, 0]
-        # the last substep alone: its acceleration from the stored substep states
-        states = w._substeps[0]
+        # the last substep alone: its acceleration from the recorded substep states
         dv = (np.array(states[-1][7:10]) - np.array(states[-2][7:10])) / w.physics_dt
         worst = max(worst, float(np.abs(m * dv - (f.sum(axis=0) + m * g)).max()))
     env.close()

@@ -165,8 +165,6 @@ class CoopAerialParallelEnv(ParallelEnv):
         self._tau_applied = np.zeros((self.n, 8))
         self._last_obs = None
         self._steps = 0
-        # others[i] = the communicated blocks of every j != i, in index order
-        self._others_index = np.array([[j for j in range(self.n) if j != i] for i in range(self.n)], dtype=int)
         self._reference_cache: dict[float, tuple] = {}
         self._allocation_t = self.vehicle.allocation.T  # a transposed view, as `allocation.T` gives
 

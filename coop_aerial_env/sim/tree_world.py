@@ -440,8 +440,7 @@ class TreeWorld(World):
             states.append(self._tree_state())
         links = p.getLinkStates(self.team, self.gripper_links, 1, 1, physicsClientId=c)
         gripper_rot = quat_to_matrix_batch(np.array([ls[1] for ls in links]))
-        self._wrench, self._substeps = None, (states, force, torque, in_world)
-        self._deferred = self._wrench_of(states, force, torque, in_world)
+        self._wrench, self._deferred = None, self._wrench_of(states, force, torque, in_world)
         self.time += self.dt
         self.last_actuation = act
         return links, gripper_rot
@@ -458,7 +457,7 @@ class TreeWorld(World):
 
     @grasp_wrench.setter
     def grasp_wrench(self, value: np.ndarray) -> None:
-        self._wrench, self._substeps, self._deferred = value, None, None
+        self._wrench, self._deferred = value, None
 
     def grasp_wrench_deferred(self):
         """A function of no arguments that returns this step's `grasp_wrench`, also after later
