@@ -25,10 +25,18 @@ __all__ = ["parallel_env", "env", "raw_env", "__version__"]
 
 
 def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render_mode=None, **options):
-    """The PettingZoo ParallelEnv (`coop_aerial_env.envs.transport.CoopAerialParallelEnv`).
+    """The PettingZoo ParallelEnv (`coop_aerial_env.envs.transport.CoopAerialParallelEnv`; its
+    docstring holds the tables of actions, observations, rewards and episode ends).
 
     `scenario="random"` gives the randomised-payload task family
     (`coop_aerial_env.envs.random_family`; `random_config=RandomPayloadConfig(...)` overrides its ranges).
+
+        env = coop_aerial_env.parallel_env(scenario="two_bar", noise="paper")
+        obs, infos = env.reset(seed=0)
+        obs, rewards, terminations, truncations, infos = env.step(
+            {agent: env.action_space(agent).sample() for agent in env.agents})
+
+    Arguments (the `grasp`, `infos`, `obs_dtype` and the rest go through `options`):
     """
     if isinstance(scenario, str) and scenario == "random":
         from coop_aerial_env.envs.random_family import make_random_env
@@ -41,15 +49,27 @@ def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render
                                  render_mode=render_mode, **options)
 
 
+def _with_arguments(func):
+    from coop_aerial_env.envs.arguments import ARGUMENTS_TABLE
+
+    func.__doc__ = func.__doc__.rstrip() + "\n\n" + "\n".join("    " + line for line in ARGUMENTS_TABLE.splitlines())
+    return func
+
+
+parallel_env = _with_arguments(parallel_env)
+
+
 def raw_env(**kwargs):
-    """The AEC view, without PettingZoo's default wrappers."""
+    """The AEC view, without PettingZoo's default wrappers; `kwargs` are `parallel_env`'s
+    (`help(coop_aerial_env.parallel_env)`)."""
     from pettingzoo.utils.conversions import parallel_to_aec
 
     return parallel_to_aec(parallel_env(**kwargs))
 
 
 def env(**kwargs):
-    """The AEC view (PettingZoo's `parallel_to_aec` converter, with its order-enforcing wrapper)."""
+    """The AEC view (PettingZoo's `parallel_to_aec` converter, with its order-enforcing wrapper);
+    `kwargs` are `parallel_env`'s (`help(coop_aerial_env.parallel_env)`)."""
     from pettingzoo.utils import wrappers
 
     return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))

@@ -29,7 +29,7 @@ class CoopAerialGymEnv(gym.Env):
         act_dims = [self.par.action_space(a).shape[0] for a in self.agents]
         self._obs_split = np.cumsum(obs_dims)[:-1]
         self._act_split = np.cumsum(act_dims)[:-1]
-        self.observation_space = spaces.Box(-np.inf, np.inf, (sum(obs_dims),), dtype=np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (sum(obs_dims),), dtype=self.par.obs_dtype)
         self.action_space = spaces.Box(-1.0, 1.0, (sum(act_dims),), dtype=np.float32)
         self.dt = self.par.dt
 
@@ -56,4 +56,5 @@ class CoopAerialGymEnv(gym.Env):
         return self.par.render()
 
     def close(self):
+        """Close the ParallelEnv beneath (idempotent); every later call but `close()` raises."""
         self.par.close()

@@ -71,12 +71,12 @@ config's (by default two_bar's: start [0, 0.6, 0.6] m, goal [1.2, 1.6, 0.6] m, 0
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from coop_aerial_env.envs.lifecycle import ReplayableEnv
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
 from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MissionSpec, PayloadSpec, Scenario,
                                           ScenarioError, validate)
@@ -173,13 +173,14 @@ def _same_payload(a: PayloadSpec, b: PayloadSpec) -> bool:
             and a.width == b.width)
 
 
-class RandomPayloadParallelEnv(ParallelEnv):
+class RandomPayloadParallelEnv(ReplayableEnv, ParallelEnv):
     """The randomised-payload family (module docstring). `core` is the current inner env."""
 
     metadata = {"name": "coop_aerial_random_v0", "render_modes": ["rgb_array", "human"], "render_fps": 30,
                 "is_parallelizable": True}
 
     def __init__(self, config: RandomPayloadConfig | None = None, **env_kwargs):
+        self._remember_init(dict(config=config, **env_kwargs))
         if "scenario" in env_kwargs:
             raise ValueError(f"the random family draws its own scenario; got scenario={env_kwargs['scenario']!r}")
         self.config = config or RandomPayloadConfig()
@@ -197,6 +198,11 @@ class RandomPayloadParallelEnv(ParallelEnv):
         self._act_dim = self.core.action_space(self.core.possible_agents[0]).shape[0]
         self.obs_slices = self._obs_slices()
         self._obs_dim = self.obs_slices["grasp_layout"].stop
+        self.obs_dtype, self.infos_mode = self.core.obs_dtype, self.core.infos_mode
+        obs_space = spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=self.obs_dtype)
+        act_space = spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
         self._core_obs: dict[str, np.ndarray] = {}
         self.rebuilds = 0  # how many times reset() rebuilt the inner env
 
@@ -204,13 +210,16 @@ class RandomPayloadParallelEnv(ParallelEnv):
     def _obs_slices(self) -> dict[str, slice]:
         return family_slices(self.n_max)
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=np.float64)
+        return self.observation_spaces[self._known(agent)]
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self.observation_spaces:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return agent
 
     @property
     def n(self) -> int:
@@ -227,8 +236,14 @@ class RandomPayloadParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+        self._remember_reset(options)
+        return self._replay_reset(options)
+
+    def _replay_reset(self, options):
+        """reset() from the current generator (`lifecycle.py`)."""
         scen = draw_payload(self._rng, self.config)
         inner_seed = int(self._rng.integers(2**31 - 1))
         if not _same_payload(scen.payload, self.core.scenario.payload):
@@ -240,25 +255,41 @@ class RandomPayloadParallelEnv(ParallelEnv):
         return self._pad_all(obs), self._infos(infos)
 
     def step(self, actions: dict):
+        self._check_open("step")
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict {{agent: action}} over {self.agents}, "
+                            f"currently a {type(actions).__name__}: {actions!r}"[:300])
         for name in actions:
             if name not in self.possible_agents:
                 raise ValueError(f"unknown agent {name!r}; agents are {self.possible_agents}")
         inner = {a: actions[a] for a in self.core.possible_agents if a in actions}
+        self.core._actions(inner)  # validate before remembering (raises naming the bad action)
+        self._remember_step(inner)
+        return self._replay_step(inner)
+
+    def _replay_step(self, inner: dict):
+        """step() with the drawn team's actions `inner` (`lifecycle.py`)."""
         obs, rew, term, trunc, infos = self.core.step(inner)
         self.agents = list(self.core.agents)
         return self._pad_all(obs), rew, term, trunc, self._infos(infos)
 
     def state(self) -> np.ndarray:
         """The inner env's global state (its size depends on the drawn team size)."""
+        self._check_open("state")
         return self.core.state()
 
     def render(self):
+        self._check_open("render")
         return self.core.render()
 
     def close(self):
-        self.core.close()
+        """Disconnect the simulation (idempotent); every later call but `close()` raises."""
+        if not self._closed:
+            self._closed = True
+            self.agents = []
+            self.core.close()
 
     def core_observations(self) -> dict[str, np.ndarray]:
         """The inner env's own (unpadded) observations of the last reset/step, for the estimators."""
@@ -266,13 +297,17 @@ class RandomPayloadParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------ padding
     def _pad_all(self, obs: dict) -> dict:
-        self._core_obs = {a: np.asarray(o).copy() for a, o in obs.items()}
-        return {a: self._pad(i, obs[a]) for i, a in enumerate(self.core.possible_agents) if a in obs}
+        core = self.core.core_observations()  # float64 whatever obs_dtype is
+        self._core_obs = {a: np.asarray(core[a]).copy() for a in obs}
+        return {a: self._pad(i, core[a]).astype(self.obs_dtype, copy=False)
+                for i, a in enumerate(self.core.possible_agents) if a in obs}
 
     def _pad(self, i: int, o: np.ndarray) -> np.ndarray:
         return family_observation(self.core, self.n_max, i, o)
 
     def _infos(self, infos: dict) -> dict:
+        if self.infos_mode == "minimal":  # numeric arrays only (transport.py)
+            return infos
         out = {}
         for a, info in infos.items():
             info = dict(info)

@@ -63,20 +63,18 @@ payload below 0.05 m), `"tilt"` (a base tilted more than 60 deg), `"grasp_broken
 than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at `duration` s.
 
 ## Arguments
-| parameter | type | default | description |
-|---|---|---|---|
-| scenario | str, Path or Scenario | `"two_bar"` | built-in name or a TOML file (`sim/scenario.py`) |
-| action_mode | str | `"thrust"` | `"thrust"` or `"wrench"` |
-| noise | str or float | `"paper"` | `"none"`, `"paper"` or a scale of the paper's stds |
-| frames | str | `"local"` | `"local"` odometry frames or `"shared"` (all = world) |
-| frame_ranges | FrameRanges | 1 m xy, 0.2 m z, pi yaw | ranges of the followers' frame offsets |
-| render_mode | str or None | None | `"rgb_array"` (TinyRenderer) or `"human"` (PyBullet GUI) |
-| physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
-| control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
-| render_size | (int, int) | (640, 480) | rgb_array frame width, height |
-| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) |
+(`coop_aerial_env/envs/arguments.py`, also in `help(coop_aerial_env.parallel_env)`)
+
+<<ARGUMENTS>>
 
     env = coop_aerial_env.parallel_env(scenario="three_triangle", noise="none", frames="shared")
+
+## Lifecycle and copies
+`close()` disconnects the simulation; every later call but `close()` raises `ClosedEnvError`, and an
+env garbage-collected without `close()` frees its PyBullet client. `pickle`, `cloudpickle` and
+`copy.deepcopy` give an independent env in its own client, rebuilt from the constructor's arguments
+and replayed to the original's state (`coop_aerial_env/envs/lifecycle.py`). `render_mode="human"`
+without a reachable X display raises a RuntimeError saying so.
 
 ## Version History
 - v0: initial release.
@@ -84,8 +82,8 @@ than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at
 
 from __future__ import annotations
 
-import functools
 import math
+import numbers
 import types
 
 import numpy as np
@@ -93,6 +91,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from coop_aerial_env.dynamics.robot_model import RobotModel
+from coop_aerial_env.envs.arguments import ARGUMENTS_TABLE
+from coop_aerial_env.envs.lifecycle import ReplayableEnv
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.rotations import matrix_to_euler
@@ -100,7 +100,14 @@ from coop_aerial_env.sim.scenario import Scenario, load_scenario
 from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state
 from coop_aerial_env.sim.world import Actuation, make_world
 
+__doc__ = __doc__.replace("<<ARGUMENTS>>", ARGUMENTS_TABLE)
+
 ACTION_MODES = ("thrust", "wrench")
+INFO_MODES = ("full", "minimal")
+OBS_DTYPES = ("float64", "float32")
+MAX_RENDER_SIDE = 4096  # px; TinyRenderer aborts the interpreter on sizes far beyond it
+CRASH_CODES = {None: 0, "non_finite": 1, "floor": 2, "tilt": 3, "grasp_broken": 4}  # infos="minimal"
+REWARD_TERMS = ("healthy", "position", "attitude", "control", "crash")
 FLOOR_BASE, FLOOR_PAYLOAD = 0.1, 0.05   # m
 TILT_LIMIT = np.radians(60.0)           # rad
 _COS_TILT_LIMIT = float(np.cos(TILT_LIMIT))
@@ -126,25 +133,37 @@ class RewardWeights:
     crash_penalty = 10.0
 
 
-class CoopAerialParallelEnv(ParallelEnv):
+class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
     metadata = {"name": "coop_aerial_transport_v0", "render_modes": ["rgb_array", "human"],
                 "render_fps": 30, "is_parallelizable": True}
 
     def __init__(self, scenario="two_bar", action_mode: str = "thrust", noise="paper", render_mode=None,
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
-                 control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480), grasp: str = "constraint"):
+                 control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480), grasp: str = "constraint",
+                 infos: str = "full", obs_dtype: str = "float64", max_cycles: int | None = None):
+        self._remember_init(dict(scenario=scenario, action_mode=action_mode, noise=noise, render_mode=render_mode,
+                                 frames=frames, frame_ranges=frame_ranges, physics_hz=physics_hz,
+                                 control_hz=control_hz, render_size=render_size, grasp=grasp, infos=infos,
+                                 obs_dtype=obs_dtype, max_cycles=max_cycles))
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, currently {action_mode!r}")
         if frames not in ("local", "shared"):
             raise ValueError(f"frames must be 'local' or 'shared', currently {frames!r}")
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(f"render_mode must be None, 'rgb_array' or 'human', currently {render_mode!r}")
+        if infos not in INFO_MODES:
+            raise ValueError(f"infos must be one of {INFO_MODES}, currently {infos!r}")
+        if obs_dtype not in OBS_DTYPES:
+            raise ValueError(f"obs_dtype must be one of {OBS_DTYPES}, currently {obs_dtype!r}")
+        self.render_size = _render_size(render_size)
         self.scenario: Scenario = load_scenario(scenario)
         self.action_mode, self.frames, self.render_mode = action_mode, frames, render_mode
         self.noise = NoiseModel.from_option(noise)
+        if frame_ranges is not None and not isinstance(frame_ranges, FrameRanges):
+            raise TypeError(f"frame_ranges must be a FrameRanges, currently {frame_ranges!r}")
         self.frame_ranges = frame_ranges or FrameRanges()
-        self.render_size = tuple(int(v) for v in render_size)
         self.grasp = grasp
+        self.infos_mode, self.obs_dtype = infos, np.dtype(obs_dtype)
         self.world = make_world(self.scenario, grasp, physics_hz=physics_hz, control_hz=control_hz,
                                 gui=(render_mode == "human"))
         self.vehicle = self.world.vehicle
@@ -155,6 +174,11 @@ class CoopAerialParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.dt = self.world.dt
         self.max_steps = int(round(self.scenario.mission.duration / self.dt))
+        if max_cycles is not None:
+            if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
+                raise ValueError(f"max_cycles must be None or an integer >= 1, currently {max_cycles!r}")
+            self.max_steps = min(self.max_steps, int(max_cycles))
+        self.max_cycles = max_cycles
         self.grasp_points = self.scenario.payload.grasp_points.copy()
         self.obs_slices = self._obs_slices()
         self._slices = types.SimpleNamespace(**self.obs_slices)  # attribute access in the hot path
@@ -167,19 +191,27 @@ class CoopAerialParallelEnv(ParallelEnv):
         self._steps = 0
         self._reference_cache: dict[float, tuple] = {}
         self._allocation_t = self.vehicle.allocation.T  # a transposed view, as `allocation.T` gives
+        # the spaces, built once (not cached on the methods: a method cache would hold every env ever made)
+        obs_space = spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=self.obs_dtype)
+        act_space = spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
         return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (self.n - 1)),
                              ("payload_desired", 12), ("phase", 3)])
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=np.float64)
+        return self.observation_spaces[self._known(agent)]
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self.observation_spaces:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return agent
 
     @property
     def state_space(self) -> spaces.Box:
@@ -187,8 +219,16 @@ class CoopAerialParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
         if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+                raise TypeError(f"seed must be an int or None, currently {seed!r}")
             self._rng = np.random.default_rng(seed)
+        self._remember_reset(options)
+        return self._replay_reset(options)
+
+    def _replay_reset(self, options):
+        """reset() from the current generator (`lifecycle.py`)."""
         self.world.reset()
         self.offsets = (OdometryFrames.sample(self._rng, self.n, self.frame_ranges) if self.frames == "local"
                         else OdometryFrames.shared(self.n))
@@ -198,25 +238,36 @@ class CoopAerialParallelEnv(ParallelEnv):
         team, payload = self.world.team_state(), self.world.payload_state()
         paper = paper_state(team)
         obs = self._observe(team, paper)
+        if self.infos_mode == "minimal":
+            return obs, {a: self._minimal_info(None, np.zeros(5)) for a in self.agents}
         truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
         infos = {a: self._info(i, truth, team) for i, a in enumerate(self.agents)}
         return obs, infos
 
     def step(self, actions: dict):
+        self._check_open("step")
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         a = self._actions(actions)
+        self._remember_step(a.copy())
+        return self._replay_step(a)
+
+    def _replay_step(self, a: np.ndarray):
+        """step() with the validated, clipped (N, act_dim) actions `a` (`lifecycle.py`)."""
         reading = self.world.step_and_read(self._actuation(a))
         self._steps += 1
         team, payload = reading.team, reading.payload
         crash = self._crash(team, payload, reading.finite)
+        minimal = self.infos_mode == "minimal"
+        truth = None
         if crash == "non_finite":
-            obs = {ag: np.zeros(self._obs_dim) for ag in self.agents}
-            truth = None
+            obs = {ag: np.zeros(self._obs_dim, dtype=self.obs_dtype) for ag in self.agents}
+            self._last_obs = {ag: np.zeros(self._obs_dim) for ag in self.agents}
         else:
             paper = paper_state(team)
             obs = self._observe(team, paper)
-            truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
+            if not minimal:
+                truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
         terms = self._reward_terms(a, payload, crash)
         control = terms["control"].tolist()
         shared = terms["healthy"] + terms["position"] + terms["attitude"]
@@ -224,7 +275,11 @@ class CoopAerialParallelEnv(ParallelEnv):
         terminated = crash is not None
         truncated = (not terminated) and self._steps >= self.max_steps
         infos = {}
-        for i, ag in enumerate(self.agents):
+        if minimal:
+            for i, ag in enumerate(self.agents):
+                infos[ag] = self._minimal_info(crash, [terms["healthy"], terms["position"], terms["attitude"],
+                                                       control[i], terms["crash"]])
+        for i, ag in enumerate(self.agents if not minimal else ()):
             info = self._info(i, truth, team if truth is not None else None)
             info["reward_terms"] = {"healthy": terms["healthy"], "position": terms["position"],
                                     "attitude": terms["attitude"], "control": control[i],
@@ -242,6 +297,7 @@ class CoopAerialParallelEnv(ParallelEnv):
         """Global noise-free state: every agent's true paper-form q (8) and qdot (8), world frame, then
         the payload's position (3), roll-pitch-yaw (3), linear (3) and angular (3) velocity, world,
         and time / duration."""
+        self._check_open("state")
         team, payload = self.world.team_state(), self.world.payload_state()
         q, qd = paper_state(team)
         return np.concatenate([np.column_stack([q, qd]).ravel(), payload.position, matrix_to_euler(payload.rotation),
@@ -249,6 +305,7 @@ class CoopAerialParallelEnv(ParallelEnv):
                                [self.world.time / self.scenario.mission.duration]])
 
     def render(self):
+        self._check_open("render")
         if self.render_mode == "rgb_array":
             from coop_aerial_env.envs.rendering import render_rgb
 
@@ -256,12 +313,28 @@ class CoopAerialParallelEnv(ParallelEnv):
         return None
 
     def close(self):
-        self.world.close()
+        """Disconnect the simulation (idempotent); every later call but `close()` raises."""
+        if not self._closed:
+            self._closed = True
+            self.agents = []
+            self.world.close()
+
+    def core_observations(self) -> dict[str, np.ndarray]:
+        """The last reset/step's observations in float64 whatever `obs_dtype` is (the estimators and
+        the scripted baseline read these), read-only."""
+        return self._last_obs
 
     # ------------------------------------------------------------ internals
     def _actions(self, actions: dict) -> np.ndarray:
         """(N, act_dim) actions in agent order, clipped to [-1, 1]; a ValueError names a missing,
-        misshaped or non-finite action."""
+        misshaped, non-numeric or non-finite action, or an agent the env does not have."""
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict {{agent: action}} over {self.possible_agents}, "
+                            f"currently a {type(actions).__name__}: {actions!r}"[:300])
+        if len(actions) != self.n:
+            unknown = [k for k in actions if k not in self.possible_agents]
+            if unknown:
+                raise ValueError(f"actions for unknown agents {unknown}; agents are {self.possible_agents}")
         try:
             a = np.array([actions[ag] for ag in self.possible_agents], dtype=float).reshape(self.n, -1)
             ok = a.shape[1] == self._act_dim and bool(np.logical_and.reduce(np.isfinite(a), axis=None))
@@ -271,7 +344,11 @@ class CoopAerialParallelEnv(ParallelEnv):
             for agent in self.possible_agents:
                 if agent not in actions:
                     raise ValueError(f"no action for agent {agent!r}")
-                act = np.asarray(actions[agent], dtype=float).reshape(-1)
+                try:
+                    act = np.asarray(actions[agent], dtype=float).reshape(-1)
+                except (TypeError, ValueError):
+                    raise ValueError(f"action of {agent!r} must be {self._act_dim} numbers, "
+                                     f"currently {actions[agent]!r}"[:300]) from None
                 if act.shape != (self._act_dim,):
                     raise ValueError(f"action of {agent!r} must be shape ({self._act_dim},), currently {act.shape}")
                 if not np.all(np.isfinite(act)):
@@ -362,9 +439,10 @@ class CoopAerialParallelEnv(ParallelEnv):
                     row += comm[j]
             rows.append(row + tail)
         full = np.array(rows, dtype=float)
-        obs = dict(zip(self.possible_agents, full))
-        self._last_obs = obs
-        return obs
+        self._last_obs = dict(zip(self.possible_agents, full))
+        if self.obs_dtype != full.dtype:
+            return dict(zip(self.possible_agents, full.astype(self.obs_dtype)))
+        return dict(zip(self.possible_agents, full.copy()))
 
     def _crash(self, team, payload, finite: bool | None = None) -> str | None:
         """The crash's name, or None. `finite`: whether team and payload are finite, if known."""
@@ -398,6 +476,11 @@ class CoopAerialParallelEnv(ParallelEnv):
                 "control": -w.control * ((a * a).sum(axis=1) / a.shape[1]),  # = np.mean(a * a, axis=1)
                 "crash": -w.crash_penalty if crash is not None else 0.0}
 
+    def _minimal_info(self, crash, reward_terms) -> dict:
+        """`infos="minimal"`: numeric arrays only, the same keys at reset and every step."""
+        return {"time": np.array(self.world.time), "crash_code": np.array(CRASH_CODES[crash], dtype=np.int64),
+                "reward_terms": np.array(reward_terms, dtype=float)}
+
     def _info(self, i: int, truth: GroundTruth | None, team) -> dict:
         info = {"obs_slices": dict(self.obs_slices), "time": self.world.time,
                 "frame_offset": {"translation": self.offsets.translation[i].copy(), "yaw": float(self.offsets.yaw[i])}}
@@ -405,3 +488,17 @@ class CoopAerialParallelEnv(ParallelEnv):
             info["ground_truth"] = truth
             info["state_true"] = {"q": truth.q[i], "qdot": truth.qdot[i]}
         return info
+
+
+def _render_size(size) -> tuple[int, int]:
+    """(width, height) in px, each an integer in [1, MAX_RENDER_SIDE]; a ValueError names a bad one."""
+    try:
+        w, h = size
+        ok = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) and 1 <= v <= MAX_RENDER_SIDE
+                 for v in (w, h))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"render_size must be (width, height), integers in [1, {MAX_RENDER_SIDE}] px, "
+                         f"currently {size!r}")
+    return int(w), int(h)

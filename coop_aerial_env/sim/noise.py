@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import numbers
 
 import numpy as np
 
@@ -41,7 +42,8 @@ class NoiseModel:
             if noise == "paper":
                 return cls(PAPER_Q_STD.copy(), PAPER_QDOT_STD.copy())
             raise ValueError(f"noise must be 'none', 'paper' or a scale >= 0, currently {noise!r}")
-        if isinstance(noise, (int, float)) and not isinstance(noise, bool) and np.isfinite(noise) and noise >= 0:
+        if isinstance(noise, numbers.Real) and not isinstance(noise, (bool, np.bool_)) and np.isfinite(noise) \
+                and noise >= 0:
             return cls(PAPER_Q_STD * float(noise), PAPER_QDOT_STD * float(noise))
         raise ValueError(f"noise must be 'none', 'paper' or a scale >= 0, currently {noise!r}")
 
@@ -68,6 +70,20 @@ class FrameRanges:
 
     translation: tuple[float, float, float] = (1.0, 1.0, 0.2)
     yaw: float = np.pi
+
+    def __post_init__(self) -> None:
+        try:
+            t = np.asarray(self.translation, dtype=float)
+            y = float(self.yaw)
+        except (TypeError, ValueError):
+            raise ValueError(f"FrameRanges: translation must be 3 numbers (m) and yaw a number (rad), currently "
+                             f"translation={self.translation!r}, yaw={self.yaw!r}") from None
+        if t.shape != (3,) or not np.all(np.isfinite(t)) or np.any(t < 0):
+            raise ValueError(f"FrameRanges.translation must be 3 finite numbers >= 0 (m), currently {self.translation!r}")
+        if not (np.isfinite(y) and 0.0 <= y <= np.pi):
+            raise ValueError(f"FrameRanges.yaw must be in [0, pi] rad, currently {self.yaw!r}")
+        object.__setattr__(self, "translation", tuple(float(v) for v in t))
+        object.__setattr__(self, "yaw", y)
 
 
 @dataclasses.dataclass

@@ -25,7 +25,12 @@ Units SI, world frame z up, gravity (0, 0, -9.81) m/s^2.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
+import os
+import sys
+import weakref
 
 import numpy as np
 import pybullet as p
@@ -170,10 +175,17 @@ class World:
         self.physics_dt = 1.0 / self.physics_hz
         self.dt = 1.0 / self.control_hz
         self.payload_body = PayloadBody.from_spec(scenario.payload)
+        if gui:
+            require_display()
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         if self.client < 0:
-            raise RuntimeError("could not connect to PyBullet")
+            raise RuntimeError("could not connect to PyBullet" + (
+                " in GUI mode (PyBullet allows one GUI connection per process: is another env with "
+                "render_mode='human' open?)" if gui else ""))
         self._closed = False
+        # frees the client when the world is garbage-collected without close() (and at exit); it
+        # holds the client id, not the world
+        self._finalizer = weakref.finalize(self, _disconnect, self.client)
         try:
             self._build()
         except Exception:
@@ -423,20 +435,55 @@ class World:
         pos, rot = self.payload_body.payload_pose_from_inertial(com, a[3:7])
         return PayloadState(pos, rot, com, a[7:10], a[10:13]), a
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent)."""
+        """Disconnect the PyBullet client (idempotent). Afterwards `client` is -1, so a stray call
+        with it raises PyBullet's "not connected" error instead of driving a client that a later
+        world got with the same id."""
         if not self._closed:
             self._closed = True
-            try:
-                p.disconnect(physicsClientId=self.client)
-            except p.error:
-                pass
+            self._finalizer()
+            self.client = -1
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
+    def __reduce__(self):
+        raise TypeError(f"a {type(self).__name__} owns a PyBullet client and cannot be pickled or copied; "
+                        "copy the env that owns it (its copies rebuild their own world)")
+
+
+def _disconnect(client: int) -> None:
+    try:
+        p.disconnect(physicsClientId=client)
+    except p.error:  # already disconnected
+        pass
+
+
+def require_display() -> None:
+    """Raise a RuntimeError unless an X display can be opened (Linux and the BSDs; other systems pass).
+
+    PyBullet's GUI, started without a reachable X server, prints "cannot connect to X server" and
+    ends the whole interpreter (no Python exception); this check runs before it."""
+    if sys.platform == "darwin" or sys.platform.startswith("win"):
+        return
+    display = os.environ.get("DISPLAY")
+    if not display:
+        raise RuntimeError("render_mode='human' needs a display, but DISPLAY is not set (a headless "
+                           "machine?); use render_mode='rgb_array', or run under Xvfb (xvfb-run ...)")
+    lib = ctypes.util.find_library("X11")
+    if lib is None:  # cannot probe without libX11; PyBullet's GUI needs it anyway
+        raise RuntimeError(f"render_mode='human' needs libX11 to open the display DISPLAY={display!r}, "
+                           "and it is not installed (Debian: apt-get install libx11-6)")
+    x11 = ctypes.CDLL(lib)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        raise RuntimeError(f"render_mode='human' cannot open the X display DISPLAY={display!r} (no X server "
+                           "there?); use render_mode='rgb_array', or run under Xvfb (xvfb-run ...)")
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    x11.XCloseDisplay(handle)
 
 
 def make_world(scenario: Scenario, grasp: str = "constraint", **kwargs) -> World:

@@ -85,21 +85,20 @@ class AppendingWrapper(BaseParallelWrapper):
         return self._core_obs
 
     def _grab_core(self, obs: dict) -> dict:
-        inner = self.env
-        if inner is self._base and isinstance(inner, CoopAerialParallelEnv):
-            self._core_obs = {a: o for a, o in obs.items()}
-        else:
-            self._core_obs = inner.core_observations()
+        self._core_obs = self.env.core_observations()
         return self._core_obs
 
     def _augment(self, obs: dict, infos: dict) -> tuple[dict, dict]:
         import numpy as np
 
         out_obs, out_infos = {}, {}
+        dtype = self._space.dtype
         for a, o in obs.items():
             i = self.possible_agents.index(a)
             parts = [np.asarray(o, dtype=float)] + [np.asarray(self.extra(i, a, infos), dtype=float)]
-            out_obs[a] = np.concatenate(parts)
+            out_obs[a] = np.concatenate(parts).astype(dtype, copy=False)
+        if getattr(self._base, "infos_mode", "full") == "minimal":  # numeric arrays only (transport.py)
+            return out_obs, infos
         for a, info in infos.items():
             info = dict(info)
             info["obs_slices"] = {**info.get("obs_slices", {}), **self.obs_slices}

@@ -1,0 +1,21 @@
+"""The transport env's constructor arguments, as one Markdown table: the env's docstring
+(`transport.py`) and the factories' (`coop_aerial_env.parallel_env`, `help()`) both show it.
+Imports nothing, so that the package's import stays light."""
+
+ARGUMENTS_TABLE = """\
+| parameter | type | default | description |
+|---|---|---|---|
+| scenario | str, Path or Scenario | `"two_bar"` | built-in name or a TOML file (`sim/scenario.py`) |
+| action_mode | str | `"thrust"` | `"thrust"` or `"wrench"` |
+| noise | str or float | `"paper"` | `"none"`, `"paper"` or a scale of the paper's stds |
+| frames | str | `"local"` | `"local"` odometry frames or `"shared"` (all = world) |
+| frame_ranges | FrameRanges | 1 m xy, 0.2 m z, pi yaw | ranges of the followers' frame offsets |
+| render_mode | str or None | None | `"rgb_array"` (TinyRenderer) or `"human"` (PyBullet GUI) |
+| physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
+| control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
+| render_size | (int, int) | (640, 480) | rgb_array frame width, height |
+| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) |
+| infos | str | `"full"` | `"full"`: per-agent dicts (obs_slices, time, frame offset, ground truth, state_true; reward_terms and crash on steps). `"minimal"`: numeric arrays only, the same keys at reset and every step - `time` (), `crash_code` () (0 none, 1 non_finite, 2 floor, 3 tilt, 4 grasp_broken), `reward_terms` (5,) (healthy, position, attitude, control, crash); no ground truth is computed (for TorchRL and other spec-from-reset libraries) |
+| obs_dtype | str | `"float64"` | `"float64"` or `"float32"` observations (float32 for float32 networks, e.g. TorchRL's; the estimators and the baseline always read the float64 values, `core_observations()`) |
+| max_cycles | int or None | None | cap the episode at this many steps (truncation), below the mission's duration / dt |
+"""
