@@ -137,3 +137,82 @@ def test_step_after_episode_end_raises(make_env):
     assert not env.agents
     with pytest.raises(RuntimeError, match="reset"):
         env.step(act)
+
+
+# ---------------------------------------------------------------- issue 14, defect 7: unchecked arguments
+@pytest.mark.parametrize("size", [(-1, 480), (0, 0), (100_000, 100_000), (640.5, 480), ("640", 480), (640,), None],
+                         ids=["negative", "zero", "huge", "float", "str", "one", "None"])
+def test_bad_render_size_is_refused_naming_it(size):
+    with pytest.raises(ValueError, match="render_size"):
+        coop_aerial_env.parallel_env(scenario="two_bar", render_mode="rgb_array", render_size=size)
+
+
+def test_numpy_int_render_size_is_accepted(make_env):
+    env = make_env(scenario="two_bar", render_mode="rgb_array", render_size=(np.int64(32), np.int32(24)))
+    env.reset(seed=0)
+    assert env.render().shape == (24, 32, 3)
+
+
+@pytest.mark.parametrize("kwargs", [dict(translation=(np.nan, 1.0, 0.2)), dict(yaw=np.inf), dict(yaw=-0.1),
+                                    dict(translation=(1.0, 1.0)), dict(translation=(-1.0, 1.0, 0.2))])
+def test_bad_frame_ranges_are_refused(kwargs):
+    from coop_aerial_env.sim.noise import FrameRanges
+
+    with pytest.raises(ValueError, match="FrameRanges"):
+        FrameRanges(**kwargs)
+
+
+@pytest.mark.parametrize("actions", [[np.zeros(6)] * 2, None, np.zeros((2, 6))], ids=["list", "None", "ndarray"])
+def test_actions_that_are_not_a_dict_raise_a_type_error(make_env, actions):
+    env = make_env(scenario="two_bar")
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match="actions must be a dict"):
+        env.step(actions)
+
+
+def test_action_none_or_text_names_the_agent(make_env):
+    env = make_env(scenario="two_bar")
+    env.reset(seed=0)
+    for bad in (None, "up", [0.0, "x", 0, 0, 0, 0]):
+        act = zeros(env)
+        act["drone_1"] = bad
+        with pytest.raises(ValueError, match="drone_1"):
+            env.step(act)
+
+
+def test_a_list_action_is_accepted_as_numbers(make_env):
+    env = make_env(scenario="two_bar", noise="none")
+    env.reset(seed=0)
+    o1 = env.step({a: [0.1, 0.1, 0.1, 0.1, 0.0, 0.0] for a in env.possible_agents})[0]
+    twin = make_env(scenario="two_bar", noise="none")
+    twin.reset(seed=0)
+    o2 = twin.step({a: np.full(6, 0.1, np.float32) * np.array([1, 1, 1, 1, 0, 0]) for a in twin.possible_agents})[0]
+    np.testing.assert_allclose(o1["drone_0"], o2["drone_0"], atol=1e-6)
+
+
+@pytest.mark.parametrize("scenario", ["two_bar", "random"])
+def test_unknown_agent_keys_are_refused(make_env, scenario):
+    env = make_env(scenario=scenario)
+    env.reset(seed=0)
+    act = zeros(env)
+    act["drone_9"] = np.zeros(6, np.float32)
+    with pytest.raises(ValueError, match="drone_9"):
+        env.step(act)
+
+
+def test_numpy_float_noise_scales_are_accepted_and_equal_python_floats(make_env):
+    obs = []
+    for scale in (0.5, np.float32(0.5), np.float64(0.5)):
+        env = make_env(scenario="two_bar", noise=scale)
+        obs.append(env.reset(seed=3)[0]["drone_1"])
+    np.testing.assert_array_equal(obs[0], obs[1])
+    np.testing.assert_array_equal(obs[0], obs[2])
+    with pytest.raises(ValueError, match="noise"):
+        make_env(scenario="two_bar", noise=np.float32(np.nan))
+
+
+@pytest.mark.parametrize("kwargs", [dict(infos="some"), dict(obs_dtype="float16"), dict(max_cycles=0),
+                                    dict(max_cycles=2.5), dict(seedless=1)])
+def test_bad_new_options_are_refused_naming_them(kwargs):
+    with pytest.raises((ValueError, TypeError), match=next(iter(kwargs))):
+        coop_aerial_env.parallel_env(scenario="two_bar", **kwargs)

@@ -28,6 +28,7 @@ arguments); an unknown name raises ValueError listing the valid ones.
 
 from __future__ import annotations
 
+import copyreg
 import dataclasses
 import types
 from typing import Any, Callable, Mapping
@@ -38,6 +39,21 @@ from coop_aerial_env.estimation import heading as _heading
 from coop_aerial_env.estimation import payload_params as _pp
 from coop_aerial_env.estimation import rho as _rho
 from coop_aerial_env.sim.vehicle import GRAVITY
+
+
+def read_only(mapping: dict) -> types.MappingProxyType:
+    """A read-only view of `mapping` (what a copied or unpickled proxy is rebuilt with)."""
+    return types.MappingProxyType(mapping)
+
+
+def _reduce_mapping_proxy(mapping: types.MappingProxyType):
+    return read_only, (dict(mapping),)
+
+
+# The presets are read-only mappings (MappingProxyType), which Python cannot copy or pickle; an
+# estimator's state must copy with the env it is in (`envs/lifecycle.py`): a proxy copies as a proxy
+# of a copy of its dict.
+copyreg.pickle(types.MappingProxyType, _reduce_mapping_proxy)
 
 __all__ = ["EstimatorContext", "EstimatorSpec", "QUANTITIES", "available", "create", "create_many", "get"]
 
