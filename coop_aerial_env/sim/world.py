@@ -177,11 +177,17 @@ class World:
         self.payload_body = PayloadBody.from_spec(scenario.payload)
         if gui:
             require_display()
-        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        try:
+            self.client = p.connect(p.GUI if gui else p.DIRECT)
+        except p.error as exc:  # a second GUI in this process
+            self.client = -1
+            reason = str(exc)
+        else:
+            reason = "connect returned -1"
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet" + (
                 " in GUI mode (PyBullet allows one GUI connection per process: is another env with "
-                "render_mode='human' open?)" if gui else ""))
+                "render_mode='human' open?)" if gui else "") + f": {reason}")
         self._closed = False
         # frees the client when the world is garbage-collected without close() (and at exit); it
         # holds the client id, not the world
