@@ -78,8 +78,8 @@ from pettingzoo import ParallelEnv
 
 from coop_aerial_env.envs.lifecycle import ReplayableEnv
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
-from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MissionSpec, PayloadSpec, Scenario,
-                                          ScenarioError, validate)
+from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MIN_PAYLOAD_MASS, MissionSpec, PayloadSpec,
+                                          Scenario, ScenarioError, validate)
 
 __all__ = ["RandomPayloadConfig", "RandomPayloadParallelEnv", "make_random_env", "draw_payload", "family_slices",
            "family_observation"]
@@ -118,8 +118,8 @@ class RandomPayloadConfig:
                 raise ValueError(f"{name} must be a (low, high) range with low <= high, currently {getattr(self, name)!r}")
         if self.radius[0] <= 0.05:
             raise ValueError(f"radius low must be > 0.05 m, currently {self.radius!r}")
-        if self.mass[0] <= 0:
-            raise ValueError(f"mass low must be > 0 kg, currently {self.mass!r}")
+        if not self.mass[0] >= MIN_PAYLOAD_MASS:  # validate() would refuse every lighter draw
+            raise ValueError(f"mass low must be >= {MIN_PAYLOAD_MASS} kg (sim/scenario.py), currently {self.mass!r}")
         if not (0 <= self.com_fraction[0] and self.com_fraction[1] < 1):
             raise ValueError(f"com_fraction must lie in [0, 1), currently {self.com_fraction!r}")
         if not 0 <= self.angle_jitter < np.pi / max(sizes):

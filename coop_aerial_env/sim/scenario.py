@@ -27,7 +27,20 @@ pe_tilt_amplitude = 0.0 # rad; > 0 adds a swing about a horizontal axis, which m
 The payload frame: origin at the geometric centroid (the mean of the grasp points, eq. 19), z up,
 grasp points at z = 0 (the paper's flat-surface payload, assumption of Section 4.2). Its footprint
 is the convex hull of the grasp points, or a bar of `width` for two points. Bad values are refused
-with a `ScenarioError` (a ValueError) that names the key.
+with a `ScenarioError` (a ValueError) that names the file, the key and the value.
+
+Limits (`validate`), each one the env or the physics needs (measured figures: issue 14):
+
+| key | limit | why |
+|---|---|---|
+| payload.mass | >= `MIN_PAYLOAD_MASS` (0.1 kg) | PyBullet's constraint solver loses the rigid grasp on a payload much lighter than a vehicle (1.9 kg): three_triangle, noise-free baseline, 3 s: worst grasp error 0.21 mm at 0.1 kg, 0.45 mm at 0.05, 3.6 mm at 0.01, 25 mm at 0.001 kg; "grasp_broken" at step 3-5 below 1e-4 kg |
+| payload.mass | team thrust >= `MIN_THRUST_MARGIN` (1.3) x the weight of team + payload | N x 4 rotors x max_thrust (`sim/vehicle.py`) must lift everything with a margin for control |
+| payload.grasp_points (N >= 3) | RMS distance from their best-fit line >= `MIN_LAYOUT_SPREAD` (5 cm) | the smallest singular value of the centred layout / sqrt(N): the force shares (eqs. 8-10) and the COM across the line divide by it; the footprint must also hold the 4 cm COM block (`sim/payload.py`) |
+| payload.thickness | the payload's lowest point >= `FLOOR_CLEARANCE` (5 cm) above the floor at the start, the goal and through the PE tilt | a payload started through the floor is thrown up by the contact solver |
+| mission.start, goal | every coordinate within +-`MAX_COORDINATE` (10 km) | 1e9 m: float rounding tilts the team over in 0.2 s; 1e300: NaN reference |
+| mission.speed | <= `MAX_SPEED` (2 m/s) | eq. 39 is a velocity step: the baseline flies 2 m/s, tilts past 60 deg at 5 m/s |
+| mission.pe_frequency | <= `MAX_PE_FREQUENCY` (1 Hz) | eq. 38's "slow" swing (0.2 Hz): 1 Hz is flown, 2 Hz tilts the team over in 0.5 s; 1e300 Hz: a NaN reference at step 1 |
+| mission.duration | <= `MAX_DURATION` (1 h) | the env memoises the reference of every step of an episode (~1 kB each) |
 """
 
 from __future__ import annotations
@@ -50,6 +63,13 @@ MIN_AGENTS, MAX_AGENTS = 2, 8
 MIN_THRUST_MARGIN = 1.3  # team max thrust / team-plus-payload weight below which a scenario is refused
 VEHICLE_CLEARANCE = 0.4  # m, least distance between two vehicles' base centres at the start
 ARM_REACH = 0.2          # m, horizontal distance base COM -> gripper at the nominal arm configuration
+MIN_PAYLOAD_MASS = 0.1   # kg (module docstring: the constraint solver's grasp error below it)
+MIN_LAYOUT_SPREAD = 0.05  # m, RMS distance of N >= 3 grasp points from their best-fit line
+FLOOR_CLEARANCE = 0.05   # m, the payload's lowest point above the floor (the env's payload floor crash height)
+MAX_COORDINATE = 1.0e4   # m, |x|, |y|, |z| of mission.start and mission.goal
+MAX_SPEED = 2.0          # m/s, mission.speed
+MAX_PE_FREQUENCY = 1.0   # Hz, mission.pe_frequency
+MAX_DURATION = 3600.0    # s, mission.duration
 
 
 class ScenarioError(ValueError):
@@ -154,11 +174,34 @@ def initial_base_layout(payload: PayloadSpec) -> tuple[np.ndarray, np.ndarray]:
     return pts + ARM_REACH * out, yaw
 
 
+def layout_spread(points: np.ndarray) -> float:
+    """RMS distance (m) of (N, 2|3) points from their best-fit line in the horizontal plane: the
+    smallest singular value of the centred (N, 2) layout / sqrt(N). 0 for collinear points."""
+    xy = np.asarray(points, dtype=float)[:, :2]
+    xy = xy - xy.mean(axis=0)
+    return float(np.linalg.svd(xy, compute_uv=False)[-1] / math.sqrt(len(xy)))
+
+
+def lowest_point(payload: PayloadSpec, mission: MissionSpec) -> float:
+    """A lower bound (m, world z) of the payload's lowest point over the mission: its bottom face at
+    the start and at the goal, and through the PE tilt (`sim/mission.py`: a swing of up to
+    pe_tilt_amplitude about the horizontal axis through the leader's grasp point, perpendicular to the
+    leader-to-centroid direction) a footprint vertex at horizontal distance d from that axis drops
+    by d sin(amplitude)."""
+    half = payload.thickness / 2
+    g0 = payload.grasp_points[0, :2]
+    inward = -g0 / np.linalg.norm(g0)
+    d = float(np.max(np.abs((payload.footprint() - g0) @ inward)))
+    drop = d * math.sin(min(mission.pe_tilt_amplitude, math.pi / 2)) if mission.pe_duration > 0 else 0.0
+    return float(min(mission.start[2] - half - drop, mission.goal[2] - half))
+
+
 def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenario:
-    """Check a scenario's physics; raise ScenarioError naming the key. Returns the scenario."""
+    """Check a scenario's physics and the limits of the module docstring; raise ScenarioError
+    naming the key and its value. Returns the scenario."""
     vehicle = vehicle or load_vehicle()
     p, m = scenario.payload, scenario.mission
-    g = p.grasp_points
+    g = np.asarray(p.grasp_points)
     if g.ndim != 2 or g.shape[1] != 3:
         raise ScenarioError(f"payload.grasp_points must be shape (N, 3), currently {g.shape}")
     if not MIN_AGENTS <= len(g) <= MAX_AGENTS:
@@ -169,27 +212,50 @@ def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenar
         raise ScenarioError(f"payload.grasp_points must be finite, currently {g.tolist()}")
     if np.any(np.abs(g[:, 2]) > 1e-9):
         raise ScenarioError(f"payload.grasp_points: z must be 0 (flat payload), currently {g[:, 2].tolist()}")
+    if np.any(np.abs(g) > MAX_COORDINATE):
+        raise ScenarioError(f"payload.grasp_points must lie within {MAX_COORDINATE:g} m, currently {g.tolist()}")
     centroid = g.mean(axis=0)
     if np.linalg.norm(centroid) > 1e-3:
         raise ScenarioError(
             f"payload.grasp_points must be given about their centroid; their mean is {centroid.tolist()} m"
         )
-    if np.min(np.linalg.norm(g[:, :2], axis=1)) < 0.05:
-        raise ScenarioError("payload.grasp_points: a grasp point lies within 5 cm of the centroid")
+    near = float(np.min(np.linalg.norm(g[:, :2], axis=1)))
+    if near < 0.05:
+        raise ScenarioError(
+            f"payload.grasp_points: grasp point {int(np.argmin(np.linalg.norm(g[:, :2], axis=1)))} lies "
+            f"{near:.4f} m from the centroid (at least 0.05 m needed); points {g.tolist()}"
+        )
+    for key, v in (("mass", p.mass), ("thickness", p.thickness), ("width", p.width)):
+        if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool):
+            raise ScenarioError(f"payload.{key} must be a number, currently {v!r}")
     if not (np.isfinite(p.mass) and p.mass > 0):
         raise ScenarioError(f"payload.mass must be > 0 kg, currently {p.mass}")
+    if p.mass < MIN_PAYLOAD_MASS:
+        raise ScenarioError(
+            f"payload.mass: {p.mass} kg is too light: at least {MIN_PAYLOAD_MASS} kg (the simulated rigid grasp "
+            f"of a payload much lighter than a {vehicle.mass:.2f} kg vehicle breaks; sim/scenario.py)"
+        )
     if not (np.isfinite(p.thickness) and p.thickness > 0):
         raise ScenarioError(f"payload.thickness must be > 0 m, currently {p.thickness}")
     if not (np.isfinite(p.width) and p.width > 0):
         raise ScenarioError(f"payload.width must be > 0 m, currently {p.width}")
-    if p.com.shape != (3,) or not np.all(np.isfinite(p.com)):
-        raise ScenarioError(f"payload.com must be 3 finite numbers, currently {p.com.tolist()}")
-    if abs(p.com[2]) > p.thickness / 2:
-        raise ScenarioError(f"payload.com: z = {p.com[2]} m lies outside the payload's thickness {p.thickness} m")
-    if len(g) >= 3 and len(convex_hull(g[:, :2])) < 3:
-        raise ScenarioError("payload.grasp_points: three or more points must not be collinear")
-    if not inside_polygon(p.com[:2], p.footprint()):
-        raise ScenarioError(f"payload.com {p.com.tolist()} m lies outside the payload's footprint")
+    com = np.asarray(p.com)
+    if com.shape != (3,) or not np.all(np.isfinite(com)):
+        raise ScenarioError(f"payload.com must be 3 finite numbers, currently {com.tolist()}")
+    if abs(com[2]) > p.thickness / 2:
+        raise ScenarioError(f"payload.com: z = {com[2]} m lies outside the payload's thickness {p.thickness} m")
+    if len(g) >= 3:
+        spread = layout_spread(g)
+        if spread < MIN_LAYOUT_SPREAD:
+            raise ScenarioError(
+                f"payload.grasp_points are (nearly) collinear: their RMS distance from the best-fit line is "
+                f"{spread:.4g} m, at least {MIN_LAYOUT_SPREAD} m needed for N >= 3 (the force shares and the COM "
+                f"estimate across the line divide by it); points {g.tolist()}"
+            )
+        if len(convex_hull(g[:, :2])) < 3:
+            raise ScenarioError(f"payload.grasp_points: three or more points must not be collinear, currently {g.tolist()}")
+    if not inside_polygon(com[:2], p.footprint()):
+        raise ScenarioError(f"payload.com {com.tolist()} m lies outside the payload's footprint")
     bases, _ = initial_base_layout(p)
     for i in range(len(g)):
         for j in range(i + 1, len(g)):
@@ -208,11 +274,19 @@ def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenar
             f"plus payload; at least {MIN_THRUST_MARGIN} x is needed"
         )
     for key in ("start", "goal"):
-        v = getattr(m, key)
+        v = np.asarray(getattr(m, key))
         if v.shape != (3,) or not np.all(np.isfinite(v)):
-            raise ScenarioError(f"mission.{key} must be 3 finite numbers, currently {np.asarray(v).tolist()}")
+            raise ScenarioError(f"mission.{key} must be 3 finite numbers, currently {v.tolist()}")
+        if np.any(np.abs(v) > MAX_COORDINATE):
+            raise ScenarioError(
+                f"mission.{key} must lie within {MAX_COORDINATE:g} m of the origin on every axis, currently {v.tolist()}"
+            )
         if v[2] < 0.3:
             raise ScenarioError(f"mission.{key}: z = {v[2]} m is too low (at least 0.3 m above the floor)")
+    for key in ("speed", "duration", "pe_frequency", "pe_duration", "pe_yaw_amplitude", "pe_tilt_amplitude"):
+        v = getattr(m, key)
+        if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool):
+            raise ScenarioError(f"mission.{key} must be a number, currently {v!r}")
     for key in ("speed", "duration", "pe_frequency"):
         v = getattr(m, key)
         if not (np.isfinite(v) and v > 0):
@@ -221,12 +295,24 @@ def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenar
         v = getattr(m, key)
         if not (np.isfinite(v) and v >= 0):
             raise ScenarioError(f"mission.{key} must be >= 0, currently {v}")
+    for key, limit, unit in (("speed", MAX_SPEED, "m/s"), ("pe_frequency", MAX_PE_FREQUENCY, "Hz"),
+                             ("duration", MAX_DURATION, "s")):
+        v = getattr(m, key)
+        if v > limit:
+            raise ScenarioError(f"mission.{key} must be <= {limit:g} {unit}, currently {v}")
     if m.pe_duration >= m.duration:
         raise ScenarioError(f"mission.pe_duration {m.pe_duration} s must be shorter than mission.duration {m.duration} s")
     if m.pe_yaw_amplitude > math.radians(60) or m.pe_tilt_amplitude > math.radians(20):
         raise ScenarioError(
             "mission.pe_yaw_amplitude must be <= 60 deg and mission.pe_tilt_amplitude <= 20 deg, currently "
             f"{math.degrees(m.pe_yaw_amplitude):.1f} and {math.degrees(m.pe_tilt_amplitude):.1f} deg"
+        )
+    low = lowest_point(p, m)
+    if low < FLOOR_CLEARANCE:
+        raise ScenarioError(
+            f"payload.thickness: {p.thickness} m puts the payload's lowest point at z = {low:.3f} m (mission.start "
+            f"z = {m.start[2]} m, mission.goal z = {m.goal[2]} m, pe_tilt_amplitude {m.pe_tilt_amplitude} rad); "
+            f"it must stay at least {FLOOR_CLEARANCE} m above the floor"
         )
     return scenario
 
@@ -269,7 +355,7 @@ _REQUIRED_MISSION = {"start", "goal"}
 def _vec(table: dict, key: str, section: str) -> np.ndarray:
     try:
         return np.asarray(table[key], dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ScenarioError(f"{section}.{key} must be numbers, currently {table[key]!r}") from exc
 
 
@@ -277,11 +363,16 @@ def _num(table: dict, key: str, section: str) -> float:
     v = table[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ScenarioError(f"{section}.{key} must be a number, currently {v!r}")
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # a TOML integer beyond a float's range
+        raise ScenarioError(f"{section}.{key} must be a finite number, currently {v!r}") from None
 
 
 def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a scenario from the TOML layout above; ScenarioError names the bad key."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{source}: a scenario must be a table (dict), currently {type(raw).__name__}")
     unknown = set(raw) - {"name", "payload", "mission"}
     if unknown:
         raise ScenarioError(f"{source}: unknown key(s) {sorted(unknown)}; expected name, [payload], [mission]")
@@ -299,21 +390,21 @@ def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
         if missing:
             raise ScenarioError(f"{source}: missing key(s) {sorted(section + '.' + k for k in missing)}")
     pt, mt = raw["payload"], raw["mission"]
-    payload = PayloadSpec(
-        grasp_points=_vec(pt, "grasp_points", "payload"),
-        mass=_num(pt, "mass", "payload"),
-        com=_vec(pt, "com", "payload"),
-        **{k: _num(pt, k, "payload") for k in ("thickness", "width") if k in pt},
-    )
-    mission = MissionSpec(
-        start=_vec(mt, "start", "mission"),
-        goal=_vec(mt, "goal", "mission"),
-        **{k: _num(mt, k, "mission") for k in _MISSION_KEYS - {"start", "goal"} if k in mt},
-    )
     name = raw.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{source}: name must be a non-empty string, currently {name!r}")
     try:
+        payload = PayloadSpec(
+            grasp_points=_vec(pt, "grasp_points", "payload"),
+            mass=_num(pt, "mass", "payload"),
+            com=_vec(pt, "com", "payload"),
+            **{k: _num(pt, k, "payload") for k in ("thickness", "width") if k in pt},
+        )
+        mission = MissionSpec(
+            start=_vec(mt, "start", "mission"),
+            goal=_vec(mt, "goal", "mission"),
+            **{k: _num(mt, k, "mission") for k in _MISSION_KEYS - {"start", "goal"} if k in mt},
+        )
         return validate(Scenario(name=name, payload=payload, mission=mission))
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
@@ -322,7 +413,10 @@ def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
 def load_scenario(scenario: "str | Path | Scenario") -> Scenario:
     """A built-in name, the path of a TOML file, or a Scenario (validated and returned)."""
     if isinstance(scenario, Scenario):
-        return validate(scenario)
+        try:
+            return validate(scenario)
+        except ScenarioError as exc:
+            raise ScenarioError(f"scenario {scenario.name!r}: {exc}") from None
     text = str(scenario)
     if text in BUILTIN:
         return BUILTIN[text]
@@ -332,8 +426,38 @@ def load_scenario(scenario: "str | Path | Scenario") -> Scenario:
             f"scenario {text!r} is neither a built-in ({', '.join(BUILTIN)}) nor an existing .toml file"
         )
     try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    try:
+        raw = tomllib.loads(_decode_toml(data, path))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     return scenario_from_dict(raw, source=str(path))
+
+
+_BOMS = ((b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe\x00\x00", "UTF-32"), (b"\xfe\xff", "UTF-16"),
+         (b"\xff\xfe", "UTF-16"))
+
+
+def _decode_toml(data: bytes, path: Path) -> str:
+    """A TOML file's text (TOML is UTF-8; a UTF-8 byte-order mark is dropped); a ScenarioError names
+    the file and the offending bytes of a binary or non-UTF-8 file."""
+    for bom, codec in _BOMS:
+        if data.startswith(bom):
+            raise ScenarioError(
+                f"{path}: the file is {codec}-encoded (byte-order mark {data[:len(bom)].hex(' ')}); a TOML "
+                f"scenario must be UTF-8 text"
+            )
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not UTF-8 text (a binary file?): byte 0x{data[exc.start]:02x} at offset {exc.start} "
+            f"cannot be decoded; a TOML scenario must be UTF-8 text"
+        ) from None
+    if "\x00" in text:
+        raise ScenarioError(
+            f"{path}: not a text file: a NUL byte at offset {data.index(0)}; a TOML scenario must be UTF-8 text"
+        )
+    return text
