@@ -21,17 +21,27 @@ def render_rgb(world, width: int = 640, height: int = 480, distance: float = 1.9
 
 
 def write_video(frames, path: str | Path, fps: float = 30.0) -> Path:
-    """Write frames ((H, W, 3) uint8) to `path`: `.gif` (Pillow) or `.mp4` (needs imageio-ffmpeg)."""
+    """Write frames ((H, W, 3) uint8) to `path`: `.gif` (Pillow) or `.mp4` (needs imageio-ffmpeg).
+
+    fps: frames per second (> 0). A GIF stores each frame's delay in hundredths of a second, so its
+    rate is 100 / round(100 / fps) (10 fps exactly; 30 fps becomes 1/0.03 s = 33.3 fps)."""
+    import math
+    import numbers
+
     try:
         import imageio.v2 as imageio
     except ImportError as exc:  # pragma: no cover
         raise ImportError("writing videos needs imageio: pip install 'coop-aerial-env[video]'") from exc
+    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not math.isfinite(fps) or fps <= 0:
+        raise ValueError(f"write_video: fps must be a finite number > 0, currently {fps!r}")
     path = Path(path)
     frames = list(frames)
     if not frames:
         raise ValueError("write_video: no frames given")
     if path.suffix == ".gif":
-        imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+        # imageio's Pillow plugin (imageio >= 2.28) reads `duration` in milliseconds per frame; the
+        # legacy plugin read seconds. Give milliseconds, at least one GIF tick (10 ms).
+        imageio.mimsave(path, frames, duration=max(10.0, 1000.0 / fps), loop=0)
     elif path.suffix == ".mp4":
         imageio.mimsave(path, frames, fps=fps)
     else:
