@@ -58,6 +58,10 @@ def test_closed_gym_env_raises():
 def _drop(make) -> weakref.ref:
     env = make()
     env.reset(seed=0)
+    par = getattr(env, "unwrapped", env)
+    par = getattr(par, "par", par)
+    for agent in par.possible_agents:  # what every RL library calls first
+        par.observation_space(agent), par.action_space(agent)
     return weakref.ref(env)
 
 
