@@ -87,3 +87,15 @@ def test_max_cycles_truncates_the_episode(make_env):
         assert not any(term.values())
         assert all(trunc.values()) == (k == 6)
     assert env.agents == []
+
+
+def test_wrappers_keep_minimal_infos_numeric_and_privileged_refuses_them():
+    from coop_aerial_env.wrappers import EstimatesWrapper, PrivilegedTruthWrapper
+
+    env = EstimatesWrapper(coop_aerial_env.parallel_env(scenario="two_bar", infos="minimal"))
+    _, infos0 = env.reset(seed=0)
+    *_, infos1 = env.step({a: np.zeros(6, np.float32) for a in env.agents})
+    assert set(infos0["drone_0"]) == set(infos1["drone_0"]) == {"time", "crash_code", "reward_terms"}
+    with pytest.raises(ValueError, match="infos='minimal'"):
+        PrivilegedTruthWrapper(env)
+    env.close()

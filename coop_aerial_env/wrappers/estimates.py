@@ -61,6 +61,8 @@ class EstimatesWrapper(AppendingWrapper):
 
     def on_step(self, core_obs, infos):
         self._estimates = self.pipeline.update(core_obs)
+        if getattr(self._base, "infos_mode", "full") == "minimal":  # numeric arrays only (transport.py)
+            return
         for a, info in infos.items():
             i = self.possible_agents.index(a)
             info["estimates"] = dataclasses.asdict(self._estimates.agents[i])

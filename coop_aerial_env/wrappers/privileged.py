@@ -25,6 +25,9 @@ class PrivilegedTruthWrapper(AppendingWrapper):
     def __init__(self, env):
         self._m = n_slots(env)
         super().__init__(env)
+        if getattr(self._base, "infos_mode", "full") != "full":
+            raise ValueError(f"PrivilegedTruthWrapper reads the ground truth from the infos: it needs the env's "
+                             f"infos='full', currently infos={self._base.infos_mode!r}")
 
     def extra_sizes(self):
         return _layout.layout("true", self._m)
