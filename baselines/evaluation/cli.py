@@ -7,14 +7,17 @@
     coop-aerial table2 [--episodes 30] [--workers N] [--out out/table2]
     coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--out-dir .]
 
-Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments (the message names the bad
-value; nothing is written), 130 interrupted (finished episodes kept; rerun the same command to resume).
+Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line
+naming the bad value or the extra to install; nothing is written), 1 a worker process died (the lost
+episodes and the signal named; finished episodes kept), 130 interrupted (finished episodes kept;
+rerun the same command to resume).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
+
+from coop_aerial_env.cli import ArgumentParser, MissingExtra, has_modules, one_line
 
 __all__ = ["evaluate_main", "table2_main", "leaderboard_main"]
 
@@ -32,11 +35,29 @@ def _interrupted(out) -> int:
     return 130
 
 
-def evaluate_main(argv: list[str] | None = None) -> int:
-    from baselines.evaluation.runner import EvalConfig, default_pipeline, resolve_estimators, run_evaluation
+def _positive_workers(text: str) -> int:
+    import argparse
 
-    p = argparse.ArgumentParser(prog="coop-aerial evaluate",
-                                description="Seeded Monte Carlo evaluation of a policy and estimators side by side")
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
+def _failed(command: str, exc: BaseException, status: int) -> int:
+    print(f"coop-aerial {command}: error: {one_line(exc)}", file=sys.stderr)
+    return status
+
+
+def evaluate_main(argv: list[str] | None = None) -> int:
+    from baselines.evaluation.runner import (EvalConfig, WorkerDied, default_pipeline, resolve_estimators,
+                                             run_evaluation)
+
+    p = ArgumentParser(prog="coop-aerial evaluate",
+                       description="Seeded Monte Carlo evaluation of a policy and estimators side by side")
     p.add_argument("--scenario", default="two_bar", help="built-in name or TOML file (default two_bar)")
     p.add_argument("--policy", default="paper",
                    help="random | hover | tracker | paper | first_order | improved | nominal | module:callable | "
@@ -53,39 +74,53 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
                    help="main configuration of the side-by-side pipeline (which observer feeds the main "
                         "mass/com/shares methods); default: the policy's own for a baseline variant, else paper")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=_positive_workers, default=None, help="worker processes >= 1 (default: all cores)")
     p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
+    figures = has_modules("matplotlib")
     try:
+        if args.policy.startswith("sb3:") and not has_modules("stable_baselines3", "torch"):
+            raise MissingExtra("an sb3: policy needs stable-baselines3 and torch, which are not installed: "
+                               "pip install 'coop-aerial-env[rl]'")
         config = EvalConfig(scenario=args.scenario, policy=args.policy,
                             estimators=resolve_estimators(args.estimators), episodes=args.episodes,
                             noise=_noise(args.noise), action_mode=args.action_mode, seed=args.seed,
                             frames=args.frames, t_eval=args.t_eval,
                             pipeline=args.pipeline or default_pipeline(args.policy), grasp=args.grasp)
+        if not figures:
+            print("coop-aerial evaluate: matplotlib is not installed: no figures will be drawn "
+                  "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)
         res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress)
     except KeyboardInterrupt:
         return _interrupted(args.out)
-    except ValueError as exc:
-        print(f"coop-aerial evaluate: error: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, MissingExtra) as exc:
+        return _failed("evaluate", exc, 2)
+    except WorkerDied as exc:
+        return _failed("evaluate", exc, 1)
     from baselines.evaluation.results import markdown_table
 
     print(markdown_table(res))
-    print(f"wrote {args.out}/results.json, results.md, episodes/, figures/")
+    wrote = ["results.json", "results.md", "episodes/"]
+    if figures:
+        wrote.append("figures/")
+    print(f"wrote {args.out}/{', '.join(wrote)}" + ("" if figures else " (no figures: matplotlib is not installed)"))
     return 0
 
 
 def _guarded(command: str, main, argv, folder: str) -> int:
-    """Run a subcommand's `main(argv)`: Ctrl-C keeps what `folder` holds, a ValueError is reported as
-    a bad argument (exit status 2)."""
+    """Run a subcommand's `main(argv)`: Ctrl-C keeps what `folder` holds, a ValueError or a missing
+    extra is reported as a bad argument (exit status 2), a dead worker process as status 1."""
+    from baselines.evaluation.runner import WorkerDied
+
     try:
         return main(argv)
     except KeyboardInterrupt:
         return _interrupted(folder)
-    except ValueError as exc:
-        print(f"coop-aerial {command}: error: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, MissingExtra) as exc:
+        return _failed(command, exc, 2)
+    except WorkerDied as exc:
+        return _failed(command, exc, 1)
 
 
 def table2_main(argv: list[str] | None = None) -> int:

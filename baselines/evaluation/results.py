@@ -6,7 +6,9 @@ Schema (`FORMAT` = "coop-aerial-results/1"); SPEC.md's keys first, then ours:
      "episodes": int, "seed": int,
      "estimators": {method: {component: {"E_ae": {"mean", "std", "n"}, "E_me": {"mean", "std", "n"},
                                          "coverage": fraction}}},
-     "tracking_rmse": {"mean", "std"}, "success_rate": float in [0, 1],
+     "tracking_rmse": {"mean", "std"} (m: per episode the RMS of |p_o - p_d| over the WHOLE flown
+                      episode, `metrics.tracking_rmse`; mission-check's figure is after the PE phase),
+     "success_rate": float in [0, 1],
      "return": {"mean", "std", "iqm", "iqm_ci95": [lo, hi]},
      "format", "frames", "t_eval" (s), "pipeline" (the side-by-side pipeline's preset),
      "estimator_info": {method: {"quantity", "origin", "observer" (the one that fed it)}},
@@ -206,7 +208,7 @@ def markdown_table(res: dict) -> str:
         f" / {res['action_mode']} / noise {res['noise']} / {res['episodes']} episodes from seed {res['seed']}",
         "",
         f"success rate {res['success_rate']:.2f}; crash rate {res.get('crash_rate', 0):.2f}; payload tracking RMSE "
-        f"{_fmt(r['mean'])} +- {_fmt(r['std'])} m; return {_fmt(ret['mean'], 1)} +- {_fmt(ret['std'], 1)} "
+        f"(whole episode) {_fmt(r['mean'])} +- {_fmt(r['std'])} m; return {_fmt(ret['mean'], 1)} +- {_fmt(ret['std'], 1)} "
         f"(IQM {_fmt(ret.get('iqm'), 1)}, 95 % CI [{_fmt(ci[0], 1)}, {_fmt(ci[1], 1)}])",
         "",
     ]
@@ -231,7 +233,7 @@ def finalize(out: Path, config, wall_time: float | None = None, workers: int | N
     from baselines.evaluation.runner import atomic_write_text, load_episodes
 
     out = Path(out)
-    records = load_episodes(out, config.episodes)
+    records = load_episodes(out, config.episodes, config.seed)
     if len(records) < config.episodes:
         raise ValueError(f"{out}: only {len(records)} of {config.episodes} episodes are finished")
     res = validate_results(build_results(config, records, privileged, wall_time, workers))

@@ -9,17 +9,25 @@ Output folder (every file written to a temporary name and renamed, so nothing is
 | file | content |
 |---|---|
 | `run.json` | the run's identity (scenario and its file's SHA-256, policy, estimators, noise, mode, frames, seed, t_eval) |
-| `episodes/ep_00007.json` | one finished episode's record (`EpisodeRecord.summary`) - its presence marks the episode done |
+| `episodes/ep_00007.json` | one finished episode's record (`EpisodeRecord.summary`) - with a sound `.npz` beside it, it marks the episode done |
 | `episodes/ep_00007.npz` | its time series at `record_hz` (figures) |
 | `results.json` | SPEC.md's results format (`results.py`), once every episode is done |
 | `results.md` | the Markdown table |
 | `figures/*.png` | flight, estimates vs truth (Monte Carlo spread), tracking error (`figures.py`) |
 
+Files are written with the mode a plain `open()` gives (0o666 less the umask).
+
 Resume: rerunning with the same identity keeps the finished episodes and runs only the missing
-ones (a larger `episodes` extends a run). A different identity in an existing folder is refused,
+ones (a larger `episodes` extends a run). A damaged record - its JSON unreadable, its index or
+seed not those of its file name, its `.npz` missing or unreadable - is reported and flown again;
+only files named exactly `ep_<5-digit index>.json` with an index below `episodes` count. A different identity in an existing folder is refused,
 naming the keys that differ. Everything that can be checked before flying (scenario file, policy
-spec, estimator names, noise, mode) is checked before the folder is created, and one step of the
-whole chain (env, policy, pipeline) is flown in the parent as a preflight.
+spec, estimator names, noise, mode, workers, a writable --out) is checked before the folder is
+created, and one step of the whole chain (env, policy, pipeline) is flown in the parent as a preflight.
+
+Workers: spawned processes, each flying one episode at a time (`_run_workers`). One that dies (a
+segfault, an out-of-memory kill) stops the run with `WorkerDied`, naming the lost episode(s) and the
+signal; the episodes finished by then are saved, so the same command resumes.
 """
 
 from __future__ import annotations
@@ -29,7 +37,9 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import re
 import signal
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -39,8 +49,10 @@ import numpy as np
 
 from baselines.evaluation import metrics
 from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode
+from coop_aerial_env.cli import check_writable_dir, import_pybullet_quietly
 
-__all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "atomic_write_text"]
+__all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "scan_episodes", "load_series",
+           "atomic_write_text", "check_writable_dir", "check_workers", "WorkerDied"]
 
 ALL = "all"
 
@@ -170,23 +182,173 @@ class _Evaluator:
             self.env = None
 
 
-_PROCESS_EVALUATOR: "_Evaluator | None" = None   # the worker process's own evaluator
+# ------------------------------------------------------------------ worker processes
+class WorkerDied(RuntimeError):
+    """A worker process ended without finishing its episode (killed by a signal: a segfault, an
+    out-of-memory kill; or an exit without a result). lost: the episode indices it was flying;
+    exitcode: the process's exit code (-N: killed by signal N)."""
+
+    def __init__(self, message: str, lost: Sequence[int] = (), exitcode: int | None = None):
+        super().__init__(message)
+        self.lost, self.exitcode = tuple(lost), exitcode
 
 
-def _init_worker(config: EvalConfig) -> None:
-    global _PROCESS_EVALUATOR
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and ends the pool
-    _PROCESS_EVALUATOR = _Evaluator(config)
+def describe_exit(exitcode: int | None) -> str:
+    """'killed by signal 9 (SIGKILL)' or 'exit status 3' for a process's exit code."""
+    if exitcode is None:
+        return "no exit code"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "unknown signal"
+        return f"killed by signal {-exitcode} ({name})"
+    return f"exit status {exitcode}"
 
 
-def _work(index: int) -> EpisodeRecord:
-    return _PROCESS_EVALUATOR.run(index)
+def _worker_main(conn, config: EvalConfig) -> None:
+    """A worker process: build the evaluator, then fly the episode indices received on `conn` until
+    None, answering ("ok", index, record), or ("error", index, exception, traceback text) once."""
+    import traceback
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and ends the workers
+    index = None
+    try:
+        import_pybullet_quietly()
+        evaluator = _Evaluator(config)
+        while True:
+            index = conn.recv()
+            if index is None:
+                break
+            conn.send(("ok", index, evaluator.run(index)))
+        evaluator.close()
+    except (EOFError, BrokenPipeError):   # the parent went away
+        pass
+    except BaseException as exc:   # reported to the parent, which raises it
+        tb = traceback.format_exc()
+        try:
+            conn.send(("error", index, exc, tb))
+        except Exception:   # an exception that does not pickle: its type and text
+            conn.send(("error", index, RuntimeError(f"{type(exc).__name__}: {exc}"), tb))
+    finally:
+        conn.close()
+
+
+class _Worker:
+    """One spawned worker process, its pipe, and the episode it is flying (None: idle)."""
+
+    def __init__(self, ctx, config: EvalConfig):
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker_main, args=(child, config), daemon=True,
+                                   name="coop-aerial-evaluate-worker")
+        self.process.start()
+        child.close()
+        self.task: int | None = None
+        self.stopped = False   # told to stop, or reported an error: it ends by itself, with status 0
+
+    def give(self, index: "int | None") -> None:
+        self.conn.send(index)
+        self.task = index
+        self.stopped = index is None
+
+
+def _run_workers(config: EvalConfig, missing: Sequence[int], workers: int, on_record: Callable) -> None:
+    """Fly the episodes `missing` in `workers` spawned processes, one episode at a time each (so that
+    the episode of a process that dies is known); `on_record(record)` runs here per finished episode.
+
+    A worker that dies (a signal, or an exit without its result) stops the run: no new episode is
+    handed out, the other workers' episodes in flight are finished and passed to on_record, then
+    WorkerDied is raised naming the lost episode(s) and how the process ended. An exception raised
+    in a worker (a bad policy, say) is raised here the same way, after the episodes in flight."""
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    queue = list(missing)
+    pool: list[_Worker] = []
+    failure: "BaseException | None" = None
+    lost: list[int] = []
+    exits: list[str] = []
+    try:
+        for _ in range(workers):
+            pool.append(_Worker(ctx, config))
+        for w in pool:
+            w.give(queue.pop(0) if queue else None)
+        live = list(pool)
+        while live:
+            ready = wait([w.conn for w in live] + [w.process.sentinel for w in live])
+            for w in list(live):
+                if w.conn not in ready and w.process.sentinel not in ready:
+                    continue
+                try:
+                    msg = w.conn.recv() if w.conn.poll() else None
+                except Exception:   # EOF, or a message cut short by the process's death
+                    msg = None
+                if msg is not None:
+                    if msg[0] == "ok":
+                        on_record(msg[2])
+                        w.give(queue.pop(0) if queue and failure is None else None)
+                    else:
+                        if failure is None:
+                            failure = msg[2]
+                            failure.__cause__ = RuntimeError(f"raised in a worker process:\n{msg[3]}")
+                        queue.clear()
+                        w.task, w.stopped = None, True
+                    continue
+                # no message: the process has ended, or is ending (its end of the pipe is closed)
+                w.process.join()
+                live.remove(w)
+                if w.task is not None or not w.stopped or w.process.exitcode != 0:
+                    if w.task is not None:
+                        lost.append(w.task)
+                    exits.append(f"pid {w.process.pid} {describe_exit(w.process.exitcode)}")
+                    queue.clear()
+                    if failure is None:
+                        failure = WorkerDied("worker died", exitcode=w.process.exitcode)
+                w.task = None
+    except BaseException:
+        for w in pool:
+            if w.process.is_alive():
+                w.process.terminate()
+        raise
+    finally:
+        for w in pool:
+            w.process.join(timeout=10)
+            if w.process.is_alive():   # pragma: no cover - a worker stuck in C code
+                w.process.kill()
+                w.process.join()
+            w.conn.close()
+    if isinstance(failure, WorkerDied):
+        eps = ", ".join(f"{k} (seed {config.seed + k})" for k in sorted(lost)) or "none"
+        raise WorkerDied(f"a worker process died ({'; '.join(exits)}); lost episode(s): {eps}; the finished "
+                         "episodes are kept: rerun the same command to resume", lost=sorted(lost),
+                         exitcode=failure.exitcode)
+    if failure is not None:
+        raise failure
 
 # ------------------------------------------------------------------ files
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _mkstemp_like_open(path: Path, suffix: str) -> tuple[int, str]:
+    """tempfile.mkstemp beside `path`, with the mode a plain open() would give (0o666 & ~umask;
+    mkstemp's own is 0o600)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    except BaseException:
+        os.close(fd)
+        os.unlink(tmp)
+        raise
+    return fd, tmp
+
+
 def atomic_write_text(path: Path, text: str) -> None:
+    """Write `text` to a temporary file beside `path` and rename it over `path` (mode as open())."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _mkstemp_like_open(path, ".tmp")
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
@@ -198,7 +360,7 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def _atomic_npz(path: Path, arrays: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
+    fd, tmp = _mkstemp_like_open(path, ".tmp.npz")
     os.close(fd)
     try:
         np.savez_compressed(tmp, **{k.replace("/", "__"): v for k, v in arrays.items()})
@@ -207,6 +369,9 @@ def _atomic_npz(path: Path, arrays: dict) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+_EPISODE_NAME = re.compile(r"ep_(\d{5,})\.json")
 
 
 def _episode_paths(out: Path, index: int) -> tuple[Path, Path]:
@@ -220,20 +385,61 @@ def save_episode(out: Path, rec: EpisodeRecord) -> None:
     atomic_write_text(js, json.dumps(rec.summary(), indent=1))
 
 
-def load_episodes(out: "str | Path", episodes: int | None = None) -> list[dict]:
-    """The finished episodes' records (JSON dicts) in index order (indices < episodes if given)."""
+def _check_record(path: Path, index: int, seed: "int | None") -> "tuple[dict | None, str | None]":
+    """(record, None) for a sound episode file pair, else (None, what is wrong)."""
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return None, f"{path.name} is unreadable ({type(exc).__name__}: {exc})"
+    if not isinstance(rec, dict) or not isinstance(rec.get("index"), int) or "errors" not in rec:
+        return None, f"{path.name} is not an episode record"
+    if rec["index"] != index:
+        return None, f"{path.name} holds episode {rec['index']}, not {index}"
+    if seed is not None and rec.get("seed") != seed:
+        return None, f"{path.name} was flown with seed {rec.get('seed')!r}, not {seed}"
+    npz = path.with_suffix(".npz")
+    if not npz.is_file():
+        return None, f"{npz.name} is missing"
+    try:
+        with np.load(npz) as z:
+            for k in z.files:   # reading every array checks every member's CRC
+                z[k]
+            if "t" not in z.files:
+                return None, f"{npz.name} holds no time series"
+    except Exception as exc:   # a truncated or corrupt zip raises several types
+        return None, f"{npz.name} is unreadable ({type(exc).__name__}: {exc})"
+    return rec, None
+
+
+def scan_episodes(out: "str | Path", episodes: int | None = None,
+                  seed: int | None = None) -> tuple[list[dict], list[tuple[int, str]]]:
+    """(records, damaged) of the folder's episodes (indices < episodes if given): the sound records
+    in index order, and (index, what is wrong) of every damaged one (its JSON unreadable or not
+    matching its file name's index or the run's `seed` + index, its .npz missing or unreadable).
+    Only files named exactly `ep_<index>.json` count (a copy such as 'ep_00001 (copy).json' does not)."""
     folder = Path(out) / "episodes"
-    recs = []
+    recs, damaged = [], []
     if not folder.is_dir():
-        return recs
+        return recs, damaged
     for p in sorted(folder.glob("ep_*.json")):
-        try:
-            rec = json.loads(p.read_text())
-        except (json.JSONDecodeError, OSError):
-            continue   # unreadable: run it again
-        if episodes is None or rec["index"] < episodes:
+        m = _EPISODE_NAME.fullmatch(p.name)
+        if m is None:
+            continue
+        index = int(m.group(1))
+        if p.name != f"ep_{index:05d}.json" or (episodes is not None and index >= episodes):
+            continue
+        rec, why = _check_record(p, index, None if seed is None else seed + index)
+        if rec is None:
+            damaged.append((index, why))
+        else:
             recs.append(rec)
-    return sorted(recs, key=lambda r: r["index"])
+    return sorted(recs, key=lambda r: r["index"]), damaged
+
+
+def load_episodes(out: "str | Path", episodes: int | None = None, seed: int | None = None) -> list[dict]:
+    """The sound finished episodes' records (JSON dicts) in index order (indices < episodes if given;
+    with `seed`, only records flown with seed + index); see `scan_episodes`."""
+    return scan_episodes(out, episodes, seed)[0]
 
 
 def load_series(out: "str | Path", index: int) -> dict:
@@ -281,17 +487,32 @@ def validate_config(config: EvalConfig) -> None:
         raise ValueError(f"record_hz must be > 0, got {config.record_hz!r}")
 
 
+def check_workers(workers) -> "int | None":
+    """None (the default: all cores) or an integer >= 1; ValueError naming the value otherwise."""
+    if workers is None:
+        return None
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (or None: all cores), got {workers!r}")
+    return int(workers)
+
+
 def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | None = None, progress: bool = True,
                    on_episode: Callable[[EpisodeRecord], None] | None = None, finalize: bool = True) -> dict:
     """Run (or resume) the evaluation into `out_dir`; return the results dict (results.py).
 
-    workers: processes (default: all cores, at most the missing episodes); 1 runs in this process.
-    on_episode(record): called here after each episode is saved (an exception it raises - e.g.
-    KeyboardInterrupt - stops the run; the saved episodes stay). finalize: write results.json,
-    results.md and the figures at the end.
+    workers: processes (default None: all cores, at most the missing episodes); 1 runs in this
+    process. on_episode(record): called here after each episode is saved (an exception it raises -
+    e.g. KeyboardInterrupt - stops the run; the saved episodes stay). finalize: write results.json,
+    results.md and the figures at the end. A damaged episode record (see `scan_episodes`) is
+    reported on stderr and flown again. A worker process that dies raises WorkerDied (the episodes
+    finished until then are saved).
     """
     validate_config(config)
+    workers = check_workers(workers)
     out = Path(out_dir)
+    check_writable_dir(out)
+    if (out / "episodes").exists():
+        check_writable_dir(out / "episodes", "--out episodes folder")
     run_json = out / "run.json"
     if run_json.exists():
         _check_identity(out, config)   # refuse a mismatch before flying anything
@@ -306,9 +527,12 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
         raise
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     _check_identity(out, config)
-    done = {r["index"] for r in load_episodes(out, config.episodes)}
+    records, damaged = scan_episodes(out, config.episodes, config.seed)
+    for index, why in damaged:
+        print(f"episode {index}: damaged record ({why}): flying it again", file=sys.stderr)
+    done = {r["index"] for r in records}
     missing = [k for k in range(config.episodes) if k not in done]
-    workers = max(1, min(int(workers or os.cpu_count() or 1), max(1, len(missing))))
+    workers = max(1, min(workers or os.cpu_count() or 1, max(1, len(missing))))
     bar = _progress(progress, config.episodes, len(done), f"{Path(str(config.scenario)).stem}/{config.policy}")
     t0 = time.perf_counter()
     try:
@@ -318,17 +542,7 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
                 _finish(out, rec, bar, on_episode)
         elif missing:
             evaluator.close()
-            ctx = mp.get_context("spawn")
-            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(config,))
-            try:
-                for rec in pool.imap_unordered(_work, missing):
-                    _finish(out, rec, bar, on_episode)
-                pool.close()
-            except BaseException:
-                pool.terminate()
-                raise
-            finally:
-                pool.join()
+            _run_workers(config, missing, workers, lambda rec: _finish(out, rec, bar, on_episode))
     finally:
         evaluator.close()
         if bar is not None:
@@ -349,11 +563,28 @@ def _finish(out: Path, rec: EpisodeRecord, bar, on_episode) -> None:
         on_episode(rec)
 
 
+class _TextProgress:
+    """A progress line per finished episode on stderr, where tqdm is not installed."""
+
+    def __init__(self, total: int, initial: int, desc: str):
+        self.total, self.n, self.desc = total, initial, desc
+        print(f"{desc}: {self.n}/{self.total} episodes", file=sys.stderr, flush=True)
+
+    def update(self, k: int = 1) -> None:
+        self.n += k
+        print(f"{self.desc}: {self.n}/{self.total} episodes", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        pass
+
+
 def _progress(enabled: bool, total: int, initial: int, desc: str):
+    """A progress bar redrawn at every finished episode (tqdm's default skips redraws by rate)."""
     if not enabled:
         return None
     try:
         from tqdm import tqdm
-    except ImportError:   # pragma: no cover - tqdm is in the rl extra
-        return None
-    return tqdm(total=total, initial=initial, desc=desc, unit="ep", dynamic_ncols=True)
+    except ImportError:   # tqdm is in the rl extra
+        return _TextProgress(total, initial, desc)
+    return tqdm(total=total, initial=initial, desc=desc, unit="ep", dynamic_ncols=True, miniters=1, mininterval=0,
+                smoothing=0)
