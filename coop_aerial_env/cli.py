@@ -382,6 +382,7 @@ DELEGATED = {
     "train": ("agents.train", "train_main", "train a Stable-Baselines3 agent"),
     "observer-study": ("baselines.observer_study", "main", "observer gain sweep: error vs convergence time"),
     "mission-check": ("baselines.mission_check", "main", "30-episode success check of the scripted baseline"),
+    "soak": ("coop_aerial_env.soak", "main", "soak benchmark: memory and PyBullet clients over create/step/close cycles"),
 }
 
 
