@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coop_aerial_env.cli import ArgumentParser
 from coop_aerial_env.wrappers import EnvSpec
 from coop_aerial_env.wrappers.factory import OBSERVATIONS
 
@@ -38,7 +39,7 @@ ALGOS = ("ppo", "sac")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-aerial train", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="coop-aerial train", description=__doc__.split("\n\n")[0])
     p.add_argument("--algo", choices=ALGOS, default="ppo")
     p.add_argument("--scenario", default="two_bar", help="built-in name, TOML path, or 'random'")
     p.add_argument("--wrapper", choices=OBSERVATIONS + ("none",), default="plain",
@@ -205,10 +206,57 @@ def _callbacks(args, spec, out: Path, vec_norm):
     return Periodic(), norm_of
 
 
+def check_args(args) -> EnvSpec:
+    """Everything checkable before training: the argument ranges, the env spec, a writable --out and
+    the rl extra's packages. ValueError naming the bad value, or MissingExtra naming the extra
+    (`coop-aerial train` prints either as one line, exit status 2). Returns the env spec."""
+    from coop_aerial_env.cli import check_writable_dir, require_extra
+    from coop_aerial_env.sim.noise import NoiseModel
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    for name, low in (("timesteps", 1), ("n_envs", 1), ("eval_episodes", 1), ("n_steps", 1), ("batch_size", 1),
+                      ("eval_freq", 0), ("checkpoint_freq", 0), ("eval_seed", 0), ("seed", 0)):
+        value = getattr(args, name)
+        if value < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, currently {value}")
+    if not (np.isfinite(args.lr) and args.lr > 0):
+        raise ValueError(f"--lr must be a finite number > 0, currently {args.lr}")
+    if not np.isfinite(args.residual_scale):
+        raise ValueError(f"--residual-scale must be a finite number, currently {args.residual_scale}")
+    try:
+        config = json.loads(args.random_config)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--random-config {args.random_config!r} is not JSON: {exc}") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"--random-config must be a JSON object, currently {args.random_config!r}")
+    from coop_aerial_env.wrappers.estimates import PRESETS
+
+    if args.pipeline not in PRESETS:
+        raise ValueError(f"--pipeline must be one of {', '.join(PRESETS)}, currently {args.pipeline!r}")
+    if args.scenario != "random":
+        load_scenario(args.scenario)
+    NoiseModel.from_option(float(args.noise) if _is_number(args.noise) else args.noise)
+    check_writable_dir(args.out)
+    require_extra("rl", ("torch", "stable_baselines3", "tqdm", "tensorboard"), "coop-aerial train")
+    spec = spec_from_args(args)
+    try:   # the wrapped env once: the pipeline preset, the residual base, the random family's overrides
+        spec.make().close()
+    except TypeError as exc:
+        raise ValueError(f"bad env arguments: {exc}") from None
+    return spec
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def train_main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.timesteps <= 0:
-        raise ValueError(f"--timesteps must be > 0, currently {args.timesteps}")
+    check_args(args)   # before building anything: a bad argument or a missing extra is one line
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.logger import configure

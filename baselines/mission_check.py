@@ -1,7 +1,7 @@
 """The rerunnable mission check of the baseline policy: seeded episodes per scenario and variant.
 
-    PYTHONPATH=. python -m baselines.mission_check --scenarios two_bar three_triangle --episodes 30
-    PYTHONPATH=. python -m baselines.mission_check --bench 600      # controller cost per agent per step
+    coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30
+    coop-aerial mission-check --bench 600      # controller cost per agent per step
 
 Episode k of every (scenario, variant) uses `env.reset(seed=k)`: the same odometry frames and the
 same noise draws for every variant (the env draws the noise from its own seeded generator, a fixed
@@ -12,7 +12,8 @@ Per episode, from the simulator's ground truth (the policy never sees it):
   goal at the episode's end (SPEC "Metrics");
 - final error: |p_o - goal| at the end, m;
 - tracking RMSE after the PE phase: RMS over t >= pe_duration of |p_o - p_d(t)| (the env's
-  `reward_terms["position"]` with its weight 1 per m), m;
+  `reward_terms["position"]` with its weight 1 per m), m. (`evaluate` and the leaderboard report the
+  RMS over the whole episode instead; `coop-aerial demo` prints both.)
 - internal grasp force: mean and max over the episode of GroundTruth.internal_force, N;
 - saturation: fraction of (agent, step) pairs whose command was clipped (rotors, or in `wrench`
   mode the normalised action);
@@ -24,7 +25,6 @@ Per episode, from the simulator's ground truth (the policy never sees it):
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import multiprocessing as mp
@@ -32,6 +32,8 @@ import sys
 import time
 
 import numpy as np
+
+from coop_aerial_env.cli import ArgumentParser
 
 SUCCESS_RADIUS = 0.1  # m
 
@@ -134,6 +136,42 @@ def summarise(results: list[EpisodeResult]) -> list[dict]:
     return rows
 
 
+def check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path=None) -> None:
+    """Everything `run_check` can check before flying (in this process, not in a worker); ValueError
+    naming the bad value."""
+    from baselines.policy import VARIANTS
+    from coop_aerial_env.cli import check_writable_dir
+    from coop_aerial_env.sim.noise import NoiseModel
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(seed0, bool) or not isinstance(seed0, int) or seed0 < 0:
+        raise ValueError(f"seed0 must be an integer >= 0, got {seed0!r}")
+    if not scenarios:
+        raise ValueError("no scenario given")
+    for scen in scenarios:
+        load_scenario(scen)
+    if not variants:
+        raise ValueError("no variant given")
+    for v in variants:
+        if v not in VARIANTS:
+            raise ValueError(f"variant must be one of {sorted(VARIANTS)}, got {v!r}")
+    NoiseModel.from_option(noise)
+    if action_mode not in ("thrust", "wrench"):
+        raise ValueError(f"action_mode must be 'thrust' or 'wrench', got {action_mode!r}")
+    if frames not in ("local", "shared"):
+        raise ValueError(f"frames must be 'local' or 'shared', got {frames!r}")
+    if log_path is not None:
+        from pathlib import Path
+
+        if Path(log_path).is_dir():
+            raise ValueError(f"--log {str(log_path)!r} is a folder; give a file name")
+        check_writable_dir(Path(log_path).parent, "--log's folder")
+
+
 def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise="paper", action_mode: str = "thrust",
               variants=("paper", "nominal"), workers: int = 2, frames: str = "local", seed0: int = 0,
               policy_kwargs: dict | None = None, log_path=None) -> list[dict]:
@@ -141,10 +179,7 @@ def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise
     every scenario; return the summary rows (`summarise`). workers > 1 uses a process pool. Jobs
     run seed by seed (every scenario and variant of seed k before seed k + 1); with `log_path`,
     each finished episode is appended to that file as one JSON line (`load_log` reads it back)."""
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path)
     jobs = [(s, v, seed0 + k, noise, action_mode, frames, policy_kwargs)
             for k in range(episodes) for s in scenarios for v in variants]
     results = []
@@ -159,9 +194,32 @@ def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise
         for j in jobs:
             keep(_run(j))
     else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for r in pool.imap_unordered(_run, jobs, chunksize=1):
-                keep(r)
+        # concurrent.futures, not multiprocessing.Pool: a worker that dies (a segfault, an
+        # out-of-memory kill) raises BrokenProcessPool here instead of hanging the run forever
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        from coop_aerial_env.cli import import_pybullet_quietly
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=import_pybullet_quietly) as pool:
+            futures = [pool.submit(_run, j) for j in jobs]
+            try:
+                for fut in as_completed(futures):
+                    keep(fut.result())
+            except BrokenProcessPool:
+                for fut in futures:
+                    fut.cancel()
+                lost = [f"{j[0]}/{j[1]} seed {j[2]}" for j, fut in zip(jobs, futures)
+                        if not fut.done() or fut.exception() is not None]
+                from baselines.evaluation.runner import WorkerDied
+
+                raise WorkerDied(f"a worker process died (a signal: segfault or out-of-memory kill); "
+                                 f"{len(lost)} episode(s) not finished: {', '.join(lost[:8])}"
+                                 f"{' ...' if len(lost) > 8 else ''}") from None
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
     order = {(str(s) if isinstance(s, str) else getattr(s, "name", str(s)), v): n
              for n, (s, v) in enumerate((s, v) for s in scenarios for v in variants)}
     results.sort(key=lambda r: (order.get((r.scenario, r.variant), 0), r.seed))
@@ -228,7 +286,7 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m baselines.mission_check", description=__doc__.splitlines()[0])
+    p = ArgumentParser(prog="coop-aerial mission-check", description=__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=["two_bar", "three_triangle"])
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--noise", default="paper", help="'none', 'paper' or a scale")
@@ -245,10 +303,19 @@ def main(argv=None) -> int:
                    help="instead of the check, time the controller per agent per step over STEPS steps")
     a = p.parse_args(argv)
     if a.from_log:
-        results = load_log(a.from_log)
+        import os
+
+        if not os.path.isfile(a.from_log):
+            raise ValueError(f"--from-log {a.from_log!r} is not a file")
+        try:
+            results = load_log(a.from_log)
+        except (TypeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--from-log {a.from_log!r} is not a mission-check log: {exc}") from None
         print(markdown(summarise(results)))
         print(f"\n{len(results)} episodes from {a.from_log}")
         return 0
+    if a.bench < 0:
+        raise ValueError(f"--bench must be a number of steps >= 1, got {a.bench}")
     if a.bench:
         for scen in a.scenarios:
             for var in a.variants:
@@ -264,8 +331,15 @@ def main(argv=None) -> int:
         pass
     kw = {"kinematics": a.kinematics} if a.kinematics else None
     t0 = time.perf_counter()
-    rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames, a.seed0, kw,
-                     a.log)
+    from baselines.evaluation.runner import WorkerDied
+
+    try:
+        rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames,
+                         a.seed0, kw, a.log)
+    except WorkerDied as exc:
+        print(f"coop-aerial mission-check: error: {exc}" + (f"; the finished episodes are in {a.log}" if a.log else ""),
+              file=sys.stderr)
+        return 1
     print(markdown(rows))
     print(f"\n{a.episodes} episodes per row, noise={a.noise}, action_mode={a.action_mode}, frames={a.frames}, "
           f"seeds {a.seed0}..{a.seed0 + a.episodes - 1}; {time.perf_counter() - t0:.0f} s wall")

@@ -68,7 +68,6 @@ and the reading are in docs/observer_study.md (`--quick`: a short two_bar check)
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -77,6 +76,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coop_aerial_env.cli import ArgumentParser
 import coop_aerial_env
 from coop_aerial_env.control.tracking import TeamTracker
 from coop_aerial_env.dynamics.robot_model import RobotModel
@@ -369,8 +369,17 @@ class StudySettings:
     compare_times: tuple[float, ...] = DEFAULT_COMPARE_TIMES
 
     def __post_init__(self):
+        from coop_aerial_env.sim.scenario import load_scenario
+
+        if not self.scenarios:
+            raise ValueError("scenarios must not be empty")
+        for scen in self.scenarios:
+            load_scenario(scen)   # ScenarioError (a ValueError) naming it, before any episode is flown
         if not self.seeds:
             raise ValueError("seeds must not be empty")
+        bad = [s for s in self.seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+        if bad:
+            raise ValueError(f"seeds must be integers >= 0, currently {bad}")
         bad = [n for n in self.noises if n not in ("none", "paper")]
         if bad:
             raise ValueError(f"noises must be 'none' or 'paper', currently {bad}")
@@ -684,7 +693,7 @@ def plot(result: StudyResult, path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = ArgumentParser(prog="coop-aerial observer-study", description=__doc__.split("\n")[0])
     ap.add_argument("--out-dir", default=None, help="write the plot here as observer_study.png (the table goes to stdout)")
     ap.add_argument("--seeds", nargs="+", type=int, default=None, help="seeds of the noisy missions (default 0 1 2)")
     ap.add_argument("--quick", action="store_true",
@@ -700,7 +709,13 @@ def main(argv=None) -> int:
             if a.quick else StudySettings())
     over = {k: tuple(v) for k, v in (("seeds", a.seeds), ("scenarios", a.scenarios), ("noises", a.noises),
                                      ("fo_gains", a.fo_gains), ("st_scales", a.st_scales)) if v is not None}
-    result = run_study(dataclasses.replace(base, **over), a.out_dir, verbose=not a.quiet)
+    settings = dataclasses.replace(base, **over)   # ValueError naming a bad value (one line: coop_aerial_env.cli)
+    if a.out_dir is not None:
+        from coop_aerial_env.cli import check_writable_dir, require_extra
+
+        check_writable_dir(a.out_dir, "--out-dir")
+        require_extra("plot", ("matplotlib",), "the study's plot (--out-dir)")
+    result = run_study(settings, a.out_dir, verbose=not a.quiet)
     print(format_table(result))
     print(f"elapsed {result.elapsed_s:.1f} s")
     return 0

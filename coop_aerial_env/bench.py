@@ -53,7 +53,6 @@ versions of Python, numpy and PyBullet.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import itertools
@@ -66,6 +65,8 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
+
+from coop_aerial_env.cli import ArgumentParser
 
 __all__ = ["BenchSettings", "polygon_scenario", "run_bench", "main"]
 
@@ -646,10 +647,36 @@ def format_tables(res: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_args(kw: dict, sections: tuple, out: "str | None") -> None:
+    """ValueError naming the bad value of a `coop-aerial bench` argument."""
+    from pathlib import Path
+
+    from coop_aerial_env.cli import check_writable_dir
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    bad = [s for s in sections if s not in SECTIONS]
+    if bad or not sections:
+        raise ValueError(f"--sections: unknown section(s) {', '.join(map(repr, bad)) or '(none given)'}; "
+                         f"expected a comma list of {', '.join(SECTIONS)}")
+    if not kw["scenarios"]:
+        raise ValueError("--scenarios: no scenario given")
+    for scen in kw["scenarios"]:
+        load_scenario(scen)
+    bad = [m for m in kw["action_modes"] if m not in ("thrust", "wrench")]
+    if bad or not kw["action_modes"]:
+        raise ValueError(f"--action-modes: unknown mode(s) {', '.join(map(repr, bad)) or '(none given)'}; "
+                         "expected a comma list of thrust, wrench")
+    BenchSettings(**kw)   # its own range checks (steps, repeats, grasps)
+    if out is not None:
+        if Path(out).is_dir():
+            raise ValueError(f"--out {out!r} is a folder; give a file name")
+        check_writable_dir(Path(out).parent or Path("."), "--out's folder")
+
+
 def main(argv: list[str] | None = None) -> int:
     """`coop-aerial bench`: print the tables (default) or the JSON (`--json`); `--out` also writes
     the JSON to a file."""
-    ap = argparse.ArgumentParser(prog="coop-aerial bench", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="coop-aerial bench", description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=BenchSettings.steps, help="random-action env steps per repetition")
     ap.add_argument("--repeats", type=int, default=BenchSettings.repeats)
     ap.add_argument("--scenarios", default=",".join(BenchSettings.scenarios))
@@ -666,7 +693,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         kw.update(steps=min(args.steps, 200), repeats=min(args.repeats, 3), fly_steps=60, warmup_steps=30,
                   pipeline_steps=20, reset_count=3, vector_steps=50)
-    res = run_bench(BenchSettings(**kw), sections=tuple(s for s in args.sections.split(",") if s))
+    sections = tuple(s for s in args.sections.split(",") if s)
+    _check_args(kw, sections, args.out)   # before timing anything: one-line errors (coop_aerial_env.cli)
+    res = run_bench(BenchSettings(**kw), sections=sections)
     text = json.dumps(res, indent=2)
     if args.out:
         with open(args.out, "w") as f:

@@ -26,10 +26,10 @@ ratio is shown for both, but only the E_ae ratio compares like with like.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
+from coop_aerial_env.cli import ArgumentParser
 from baselines.evaluation import metrics
 
 __all__ = ["PAPER_TABLE2", "TABLE2_ROWS", "TABLE2_METHODS", "build_table", "format_table", "main"]
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     from baselines.evaluation.results import machine
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, run_evaluation
 
-    ap = argparse.ArgumentParser(prog="coop-aerial table2", description="The paper's Table 2, redone side by side")
+    ap = ArgumentParser(prog="coop-aerial table2", description="The paper's Table 2, redone side by side")
     ap.add_argument("--policy", default="improved",
                     help="the policy flying the team (default: the improved baseline, which shares the side-by-side "
                          "pipeline; 'paper' flies the paper's own closed loop, ~40 %% slower)")
