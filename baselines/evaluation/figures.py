@@ -5,7 +5,13 @@
   10-90 % band over the episodes.
 - `estimates_<quantity>.png`: every method's estimate by the leader (agent 0; for rho and heading
   its estimates of each other agent j, rho^0_j in its gripper frame) over time, Monte Carlo mean
-  and +-1 std band, against the true value (dashed). Steps where an estimate is not valid are left out.
+  and +-1 std band, against the true value (dashed). Steps where an estimate is not valid are left out
+  (NaN: a line starts where the estimate becomes valid). Headings (rad) are averaged on the circle
+  (`metrics.circular_mean`, the band +- the circular std), so that +pi and -pi average to pi, not 0.
+
+Every figure's title names the scenario, the policy, the noise and the seeds; the vertical lines are
+labelled (dashed: the end of the PE phase; dotted: the metric window's start t_eval); the 3-D panel
+has equal axes.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.evaluation import metrics
 from baselines.evaluation.episode import COMPONENTS
 
 __all__ = ["write_figures"]
@@ -31,20 +38,41 @@ def _stack(series: list[np.ndarray], length: int) -> np.ndarray:
     return out
 
 
-def _band(ax, t, runs, color, label, spread="std"):
-    with np.errstate(all="ignore"):
-        import warnings
+def _mean_spread(runs: np.ndarray, spread: str = "std", angle: bool = False):
+    """(mean, lo, hi) over the runs (axis 0), NaN where no run has a value. angle: radians, the
+    circular mean wrapped to (-pi, pi] and +- the circular std."""
+    import warnings
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(runs, axis=0)
-            if spread == "std":
-                sd = np.nanstd(runs, axis=0)
-                lo, hi = mean - sd, mean + sd
-            else:
-                lo, hi = np.nanpercentile(runs, 10, axis=0), np.nanpercentile(runs, 90, axis=0)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if angle:
+            mean = metrics.circular_mean(runs, axis=0)
+            sd = metrics.circular_std(runs, axis=0)
+            return mean, mean - sd, mean + sd
+        mean = np.nanmean(runs, axis=0)
+        if spread == "std":
+            sd = np.nanstd(runs, axis=0)
+            return mean, mean - sd, mean + sd
+        return mean, np.nanpercentile(runs, 10, axis=0), np.nanpercentile(runs, 90, axis=0)
+
+
+def _band(ax, t, runs, color, label, spread="std", angle: bool = False):
+    mean, lo, hi = _mean_spread(runs, spread, angle)
     ax.plot(t, mean, color=color, lw=1.2, label=label)
     ax.fill_between(t, lo, hi, color=color, alpha=0.2, lw=0)
+
+
+def _mark_phases(ax, pe_duration: float, t_eval: float) -> None:
+    from coop_aerial_env.cli import mark_phases
+
+    mark_phases(ax, pe_duration, t_eval)
+
+
+def _seeds(records: list[dict]) -> str:
+    seeds = sorted(int(r["seed"]) for r in records)
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}..{seeds[-1]}"
+    return "seeds " + ", ".join(map(str, seeds))
 
 
 def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
@@ -65,7 +93,12 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     longest = max(range(len(series)), key=lambda k: len(series[k]["t"]))
     t = series[longest]["t"]
     length = len(t)
-    title = f"{Path(str(config.scenario)).stem}, policy {config.policy}, noise {config.noise}, {len(series)} runs"
+    from coop_aerial_env.cli import set_equal_3d
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    pe = load_scenario(config.scenario).mission.pe_duration
+    title = (f"{Path(str(config.scenario)).stem}, policy {config.policy}, noise {config.noise}, "
+             f"{len(series)} runs ({_seeds(records)})")
     written = []
 
     fig = plt.figure(figsize=(6.5, 5.5))
@@ -74,14 +107,15 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     for k, s in enumerate(series):
         ax.plot(*s["payload"].T, color="tab:blue", lw=0.6, alpha=0.5, label="payload (each run)" if k == 0 else None)
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")
-    ax.set_title(f"3-D flight: {title}", fontsize=9)
+    set_equal_3d(ax, series[longest]["desired"], *(s["payload"] for s in series))
+    ax.set_title(f"3-D flight (equal axes): {title}", fontsize=9)
     ax.legend(fontsize=8)
     written.append(_save(fig, fig_dir / "flight.png", plt))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     err = _stack([np.linalg.norm(s["payload"] - s["desired"], axis=1) for s in series], length)
     _band(ax, t, err, "tab:blue", "|p_o - p_d| (mean, 10-90 %)", spread="pct")
-    ax.axvline(config.t_eval, color="k", lw=0.5, ls=":")
+    _mark_phases(ax, pe, config.t_eval)
     ax.set_xlabel("t [s]"); ax.set_ylabel("payload position error [m]"); ax.grid(True); ax.legend(fontsize=8)
     ax.set_title(f"tracking error: {title}", fontsize=9)
     written.append(_save(fig, fig_dir / "tracking_error.png", plt))
@@ -111,14 +145,9 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
                 return v if axis is None else v[..., axis]
             for c, m in enumerate(methods):
                 est = _stack([s[f"est/{m}"] for s in series], length)
-                _band(ax, t, pick(est), colors[c % len(colors)], m)
-            with np.errstate(all="ignore"):
-                import warnings
-
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    ax.plot(t, np.nanmean(pick(truth), axis=0), "r--", lw=1.0, label="true")
-            ax.axvline(config.t_eval, color="k", lw=0.5, ls=":")
+                _band(ax, t, pick(est), colors[c % len(colors)], m, angle=(q == "heading"))
+            ax.plot(t, _mean_spread(pick(truth), angle=(q == "heading"))[0], "r--", lw=1.0, label="true")
+            _mark_phases(ax, pe, config.t_eval)
             name = comp if j is None else (f"{comp} (0->{j})" if q != "shares" else f"c_{j}")
             ax.set_title(name, fontsize=9)
             ax.set_xlabel("t [s]"); ax.set_ylabel(f"[{_UNITS[q]}]"); ax.grid(True)

@@ -38,7 +38,6 @@ from `out/leaderboard/<entry>/<task>/`; `--fresh` deletes them first).
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import shutil
@@ -46,6 +45,7 @@ import sys
 import time
 from pathlib import Path
 
+from coop_aerial_env.cli import ArgumentParser
 from baselines.evaluation import metrics
 
 if sys.version_info >= (3, 11):
@@ -221,15 +221,16 @@ def format_leaderboard(board: dict) -> str:
              + ", ".join(f"`{t}`" for t in ts["tasks"])
              + f"; {ts['action_mode']} mode, {ts['frames']} odometry frames, {ts['episodes']} episodes a task "
              f"(seeds {ts['seeds']}). Success: payload within 0.1 m of the goal at the end and no crash. "
-             "RMSE: payload position error over the flown episode (a crashed episode ends early). Rows: by success rate, "
+             "Tracking RMSE: RMS of the payload position error over the whole flown episode, PE phase included "
+             "(a crashed episode ends early; mission-check reports it after the PE phase instead). Rows: by success rate, "
              "then return IQM. Return: team return (sum of the mean "
              "reward over agents); IQM with a bootstrap 95 % interval. Entries marked (privileged) read "
              "the simulator's true state: references, not fair entries. How to submit or rerun an entry: "
              "`baselines/evaluation/leaderboard.py`.", ""]
     entries = board["entries"]
     for task in ts["tasks"]:
-        lines += [f"## {task}", "", "| entry | success | tracking RMSE [m] | return mean +- std | return IQM [95 % CI] "
-                  "| crash rate | wall time [s] |", "|---|---|---|---|---|---|---|"]
+        lines += [f"## {task}", "", "| entry | success | tracking RMSE, whole episode [m] | return mean +- std "
+                  "| return IQM [95 % CI] | crash rate | wall time [s] |", "|---|---|---|---|---|---|---|"]
         rows = [(n, e["tasks"][task]) for n, e in entries.items() if task in e["tasks"]]
         rows.sort(key=lambda r: (-r[1]["success_rate"], -(r[1]["return"].get("iqm") or -1e9)))
         for n, r in rows:
@@ -262,8 +263,8 @@ def format_leaderboard(board: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="coop-aerial leaderboard",
-                                 description=f"Run the fixed task set {TASK_SET_VERSION} for the registered entries")
+    ap = ArgumentParser(prog="coop-aerial leaderboard",
+                        description=f"Run the fixed task set {TASK_SET_VERSION} for the registered entries")
     ap.add_argument("--entries", default="", help="comma-separated entry names (default: all registered)")
     ap.add_argument("--list", action="store_true", help="list the registered entries and exit")
     ap.add_argument("--episodes", type=int, default=EPISODES)

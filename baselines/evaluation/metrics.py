@@ -26,7 +26,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 __all__ = ["WindowErrors", "window_errors", "Summary", "summarize", "tracking_rmse", "is_success",
-           "iqm", "bootstrap_ci", "SUCCESS_RADIUS", "DEFAULT_T_EVAL"]
+           "iqm", "bootstrap_ci", "circular_mean", "circular_std", "SUCCESS_RADIUS", "DEFAULT_T_EVAL"]
 
 DEFAULT_T_EVAL = 10.0   # s
 SUCCESS_RADIUS = 0.1    # m, payload distance to the goal at the episode's end
@@ -91,8 +91,38 @@ def summarize(values: Iterable[float]) -> Summary:
     return Summary(float(x.mean()), float(x.std()), int(x.size))
 
 
+def circular_mean(angles, axis=None) -> "np.ndarray | float":
+    """Mean direction of angles (rad) along `axis`, in (-pi, pi]: atan2 of the mean sine and cosine
+    (+pi - e and -pi + e average to pi, not 0). NaN entries are left out; NaN where none is left."""
+    a = np.asarray(angles, dtype=float)
+    with np.errstate(invalid="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            s, c = np.nanmean(np.sin(a), axis=axis), np.nanmean(np.cos(a), axis=axis)
+    out = np.arctan2(s, c)
+    out = np.where(out <= -np.pi, np.pi, out)   # (-pi, pi]
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def circular_std(angles, axis=None) -> "np.ndarray | float":
+    """Circular standard deviation (rad) sqrt(-2 ln R), R the mean resultant length; NaN entries left out."""
+    a = np.asarray(angles, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            r = np.hypot(np.nanmean(np.sin(a), axis=axis), np.nanmean(np.cos(a), axis=axis))
+            out = np.sqrt(np.maximum(-2.0 * np.log(np.minimum(r, 1.0)), 0.0))
+    return float(out) if np.ndim(out) == 0 else out
+
+
 def tracking_rmse(payload_position, desired_position) -> float:
-    """RMS over steps of the payload position error |p_o - p_d| (world, m); (K, 3) each."""
+    """RMS over steps of the payload position error |p_o - p_d| (world, m); (K, 3) each. `evaluate`
+    and the leaderboard take it over the whole flown episode ("tracking RMSE, whole episode");
+    `mission-check` over t >= the PE phase's end ("tracking RMSE after PE"); `demo` prints both."""
     p = np.asarray(payload_position, dtype=float)
     d = np.asarray(desired_position, dtype=float)
     if p.shape != d.shape or p.ndim != 2 or p.shape[1] != 3:
