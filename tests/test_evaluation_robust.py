@@ -131,8 +131,6 @@ def test_truncated_or_missing_npz_is_flown_again(finished_run, tmp_path, capsys)
     npz1 = out / "episodes" / "ep_00001.npz"
     npz1.write_bytes(npz1.read_bytes()[: npz1.stat().st_size // 2])   # truncated
     (out / "episodes" / "ep_00002.npz").unlink()                       # missing
-    records, damaged = scan_episodes(out, 3, 3)
-    assert [r["index"] for r in records] == [0] and [k for k, _ in damaged] == [1, 2]
     res, flown = _rerun(out)   # crashed in the figures (BadZipFile / FileNotFoundError) before
     assert flown == [1, 2] and res["episodes"] == 3
     err = capsys.readouterr().err
@@ -146,16 +144,21 @@ def test_unreadable_or_mismatched_json_is_flown_again(finished_run, tmp_path):
     out = _copy(finished_run, tmp_path / "run")
     eps = out / "episodes"
     (eps / "ep_00000.json").write_text('{"index": 0, "se')                         # truncated JSON
-    (eps / "ep_00002.json").write_text((eps / "ep_00001.json").read_text())         # episode 1's record
-    rec1 = json.loads((eps / "ep_00001.json").read_text())
-    _, damaged = scan_episodes(out, 3, 3)
-    assert dict(damaged).keys() == {0, 2} and "holds episode 1, not 2" in dict(damaged)[2]
+    one, two = (eps / "ep_00001.json").read_text(), (eps / "ep_00002.json").read_text()
+    (eps / "ep_00001.json").write_text(two)                                         # swapped records: each
+    (eps / "ep_00002.json").write_text(one)                                         # beside the other's npz
+    res, flown = _rerun(out)   # the swapped pair counted as done, its records paired with the wrong series
+    assert flown == [0, 1, 2] and res["episodes"] == 3
     # a record flown with another seed than its index's is damaged too
+    rec1 = json.loads((eps / "ep_00001.json").read_text())
     rec1["seed"] = 99
     (eps / "ep_00001.json").write_text(json.dumps(rec1))
-    assert "seed 99" in dict(scan_episodes(out, 3, 3)[1])[1]
+    (eps / "ep_00000.json").write_text("not json")
+    records, damaged = scan_episodes(out, 3, 3)
+    assert [r["index"] for r in records] == [2] and dict(damaged).keys() == {0, 1}
+    assert "seed 99, not 4" in dict(damaged)[1] and "ep_00000.json is unreadable" in dict(damaged)[0]
     res, flown = _rerun(out)
-    assert flown == [0, 1, 2] and res["episodes"] == 3
+    assert flown == [0, 1] and res["episodes"] == 3
 
 
 def test_stray_copies_and_out_of_range_records_are_not_counted(finished_run, tmp_path):
