@@ -33,6 +33,8 @@ def corrupt(env, how: str) -> None:
         p.resetBasePositionAndOrientation(uid, [float("nan")] * 3, [0.0, 0.0, 0.0, 1.0], physicsClientId=c)
     elif how == "huge_velocity":
         p.resetBaseVelocity(uid, [1e300] * 3, [1e300] * 3, physicsClientId=c)
+    elif how == "huge_position":  # finite but diverged: its squares overflowed the reward to -inf
+        p.resetBasePositionAndOrientation(uid, [1e300] * 3, [0.0, 0.0, 0.0, 1.0], physicsClientId=c)
     else:  # pragma: no cover
         raise ValueError(how)
 
@@ -50,7 +52,7 @@ def _fly(env, policy, steps: int):
 
 
 @pytest.mark.parametrize("grasp", ["constraint", "tree"])
-@pytest.mark.parametrize("how", ["nan_velocity", "nan_position", "huge_velocity"])
+@pytest.mark.parametrize("how", ["nan_velocity", "nan_position", "huge_velocity", "huge_position"])
 def test_env_terminates_every_agent_with_zero_observations(make_env, grasp, how):
     env = make_env(scenario="two_bar", noise="paper", grasp=grasp)
     policy = make_policy("paper", env)

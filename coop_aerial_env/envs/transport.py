@@ -58,7 +58,8 @@ grasp point, facing it from 0.2 m outside the payload. Followers' odometry offse
 `frame_ranges` (`frames="local"`, default) or zero (`frames="shared"`).
 
 ## Episode End
-Termination (all agents) on a crash: `"non_finite"` state, `"floor"` (a base below 0.1 m or the
+Termination (all agents) on a crash: `"non_finite"` state (or diverged: the payload beyond 1e6 m or
+1e6 m/s), `"floor"` (a base below 0.1 m or the
 payload below 0.05 m), `"tilt"` (a base tilted more than 60 deg), `"grasp_broken"` (a gripper more
 than 5 cm from its grasp point); `infos[agent]["crash"]` names it. Truncation at `duration` s.
 
@@ -112,6 +113,7 @@ FLOOR_BASE, FLOOR_PAYLOAD = 0.1, 0.05   # m
 TILT_LIMIT = np.radians(60.0)           # rad
 _COS_TILT_LIMIT = float(np.cos(TILT_LIMIT))
 GRASP_BROKEN = 0.05                     # m
+DIVERGED = 1.0e6                        # m, m/s: a payload farther or faster has left the physics
 
 
 def slice_layout(sizes) -> dict[str, slice]:
@@ -447,6 +449,10 @@ class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
     def _crash(self, team, payload, finite: bool | None = None) -> str | None:
         """The crash's name, or None. `finite`: whether team and payload are finite, if known."""
         if not (finite if finite is not None else (team.is_finite() and payload.is_finite())):
+            return "non_finite"
+        # finite but diverged (a blown-up simulation passes through huge values before NaN; squares
+        # of them overflow the reward): counted as non-finite
+        if max(map(abs, payload.position.tolist() + payload.linear_velocity.tolist())) > DIVERGED:
             return "non_finite"
         # Python floats for the comparisons (the state is finite here): cheaper than numpy's any()
         if min(team.position[:, 2].tolist()) < FLOOR_BASE or payload.position[2] < FLOOR_PAYLOAD:

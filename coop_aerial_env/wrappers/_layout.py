@@ -14,8 +14,10 @@ family's n_max for `scenario="random"`), others j != i in index order (the env's
 | `<p>_valid` | 5 | flags (1.0 / 0.0): mass, com, share, rho (and centroid), heading | - |
 
 `<p>` is `est` (estimates wrapper) or `true` (privileged wrapper, whose flags are always 1). A
-quantity not (yet) valid is reported as 0 with its flag 0 (never NaN), so that networks can read
-it. Same layout in both, so that a student can replace its teacher's `true_*` by `est_*`.
+quantity not (yet) valid has its flag 0 and reads as the estimator's current value, or 0 where the
+estimator has none (NaN and infinities become 0: never NaN), so that networks can read it; read the
+flag, not the value, to know whether it holds. Same layout in both, so that a student can replace
+its teacher's `true_*` by `est_*`.
 """
 
 from __future__ import annotations
