@@ -129,14 +129,14 @@ _WORKER_SCRIPT = textwrap.dedent("""
     import multiprocessing, sys
     import numpy as np
 
-    def main(method, actions_path, out_path, seed):
+    def main(method, actions_path, out_path, seed, grasp):
         multiprocessing.set_start_method(method, force=True)
         import supersuit as ss
         import coop_aerial_env
         sys.path.insert(0, {tests_dir!r})
         from test_route_supersuit import ENV_KWARGS, N_COPIES, _drive
 
-        env = coop_aerial_env.parallel_env(**ENV_KWARGS)
+        env = coop_aerial_env.parallel_env(**ENV_KWARGS, grasp=grasp)
         vec = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), N_COPIES, num_cpus=2,
                                     base_class="stable_baselines3")
         try:
@@ -151,7 +151,7 @@ _WORKER_SCRIPT = textwrap.dedent("""
         np.savez(out_path, obs=obs, rew=rew, done=done, kind=kind)
 
     if __name__ == "__main__":
-        main(sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]))
+        main(sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5])
 """)
 
 
@@ -163,6 +163,7 @@ def test_copies_in_worker_processes_match_standalone_envs(method, tmp_path):
         pytest.skip(f"start method {method!r} is not available on this platform")
     probe = coop_aerial_env.parallel_env(**ENV_KWARGS)
     n, act_dim = len(probe.possible_agents), probe.action_space(probe.possible_agents[0]).shape[0]
+    grasp = probe.grasp  # this run's default (`pytest --grasp tree`), passed on to the fresh interpreter
     probe.close()
     actions = _fixed_actions(N_COPIES * n, act_dim)
     script, actions_path, out_path = tmp_path / "drive.py", tmp_path / "actions.npy", tmp_path / "out.npz"
@@ -170,13 +171,13 @@ def test_copies_in_worker_processes_match_standalone_envs(method, tmp_path):
     np.save(actions_path, actions)
     env = dict(os.environ, OMP_NUM_THREADS="1",
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, str(script), method, str(actions_path), str(out_path), str(SEED)],
+    proc = subprocess.run([sys.executable, str(script), method, str(actions_path), str(out_path), str(SEED), grasp],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"the {method} run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     got = np.load(out_path)
     assert str(got["kind"]) == "ProcConcatVec", "num_cpus=2 did not give SuperSuit's worker-process vector env"
     assert got["done"].any(), "no episode ended: the auto-reset path was not exercised"
-    want_obs, want_rew = _standalone_streams(actions, SEED, N_COPIES)
+    want_obs, want_rew = _standalone_streams(actions, SEED, N_COPIES, dict(ENV_KWARGS, grasp=grasp))
     _assert_streams_equal(got["obs"], got["rew"], want_obs, want_rew, n)
 
 
