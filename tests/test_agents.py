@@ -17,6 +17,8 @@ from agents.sb3_adaptor import SharedPolicyVecEnv  # noqa: E402
 from agents.train import train_main  # noqa: E402
 from coop_aerial_env.wrappers import EnvSpec  # noqa: E402
 
+pytestmark = pytest.mark.slow  # PPO training runs and SB3 checkpoints (~80 s on the loaded 2-core machine)
+
 
 @pytest.fixture(scope="module")
 def short(request):

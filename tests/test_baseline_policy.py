@@ -19,6 +19,7 @@ SHORT = {"two_bar": "tests/data/baseline_two_bar_short.toml",
          "three_triangle": "tests/data/baseline_three_triangle_short.toml"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("action_mode", ["wrench", "thrust"])
 @pytest.mark.parametrize("scenario", ["two_bar", "three_triangle"])
 def test_noise_free_mission_reaches_the_goal(scenario, action_mode, data_dir, record_property):
@@ -35,6 +36,7 @@ def test_noise_free_mission_reaches_the_goal(scenario, action_mode, data_dir, re
     assert res.tracking_rmse < 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kinematics", ["layout", "estimated"])
 def test_shared_frames_mission_reaches_the_goal(kinematics, data_dir):
     """frames="shared" (every agent measures in the world frame), noise-free, thrust mode: the
@@ -45,6 +47,7 @@ def test_shared_frames_mission_reaches_the_goal(kinematics, data_dir):
     assert res.final_error < 0.05, f"final error {res.final_error:.3f} m"
 
 
+@pytest.mark.slow
 def test_paper_noise_smoke_two_bar_through_run_check(data_dir):
     """run_check on one seeded paper-noise episode (thrust mode): it completes without a crash and
     reports every figure."""
@@ -56,6 +59,7 @@ def test_paper_noise_smoke_two_bar_through_run_check(data_dir):
         assert np.isfinite(row[key]["mean"]), key
 
 
+@pytest.mark.slow
 def test_paper_noise_smoke_three_triangle(data_dir):
     res = run_episode(str(data_dir / "baseline_three_triangle_short.toml"), "paper", seed=0, noise="paper",
                       action_mode="thrust", frames="local")

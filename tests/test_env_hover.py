@@ -10,6 +10,8 @@ import pytest
 import coop_aerial_env
 from coop_aerial_env.control.tracking import TeamTracker
 
+pytestmark = pytest.mark.slow  # a hover flown per scenario and action mode in a module fixture (~65 s on the loaded 2-core machine)
+
 SCENARIOS = ("two_bar", "three_triangle")
 ACTION_MODES = ("thrust", "wrench")
 G = 9.81                # m/s^2 (SPEC)

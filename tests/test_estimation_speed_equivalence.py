@@ -24,6 +24,8 @@ from coop_aerial_env.estimation import registry
 from coop_aerial_env.estimation.observers import MomentumObserver, SuperTwistingObserver
 from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
 
+pytestmark = pytest.mark.slow  # a flown mission replayed through every estimator (~30 s on the loaded 2-core machine)
+
 FLIGHT_S = 4.0
 AGENT = 1
 HEADINGS = ("heading_lsq", "heading_paper")

@@ -29,6 +29,8 @@ from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConf
 from coop_aerial_env.sim.rotations import wrap_angle
 from coop_aerial_env.sim.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # missions flown per scenario in module fixtures (~170 s on the loaded 2-core machine)
+
 FLIGHT_S = 10.0
 CHECK_S = 1.0
 TILT = math.radians(10.0)

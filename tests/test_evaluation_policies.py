@@ -35,6 +35,7 @@ def test_builtin_and_callable_specs(env):
             check_policy_spec(bad)
 
 
+@pytest.mark.slow
 def test_sb3_checkpoint_acts_for_every_agent(env, tmp_path):
     gym = pytest.importorskip("gymnasium")
     sb3 = pytest.importorskip("stable_baselines3")

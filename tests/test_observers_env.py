@@ -102,6 +102,7 @@ def test_super_twisting_doubled_bound_tracks_three_triangle_swing():
     assert np.all(err < TOL), f"super-twisting L x {ST_SWING_SCALE}: relative f_z error {err}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_estimates_bounded_with_paper_noise(scenario):
     rec = record_episode(scenario, "paper", seed=0, duration=25.0)
@@ -208,6 +209,7 @@ def test_compare_at_equal_convergence_interpolates_in_log_log():
     assert c.fo_gain == pytest.approx(8.0) and c.st_scale == pytest.approx(4.0)
 
 
+@pytest.mark.slow
 def test_study_smoke(tmp_path):
     """The study end to end on a shortened setting (the full run is a benchmark: docs/observer_study.md)."""
     settings = study.StudySettings(scenarios=("two_bar",), noises=("none", "paper"), seeds=(0,),

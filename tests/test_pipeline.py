@@ -73,10 +73,12 @@ def _check_agents(est, truth, com_tol):
     assert np.max(np.abs(est.agents[0].centroid - truth.centroid)) < 0.005
 
 
+@pytest.mark.slow
 def test_improved_pipeline_converges_to_ground_truth(flight):
     _check_agents(flight["est"], flight["truth"], com_tol=0.005)
 
 
+@pytest.mark.slow
 def test_paper_pipeline_converges_except_eq33_com(flight):
     """Eq. 33 ignores the grasp moments: for two_bar's COM 0.2 m along the bar it is far off."""
     est, truth = flight["paper"], flight["truth"]
@@ -84,11 +86,13 @@ def test_paper_pipeline_converges_except_eq33_com(flight):
     assert np.abs(est.agents[0].com[1] - truth.payload_com_offset[1]) > 0.05
 
 
+@pytest.mark.slow
 def test_nothing_valid_at_the_first_step(flight):
     for a in flight["first"].agents:
         assert not any(a.valid.values()), a.valid
 
 
+@pytest.mark.slow
 def test_methods_hold_every_configured_method(flight):
     est, n = flight["est"], flight["env"].n
     assert set(est.methods) == set(ALL)
@@ -102,6 +106,7 @@ def test_methods_hold_every_configured_method(flight):
     assert est.methods["mass_paper"][0] == est.agents[0].mass
 
 
+@pytest.mark.slow
 def test_messages_are_the_only_coupling(flight):
     """A stand-alone agent 1, fed only its own observation vector and the messages the pipeline
     passed, reproduces the pipeline's estimates bit for bit at every step; it holds no reference to

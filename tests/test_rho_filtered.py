@@ -100,6 +100,7 @@ def test_filtered_lsq_yaw_only_keeps_rho_z_at_prior():
         assert np.allclose(e.observed, np.diag([1.0, 1.0, 0.0]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_weak_swing_divergence_cause_and_fix():
     """The divergence of RhoLSQ under the paper's noise: with a weak swing (8 deg, as the team
     actually flies three_triangle), the compensated normal matrix's unexcited direction (rho_z)
@@ -128,6 +129,7 @@ def test_weak_swing_divergence_cause_and_fix():
     assert np.mean(xy_new) < np.mean(xy_old)
 
 
+@pytest.mark.slow
 def test_instrument_noise_free_exact_and_noisy_bounded():
     """The instrument variant: noise-free (no covariance given, so no instrument and no
     compensation) exact; with the paper-structured noise and its covariance it stays finite and
@@ -164,6 +166,7 @@ def test_layout_noise_free_exact(n, fuse):
         assert abs(e.gamma - pp.grasp_yaw(e.estimate, LAYOUTS[n], i)) < 1e-9
 
 
+@pytest.mark.slow
 def test_layout_under_noise_beats_the_free_fit():
     """Paper-structured noise (60 Hz here), the weak 8 deg swing, 25 s: the known-configuration fit
     holds each rho component within 0.12 m (|rho| = 0.8 m), under half the measurement-only fit's

@@ -161,6 +161,7 @@ def test_link_forces_need_fresh_kinematics(monkeypatch):
     assert worst > 1e-4, f"stale kinematics closed the balance to {worst:.1e} N"
 
 
+@pytest.mark.slow
 def test_tree_flies_the_constraint_worlds_mission():
     """The same closed-loop mission (TeamTracker, two_bar, thrust, 3 s) in both worlds: the payload
     paths agree to a millimetre and the grasp wrenches to a few per cent of their size - the
