@@ -62,6 +62,7 @@ def _relative_error(rec, kind, gain):
     return np.max(np.abs(est[m] - rec.fz_true[m]), axis=0) / share
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("hold", [True, False], ids=["hover", "pe_swing"])
 def test_first_order_tracks_grasp_force_with_fast_gain(scenario, hold):
@@ -151,6 +152,7 @@ def test_convergence_time_of_known_signals():
         study.convergence_time(t, est, true, 0.0)
 
 
+@pytest.mark.slow
 def test_first_order_hover_step_is_a_first_order_lag():
     """Switched on in a settled noise-free hover, the first-order observer's f_z error decays as
     exp(-K t) from the full grasp load: t_conv = ln(max share / band) / K_o per agent and ln(50) / K_o
