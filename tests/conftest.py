@@ -120,27 +120,33 @@ def hover():
 
 @pytest.fixture(scope="session")
 def xvfb_display():
-    """A virtual X display (Debian's `xvfb`) for the GUI path: its DISPLAY string, e.g. ":117". Skips
-    where Xvfb is not installed (`.ci/run` installs it)."""
+    """A virtual X display (Debian's `xvfb`) for the GUI path: its DISPLAY string, e.g. ":1". Xvfb
+    picks a free display number itself (`-displayfd`), so parallel test workers each get their own.
+    Skips where Xvfb is not installed (`.ci/run` installs it)."""
+    import os
+    import select
     import shutil
     import subprocess
-    import time
 
     exe = shutil.which("Xvfb")
     if exe is None:
         pytest.skip("Xvfb is not installed (Debian: apt-get install xvfb)")
-    n = next(k for k in range(117, 400) if not Path(f"/tmp/.X{k}-lock").exists()
-             and not Path(f"/tmp/.X11-unix/X{k}").exists())
-    proc = subprocess.Popen([exe, f":{n}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 20
-    while not Path(f"/tmp/.X11-unix/X{n}").exists():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.skip(f"Xvfb :{n} did not start")
-        time.sleep(0.05)
+    read, write = os.pipe()
+    proc = subprocess.Popen([exe, "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+                            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write)
+    number = b""
+    while not number.endswith(b"\n") and select.select([read], [], [], 20)[0]:
+        chunk = os.read(read, 16)
+        if not chunk:
+            break
+        number += chunk
+    os.close(read)
+    if not number.strip().isdigit():
+        proc.kill()
+        pytest.skip("Xvfb did not start")
     try:
-        yield f":{n}"
+        yield f":{int(number)}"
     finally:
         proc.terminate()
         proc.wait(timeout=10)

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pybullet as p
+import pytest
 
 import coop_aerial_env
 
@@ -21,6 +22,7 @@ def _connected_clients(upto: int = 2 * CYCLES + 50) -> int:
     return sum(bool(p.getConnectionInfo(c)["isConnected"]) for c in range(upto))
 
 
+@pytest.mark.slow
 def test_create_close_cycles_do_not_leak():
     warm = coop_aerial_env.parallel_env(scenario="two_bar")  # warm-up: imports, caches, URDF parsing
     warm.reset(seed=0)

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 _SCRIPT = r"""
 import copy
 import numpy as np
@@ -32,6 +34,7 @@ print("SECOND", second)
 """
 
 
+@pytest.mark.slow
 def test_human_render_flies_like_direct_under_xvfb(xvfb_display):
     env = dict(os.environ, DISPLAY=xvfb_display)
     out = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True, timeout=300)

@@ -65,6 +65,7 @@ def _evaluate_subprocess(out: Path, env_extra: dict, episodes: int = 4, workers:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=str(REPO))
 
 
+@pytest.mark.slow
 def test_dead_worker_is_reported_and_the_finished_episodes_resume(tmp_path):
     """Episode 2 (seed 12) SIGKILLs its worker: the command must end (it hung forever on
     multiprocessing.Pool), non-zero, naming the episode and the signal, with the finished episodes

@@ -19,6 +19,7 @@ from coop_aerial_env.estimation import registry
 DATA = Path(__file__).parent / "data"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario,workers", [("eval_two_bar", 1), ("eval_three_triangle", 2)])
 def test_two_episode_run_writes_valid_results(tmp_path, scenario, workers):
     out = tmp_path / scenario
@@ -53,6 +54,7 @@ def _config(**kw):
     return EvalConfig(**base)
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_runs_only_missing_episodes(tmp_path):
     out = tmp_path / "run"
     cfg = _config(policy="hover")
@@ -115,6 +117,7 @@ def test_callable_policy_spec_and_estimator_names(tmp_path):
     assert res["estimators"] == {} and res["privileged"] is False
 
 
+@pytest.mark.slow
 def test_baseline_sharing_the_side_by_side_pipeline_changes_no_number():
     """The scripted baseline adopts the evaluation's pipeline when its own estimator is that
     pipeline's main configuration: one update per step instead of two, and every figure of the

@@ -144,6 +144,7 @@ print("RENDER_TEST_OK")
 """
 
 
+@pytest.mark.slow
 def test_render_test_under_xvfb(xvfb_display, scenario="two_bar"):
     """PettingZoo's render_test as shipped, both modes (human: the PyBullet GUI on Xvfb), in a child.
     One scenario: the GUI under Xvfb's software OpenGL takes ~15 s to open and ~0.5 s a step."""
@@ -171,6 +172,7 @@ def test_human_render_without_display_is_a_python_error():
 
 
 # ------------------------------------------------------------ performance
+@pytest.mark.slow
 def test_performance_benchmark(capsys):
     """PettingZoo's benchmark (5 s of random AEC steps, resets included) runs and reports a rate; the
     floor is far below the measured rate (docs/rl_libraries.md), only there to catch a hang or a stall."""

@@ -155,6 +155,7 @@ _WORKER_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["fork", "forkserver", "spawn"])
 def test_copies_in_worker_processes_match_standalone_envs(method, tmp_path):
     """num_cpus=2 (SuperSuit's ProcConcatVec, one worker process per copy) under each start method:
@@ -181,6 +182,7 @@ def test_copies_in_worker_processes_match_standalone_envs(method, tmp_path):
     _assert_streams_equal(got["obs"], got["rew"], want_obs, want_rew, n)
 
 
+@pytest.mark.slow
 def test_ppo_trains_on_two_independent_copies():
     """The tutorial's route end to end: PPO learns a few thousand steps on 2 copies; afterwards the
     copies are still two worlds (stepping one leaves the other's state alone)."""

@@ -66,6 +66,7 @@ def test_pettingzoo_env_turns_match_the_aec_view():
         env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vector_env", [DummyVectorEnv, SubprocVectorEnv], ids=["dummy", "subproc"])
 def test_vector_env_workers_match_standalone_envs(vector_env):
     """Two envs built in Tianshou's workers, reset with seeds 3 and 4 and stepped with fixed actions,

@@ -7,6 +7,8 @@ The full run is `python -m coop_aerial_env.soak` (docs/soak.md)."""
 
 from __future__ import annotations
 
+import pytest
+
 from coop_aerial_env import soak
 
 CYCLES = 50          # of each kind
@@ -26,6 +28,7 @@ def _check(phase, clients_before: int) -> None:
         f"{phase.name}: live PyBullet clients {[s.clients for s in phase.samples]} (before: {clients_before})")
 
 
+@pytest.mark.slow
 def test_soak_closed_and_dropped_envs_are_freed():
     before = soak.live_clients()
     closed = soak.run_cycles(CYCLES, close=True, steps=STEPS, samples=5)

@@ -11,7 +11,7 @@ ARGUMENTS_TABLE = """\
 | frames | str | `"local"` | `"local"` odometry frames or `"shared"` (all = world) |
 | frame_ranges | FrameRanges | 1 m xy, 0.2 m z, pi yaw | ranges of the followers' frame offsets |
 | render_mode | str or None | None | `"rgb_array"` (TinyRenderer) or `"human"` (PyBullet GUI) |
-| physics_hz | float | 240 | physics rate; the grasp error stays under 0.25 mm on both missions (README) |
+| physics_hz | float | 240 | physics rate; at 240 Hz the constraint grasp's error stays at 0.008-0.021 mm on both missions (docs/results.md, "Defaults, measured") |
 | control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
 | render_size | (int, int) | (640, 480) | rgb_array frame width, height |
 | grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) |

@@ -221,7 +221,7 @@ class PipelineConfig:
         rho: `rho_layout` uses the known grasp layout (the paper's assumption 3) and estimates one
         angle per agent from the velocity constraint; under the paper's noise the measurement-only
         fits cannot reach 0.05 m on the excitation the team flies (their Cramer-Rao floor is
-        0.056-0.064 m per axis on three_triangle; README "Table 2"), so the measurement-only
+        0.056-0.064 m per axis on three_triangle; docs/results.md "Table 2 redone side by side"), so the measurement-only
         `rho_lsq_filtered` is the one to run beside it (`extra`). The COM methods take their payload
         axes from this main rho.
 
