@@ -216,3 +216,13 @@ def test_numpy_float_noise_scales_are_accepted_and_equal_python_floats(make_env)
 def test_bad_new_options_are_refused_naming_them(kwargs):
     with pytest.raises((ValueError, TypeError), match=next(iter(kwargs))):
         coop_aerial_env.parallel_env(scenario="two_bar", **kwargs)
+
+
+def test_residual_wrapper_names_actions_that_are_not_a_dict():
+    from coop_aerial_env.wrappers import ResidualActionWrapper
+
+    env = ResidualActionWrapper(coop_aerial_env.parallel_env(scenario="two_bar"))
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match="actions must be a dict"):
+        env.step([np.zeros(6, np.float32)] * 2)
+    env.close()

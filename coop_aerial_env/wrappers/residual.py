@@ -79,6 +79,9 @@ class ResidualActionWrapper(BaseParallelWrapper):
         return obs, self._tag(infos)
 
     def step(self, actions):
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict {{agent: residual action}} over {self.agents}, "
+                            f"currently a {type(actions).__name__}: {actions!r}"[:300])
         out = {}
         for a, act in actions.items():
             if a not in self._base_actions:
