@@ -164,13 +164,6 @@ def _check_demo_args(args) -> None:
         require_extra("video", ("imageio", "PIL"), "demo's episode.gif (skip it: --no-video)")
 
 
-def _rmse(pay: np.ndarray, des: np.ndarray) -> float:
-    """RMS of |payload - desired| over the rows given, m (nan for none)."""
-    if not len(pay):
-        return float("nan")
-    return float(np.sqrt(np.mean(np.sum((pay - des) ** 2, axis=1))))
-
-
 def _demo(args) -> int:
     _check_demo_args(args)   # before flying: a bad argument or a missing extra fails now, not at the PNG
     import coop_aerial_env
@@ -187,6 +180,8 @@ def _demo(args) -> int:
 
 
 def _fly_demo(args, env, out: Path, write_video) -> int:
+    from baselines.evaluation import metrics
+
     obs, infos = env.reset(seed=args.seed)
     if args.policy == "tracker":
         from coop_aerial_env.control.tracking import TeamTracker
@@ -249,10 +244,10 @@ def _fly_demo(args, env, out: Path, write_video) -> int:
     print(f"  final payload error {final:.4f} m from the goal {env.mission.goal.tolist()} "
           f"({'success' if final < 0.1 and not crash else 'failure'}: within 0.1 m, no crash)")
     if len(t):
-        print(f"  tracking RMSE       {_rmse(pay, des):.4f} m over the whole episode (payload vs desired; "
+        print(f"  tracking RMSE       {metrics.tracking_rmse(pay, des):.4f} m over the whole episode (payload vs desired; "
               "as in evaluate and the leaderboard)")
     if after.any():
-        print(f"  tracking RMSE       {_rmse(pay[after], des[after]):.4f} m after the PE phase (t >= {pe:g} s; "
+        print(f"  tracking RMSE       {metrics.tracking_rmse(pay[after], des[after]):.4f} m after the PE phase (t >= {pe:g} s; "
               "as in mission-check)")
     if log["grasp_err"]:
         print(f"  max grasp error     {1000 * max(log['grasp_err']):.3f} mm; max internal grasp force "
@@ -287,32 +282,12 @@ def _save_png(frame: np.ndarray, path: Path) -> Path:
     return path
 
 
-def set_equal_3d(ax, *point_sets) -> None:
-    """Equal scale on the three axes of a 3-D panel: a cube around every point of `point_sets`
-    ((..., 3) arrays, m; non-finite rows ignored)."""
-    pts = np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in point_sets])
-    pts = pts[np.isfinite(pts).all(axis=1)]
-    if not len(pts):
-        return
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    mid, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 0.05)
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-
-
-def mark_phases(ax, pe_duration: float, t_eval: "float | None" = None) -> None:
-    """Labelled vertical lines: the end of the PE phase and, if given, the start of the metric window."""
-    ax.axvline(pe_duration, color="k", lw=0.6, ls="--", label=f"end of PE phase ({pe_duration:g} s)")
-    if t_eval is not None and abs(t_eval - pe_duration) > 1e-9:
-        ax.axvline(t_eval, color="k", lw=0.6, ls=":", label=f"metric window from {t_eval:g} s")
-
-
 def _plot_flight(log: dict, env, path: Path, title: str) -> Path:
     """3-D flight, desired vs actual payload position, estimates vs truth (from the step each estimate
     is valid), grasp forces. The dashed line: the end of the PE phase; dotted: the metric window's start
     (evaluate's t >= 10 s)."""
+    from baselines.evaluation import metrics
+    from baselines.evaluation.figures import mark_phases, set_equal_3d
     import matplotlib
 
     matplotlib.use("Agg")
@@ -320,7 +295,7 @@ def _plot_flight(log: dict, env, path: Path, title: str) -> Path:
 
     t = np.array(log["t"]); pay = np.array(log["payload"]); des = np.array(log["desired"])
     bases = np.array(log["bases"]); pe = env.scenario.mission.pe_duration
-    t_eval = 10.0 if env.scenario.mission.duration > 10.0 else None
+    t_eval = metrics.DEFAULT_T_EVAL if env.scenario.mission.duration > metrics.DEFAULT_T_EVAL else None
     fig = plt.figure(figsize=(15, 9.5))
     fig.suptitle(title, fontsize=11)
     ax = fig.add_subplot(2, 3, 1, projection="3d")

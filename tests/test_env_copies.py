@@ -121,3 +121,21 @@ def test_copies_fly_in_child_processes(method):
     mine = np.array([_stack(env.step(a)[0]) for a in acts[1:]])  # the original still flies, unchanged
     np.testing.assert_array_equal(child_obs, mine)
     env.close()
+
+
+@pytest.mark.parametrize("scenario", ["two_bar", "random"])
+def test_copy_replays_actions_given_from_a_reused_buffer(scenario):
+    """Vector envs refill one action buffer in place every step: the copy must replay the values
+    each step had, not the buffer's last contents."""
+    env = coop_aerial_env.parallel_env(scenario=scenario, noise="paper")
+    env.reset(seed=4)
+    buffers = {a: np.zeros(6, np.float32) for a in env.agents}
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        for b in buffers.values():
+            b[:] = rng.uniform(-0.3, 0.3, 6)
+        env.step(buffers)
+    twin = copy.deepcopy(env)
+    np.testing.assert_array_equal(twin.state(), env.state())
+    env.close()
+    twin.close()

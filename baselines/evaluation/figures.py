@@ -23,7 +23,7 @@ import numpy as np
 from baselines.evaluation import metrics
 from baselines.evaluation.episode import COMPONENTS
 
-__all__ = ["write_figures"]
+__all__ = ["write_figures", "mark_phases", "set_equal_3d"]
 
 _UNITS = {"mass": "kg", "com": "m", "rho": "m", "heading": "rad", "shares": "-"}
 
@@ -62,10 +62,26 @@ def _band(ax, t, runs, color, label, spread="std", angle: bool = False):
     ax.fill_between(t, lo, hi, color=color, alpha=0.2, lw=0)
 
 
-def _mark_phases(ax, pe_duration: float, t_eval: float) -> None:
-    from coop_aerial_env.cli import mark_phases
+def set_equal_3d(ax, *point_sets) -> None:
+    """Equal scale on the three axes of a 3-D panel: a cube around every point of `point_sets`
+    ((..., 3) arrays, m; non-finite rows ignored)."""
+    pts = np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in point_sets])
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if not len(pts):
+        return
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 0.05)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))
 
-    mark_phases(ax, pe_duration, t_eval)
+
+def mark_phases(ax, pe_duration: float, t_eval: "float | None" = None) -> None:
+    """Labelled vertical lines: the end of the PE phase and, if given, the start of the metric window."""
+    ax.axvline(pe_duration, color="k", lw=0.6, ls="--", label=f"end of PE phase ({pe_duration:g} s)")
+    if t_eval is not None and abs(t_eval - pe_duration) > 1e-9:
+        ax.axvline(t_eval, color="k", lw=0.6, ls=":", label=f"metric window from {t_eval:g} s")
 
 
 def _seeds(records: list[dict]) -> str:
@@ -93,7 +109,6 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     longest = max(range(len(series)), key=lambda k: len(series[k]["t"]))
     t = series[longest]["t"]
     length = len(t)
-    from coop_aerial_env.cli import set_equal_3d
     from coop_aerial_env.sim.scenario import load_scenario
 
     pe = load_scenario(config.scenario).mission.pe_duration
@@ -115,7 +130,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     err = _stack([np.linalg.norm(s["payload"] - s["desired"], axis=1) for s in series], length)
     _band(ax, t, err, "tab:blue", "|p_o - p_d| (mean, 10-90 %)", spread="pct")
-    _mark_phases(ax, pe, config.t_eval)
+    mark_phases(ax, pe, config.t_eval)
     ax.set_xlabel("t [s]"); ax.set_ylabel("payload position error [m]"); ax.grid(True); ax.legend(fontsize=8)
     ax.set_title(f"tracking error: {title}", fontsize=9)
     written.append(_save(fig, fig_dir / "tracking_error.png", plt))
@@ -147,7 +162,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
                 est = _stack([s[f"est/{m}"] for s in series], length)
                 _band(ax, t, pick(est), colors[c % len(colors)], m, angle=(q == "heading"))
             ax.plot(t, _mean_spread(pick(truth), angle=(q == "heading"))[0], "r--", lw=1.0, label="true")
-            _mark_phases(ax, pe, config.t_eval)
+            mark_phases(ax, pe, config.t_eval)
             name = comp if j is None else (f"{comp} (0->{j})" if q != "shares" else f"c_{j}")
             ax.set_title(name, fontsize=9)
             ax.set_xlabel("t [s]"); ax.set_ylabel(f"[{_UNITS[q]}]"); ax.grid(True)

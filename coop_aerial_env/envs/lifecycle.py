@@ -13,10 +13,14 @@ An env owns a PyBullet client (through its `World`). Two rules follow:
   state, its options and every action since - so the copy continues bitwise as the original would
   (the env is deterministic under a seed; `tests/test_env_copies.py`). Replaying costs what the
   steps cost (about 1 ms each; a copy taken before the first reset replays nothing). A copy taken
-  before any `reset` is a fresh env with the original's random-generator state. A closed env, and an
-  env mid-replay, cannot be copied (`ClosedEnvError`).
+  before any `reset` is a fresh env with the original's random-generator state. A closed env cannot
+  be copied (`ClosedEnvError`).
 
-`ReplayableEnv` implements both for an env class that calls `_remember_init(kwargs)` first in
+A third rule keeps dropped envs collectable: **the spaces are built once per env** and kept in
+`observation_spaces` / `action_spaces` (`AgentSpaces`); a cache on the space methods
+(`functools.lru_cache`) would hold every env ever made, and its PyBullet server, forever.
+
+`ReplayableEnv` implements the first two for an env class that calls `_remember_init(kwargs)` first in
 `__init__`, `_remember_reset(options)` in `reset` once its generator is seeded, and
 `_remember_step(action)` in `step` once the action is valid; it replays with `_replay_reset` and
 `_replay_step`, which the class defines (the same code paths as `reset` and `step`).
@@ -28,6 +32,7 @@ import copy
 import dataclasses
 
 import numpy as np
+from gymnasium import spaces
 
 
 class ClosedEnvError(RuntimeError):
@@ -42,6 +47,27 @@ class EpisodeLog:
     rng_state: dict
     options: dict | None
     actions: list
+
+
+class AgentSpaces:
+    """Mixin: per-agent Box spaces built once (`_build_spaces`), looked up by name."""
+
+    def _build_spaces(self, obs_dim: int, act_dim: int, obs_dtype) -> None:
+        obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), dtype=obs_dtype)
+        act_space = spaces.Box(-1.0, 1.0, (act_dim,), dtype=np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[self._known(agent)]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self.observation_spaces:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return agent
 
 
 class ReplayableEnv:
@@ -77,7 +103,7 @@ class ReplayableEnv:
         if self._closed:
             raise ClosedEnvError(f"cannot copy a closed {type(self).__name__}")
         if self._replaying:
-            raise ClosedEnvError(f"cannot copy a {type(self).__name__} while it is being rebuilt")
+            raise RuntimeError(f"cannot copy a {type(self).__name__} while it is being rebuilt")
         rng_state = self._rng.bit_generator.state
         return {"init": self._init_kwargs, "rng_state": rng_state, "episode": self._episode}
 

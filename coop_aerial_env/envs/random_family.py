@@ -73,10 +73,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from coop_aerial_env.envs.lifecycle import ReplayableEnv
+from coop_aerial_env.envs.lifecycle import AgentSpaces, ReplayableEnv
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv, slice_layout
 from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MIN_PAYLOAD_MASS, MissionSpec, PayloadSpec,
                                           Scenario, ScenarioError, validate)
@@ -173,7 +172,7 @@ def _same_payload(a: PayloadSpec, b: PayloadSpec) -> bool:
             and a.width == b.width)
 
 
-class RandomPayloadParallelEnv(ReplayableEnv, ParallelEnv):
+class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
     """The randomised-payload family (module docstring). `core` is the current inner env."""
 
     metadata = {"name": "coop_aerial_random_v0", "render_modes": ["rgb_array", "human"], "render_fps": 30,
@@ -199,27 +198,13 @@ class RandomPayloadParallelEnv(ReplayableEnv, ParallelEnv):
         self.obs_slices = self._obs_slices()
         self._obs_dim = self.obs_slices["grasp_layout"].stop
         self.obs_dtype, self.infos_mode = self.core.obs_dtype, self.core.infos_mode
-        obs_space = spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=self.obs_dtype)
-        act_space = spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
-        self.observation_spaces = {a: obs_space for a in self.possible_agents}
-        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self._build_spaces(self._obs_dim, self._act_dim, self.obs_dtype)
         self._core_obs: dict[str, np.ndarray] = {}
         self.rebuilds = 0  # how many times reset() rebuilt the inner env
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
         return family_slices(self.n_max)
-
-    def observation_space(self, agent: str) -> spaces.Box:
-        return self.observation_spaces[self._known(agent)]
-
-    def action_space(self, agent: str) -> spaces.Box:
-        return self.action_spaces[self._known(agent)]
-
-    def _known(self, agent: str) -> str:
-        if agent not in self.observation_spaces:
-            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-        return agent
 
     @property
     def n(self) -> int:
@@ -265,9 +250,10 @@ class RandomPayloadParallelEnv(ReplayableEnv, ParallelEnv):
             if name not in self.possible_agents:
                 raise ValueError(f"unknown agent {name!r}; agents are {self.possible_agents}")
         inner = {a: actions[a] for a in self.core.possible_agents if a in actions}
-        self.core._actions(inner)  # validate before remembering (raises naming the bad action)
-        self._remember_step(inner)
-        return self._replay_step(inner)
+        out = self._replay_step(inner)  # the inner env validates the actions before any physics
+        # remembered once valid, as copies (a caller may refill its action buffers in place)
+        self._remember_step({a: np.array(v, dtype=float) for a, v in inner.items()})
+        return out
 
     def _replay_step(self, inner: dict):
         """step() with the drawn team's actions `inner` (`lifecycle.py`)."""

@@ -93,7 +93,7 @@ from pettingzoo import ParallelEnv
 
 from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.envs.arguments import ARGUMENTS_TABLE
-from coop_aerial_env.envs.lifecycle import ReplayableEnv
+from coop_aerial_env.envs.lifecycle import AgentSpaces, ReplayableEnv
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.rotations import matrix_to_euler
@@ -135,7 +135,7 @@ class RewardWeights:
     crash_penalty = 10.0
 
 
-class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
+class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
     metadata = {"name": "coop_aerial_transport_v0", "render_modes": ["rgb_array", "human"],
                 "render_fps": 30, "is_parallelizable": True}
 
@@ -193,27 +193,12 @@ class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
         self._steps = 0
         self._reference_cache: dict[float, tuple] = {}
         self._allocation_t = self.vehicle.allocation.T  # a transposed view, as `allocation.T` gives
-        # the spaces, built once (not cached on the methods: a method cache would hold every env ever made)
-        obs_space = spaces.Box(-np.inf, np.inf, (self._obs_dim,), dtype=self.obs_dtype)
-        act_space = spaces.Box(-1.0, 1.0, (self._act_dim,), dtype=np.float32)
-        self.observation_spaces = {a: obs_space for a in self.possible_agents}
-        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self._build_spaces(self._obs_dim, self._act_dim, self.obs_dtype)
 
     # ------------------------------------------------------------ spaces
     def _obs_slices(self) -> dict[str, slice]:
         return slice_layout([("q", 8), ("qdot", 8), ("tau_applied", 8), ("others", 8 * (self.n - 1)),
                              ("payload_desired", 12), ("phase", 3)])
-
-    def observation_space(self, agent: str) -> spaces.Box:
-        return self.observation_spaces[self._known(agent)]
-
-    def action_space(self, agent: str) -> spaces.Box:
-        return self.action_spaces[self._known(agent)]
-
-    def _known(self, agent: str) -> str:
-        if agent not in self.observation_spaces:
-            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-        return agent
 
     @property
     def state_space(self) -> spaces.Box:
@@ -241,7 +226,7 @@ class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
         paper = paper_state(team)
         obs = self._observe(team, paper)
         if self.infos_mode == "minimal":
-            return obs, {a: self._minimal_info(None, np.zeros(5)) for a in self.agents}
+            return obs, {a: self._minimal_info(None, [0.0] * len(REWARD_TERMS)) for a in self.agents}
         truth = ground_truth(self.world, team, payload, self.offsets, paper=paper)
         infos = {a: self._info(i, truth, team) for i, a in enumerate(self.agents)}
         return obs, infos
@@ -251,7 +236,7 @@ class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         a = self._actions(actions)
-        self._remember_step(a.copy())
+        self._remember_step(a)  # a fresh array (`_actions`), never modified afterwards
         return self._replay_step(a)
 
     def _replay_step(self, a: np.ndarray):
@@ -277,15 +262,14 @@ class CoopAerialParallelEnv(ReplayableEnv, ParallelEnv):
         terminated = crash is not None
         truncated = (not terminated) and self._steps >= self.max_steps
         infos = {}
-        if minimal:
-            for i, ag in enumerate(self.agents):
-                infos[ag] = self._minimal_info(crash, [terms["healthy"], terms["position"], terms["attitude"],
-                                                       control[i], terms["crash"]])
-        for i, ag in enumerate(self.agents if not minimal else ()):
+        for i, ag in enumerate(self.agents):
+            # in REWARD_TERMS' order
+            values = [terms["healthy"], terms["position"], terms["attitude"], control[i], terms["crash"]]
+            if minimal:
+                infos[ag] = self._minimal_info(crash, values)
+                continue
             info = self._info(i, truth, team if truth is not None else None)
-            info["reward_terms"] = {"healthy": terms["healthy"], "position": terms["position"],
-                                    "attitude": terms["attitude"], "control": control[i],
-                                    "crash": terms["crash"]}
+            info["reward_terms"] = dict(zip(REWARD_TERMS, values))
             if crash is not None:
                 info["crash"] = crash
             infos[ag] = info

@@ -252,8 +252,6 @@ def validate(scenario: Scenario, vehicle: VehicleParams | None = None) -> Scenar
                 f"{spread:.4g} m, at least {MIN_LAYOUT_SPREAD} m needed for N >= 3 (the force shares and the COM "
                 f"estimate across the line divide by it); points {g.tolist()}"
             )
-        if len(convex_hull(g[:, :2])) < 3:
-            raise ScenarioError(f"payload.grasp_points: three or more points must not be collinear, currently {g.tolist()}")
     if not inside_polygon(com[:2], p.footprint()):
         raise ScenarioError(f"payload.com {com.tolist()} m lies outside the payload's footprint")
     bases, _ = initial_base_layout(p)

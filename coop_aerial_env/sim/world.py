@@ -441,10 +441,6 @@ class World:
         pos, rot = self.payload_body.payload_pose_from_inertial(com, a[3:7])
         return PayloadState(pos, rot, com, a[7:10], a[10:13]), a
 
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent). Afterwards `client` is -1, so a stray call
         with it raises PyBullet's "not connected" error instead of driving a client that a later
