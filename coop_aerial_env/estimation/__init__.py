@@ -5,7 +5,7 @@ from coop_aerial_env.estimation.observers import MomentumObserver, SuperTwisting
 
 __all__ = ["MomentumObserver", "SuperTwistingGains", "SuperTwistingObserver", "grasp_wrench"]
 
-# kinematic and dynamic parameter estimators (heading.py, rho.py, payload_params.py, registry.py)
+# kinematic and dynamic parameter estimators (heading.py, rho/, payload_params.py, registry.py)
 from coop_aerial_env.estimation import registry
 from coop_aerial_env.estimation.heading import HeadingLSQ, HeadingPaper
 from coop_aerial_env.estimation.payload_params import (

@@ -90,7 +90,7 @@ shape as the quantity's field of `AgentEstimates`), `valid` (N,) bool.
 
 Shared work (same values as every method run alone through its public `update`; tests/
 test_estimation_speed_equivalence.py checks it bit for bit): the rho methods of an agent get one
-`rho._Step` per step (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias and the PE sample
+`rho.base._Step` per step (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias and the PE sample
 formed once, the covariances checked once); RhoGradient, RhoRef10 and RhoLSQ without a
 constructor covariance and with equal PE window and threshold share one `PEMonitor` (theirs see the
 same samples); prefiltered fits in the same state (rho_lsq_filtered and rho_layout's inner fit)
@@ -125,6 +125,8 @@ from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.estimation import payload_params as pp
 from coop_aerial_env.estimation import registry
 from coop_aerial_env.estimation import rho as _rho
+from coop_aerial_env.estimation.rho.base import _Step
+from coop_aerial_env.estimation.rho.rate_noise import _as_cov
 from coop_aerial_env.estimation.observers import DEFAULT_FIRST_ORDER_GAIN, MomentumObserver, SuperTwistingObserver
 from coop_aerial_env.sim.rotations import euler_rate_matrix, euler_to_matrix
 
@@ -507,14 +509,14 @@ class AgentEstimator:
         psi = methods[cfg.heading].estimate  # its own copy (the rho methods may keep it)
         heading_ok = out[cfg.heading][1]
         nan_row = self._nan_row
-        # one `rho._Step` for every rho method: S(omega), S^T S, c, the rate-noise bias and the PE
+        # one `rho.base._Step` for every rho method: S(omega), S^T S, c, the rate-noise bias and the PE
         # sample formed once; the covariances checked once here as each method's update checks them
         omega_cov, vel_cov = m.omega_cov, m.omega_vel_cov
         if omega_cov is not None:
-            omega_cov = _rho._as_cov(omega_cov, "omega_cov")
+            omega_cov = _as_cov(omega_cov, "omega_cov")
         if vel_cov is not None:
             vel_cov = _rho.RhoLSQ._cross_cov(vel_cov)
-        step = _rho._Step(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, omega_cov, None, _rho.rate_noise_bias)
+        step = _Step(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, omega_cov, None, _rho.rate_noise_bias)
         for name, est, takes_vel_cov, fast, uses_ro in self._rho_list:
             if uses_ro:
                 ro = np.array([msg.rho[name][i] if j != i else nan_row for j, msg in enumerate(messages)])
