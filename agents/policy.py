@@ -165,10 +165,10 @@ class TrainedPolicy:
         spec = self.spec
         extra = {a: [] for a in observations}
         if spec.residual:
-            from coop_aerial_env.wrappers.residual import make_base_policy
+            from coop_aerial_env.wrappers.base_policies import resolve_base_policy
 
             if self.base_policy is None or self._base_core is not core:
-                self.base_policy, self._base_core = make_base_policy(spec.residual_base, core), core
+                self.base_policy, self._base_core = resolve_base_policy(spec.residual_base, core), core
             if self._fresh:
                 self.base_policy.reset(self._seed)
             base = self.base_policy.act(dict(core_obs))

@@ -4,7 +4,7 @@
 |---|---|---|
 | `EstimatesWrapper(env, config="paper")` | `estimates.py` | runs `estimation.pipeline` inside each agent, appends its estimates (`est_*`) |
 | `PrivilegedTruthWrapper(env)` | `privileged.py` | PRIVILEGED: appends the ground truth (`true_*`, same layout) |
-| `ResidualActionWrapper(env, base="paper", scale=0.2)` | `residual.py` | action = base policy's + scale x agent's |
+| `ResidualActionWrapper(env, base="paper", scale=0.2)` | `residual.py` | action = base policy's + scale x agent's; the base injected (`base_policies.py`: a policy, a factory or a name) |
 | `AgentIndexWrapper(env)` | `agent_id.py` | appends the agent's one-hot index, for parameter sharing |
 | `TeamGymEnv(par_env)` | `gym_view.py` | Gymnasium single-agent view of any wrapped ParallelEnv |
 | `EnvSpec(...).make()` | `factory.py` | picklable description of a wrapped env (subprocess vector envs, checkpoints) |

@@ -16,7 +16,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 | grasp | "constraint" | the transport env's grasp model: "constraint" or "tree" |
 | observation | "plain" | "plain", "estimates", "privileged" or "estimates+privileged" |
 | pipeline | "paper" | estimates preset: "paper", "first_order", "improved" |
-| residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy |
+| residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy, named (`base_policies.py` resolves the name) |
 | agent_index | True | append the agent one-hot (parameter sharing) |
 | random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
 """

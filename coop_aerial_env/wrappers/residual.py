@@ -1,21 +1,24 @@
-"""`ResidualActionWrapper`: the agent's action is a scaled correction to a scripted policy's.
+"""`ResidualActionWrapper`: the agent's action is a scaled correction to a base policy's.
 
     a_env = clip(a_base(observations) + scale * a_agent, -1, 1)        (normalised action units)
 
-a_base comes from a policy built by `baselines.evaluation.policies.make_policy(base, core_env)`:
-`"paper"`, `"first_order"`, `"improved"`, ... are the scripted baseline (`baselines.policy`,
-imported only when needed; a clear ValueError if it is not installed), `"tracker"` / `"hover"` the
+The base policy is injected (`base_policies.py`): a policy object (`reset(seed)`,
+`act(observations)`), a factory `factory(core_env) -> policy`, or a name resolved by the
+registered resolvers - with this distribution installed, `baselines.evaluation.policies.make_policy`:
+`"paper"`, `"first_order"`, `"improved"`, ... the scripted baseline, `"tracker"` / `"hover"` the
 test tool `TeamTracker` (PRIVILEGED: it reads the simulator's true state), `"module:callable"` any
 factory. The base policy acts on the transport env's own observations (never on appended
-slices), is reset with the episode's seed (or 0 without one), and is rebuilt when the random
-family rebuilds its inner env. Observations are passed through unchanged; the action space is
-unchanged ([-1, 1]^A, the correction), so scale = 0.2 lets the agent move each normalised
-command by at most +-0.2 around the baseline's. `info[agent]["base_action"]` holds a_base.
+slices), is reset with the episode's seed (or 0 without one), and - given as a factory or a name -
+is rebuilt when the random family rebuilds its inner env. Observations are passed through
+unchanged; the action space is unchanged ([-1, 1]^A, the correction), so scale = 0.2 lets the
+agent move each normalised command by at most +-0.2 around the base policy's.
+`info[agent]["base_action"]` holds a_base.
 
 Place it directly over the base env (transport env or random family) or over this package's
 observation wrappers; PettingZoo's own wrappers go outside.
 
     env = ResidualActionWrapper(coop_aerial_env.parallel_env("two_bar"), base="paper", scale=0.2)
+    env = ResidualActionWrapper(coop_aerial_env.parallel_env("two_bar"), base=MyPolicy, scale=0.2)
 """
 
 from __future__ import annotations
@@ -25,23 +28,22 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 from coop_aerial_env.wrappers._base import base_env, core_env
-
-
-def make_base_policy(base: str, env):
-    """The base policy `base` for the transport env `env` (see the module docstring)."""
-    from baselines.evaluation.policies import make_policy
-
-    return make_policy(base, env)
+from coop_aerial_env.wrappers.base_policies import build_base_policy, check_base, is_policy
 
 
 class ResidualActionWrapper(BaseParallelWrapper):
-    """Residual actions over a scripted policy (module docstring)."""
+    """Residual actions over an injected base policy (module docstring).
 
-    def __init__(self, env, base: str = "paper", scale: float = 0.2):
+    base: a policy name (str), a policy object or a factory(core_env) -> policy
+    (`base_policies.py`); scale: > 0, normalised action units per unit of the agent's action.
+    """
+
+    def __init__(self, env, base="paper", scale: float = 0.2):
         super().__init__(env)
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be > 0, currently {scale!r}")
-        self.base, self.scale = str(base), float(scale)
+        check_base(base)
+        self.base, self.scale = base, float(scale)
         self._base_env = base_env(env)
         self.base_policy = None
         self._policy_core = None
@@ -61,8 +63,8 @@ class ResidualActionWrapper(BaseParallelWrapper):
 
     def _ensure_policy(self):
         core = core_env(self.env)
-        if self.base_policy is None or self._policy_core is not core:
-            self.base_policy = make_base_policy(self.base, core)
+        if self.base_policy is None or (self._policy_core is not core and not is_policy(self.base)):
+            self.base_policy = build_base_policy(self.base, core)
             self._policy_core = core
 
     def _plan(self, obs):
