@@ -21,7 +21,7 @@ its own odometry frame (`sim/noise.py`).
 from __future__ import annotations
 
 __version__ = "0.1.0"
-__all__ = ["parallel_env", "env", "raw_env", "__version__"]
+__all__ = ["parallel_env", "vector_env", "env", "raw_env", "__version__"]
 
 
 def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render_mode=None, **options):
@@ -47,6 +47,23 @@ def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render
 
     return CoopAerialParallelEnv(scenario=scenario, action_mode=action_mode, noise=noise,
                                  render_mode=render_mode, **options)
+
+
+def vector_env(scenario="two_bar", num_envs: int = 16, **options):
+    """K = `num_envs` teams of the task stepped as arrays (`coop_aerial_env.envs.vector.CoopAerialVectorEnv`;
+    its docstring holds the shapes, the autoreset modes and the infos): observations (K, N, D),
+    actions (K, N, A), rewards, terminations and truncations (K, N).
+
+        venv = coop_aerial_env.vector_env(scenario="two_bar", num_envs=64)
+        obs, infos = venv.reset(seed=0)              # team k seeded 0 + k
+        obs, rewards, terminations, truncations, infos = venv.step(venv.action_space.sample())
+
+    `options`: `autoreset_mode` ("next_step", "same_step", "disabled"), `teams_per_client`,
+    `infos` ("minimal" by default here), and the single env's arguments.
+    """
+    from coop_aerial_env.envs.vector import CoopAerialVectorEnv
+
+    return CoopAerialVectorEnv(scenario=scenario, num_envs=num_envs, **options)
 
 
 def _with_arguments(func):

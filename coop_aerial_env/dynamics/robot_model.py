@@ -210,6 +210,20 @@ class RobotModel:
             out.append((twist.linear.tolist(), twist.angular.tolist(), bottom))
         return out
 
+    def communicated(self, q_paper: np.ndarray, qdot_paper: np.ndarray) -> np.ndarray:
+        """(B, 8) what each of B agents sends the others, from its paper-form state q_paper, qdot_paper
+        (B, 8) (its measurements, any frame with z vertical): its gripper's linear (3) and angular
+        (3) velocity in gripper axes (m/s, rad/s) and the gripper's roll and pitch (ZYX, rad). One
+        Pinocchio forward-kinematics pass per agent (each agent's numbers do not depend on the
+        others)."""
+        q, v = self._from_paper_rows(q_paper.tolist(), np.ascontiguousarray(qdot_paper, dtype=float))
+        rows = self._gripper_twist_tilt_rows(q, v)
+        out = np.array([lin + ang + bottom for lin, ang, bottom in rows]).reshape(len(rows), 9)
+        roll = np.arctan2(out[:, 7], out[:, 8])
+        pitch = -np.arcsin(np.minimum(np.maximum(out[:, 6], -1.0), 1.0))
+        out[:, 6], out[:, 7] = roll, pitch
+        return out[:, :8]
+
     # ------------------------------------------------------------------ coordinate conversions
     def from_paper(self, q_paper, qdot_paper) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio (q (9,), v (8,)) from the paper's form.

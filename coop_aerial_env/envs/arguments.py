@@ -14,7 +14,7 @@ ARGUMENTS_TABLE = """\
 | physics_hz | float | 240 | physics rate; at 240 Hz the constraint grasp's error stays at 0.008-0.021 mm on both missions (docs/results.md, "Defaults, measured") |
 | control_hz | float | 120 | step rate; a divisor of physics_hz. At 48 Hz the arm's PD loop hits its discrete-time limit |
 | render_size | (int, int) | (640, 480) | rgb_array frame width, height |
-| grasp | str | "constraint" | how the rigid grasps are simulated: "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's model) or "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) |
+| grasp | str | `"tree"` | how the rigid grasps are simulated: "tree" (the team as one multibody tree rooted at the payload: exactly rigid, 3-7x cheaper physics; `sim/tree_world.py`) or "constraint" (one PyBullet fixed constraint per grasp, 200 solver iterations; SPEC's reference model) |
 | infos | str | `"full"` | `"full"`: per-agent dicts (obs_slices, time, frame offset, ground truth, state_true; reward_terms and crash on steps). `"minimal"`: numeric arrays only, the same keys at reset and every step - `time` (), `crash_code` () (0 none, 1 non_finite, 2 floor, 3 tilt, 4 grasp_broken), `reward_terms` (5,) (healthy, position, attitude, control, crash); no ground truth is computed (for TorchRL and other spec-from-reset libraries) |
 | obs_dtype | str | `"float64"` | `"float64"` or `"float32"` observations (float32 for float32 networks, e.g. TorchRL's; the estimators and the baseline always read the float64 values, `core_observations()`) |
 | max_cycles | int or None | None | cap the episode at this many steps (truncation), below the mission's duration / dt |

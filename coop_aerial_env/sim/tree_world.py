@@ -36,7 +36,7 @@ ground truth, so a training loop that never reads the wrench does not pay for it
 A second PyBullet fact this module relies on (tested): `applyExternalForce` on a link (not the
 base) uses the link transform cached at PyBullet's last kinematics update, which a
 `stepSimulation` leaves one substep old - a thrust along the base's z axis would act along the
-attitude of the substep before. `_apply` refreshes the kinematics (`getLinkStates(...,
+attitude of the substep before. `apply_substep` refreshes the kinematics (`getLinkStates(...,
 computeForwardKinematics=1)`) before applying forces.
 
 Units SI, world frame z up.
@@ -56,7 +56,8 @@ import pybullet as p
 from coop_aerial_env.sim.payload import PayloadBody
 from coop_aerial_env.sim.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix_batch, rot_z
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
-from coop_aerial_env.sim.world import _PLANE_GROUP, _ROBOT_GROUP, Actuation, TeamState, World, team_from_flat
+from coop_aerial_env.sim.client import PLANE_GROUP as _PLANE_GROUP, ROBOT_GROUP as _ROBOT_GROUP
+from coop_aerial_env.sim.world import _ZERO_ROW, Actuation, World
 
 # --------------------------------------------------------------------------------- URDF geometry
 
@@ -348,20 +349,21 @@ class TreeWorld(World):
 
     def _build(self) -> None:
         c = self.client
-        self._new_scene()
         veh = self.vehicle
         # the gripper's nominal pose in the base frame, from a throwaway copy of the vehicle
-        probe = p.loadURDF(veh.urdf_path, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        probe = p.loadURDF(veh.urdf_path, basePosition=list(self.origin), flags=p.URDF_USE_INERTIA_FROM_FILE,
+                           physicsClientId=c)
         info = [p.getJointInfo(probe, j, physicsClientId=c) for j in range(p.getNumJoints(probe, physicsClientId=c))]
         self.arm_joint_ids = [next(k for k, f in enumerate(info) if f[1].decode() == n) for n in veh.arm_joints]
         self.gripper_link = next(k for k, f in enumerate(info) if f[12].decode() == veh.gripper_link)
         for j, a in zip(self.arm_joint_ids, veh.arm_nominal):
             p.resetJointState(probe, j, a, 0.0, physicsClientId=c)
         ls = p.getLinkState(probe, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
-        self.gripper_offset = np.array(ls[4])
+        self.gripper_offset = np.array(ls[4]) - self.origin
         p.removeBody(probe, physicsClientId=c)
         self._initial = self._initial_configuration()
         body = self.payload_body
+        urdf_text = getattr(self, "_urdf_text", None)
         with tempfile.TemporaryDirectory(prefix="coop_aerial_team_") as tmp:
             mesh = None
             if body.spec.n_points > 2:
@@ -370,7 +372,9 @@ class TreeWorld(World):
             urdf = Path(tmp) / "team.urdf"
             urdf_text = team_urdf(veh, body, self._initial["yaw"], mesh)
             urdf.write_text(urdf_text)
-            self.team = p.loadURDF(str(urdf), flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            self.team = p.loadURDF(str(urdf), basePosition=list(self.origin), flags=p.URDF_USE_INERTIA_FROM_FILE,
+                                   physicsClientId=c)
+        self._bodies.append(self.team)
         self.payload = self.team
         self.robots, self.constraints = [], []
         names = {p.getJointInfo(self.team, j, physicsClientId=c)[1].decode(): j
@@ -381,6 +385,7 @@ class TreeWorld(World):
         self.arm_joints = np.array([[names[f"{jn}_{i}"] for jn in veh.arm_joints] for i in range(n)])
         base_child_joint = next(f[1].decode() for f in info if f[16] == -1)  # the joint hanging on the base
         self.base_links = [names[f"{base_child_joint}_{i}"] for i in range(n)]
+        self._read_links = self.base_links + self.gripper_links  # one getLinkStates per read
         for link in range(-1, p.getNumJoints(self.team, physicsClientId=c)):
             p.changeDynamics(self.team, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                              physicsClientId=c)
@@ -395,55 +400,71 @@ class TreeWorld(World):
         c = self.client
         pos, rot = self._initial["payload"]
         com, r_in = self.payload_body.inertial_pose_from_payload(pos, rot)
-        p.resetBasePositionAndOrientation(self.team, list(com), list(matrix_to_quat(r_in)), physicsClientId=c)
+        p.resetBasePositionAndOrientation(self.team, list(com + self.origin), list(matrix_to_quat(r_in)),
+                                          physicsClientId=c)
         p.resetBaseVelocity(self.team, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         for joints in self.arm_joints:
             for j, a in zip(joints.tolist(), self.vehicle.arm_nominal):
                 p.resetJointState(self.team, j, -float(a), 0.0, physicsClientId=c)
 
     # ------------------------------------------------------------------ run
-    def _apply(self, commands, in_world: bool) -> None:
-        c, team = self.client, self.team
-        frame = p.WORLD_FRAME if in_world else p.LINK_FRAME
-        # forward kinematics first: PyBullet applies link forces with the link transforms it cached
-        # at its last kinematics update, which a stepSimulation leaves one substep old
-        coms = [s[0] for s in p.getLinkStates(team, self.base_links, 0, 1, physicsClientId=c)]
-        for k, (link, force, torque) in enumerate(commands[0]):
-            p.applyExternalForce(team, link, force, coms[k] if in_world else (0.0, 0.0, 0.0), frame, c)
-            p.applyExternalTorque(team, link, torque, p.LINK_FRAME, c)
-        p.setJointMotorControlArray(team, self._all_arm_joints, p.TORQUE_CONTROL, forces=commands[1],
+    def begin_step(self, act: Actuation) -> None:
+        self._forces = np.asarray(act.force, dtype=float).tolist()
+        self._torques = np.asarray(act.torque, dtype=float).tolist()
+        self._joint_cmd = (-np.asarray(act.joint_torque, dtype=float)).reshape(-1).tolist()  # reversed joints
+        self._in_world = act.force_in_world
+        self._act_arrays = (np.array(act.force, dtype=float), np.array(act.torque, dtype=float))
+        self._states = [self._tree_state()] if self._record_wrench else None
+        self.last_actuation = act
+
+    def apply_substep(self, first: bool = False) -> None:
+        c, team, in_world = self.client, self.team, self._in_world
+        if in_world:
+            # forward kinematics first: PyBullet applies link forces with the link transforms it
+            # cached at its last kinematics update, which a stepSimulation leaves one substep old
+            coms = p.getLinkStates(team, self.base_links, 0, 1, physicsClientId=c)
+            for link, com, force, torque in zip(self.base_links, coms, self._forces, self._torques):
+                p.applyExternalForce(team, link, force, com[0], p.WORLD_FRAME, c)
+                p.applyExternalTorque(team, link, torque, p.LINK_FRAME, c)
+        else:
+            # the same refresh, except before a step's first substep: the state read that ended the
+            # last step (or the reset) computed the kinematics of this very state (the same bits
+            # with or without the refresh, tests/test_vector_env.py)
+            if not first:
+                p.getLinkStates(team, self.base_links, 0, 1, physicsClientId=c)
+            origin = (0.0, 0.0, 0.0)
+            for link, force, torque in zip(self.base_links, self._forces, self._torques):
+                p.applyExternalForce(team, link, force, origin, p.LINK_FRAME, c)
+                p.applyExternalTorque(team, link, torque, p.LINK_FRAME, c)
+        p.setJointMotorControlArray(team, self._all_arm_joints, p.TORQUE_CONTROL, forces=self._joint_cmd,
                                     physicsClientId=c)
 
-    def _commands(self, act: Actuation) -> tuple[list, list]:
-        forces = np.asarray(act.force, dtype=float).tolist()
-        torques = np.asarray(act.torque, dtype=float).tolist()
-        joint = (-np.asarray(act.joint_torque, dtype=float)).reshape(-1).tolist()  # reversed joints
-        return list(zip(self.base_links, forces, torques)), joint
+    def end_substep(self) -> None:
+        if self._states is not None:
+            self._states.append(self._tree_state())
+
+    def finish_step(self) -> None:
+        if self._states is not None:
+            force, torque = self._act_arrays
+            self._wrench, self._deferred = None, self._wrench_of(self._states, force, torque, self._in_world)
+        else:
+            self._wrench, self._deferred = np.full((self.n_agents, 6), np.nan), None
+        self.time += self.dt
 
     def _tree_state(self) -> tuple:
         """The state `_GraspWrenches.substep` takes (flat, as a tuple: converted when the wrench is
-        computed), read from PyBullet now."""
+        computed; the COM position absolute), read from PyBullet now."""
         c, team = self.client, self.team
         com, quat = p.getBasePositionAndOrientation(team, c)
         lin, ang = p.getBaseVelocity(team, c)
         js = p.getJointStates(team, self._all_arm_joints, c)
         return com + quat + lin + ang + tuple(s[0] for s in js) + tuple(s[1] for s in js)
 
-    def _advance(self, act: Actuation) -> tuple[list, np.ndarray]:
+    def _remove_bodies(self) -> None:
         c = self.client
-        commands, in_world = self._commands(act), act.force_in_world
-        force, torque = np.array(act.force, dtype=float), np.array(act.torque, dtype=float)
-        states = [self._tree_state()]
-        for _ in range(self.substeps):
-            self._apply(commands, in_world)
-            p.stepSimulation(c)
-            states.append(self._tree_state())
-        links = p.getLinkStates(self.team, self.gripper_links, 1, 1, physicsClientId=c)
-        gripper_rot = quat_to_matrix_batch(np.array([ls[1] for ls in links]))
-        self._wrench, self._deferred = None, self._wrench_of(states, force, torque, in_world)
-        self.time += self.dt
-        self.last_actuation = act
-        return links, gripper_rot
+        for uid in self._bodies:
+            p.removeBody(uid, physicsClientId=c)
+        self._bodies = []
 
     # The grasp wrench is computed when first read: a training loop that never reads it does not
     # pay for the RNEA (about 60 us a substep); the substeps' states are kept for it.
@@ -468,11 +489,13 @@ class TreeWorld(World):
         return self._deferred
 
     def _wrench_of(self, states: list, force: np.ndarray, torque: np.ndarray, in_world: bool):
-        wrenches, dt, k, memo = self._wrenches, self.physics_dt, len(states) - 1, []
+        wrenches, dt, k, memo, origin = self._wrenches, self.physics_dt, len(states) - 1, [], self.origin
 
         def compute() -> np.ndarray:
             if not memo:
                 x = [np.array(st) for st in states]
+                for xi in x:
+                    xi[0:3] -= origin  # the slot-relative COM (exact)
                 acc = wrenches.substep(x[0], x[1], dt, force, torque, in_world)
                 for s in range(1, k):  # summed in substep order, as World does
                     acc = acc + wrenches.substep(x[s], x[s + 1], dt, force, torque, in_world)
@@ -481,29 +504,21 @@ class TreeWorld(World):
 
         return compute
 
-    def apply_actuation(self, act: Actuation) -> None:
-        self._apply(self._commands(act), act.force_in_world)
-
     # ------------------------------------------------------------------ read
-    def team_state(self) -> TeamState:
-        links = p.getLinkStates(self.team, self.gripper_links, 1, 1, physicsClientId=self.client)
-        return self._read_team(links, None)[0]
-
-    def _read_team(self, links: list, gripper_rot: np.ndarray | None) -> tuple[TeamState, np.ndarray]:
+    def raw_rows(self, pad_to: int | None = None) -> tuple[list, list, tuple]:
         c, team = self.client, self.team
-        bases = p.getLinkStates(team, self.base_links, 1, 1, physicsClientId=c)
+        links = p.getLinkStates(team, self._read_links, 1, 1, physicsClientId=c)
         js = p.getJointStates(team, self._all_arm_joints, physicsClientId=c)
-        flat: list = []
-        ext = flat.extend
-        for key in (0, 1, 6, 7):  # base COM position, quaternion, linear, angular velocity
-            for b in bases:
-                ext(b[key])
-        ext([-s[0] for s in js])  # agent after agent, shoulder first (reversed joints: q = -q')
-        ext([-s[1] for s in js])
-        for key in (0, 6, 7, 1):  # gripper position, linear, angular velocity, quaternion
-            for ls in links:
-                ext(ls[key])
-        return team_from_flat(flat, self.n_agents, self.arm_joints.shape[1], gripper_rot)
+        n = self.n_agents
+        pad = (pad_to or n) - n
+        rows = [ls[0] + ls[1] + ls[6] + ls[7] for ls in links]  # bases, then grippers
+        joints = [(-s[0], -s[1]) for s in js]  # reversed joints: q = -q'
+        if pad:
+            rows = rows[:n] + [_ZERO_ROW] * pad + rows[n:] + [_ZERO_ROW] * pad
+            joints = joints + [(0.0, 0.0)] * (pad * self.arm_joints.shape[1])
+        com, q = p.getBasePositionAndOrientation(team, c)
+        lin, ang = p.getBaseVelocity(team, c)
+        return rows, joints, com + q + lin + ang
 
     def base_rotations(self) -> np.ndarray:
         bases = p.getLinkStates(self.team, self.base_links, 0, 0, physicsClientId=self.client)

@@ -30,24 +30,31 @@ import ctypes.util
 import dataclasses
 import os
 import sys
-import weakref
 
 import numpy as np
 import pybullet as p
-import pybullet_data
 
+from coop_aerial_env.sim.client import (PLANE_GROUP as _PLANE_GROUP, ROBOT_GROUP as _ROBOT_GROUP, SOLVER_ITERATIONS,
+                                        PhysicsClient, slot_origin, slot_spacing)
 from coop_aerial_env.sim.payload import PayloadBody, create_payload_multibody
 from coop_aerial_env.sim.rotations import matrix_to_quat, quat_to_matrix, quat_to_matrix_batch, rot_z
 from coop_aerial_env.sim.scenario import Scenario, initial_base_layout
-from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
+from coop_aerial_env.sim.vehicle import VehicleParams, load_vehicle
+
+__all__ = ["World", "make_world", "team_extent", "SOLVER_ITERATIONS"]
 
 GRASP_MAX_FORCE = 1.0e4  # N, the grasp constraints' force limit (PyBullet's default is 500 N)
-# Constraint-solver iterations per physics step. PyBullet's default (50) leaves the closed chain
-# compliant: on the two_bar yaw swing the two grippers tilt ~5 mrad relative to each other, which
-# is larger than the tilt the heading estimators observe. 200 iterations cut it to ~0.15 mrad.
-SOLVER_ITERATIONS = 200
-_ROBOT_GROUP, _PLANE_GROUP = 1, 2
-GRASP_MODELS = ("constraint", "tree")  # `make_world`'s choices
+GRASP_MODELS = ("tree", "constraint")  # `make_world`'s choices, the default first
+VEHICLE_REACH = 1.0  # m, a bound on a vehicle's distance from its grasp point (arm 0.25 m + base)
+
+
+def team_extent(scenario: Scenario) -> float:
+    """m: how far from the world origin, in x or y, the team flies its mission (start, goal and the
+    grasp layout with the vehicles around it) - what `client.slot_spacing` needs."""
+    spec, mission = scenario.payload, scenario.mission
+    reach = float(np.max(np.abs(np.concatenate([mission.start[:2], mission.goal[:2]]))))
+    radius = float(np.max(np.linalg.norm(spec.grasp_points[:, :2], axis=1)))
+    return reach + radius + VEHICLE_REACH
 
 
 @dataclasses.dataclass
@@ -78,28 +85,9 @@ class TeamState:
 
 
 _TEAM_FIELDS = tuple(f.name for f in dataclasses.fields(TeamState))
+_ZERO_ROW = (0.0,) * 13  # a padded agent's link row (`World.raw_rows`)
 
 
-def team_from_flat(flat: list, n: int, nj: int, gripper_rot: np.ndarray | None) -> tuple[TeamState, np.ndarray]:
-    """TeamState of n vehicles with nj arm joints from the values read from PyBullet, field after
-    field (base COM position, quaternion, linear and angular velocity, joint angles, joint rates,
-    gripper position, linear and angular velocity, quaternion; each (n, k) block agent-major), and
-    the flat array of them all (every field is finite iff it is). `gripper_rot`: the grippers'
-    (n, 3, 3) rotations if already computed."""
-    # one flat array, each field's (N, k) block C-contiguous (as separately built arrays: matmul on
-    # them takes the same path, to the last bit)
-    a = np.array(flat)
-    fields, k = [], 0
-    for size in (3, 4, 3, 3, nj, nj, 3, 3, 3, 4):
-        fields.append(a[k:k + n * size].reshape(n, size))
-        k += n * size
-    pos, quat, lin, ang, jp, jv, gp, gl, ga, gq = fields
-    if gripper_rot is None:
-        rot = quat_to_matrix_batch(np.concatenate([quat, gq]))
-        base_rot, gripper_rot = rot[:n], rot[n:]  # bases, then grippers
-    else:
-        base_rot = quat_to_matrix_batch(quat)
-    return TeamState(pos, quat, base_rot, lin, ang, jp, jv, gp, gripper_rot, gl, ga), a
 
 
 @dataclasses.dataclass
@@ -147,18 +135,25 @@ class StepReading:
 
 
 class World:
-    """A PyBullet scene of one scenario.
+    """A PyBullet scene of one scenario: one team, in a slot of a (possibly shared) client.
 
     Args:
         scenario: the payload and mission (`coop_aerial_env.sim.scenario`).
         physics_hz: physics rate, Hz; an integer multiple of `control_hz`.
         control_hz: rate of `step` calls, Hz.
-        gui: open the PyBullet GUI instead of a headless (DIRECT) client.
+        gui: open the PyBullet GUI instead of a headless (DIRECT) client (own client only).
         vehicle: vehicle parameters (default: `load_vehicle()`).
+        client: the `PhysicsClient` to build into, shared with other teams (`sim/batch.py` steps
+            them); None: a client of its own, which `close()` disconnects.
+        slot: the team's slot in the client (`sim/client.py`; 0 for a lone world).
+
+    Positions read and set through this class are in the world frame of the team, relative to its
+    slot origin `origin` (PyBullet's own coordinates are that plus `origin`).
     """
 
     def __init__(self, scenario: Scenario, physics_hz: float = 240.0, control_hz: float = 48.0,
-                 gui: bool = False, vehicle: VehicleParams | None = None):
+                 gui: bool = False, vehicle: VehicleParams | None = None, client: PhysicsClient | None = None,
+                 slot: int = 0):
         for name, rate in (("physics_hz", physics_hz), ("control_hz", control_hz)):
             if not (np.isfinite(rate) and rate > 0):
                 raise ValueError(f"{name} must be > 0, currently {rate}")
@@ -175,23 +170,18 @@ class World:
         self.physics_dt = 1.0 / self.physics_hz
         self.dt = 1.0 / self.control_hz
         self.payload_body = PayloadBody.from_spec(scenario.payload)
-        if gui:
-            require_display()
-        try:
-            self.client = p.connect(p.GUI if gui else p.DIRECT)
-        except p.error as exc:  # a second GUI in this process
-            self.client = -1
-            reason = str(exc)
-        else:
-            reason = "connect returned -1"
-        if self.client < 0:
-            raise RuntimeError("could not connect to PyBullet" + (
-                " in GUI mode (PyBullet allows one GUI connection per process: is another env with "
-                "render_mode='human' open?)" if gui else "") + f": {reason}")
+        self._owns_client = client is None
+        if client is None:
+            client = PhysicsClient(self.physics_dt, gui=gui)
+        elif client.physics_dt != self.physics_dt:
+            raise ValueError(f"the client steps {client.physics_dt} s, this world {self.physics_dt} s")
+        self.physics = client
+        self.client = client.id
+        self.slot = slot
+        self.origin = slot_origin(slot, slot_spacing(team_extent(scenario)))
         self._closed = False
-        # frees the client when the world is garbage-collected without close() (and at exit); it
-        # holds the client id, not the world
-        self._finalizer = weakref.finalize(self, _disconnect, self.client)
+        self._bodies: list[int] = []
+        self._record_wrench = True
         try:
             self._build()
         except Exception:
@@ -202,26 +192,14 @@ class World:
         self.last_actuation: Actuation | None = None  # the last `step`'s input
 
     # ------------------------------------------------------------------ build
-    def _new_scene(self) -> None:
-        """Empty the client: gravity, the physics step and solver iterations, and the floor (which
-        collides with the robots' group only)."""
-        c = self.client
-        p.resetSimulation(physicsClientId=c)
-        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSolverIterations=SOLVER_ITERATIONS,
-                                    physicsClientId=c)
-        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
-        self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
-        p.setCollisionFilterGroupMask(self.plane, -1, _PLANE_GROUP, _ROBOT_GROUP, physicsClientId=c)
-
     def _build(self) -> None:
         c = self.client
-        self._new_scene()
         veh = self.vehicle
         self.robots: list[int] = []
         for _ in range(self.n_agents):
             uid = p.loadURDF(veh.urdf_path, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
             self.robots.append(uid)
+            self._bodies.append(uid)
         names = {p.getJointInfo(self.robots[0], j, physicsClientId=c)[12].decode():
                  j for j in range(p.getNumJoints(self.robots[0], physicsClientId=c))}
         joints = {p.getJointInfo(self.robots[0], j, physicsClientId=c)[1].decode():
@@ -239,17 +217,19 @@ class World:
             p.setJointMotorControlArray(uid, self.arm_joint_ids, p.VELOCITY_CONTROL, forces=[0.0, 0.0],
                                         physicsClientId=c)
         # gripper pose relative to the base at the nominal arm configuration
-        p.resetBasePositionAndOrientation(self.robots[0], [0, 0, 0], [0, 0, 0, 1], physicsClientId=c)
+        probe = self.robots[0]
+        p.resetBasePositionAndOrientation(probe, list(self.origin), [0, 0, 0, 1], physicsClientId=c)
         for j, a in zip(self.arm_joint_ids, veh.arm_nominal):
-            p.resetJointState(self.robots[0], j, a, 0.0, physicsClientId=c)
-        ls = p.getLinkState(self.robots[0], self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
-        self.gripper_offset = np.array(ls[4])  # m, base frame, nominal arm
+            p.resetJointState(probe, j, a, 0.0, physicsClientId=c)
+        ls = p.getLinkState(probe, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
+        self.gripper_offset = np.array(ls[4]) - self.origin  # m, base frame, nominal arm
         gripper_rot = quat_to_matrix(np.array(ls[5]))
         if not np.allclose(gripper_rot, np.eye(3), atol=1e-9):
             raise ValueError("the URDF's gripper frame must have the base's axes at the nominal arm")
         self._initial = self._initial_configuration()
         pos, rot = self._initial["payload"]
-        self.payload = create_payload_multibody(c, self.payload_body, pos, rot)
+        self.payload = create_payload_multibody(c, self.payload_body, pos + self.origin, rot)
+        self._bodies.append(self.payload)
         p.setCollisionFilterGroupMask(self.payload, -1, _ROBOT_GROUP, _PLANE_GROUP, physicsClientId=c)
         self._place_initial()
         body = self.payload_body
@@ -268,9 +248,18 @@ class World:
             p.changeConstraint(cid, maxForce=GRASP_MAX_FORCE, physicsClientId=c)
             self.constraints.append(cid)
 
+    def _remove_bodies(self) -> None:
+        """Take this team's bodies (and so its constraints) out of the client."""
+        c = self.client
+        for cid in getattr(self, "constraints", []):
+            p.removeConstraint(cid, physicsClientId=c)
+        for uid in self._bodies:
+            p.removeBody(uid, physicsClientId=c)
+        self._bodies, self.constraints = [], []
+
     def _initial_configuration(self) -> dict:
-        """Initial payload pose and each vehicle's base pose: payload at the mission start with the
-        world's axes, every gripper at its grasp point, arm nominal, all at rest."""
+        """Initial payload pose and each vehicle's base pose (slot-relative): payload at the mission
+        start with the world's axes, every gripper at its grasp point, arm nominal, all at rest."""
         spec = self.scenario.payload
         start = np.asarray(self.scenario.mission.start, dtype=float)
         _, yaw = initial_base_layout(spec)
@@ -281,7 +270,7 @@ class World:
     def _place_initial(self) -> None:
         c = self.client
         for uid, base, yaw in zip(self.robots, self._initial["base"], self._initial["yaw"]):
-            p.resetBasePositionAndOrientation(uid, list(base), p.getQuaternionFromEuler([0, 0, yaw]),
+            p.resetBasePositionAndOrientation(uid, list(base + self.origin), p.getQuaternionFromEuler([0, 0, yaw]),
                                               physicsClientId=c)
             p.resetBaseVelocity(uid, [0, 0, 0], [0, 0, 0], physicsClientId=c)
             for j, a in zip(self.arm_joint_ids, self.vehicle.arm_nominal):
@@ -289,7 +278,7 @@ class World:
         pos, rot = self._initial["payload"]
         com, r_in = self.payload_body.inertial_pose_from_payload(pos, rot)
         # resetBasePositionAndOrientation takes the inertial frame's pose
-        p.resetBasePositionAndOrientation(self.payload, list(com), list(matrix_to_quat(r_in)),
+        p.resetBasePositionAndOrientation(self.payload, list(com + self.origin), list(matrix_to_quat(r_in)),
                                           physicsClientId=c)
         p.resetBaseVelocity(self.payload, [0, 0, 0], [0, 0, 0], physicsClientId=c)
 
@@ -297,14 +286,23 @@ class World:
     def reset(self) -> None:
         """Move every body back to the initial hover configuration. Nothing is rebuilt, unless the
         last episode broke the simulation (a non-finite state poisons PyBullet's solver caches, so
-        the scene is then built anew)."""
-        broken = not (np.all(np.isfinite(self.grasp_wrench)) and self.team_state().is_finite()
-                      and self.payload_state().is_finite())
-        if broken:
+        the team's bodies are then built anew)."""
+        if self.broken():
+            self._remove_bodies()
             self._build()
         self._place_initial()
         self.time = 0.0
         self.grasp_wrench = np.zeros((self.n_agents, 6))
+
+    def broken(self) -> bool:
+        """Whether the team's state is not finite."""
+        rows, joints, payload = self.raw_rows()
+        return not (np.isfinite(rows).all() and np.isfinite(joints).all() and np.isfinite(payload).all())
+
+    def _check_own_client(self, call: str) -> None:
+        if not self._owns_client:
+            raise RuntimeError(f"World.{call}() steps the whole client, which this world shares with other "
+                               "teams: step them together (`coop_aerial_env.sim.batch.TeamBatch`)")
 
     def step(self, act: Actuation) -> None:
         """Advance one control period: `substeps` physics steps with `act` re-applied each substep.
@@ -312,58 +310,74 @@ class World:
         Afterwards `grasp_wrench` (N, 6) holds, averaged over the substeps, the force (N) and the
         moment (N m, about the grasp point) that each gripper applies on the payload, world axes.
         """
+        self._check_own_client("step")
         self._advance(act)
 
     def step_and_read(self, act: Actuation) -> StepReading:
-        """`step(act)`, then the state it ends in: equal to `team_state()` and `payload_state()`
-        called right after `step`, from fewer PyBullet queries (the gripper link states that
-        `step` reads for the grasp torques are reused)."""
-        links, gripper_rot = self._advance(act)
-        team, team_raw = self._read_team(links, gripper_rot)
-        payload, payload_raw = self._read_payload()
-        all_of = np.logical_and.reduce  # = ndarray.all, without its Python-level wrapper
-        finite = bool(all_of(np.isfinite(team_raw), axis=None) and all_of(np.isfinite(payload_raw), axis=None))
-        return StepReading(team, payload, finite)
+        """`step(act)`, then the state it ends in (`team_state()`, `payload_state()`)."""
+        self._check_own_client("step_and_read")
+        self._advance(act)
+        team, payload = self.team_state(), self.payload_state()
+        return StepReading(team, payload, team.is_finite() and payload.is_finite())
 
-    def _advance(self, act: Actuation) -> tuple[list, np.ndarray]:
-        """The physics of `step`; returns the grippers' `getLinkState` results (with velocities)
-        at the end and their (N, 3, 3) rotations world <- gripper."""
-        # Hot loop: Python floats converted once per control period (PyBullet parses lists faster
-        # than numpy arrays), PyBullet functions bound locally, positional arguments.
-        c = self.client
-        in_world = act.force_in_world
-        frame = p.WORLD_FRAME if in_world else p.LINK_FRAME
-        robots, joints, constraints = self.robots, self.arm_joint_ids, self.constraints
-        commands = list(zip(robots, np.asarray(act.force, dtype=float).tolist(),
-                            np.asarray(act.torque, dtype=float).tolist(),
-                            np.asarray(act.joint_torque, dtype=float).tolist()))
-        apply_force, apply_torque, motors = p.applyExternalForce, p.applyExternalTorque, p.setJointMotorControlArray
-        base_pose, constraint_state, step_simulation = p.getBasePositionAndOrientation, p.getConstraintState, \
-            p.stepSimulation
-        link_frame, torque_control, origin = p.LINK_FRAME, p.TORQUE_CONTROL, (0.0, 0.0, 0.0)
-        states = []
-        for _ in range(self.substeps):
-            for uid, force, torque, jt in commands:
-                apply_force(uid, -1, force, base_pose(uid, c)[0] if in_world else origin, frame, c)
-                apply_torque(uid, -1, torque, link_frame, c)
-                motors(uid, joints, torque_control, forces=jt, physicsClientId=c)
-            step_simulation(c)
-            states.append([constraint_state(cid, c) for cid in constraints])
-        per_substep = np.array(states)  # (substeps, N, 6)
-        acc = per_substep[0].copy()
-        for s in per_substep[1:]:  # summed in substep order
-            acc += s
-        # getConstraintState: the constraint's wrench on the parent (gripper), force in world axes,
-        # torque in the gripper frame; the gripper's wrench on the payload is its opposite.
-        acc /= -self.substeps
-        g, link_state = self.gripper_link, p.getLinkState
-        links = [link_state(uid, g, 1, 1, c) for uid in robots]
-        gripper_rot = quat_to_matrix_batch(np.array([ls[1] for ls in links]))
-        acc[:, 3:] = (gripper_rot @ acc[:, 3:, None])[:, :, 0]
-        self.grasp_wrench = acc
-        self.time += self.dt
+    def _advance(self, act: Actuation) -> None:
+        self.begin_step(act)
+        for i in range(self.substeps):
+            self.apply_substep(i == 0)
+            self.physics.step()
+            self.end_substep()
+        self.finish_step()
+
+    # The four phases of a step, which `TeamBatch` interleaves over the teams of a client:
+    # begin_step, then per substep apply_substep / (the client's stepSimulation) / end_substep, then
+    # finish_step.
+    def begin_step(self, act: Actuation) -> None:
+        """Take the control period's actuation (Python floats, converted once per step)."""
+        self._commands = list(zip(self.robots, np.asarray(act.force, dtype=float).tolist(),
+                                  np.asarray(act.torque, dtype=float).tolist(),
+                                  np.asarray(act.joint_torque, dtype=float).tolist()))
+        self._in_world = act.force_in_world
+        self._substep_wrenches: list = []
         self.last_actuation = act
-        return links, gripper_rot
+
+    def apply_substep(self, first: bool = False) -> None:
+        """Apply the actuation for the next `stepSimulation` (PyBullet forgets it after one); `first`:
+        the step's first substep."""
+        c, joints, in_world = self.client, self.arm_joint_ids, self._in_world
+        frame = p.WORLD_FRAME if in_world else p.LINK_FRAME
+        for uid, force, torque, jt in self._commands:
+            p.applyExternalForce(uid, -1, force, p.getBasePositionAndOrientation(uid, c)[0] if in_world
+                                 else (0.0, 0.0, 0.0), frame, c)
+            p.applyExternalTorque(uid, -1, torque, p.LINK_FRAME, c)
+            p.setJointMotorControlArray(uid, joints, p.TORQUE_CONTROL, forces=jt, physicsClientId=c)
+
+    def end_substep(self) -> None:
+        """After the client's `stepSimulation`: the grasp constraints' wrenches of the substep."""
+        if self._record_wrench:
+            c = self.client
+            self._substep_wrenches.append([p.getConstraintState(cid, c) for cid in self.constraints])
+
+    def finish_step(self) -> None:
+        """The step's grasp wrench (when recorded) and the clock."""
+        if self._record_wrench:
+            per_substep = np.array(self._substep_wrenches)  # (substeps, N, 6)
+            acc = per_substep.sum(axis=0)
+            # getConstraintState: the constraint's wrench on the parent (gripper), force in world
+            # axes, torque in the gripper frame; the gripper's wrench on the payload is its opposite.
+            acc /= -self.substeps
+            c, g = self.client, self.gripper_link
+            gq = np.array([p.getLinkState(uid, g, 0, 0, c)[1] for uid in self.robots])
+            gripper_rot = quat_to_matrix_batch(gq)
+            acc[:, 3:] = (gripper_rot @ acc[:, 3:, None])[:, :, 0]
+            self.grasp_wrench = acc
+        else:
+            self.grasp_wrench = np.full((self.n_agents, 6), np.nan)
+        self.time += self.dt
+
+    def record_grasp_wrench(self, on: bool) -> None:
+        """Whether steps compute `grasp_wrench` (the ground truth reads it; a training loop that
+        never does can skip it: the wrench is then NaN)."""
+        self._record_wrench = bool(on)
 
     def grasp_wrench_deferred(self):
         """A function of no arguments returning this step's `grasp_wrench` (here already computed;
@@ -374,52 +388,38 @@ class World:
     def apply_actuation(self, act: Actuation) -> None:
         """Apply `act` for the next `stepSimulation` only (what `step` does before each substep);
         for measuring the physics of a loaded scene (`coop_aerial_env.bench`)."""
-        c = self.client
-        frame = p.WORLD_FRAME if act.force_in_world else p.LINK_FRAME
-        for uid, force, torque, jt in zip(self.robots, np.asarray(act.force, dtype=float).tolist(),
-                                          np.asarray(act.torque, dtype=float).tolist(),
-                                          np.asarray(act.joint_torque, dtype=float).tolist()):
-            at = p.getBasePositionAndOrientation(uid, c)[0] if act.force_in_world else (0.0, 0.0, 0.0)
-            p.applyExternalForce(uid, -1, force, at, frame, c)
-            p.applyExternalTorque(uid, -1, torque, p.LINK_FRAME, c)
-            p.setJointMotorControlArray(uid, self.arm_joint_ids, p.TORQUE_CONTROL, forces=jt, physicsClientId=c)
+        self.begin_step(act)
+        self.apply_substep()
 
     # ------------------------------------------------------------------ read
+    def raw_rows(self, pad_to: int | None = None) -> tuple[list, list, tuple]:
+        """The team's state as PyBullet has it now (absolute positions): per vehicle base then per
+        gripper a row of 13 (COM position, quaternion x, y, z, w, linear and angular velocity, world
+        axes), with `pad_to` = M >= N zero rows after each group's N; per arm joint, agent after
+        agent, (angle, rate), zero pairs for the padding; and the payload's COM position,
+        inertial-frame quaternion, COM linear and angular velocity (13)."""
+        c, g, joints = self.client, self.gripper_link, self.arm_joint_ids
+        rows, grippers, js = [], [], []
+        for uid in self.robots:
+            pos, orn = p.getBasePositionAndOrientation(uid, c)
+            lin, ang = p.getBaseVelocity(uid, c)
+            rows.append(pos + orn + lin + ang)
+            ls = p.getLinkState(uid, g, 1, 1, c)
+            grippers.append(ls[0] + ls[1] + ls[6] + ls[7])
+            js += [(s[0], s[1]) for s in p.getJointStates(uid, joints, c)]
+        pad = (pad_to or self.n_agents) - self.n_agents
+        if pad:
+            rows, grippers = rows + [_ZERO_ROW] * pad, grippers + [_ZERO_ROW] * pad
+            js += [(0.0, 0.0)] * (pad * len(joints))
+        com, q = p.getBasePositionAndOrientation(self.payload, c)
+        lin, ang = p.getBaseVelocity(self.payload, c)
+        return rows + grippers, js, com + q + lin + ang
+
     def team_state(self) -> TeamState:
         """The true state of every vehicle, read from PyBullet now (nothing is cached)."""
-        c, g = self.client, self.gripper_link
-        links = [p.getLinkState(uid, g, 1, 1, c) for uid in self.robots]
-        return self._read_team(links, None)[0]
+        from coop_aerial_env.sim.batch import team_state_of
 
-    def _read_team(self, links: list, gripper_rot: np.ndarray | None) -> tuple[TeamState, np.ndarray]:
-        """TeamState from the bases and joints read now and the grippers' `getLinkState` results
-        `links` (with velocities; `gripper_rot` their rotations if already computed); also the
-        flat array of every value read (all finite iff every field is)."""
-        c, joints = self.client, self.arm_joint_ids
-        base_pose, base_vel, joint_states = p.getBasePositionAndOrientation, p.getBaseVelocity, p.getJointStates
-        bases = [base_pose(uid, c) for uid in self.robots]
-        vels = [base_vel(uid, c) for uid in self.robots]
-        js = [joint_states(uid, joints, c) for uid in self.robots]
-        # one flat array, field after field, each field's (N, k) block C-contiguous (as separately
-        # built arrays: matmul on them takes the same path, to the last bit)
-        flat: list = []
-        ext = flat.extend
-        for b in bases:
-            ext(b[0])
-        for b in bases:
-            ext(b[1])
-        for v in vels:
-            ext(v[0])
-        for v in vels:
-            ext(v[1])
-        for s in js:
-            ext([j[0] for j in s])
-        for s in js:
-            ext([j[1] for j in s])
-        for key in (0, 6, 7, 1):  # gripper position, linear, angular velocity, quaternion
-            for ls in links:
-                ext(ls[key])
-        return team_from_flat(flat, len(bases), len(joints), gripper_rot)
+        return team_state_of(self)
 
     def base_rotations(self) -> np.ndarray:
         """(N, 3, 3) base attitudes world <- base, read from PyBullet now (cheaper than `team_state`)."""
@@ -429,37 +429,27 @@ class World:
 
     def payload_state(self) -> PayloadState:
         """The true payload state, read from PyBullet now."""
-        return self._read_payload()[0]
-
-    def _read_payload(self) -> tuple[PayloadState, np.ndarray]:
-        """PayloadState and the (13,) array of the values read (all finite iff every field is)."""
         c = self.client
         com, q = p.getBasePositionAndOrientation(self.payload, c)
         lin, ang = p.getBaseVelocity(self.payload, c)
-        a = np.array(com + q + lin + ang)
-        com = a[0:3]
-        pos, rot = self.payload_body.payload_pose_from_inertial(com, a[3:7])
-        return PayloadState(pos, rot, com, a[7:10], a[10:13]), a
+        com = np.array(com) - self.origin
+        pos, rot = self.payload_body.payload_pose_from_inertial(com, np.array(q))
+        return PayloadState(pos, rot, com, np.array(lin), np.array(ang))
 
     def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent). Afterwards `client` is -1, so a stray call
-        with it raises PyBullet's "not connected" error instead of driving a client that a later
-        world got with the same id."""
+        """Remove the team from a shared client, or disconnect its own client (idempotent).
+        Afterwards `client` is -1."""
         if not self._closed:
             self._closed = True
-            self._finalizer()
+            if self._owns_client:
+                self.physics.close()
+            elif not self.physics.closed:
+                self._remove_bodies()
             self.client = -1
 
     def __reduce__(self):
         raise TypeError(f"a {type(self).__name__} owns a PyBullet client and cannot be pickled or copied; "
                         "copy the env that owns it (its copies rebuild their own world)")
-
-
-def _disconnect(client: int) -> None:
-    try:
-        p.disconnect(physicsClientId=client)
-    except p.error:  # already disconnected
-        pass
 
 
 def require_display() -> None:
@@ -488,11 +478,11 @@ def require_display() -> None:
     x11.XCloseDisplay(handle)
 
 
-def make_world(scenario: Scenario, grasp: str = "constraint", **kwargs) -> World:
-    """The world of `scenario` with the grasp model `grasp`: "constraint" (`World`: one PyBullet
-    fixed constraint per grasp) or "tree" (`coop_aerial_env.sim.tree_world.TreeWorld`: the team as
-    one multibody tree, exactly rigid). `kwargs` go to the world (physics_hz, control_hz, gui,
-    vehicle)."""
+def make_world(scenario: Scenario, grasp: str = "tree", **kwargs) -> World:
+    """The world of `scenario` with the grasp model `grasp`: "tree" (the default,
+    `coop_aerial_env.sim.tree_world.TreeWorld`: the team as one multibody tree, exactly rigid) or
+    "constraint" (`World`: one PyBullet fixed constraint per grasp, the SPEC's reference model).
+    `kwargs` go to the world (physics_hz, control_hz, gui, vehicle, client, slot)."""
     if grasp == "constraint":
         return World(scenario, **kwargs)
     if grasp == "tree":
