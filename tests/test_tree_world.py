@@ -144,14 +144,14 @@ def test_link_forces_need_fresh_kinematics(monkeypatch):
     env = CoopAerialParallelEnv("two_bar", noise="none", grasp="tree")
     w, m, g = env.world, env.world.payload_body.mass, np.array([0.0, 0.0, -9.81])
 
-    def stale_apply(commands, in_world):  # TreeWorld._apply without the forward-kinematics call
-        for link, force, torque in commands[0]:
+    def stale_apply(first=False):  # TreeWorld.apply_substep without the forward-kinematics call
+        for link, force, torque in zip(w.base_links, w._forces, w._torques):
             p.applyExternalForce(w.team, link, force, (0.0, 0.0, 0.0), p.LINK_FRAME, physicsClientId=w.client)
             p.applyExternalTorque(w.team, link, torque, p.LINK_FRAME, physicsClientId=w.client)
-        p.setJointMotorControlArray(w.team, w._all_arm_joints, p.TORQUE_CONTROL, forces=commands[1],
+        p.setJointMotorControlArray(w.team, w._all_arm_joints, p.TORQUE_CONTROL, forces=w._joint_cmd,
                                     physicsClientId=w.client)
 
-    monkeypatch.setattr(w, "_apply", stale_apply)
+    monkeypatch.setattr(w, "apply_substep", stale_apply)
     worst = 0.0
     for _, v0, infos in _fly(env, 120, record=lambda e: e.world.payload_state().linear_velocity.copy()):
         f = infos["drone_0"]["ground_truth"].grasp_wrench[:, :3]

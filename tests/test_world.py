@@ -183,9 +183,10 @@ def test_base_pose_is_the_inertial_frame(world):
     start = np.asarray(world.scenario.mission.start)
     com = np.asarray(world.scenario.payload.com)
     base_pos, _ = p.getBasePositionAndOrientation(world.payload, physicsClientId=c)
-    np.testing.assert_allclose(base_pos, start + com, atol=1e-9)
+    # PyBullet's coordinates are the team's, plus its slot origin (sim/client.py)
+    np.testing.assert_allclose(np.array(base_pos) - world.origin, start + com, atol=1e-9)
     lo, hi = p.getAABB(world.payload, physicsClientId=c)
-    np.testing.assert_allclose((np.array(lo) + np.array(hi)) / 2, start, atol=1e-6)
+    np.testing.assert_allclose((np.array(lo) + np.array(hi)) / 2 - world.origin, start, atol=1e-6)
     ps = world.payload_state()
     np.testing.assert_allclose(ps.position, start, atol=1e-9)
     np.testing.assert_allclose(ps.com_position, start + com, atol=1e-9)
@@ -194,7 +195,10 @@ def test_base_pose_is_the_inertial_frame(world):
         for link in [-1, world.gripper_link]:
             np.testing.assert_allclose(p.getDynamicsInfo(uid, link, physicsClientId=c)[3], 0.0, atol=1e-12)
         ls = p.getLinkState(uid, world.gripper_link, computeForwardKinematics=1, physicsClientId=c)
-        np.testing.assert_allclose(ls[0], ls[4], atol=1e-12)
+        # the link frame's position (ls[4]) comes back in float32 precision (6e-5 m steps at the
+        # slot's 528 m): equal to the COM (ls[0], double) to that precision
+        np.testing.assert_allclose(ls[0], ls[4], atol=1e-4)
+        assert np.float32(ls[4][0]) == ls[4][0], "ls[4] is no longer float32: World may read it again"
 
 
 def test_grippers_start_on_their_grasp_points(world):

@@ -26,7 +26,7 @@ from coop_aerial_env.sim.batch import BatchState, TeamBatch, matvec, tmatvec
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.scenario import Scenario
-from coop_aerial_env.sim.truth import GroundTruth, ground_truth
+from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state_arrays as paper_state
 
 ACTION_MODES = ("thrust", "wrench")
 CRASH_CODES = {None: 0, "non_finite": 1, "floor": 2, "tilt": 3, "grasp_broken": 4}
@@ -50,32 +50,18 @@ class RewardWeights:
     crash_penalty = 10.0
 
 
-def paper_state(rotation: np.ndarray, position: np.ndarray, linear_velocity: np.ndarray,
-                angular_velocity: np.ndarray, joint_position: np.ndarray,
-                joint_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Paper-form q = [x, y, z, phi, theta, psi, eta1, eta2] (..., 8) and its rate qdot (world-axes
-    linear velocity, ZYX Euler rates, joint rates) of the true state (world frame; (..., 3, 3)
-    rotations world <- base, angular velocity in world axes)."""
-    shape = position.shape[:-1]
-    q, qd = np.empty(shape + (8,)), np.empty(shape + (8,))
-    q[..., :3], q[..., 6:] = position, joint_position
-    phi = q[..., 3] = np.arctan2(rotation[..., 2, 1], rotation[..., 2, 2])
-    theta = q[..., 4] = -np.arcsin(np.minimum(np.maximum(rotation[..., 2, 0], -1.0), 1.0))
-    q[..., 5] = np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
-    w = tmatvec(rotation, angular_velocity)  # body axes
-    # the inverse of W(phi, theta) (omega_body = W d(phi, theta, psi)/dt), in closed form
-    cf, sf, ct = np.cos(phi), np.sin(phi), np.cos(theta)
-    yaw_rate = (sf * w[..., 1] + cf * w[..., 2]) / ct
-    qd[..., :3], qd[..., 6:] = linear_velocity, joint_velocity
-    qd[..., 3] = w[..., 0] + yaw_rate * np.sin(theta)
-    qd[..., 4] = cf * w[..., 1] - sf * w[..., 2]
-    qd[..., 5] = yaw_rate
-    return q, qd
-
-
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to (-pi, pi]."""
     return -((-a + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def _mission_key(scenario: Scenario) -> tuple:
+    """A hashable key of what a scenario's reference depends on: its MissionSpec's values and the
+    grasp layout (the PE swing pivots about the leader's grasp point); the family draws new, often
+    equal, specs every reset."""
+    m = scenario.mission
+    return tuple((f.name, np.asarray(getattr(m, f.name)).tobytes()) for f in dataclasses.fields(m)) + (
+        scenario.payload.grasp_points.tobytes(),)
 
 
 @dataclasses.dataclass
@@ -158,10 +144,13 @@ class TransportCore:
             self.max_steps = np.minimum(self.max_steps, int(self.max_cycles))
         self.mission_of = []
         for s in self.scenarios:
-            key = id(s.mission)
+            key = _mission_key(s)
             if key not in self._missions:
                 self._missions[key] = Mission(s)
             self.mission_of.append(key)
+        for key in set(self._missions) - set(self.mission_of):  # missions no team flies any more
+            del self._missions[key]
+        self._reference = {k: v for k, v in self._reference.items() if k[0] in self._missions}
         if self.layout == "family":
             self._family_extra = np.zeros((self.k, self.m, (self.m - 1) + 3 * self.m))
             for k in range(self.k):
@@ -172,7 +161,9 @@ class TransportCore:
 
     def rebuild(self, k: int, scenario: Scenario) -> None:
         """Team k flies `scenario` from its next reset (a new body in the same slot)."""
+        record = self.batch.worlds[k]._record_wrench
         self.batch.rebuild(k, scenario)
+        self.batch.worlds[k].record_grasp_wrench(record)
         self._refresh_teams()
 
     # ------------------------------------------------------------ reset and step
@@ -292,7 +283,7 @@ class TransportCore:
                 hit = np.concatenate([ref.position, euler, ref.linear_velocity, ref.angular_velocity,
                                       [ref.phase == PHASE_PE, ref.phase != PHASE_PE, t / duration],
                                       np.asarray(r, dtype=float).ravel()])
-                if len(self._reference) > 4 * int(self.max_steps.max()) + 16:
+                if len(self._reference) > 2 * len(self._missions) * (int(self.max_steps.max()) + 1) + 16:
                     self._reference.clear()
                 self._reference[key] = hit
             rows.append(hit)

@@ -10,8 +10,9 @@ import pybullet as p
 
 def render_rgb(world, width: int = 640, height: int = 480, distance: float = 1.9, yaw: float = 45.0,
                pitch: float = -30.0) -> np.ndarray:
-    """(height, width, 3) uint8 frame of `world`, the camera aimed at the payload."""
-    target = world.payload_state().position
+    """(height, width, 3) uint8 frame of `world`, the camera aimed at the payload (PyBullet's
+    coordinates: the payload's position plus the team's slot origin, `sim/client.py`)."""
+    target = world.payload_state().position + world.origin
     view = p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2,
                                                physicsClientId=world.client)
     proj = p.computeProjectionMatrixFOV(60.0, width / height, 0.05, 30.0, physicsClientId=world.client)

@@ -158,38 +158,43 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         self.action_mode, self.frames, self.render_mode = action_mode, frames, render_mode
         self.grasp = grasp
         self.infos_mode, self.obs_dtype = infos, np.dtype(obs_dtype)
-        self.core = TransportCore([self.scenario], action_mode=action_mode, noise=noise, frames=frames,
+        self._core = TransportCore([self.scenario], action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz,
                                   grasp=grasp, max_cycles=max_cycles, teams_per_client=1,
                                   gui=(render_mode == "human"))
-        self.core.batch.record_grasp_wrench(infos == "full")
-        self.noise, self.frame_ranges = self.core.noise, self.core.frame_ranges
-        self.world = self.core.batch.worlds[0]
+        self._core.batch.record_grasp_wrench(infos == "full")
+        self.noise, self.frame_ranges = self._core.noise, self._core.frame_ranges
+        self.world = self._core.batch.worlds[0]
         if render_mode is not None:
             self.world.physics.show_floor(self.world.origin)
+        if render_mode == "human":  # the GUI's camera on the team's slot
+            import pybullet as p
+
+            p.resetDebugVisualizerCamera(1.9, 45.0, -30.0, list(self.world.origin + self.scenario.mission.start),
+                                         physicsClientId=self.world.client)
         self.vehicle = self.world.vehicle
         self.mission = Mission(self.scenario)
         self.n = self.scenario.n_agents
         self.possible_agents = [f"drone_{i}" for i in range(self.n)]
         self.agents: list[str] = []
         self.dt = self.world.dt
-        self.max_steps = int(self.core.max_steps[0])
+        self.max_steps = int(self._core.max_steps[0])
         self.max_cycles = max_cycles
         self.grasp_points = self.scenario.payload.grasp_points.copy()
-        self.obs_slices = dict(self.core.obs_slices)
-        self._obs_dim = self.core.obs_dim
-        self._act_dim = self.core.act_dim
+        self.obs_slices = dict(self._core.obs_slices)
+        self._obs_dim = self._core.obs_dim
+        self._act_dim = self._core.act_dim
         self._last_obs = None
         self._build_spaces(self._obs_dim, self._act_dim, self.obs_dtype)
 
     @property
     def _rng(self) -> np.random.Generator:
         """The episode's random generator (odometry frames, noise): the core's team 0's."""
-        return self.core.rngs[0]
+        return self._core.rngs[0]
 
     @_rng.setter
     def _rng(self, rng: np.random.Generator) -> None:
-        self.core.rngs[0] = rng
+        self._core.rngs[0] = rng
 
     @property
     def model(self) -> RobotModel:
@@ -201,7 +206,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
     @property
     def offsets(self) -> OdometryFrames:
         """The agents' odometry-frame offsets of this episode."""
-        return self.core.offsets(0)
+        return self._core.offsets(0)
 
     # ------------------------------------------------------------ spaces
     @property
@@ -219,7 +224,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
 
     def _replay_reset(self, options):
         """reset() from the current generator (`lifecycle.py`)."""
-        out = self.core.reset([0])
+        out = self._core.reset([0])
         self.agents = list(self.possible_agents)
         return self._observations(out), self._infos(out, reset=True)
 
@@ -233,7 +238,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
 
     def _replay_step(self, a: np.ndarray):
         """step() with the validated, clipped (N, act_dim) actions `a` (`lifecycle.py`)."""
-        out = self.core.step(a[None])
+        out = self._core.step(a[None])
         obs = self._observations(out)
         rewards = dict(zip(self.agents, out.rewards[0].tolist()))
         terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
@@ -249,14 +254,14 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         the payload's position (3), roll-pitch-yaw (3), linear (3) and angular (3) velocity, world,
         and time / duration."""
         self._check_open("state")
-        if self.core.state is None:
-            self.core.state = self.core.batch.read()
+        if self._core.state is None:
+            self._core.state = self._core.batch.read()
             from coop_aerial_env.envs.core import paper_state
 
-            st = self.core.state
-            self.core.paper = paper_state(st.rotation, st.position, st.linear_velocity, st.angular_velocity,
+            st = self._core.state
+            self._core.paper = paper_state(st.rotation, st.position, st.linear_velocity, st.angular_velocity,
                                           st.joint_position, st.joint_velocity)
-        return self.core.global_state()[0]
+        return self._core.global_state()[0]
 
     def render(self):
         self._check_open("render")
@@ -271,7 +276,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         if not self._closed:
             self._closed = True
             self.agents = []
-            self.core.close()
+            self._core.close()
 
     def core_observations(self) -> dict[str, np.ndarray]:
         """The last reset/step's observations in float64 whatever `obs_dtype` is (the estimators and
@@ -292,8 +297,8 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         if self.infos_mode == "minimal":  # numeric arrays only, the same keys at reset and every step
             return {a: {"time": np.array(time), "crash_code": np.array(code, dtype=np.int64),
                         "reward_terms": terms[i].copy()} for i, a in enumerate(self.possible_agents)}
-        truth = None if code == CRASH_CODES["non_finite"] else self.core.ground_truth(0)
-        offsets = self.core.offsets(0)
+        truth = None if code == CRASH_CODES["non_finite"] else self._core.ground_truth(0)
+        offsets = self._core.offsets(0)
         infos = {}
         for i, a in enumerate(self.possible_agents):
             info = {"obs_slices": dict(self.obs_slices), "time": time,

@@ -74,7 +74,7 @@ class CoopAerialVectorEnv:
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
                  control_hz: float = 120.0, grasp: str = "tree", infos: str = "minimal", obs_dtype: str = "float64",
                  max_cycles: int | None = None, autoreset_mode: str = "next_step", teams_per_client: int = 16,
-                 render_mode=None, render_size: tuple[int, int] = (640, 480)):
+                 render_mode=None, render_size: tuple[int, int] = (640, 480), random_config=None):
         self._closed = True  # until built
         if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, currently {num_envs!r}")
@@ -84,13 +84,31 @@ class CoopAerialVectorEnv:
             raise ValueError(f"render_mode must be None or 'rgb_array' for a vector env, currently {render_mode!r}")
         check_env_arguments(action_mode, frames, render_mode, infos, obs_dtype, frame_ranges, grasp, max_cycles)
         self.render_size = _render_size(render_size)
-        self.scenario = load_scenario(scenario)
         self.num_envs = int(num_envs)
+        self.family = isinstance(scenario, str) and scenario == "random"
+        if self.family:
+            from coop_aerial_env.envs.random_family import RandomPayloadConfig, draw_payload
+
+            if random_config is not None and not isinstance(random_config, RandomPayloadConfig):
+                raise TypeError(f"random_config must be a RandomPayloadConfig, currently {random_config!r}")
+            self.config = random_config or RandomPayloadConfig()
+            self._draw = draw_payload
+            # every team starts from the family's fixed first draw (as the single family env), so
+            # that the spaces exist before reset; each reset draws the team's own payload
+            first = draw_payload(np.random.default_rng(0), self.config)
+            scenarios, layout, pad_to = [first] * self.num_envs, "family", self.config.n_max
+            self._family_rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        elif random_config is not None:
+            raise ValueError("random_config is for scenario='random'")
+        else:
+            scenarios, layout, pad_to = [load_scenario(scenario)] * self.num_envs, "transport", None
+        self.scenario = scenarios[0]
         self.autoreset_mode, self.infos_mode, self.render_mode = autoreset_mode, infos, render_mode
         self.obs_dtype = np.dtype(obs_dtype)
-        self.core = TransportCore([self.scenario] * self.num_envs, action_mode=action_mode, noise=noise, frames=frames,
+        self.core = TransportCore(scenarios, action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz, grasp=grasp,
-                                  max_cycles=max_cycles, teams_per_client=teams_per_client)
+                                  max_cycles=max_cycles, teams_per_client=teams_per_client, layout=layout,
+                                  pad_to=pad_to)
         self._closed = False
         self.core.batch.record_grasp_wrench(infos == "full")
         if render_mode is not None:
@@ -130,7 +148,11 @@ class CoopAerialVectorEnv:
         teams = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
         for k, s in zip(teams, self._seeds(seed, teams)):
             if s is not None:
-                self.core.rngs[k] = np.random.default_rng(s)
+                if self.family:
+                    self._family_rngs[k] = np.random.default_rng(s)
+                else:
+                    self.core.rngs[k] = np.random.default_rng(s)
+        self._draw_teams(teams)
         out = self.core.reset(teams)
         self._ended[teams] = False
         self._started = True
@@ -144,6 +166,8 @@ class CoopAerialVectorEnv:
         core = self.core
         if self.autoreset_mode == "next_step":
             resetting = self._ended.copy()
+            if resetting.any():
+                self._draw_teams(np.flatnonzero(resetting))
             out = core.step(a, resetting if resetting.any() else None)
             self._ended = out.terminated | out.truncated
             return self._results(out, self._infos(out))
@@ -157,6 +181,7 @@ class CoopAerialVectorEnv:
             final_obs = self._obs(out.observations)
             final_obs[~ended] = 0
             final_info = infos
+            self._draw_teams(np.flatnonzero(ended))
             after = core.reset(np.flatnonzero(ended))
             obs, infos = self._obs(after.observations), self._infos(after)
             infos["final_obs"], infos["_final_obs"] = final_obs, ended
@@ -212,6 +237,22 @@ class CoopAerialVectorEnv:
     def _check_open(self, call: str) -> None:
         if self._closed:
             raise ClosedEnvError(f"{call}() called on a closed {type(self).__name__}; create a new env")
+
+    def _draw_teams(self, teams) -> None:
+        """The randomised family: before teams start an episode, draw each one's payload and the seed
+        of its episode from its family generator (as the single family env's reset), and rebuild
+        the teams whose payload changed."""
+        if not self.family:
+            return
+        from coop_aerial_env.envs.random_family import _same_payload
+
+        for k in teams:
+            rng = self._family_rngs[k]
+            scen = self._draw(rng, self.config)
+            inner_seed = int(rng.integers(2**31 - 1))
+            if not _same_payload(scen.payload, self.core.scenarios[k].payload):
+                self.core.rebuild(int(k), scen)
+            self.core.rngs[k] = np.random.default_rng(inner_seed)
 
     def _seeds(self, seed, teams) -> list:
         if seed is None:

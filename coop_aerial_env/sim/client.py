@@ -87,6 +87,7 @@ class PhysicsClient:
                 " in GUI mode (PyBullet allows one GUI connection per process: is another env with "
                 "render_mode='human' open?)" if gui else "") + f": {reason}")
         self.gui, self.physics_dt = gui, float(physics_dt)
+        self.teams = 0  # teams built into this client (`World` counts itself in and out)
         self._finalizer = weakref.finalize(self, _disconnect, self.id)
         self._visual_floors: set[int] = set()
         c = self.id

@@ -359,7 +359,7 @@ class TreeWorld(World):
         for j, a in zip(self.arm_joint_ids, veh.arm_nominal):
             p.resetJointState(probe, j, a, 0.0, physicsClientId=c)
         ls = p.getLinkState(probe, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
-        self.gripper_offset = np.array(ls[4]) - self.origin
+        self.gripper_offset = np.array(ls[0]) - self.origin  # the link COM = the gripper origin (ls[4] is float32)
         p.removeBody(probe, physicsClientId=c)
         self._initial = self._initial_configuration()
         body = self.payload_body

@@ -7,7 +7,6 @@ agents, agent 0 (the leader) first.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
@@ -20,53 +19,32 @@ rotation_to_euler_batch = matrix_to_euler_batch  # the former name (one implemen
 
 def paper_state(team: TeamState) -> tuple[np.ndarray, np.ndarray]:
     """True paper-form (N, 8) q = [x, y, z, phi, theta, psi, eta1, eta2] (world; m, rad) and (N, 8)
-    qdot (world-axes linear velocity, ZYX Euler rates, joint rates)."""
-    R = team.rotation
-    n = len(R)
-    q, qd = np.empty((n, 8)), np.empty((n, 8))
-    q[:, :3], q[:, 6:] = team.position, team.joint_position
-    # = rotations.matrix_to_euler_batch(R), written into q's columns (elementwise: the same values)
-    np.arctan2(R[:, 2, 1], R[:, 2, 2], out=q[:, 3])  # phi = atan2(R21, R22)
-    np.negative(np.arcsin(np.minimum(np.maximum(R[:, 2, 0], -1.0), 1.0)), out=q[:, 4])  # theta = -asin(R20)
-    np.arctan2(R[:, 1, 0], R[:, 0, 0], out=q[:, 5])  # psi = atan2(R10, R00)
-    omega_body = R.transpose(0, 2, 1) @ team.angular_velocity[:, :, None]  # (N, 3, 1), base axes
-    # rotations.euler_rate_matrix, batched, row-major, from Python floats (math.cos/sin are the
-    # libm functions np.cos/np.sin use for float64, and * and - round the same)
-    cos, sin, rows = math.cos, math.sin, []
-    for phi, theta in q[:, 3:5].tolist():
-        cf, sf, ct, st = cos(phi), sin(phi), cos(theta), sin(theta)
-        rows += (1.0, 0.0, -st, 0.0, cf, sf * ct, 0.0, -sf, cf * ct)
-    qd[:, :3], qd[:, 6:] = team.linear_velocity, team.joint_velocity
-    qd[:, 3:6] = _solve(np.array(rows).reshape(n, 3, 3), omega_body)[:, :, 0]
+    qdot (world-axes linear velocity, ZYX Euler rates, joint rates) of a `TeamState`."""
+    return paper_state_arrays(team.rotation, team.position, team.linear_velocity, team.angular_velocity,
+                              team.joint_position, team.joint_velocity)
+
+
+def paper_state_arrays(rotation: np.ndarray, position: np.ndarray, linear_velocity: np.ndarray,
+                angular_velocity: np.ndarray, joint_position: np.ndarray,
+                joint_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paper-form q = [x, y, z, phi, theta, psi, eta1, eta2] (..., 8) and its rate qdot (world-axes
+    linear velocity, ZYX Euler rates, joint rates) of the true state (world frame; (..., 3, 3)
+    rotations world <- base, angular velocity in world axes)."""
+    shape = position.shape[:-1]
+    q, qd = np.empty(shape + (8,)), np.empty(shape + (8,))
+    q[..., :3], q[..., 6:] = position, joint_position
+    phi = q[..., 3] = np.arctan2(rotation[..., 2, 1], rotation[..., 2, 2])
+    theta = q[..., 4] = -np.arcsin(np.minimum(np.maximum(rotation[..., 2, 0], -1.0), 1.0))
+    q[..., 5] = np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
+    w = (angular_velocity[..., None, :] @ rotation)[..., 0, :]  # R^T omega: body axes
+    # the inverse of W(phi, theta) (omega_body = W d(phi, theta, psi)/dt), in closed form
+    cf, sf, ct = np.cos(phi), np.sin(phi), np.cos(theta)
+    yaw_rate = (sf * w[..., 1] + cf * w[..., 2]) / ct
+    qd[..., :3], qd[..., 6:] = linear_velocity, joint_velocity
+    qd[..., 3] = w[..., 0] + yaw_rate * np.sin(theta)
+    qd[..., 4] = cf * w[..., 1] - sf * w[..., 2]
+    qd[..., 5] = yaw_rate
     return q, qd
-
-
-try:  # np.linalg.solve's own gufunc and error state, without its per-call argument checks (~4 us)
-    from numpy._core._ufunc_config import _extobj_contextvar
-    from numpy.linalg import _umath_linalg
-    from numpy.linalg._linalg import _raise_linalgerror_singular
-
-    def _solve_extobj():
-        """The error state `np.linalg.solve` runs under, as `np.errstate` sets it (every error
-        category set explicitly; only the ufunc buffer size is taken from the state at import,
-        and a float64 gufunc call needs no buffering)."""
-        with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
-                         under="ignore"):
-            return _extobj_contextvar.get()
-
-    _SOLVE_EXTOBJ = _solve_extobj()
-
-    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """np.linalg.solve(a, b) for float64 stacks a (K, 3, 3), b (K, 3, 1): the same LAPACK call,
-        under the same error state (set on numpy's context variable directly: cheaper than
-        entering a new `np.errstate`)."""
-        token = _extobj_contextvar.set(_SOLVE_EXTOBJ)
-        try:
-            return _umath_linalg.solve(a, b, signature="dd->d")
-        finally:
-            _extobj_contextvar.reset(token)
-except ImportError:  # pragma: no cover - another numpy layout
-    _solve = np.linalg.solve
 
 
 @dataclasses.dataclass(eq=False)

@@ -176,6 +176,7 @@ class World:
         elif client.physics_dt != self.physics_dt:
             raise ValueError(f"the client steps {client.physics_dt} s, this world {self.physics_dt} s")
         self.physics = client
+        client.teams += 1
         self.client = client.id
         self.slot = slot
         self.origin = slot_origin(slot, slot_spacing(team_extent(scenario)))
@@ -222,8 +223,10 @@ class World:
         for j, a in zip(self.arm_joint_ids, veh.arm_nominal):
             p.resetJointState(probe, j, a, 0.0, physicsClientId=c)
         ls = p.getLinkState(probe, self.gripper_link, computeForwardKinematics=1, physicsClientId=c)
-        self.gripper_offset = np.array(ls[4]) - self.origin  # m, base frame, nominal arm
-        gripper_rot = quat_to_matrix(np.array(ls[5]))
+        # ls[0], the link COM (= the gripper frame origin, URDF): getLinkState gives the link frame pose
+        # (ls[4], ls[5]) in float32 precision, 1e-5 m at the slot coordinates
+        self.gripper_offset = np.array(ls[0]) - self.origin  # m, base frame, nominal arm
+        gripper_rot = quat_to_matrix(np.array(ls[1]))
         if not np.allclose(gripper_rot, np.eye(3), atol=1e-9):
             raise ValueError("the URDF's gripper frame must have the base's axes at the nominal arm")
         self._initial = self._initial_configuration()
@@ -300,7 +303,7 @@ class World:
         return not (np.isfinite(rows).all() and np.isfinite(joints).all() and np.isfinite(payload).all())
 
     def _check_own_client(self, call: str) -> None:
-        if not self._owns_client:
+        if self.physics.teams > 1:
             raise RuntimeError(f"World.{call}() steps the whole client, which this world shares with other "
                                "teams: step them together (`coop_aerial_env.sim.batch.TeamBatch`)")
 
@@ -441,6 +444,7 @@ class World:
         Afterwards `client` is -1."""
         if not self._closed:
             self._closed = True
+            self.physics.teams -= 1
             if self._owns_client:
                 self.physics.close()
             elif not self.physics.closed:
