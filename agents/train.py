@@ -4,11 +4,20 @@
         --timesteps 50000 --seed 0 --out runs/ppo_two_bar_est
 
 One network acts for every agent on its own observation (the wrapped env of `EnvSpec`,
-`coop_aerial_env/wrappers/factory.py`, with the agent one-hot appended); `agents/sb3_adaptor.py`
-turns n_envs teams of M agents into n_envs x M SB3 environments. Observations are normalised by a
-running mean / variance (SB3's VecNormalize; rewards too, for learning only). `--timesteps` counts
-agent-slot transitions (SB3's convention: n_envs x M per team step); the team steps flown are
-timesteps / M.
+`coop_aerial_env/wrappers/factory.py`, with the agent one-hot appended), n_envs teams of M agents
+as n_envs x M SB3 environments. Two routes (the same slots and infos; each team's first episode
+bit for bit the same, later episodes seeded differently):
+- batched (`agents/sb3_vector.py`): the n_envs teams stepped as arrays in this process by the
+  batched core (`coop_aerial_env.vector_env`). For the raw observation only (`--wrapper plain`,
+  no `--residual`; `--scenario random` where the vector env takes the random family): the
+  estimates, privileged-truth and residual wrappers wrap one team's ParallelEnv and are not
+  batched yet.
+- per-team (`agents/sb3_adaptor.py`): one wrapped ParallelEnv per team, in subprocesses
+  (`--subproc`) or in this process; every configuration.
+`--batched auto` (the default) takes the batched route where it can and `--subproc` is not `yes`,
+and prints which route it took (stderr). Observations are normalised by a running mean /
+variance (SB3's VecNormalize; rewards too, for learning only). `--timesteps` counts agent-slot
+transitions (SB3's convention: n_envs x M per team step); the team steps flown are timesteps / M.
 
 Written to --out: `model.zip`, `obs_norm.npz`, `coop_aerial.json` (the checkpoint: `agents/policy.py`),
 `checkpoints/step_<t>.zip` (+ `step_<t>_obs_norm.npz`) every --checkpoint-freq, `best/` (best
@@ -26,6 +35,7 @@ import csv
 import json
 import resource
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -60,7 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--n-envs", type=int, default=1, help="teams simulated in parallel")
     p.add_argument("--subproc", choices=("auto", "yes", "no"), default="auto",
-                   help="teams in subprocesses (auto: when n-envs > 1)")
+                   help="per-team route: teams in subprocesses (auto: when n-envs > 1)")
+    p.add_argument("--batched", choices=("auto", "yes", "no"), default="auto",
+                   help="step the n-envs teams as arrays in this process (agents/sb3_vector.py); only for the raw "
+                        "observation (--wrapper plain, no --residual; --scenario random where the vector env takes "
+                        "the random family): the estimates, privileged and residual wrappers are not batched yet "
+                        "and keep the per-team adaptor. auto: batched where the configuration allows it and "
+                        "--subproc is not yes")
     p.add_argument("--eval-freq", type=int, default=10_000,
                    help="timesteps between evaluations, and one at the end (0: no evaluation at all)")
     p.add_argument("--eval-episodes", type=int, default=2)
@@ -239,6 +255,14 @@ def check_args(args) -> EnvSpec:
     check_writable_dir(args.out)
     require_extra("rl", ("torch", "stable_baselines3", "tqdm", "tensorboard"), "coop-aerial train")
     spec = spec_from_args(args)
+    if args.batched == "yes":
+        from agents.sb3_vector import batched_unsupported
+
+        reason = batched_unsupported(spec)
+        if reason is not None:
+            raise ValueError(f"--batched yes: {reason}; use --batched auto or no")
+        if args.subproc == "yes":
+            raise ValueError("--batched yes steps the teams in this process; it cannot take --subproc yes")
     try:   # the wrapped env once: the pipeline preset, the residual base, the random family's overrides
         spec.make().close()
     except TypeError as exc:
@@ -252,6 +276,20 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def choose_route(args, spec: EnvSpec) -> tuple[bool, str]:
+    """(batched, a line naming the route and why) for --batched and --subproc (the module docstring)."""
+    from agents.sb3_vector import batched_unsupported
+
+    reason = batched_unsupported(spec)
+    if args.batched == "no":
+        return False, "per-team adaptor (agents/sb3_adaptor.py): --batched no"
+    if args.batched == "auto" and reason is not None:
+        return False, f"per-team adaptor (agents/sb3_adaptor.py): {reason}"
+    if args.batched == "auto" and args.subproc == "yes":
+        return False, "per-team adaptor (agents/sb3_adaptor.py): --subproc yes"
+    return True, f"batched VecEnv (agents/sb3_vector.py): {args.n_envs} teams stepped as arrays in this process"
 
 
 def train_main(argv=None) -> int:
@@ -269,8 +307,16 @@ def train_main(argv=None) -> int:
     spec = spec_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    subproc = args.n_envs > 1 if args.subproc == "auto" else args.subproc == "yes"
-    venv = SharedPolicyVecEnv(spec, n_envs=args.n_envs, subproc=subproc, seed=args.seed)
+    batched, route = choose_route(args, spec)
+    print(f"coop-aerial train: {route}", file=sys.stderr)
+    if batched:
+        from agents.sb3_vector import BatchedSharedPolicyVecEnv
+
+        subproc = False
+        venv = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=args.n_envs, seed=args.seed)
+    else:
+        subproc = args.n_envs > 1 if args.subproc == "auto" else args.subproc == "yes"
+        venv = SharedPolicyVecEnv(spec, n_envs=args.n_envs, subproc=subproc, seed=args.seed)
     vec = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
     policy_kwargs = dict(net_arch=[64, 64], log_std_init=args.log_std_init)
     if args.algo == "ppo":
@@ -284,7 +330,8 @@ def train_main(argv=None) -> int:
                     device="cpu", verbose=0)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     meta = {"format": FORMAT, "algo": args.algo, "env": spec.to_dict(), "seed": args.seed,
-            "timesteps": args.timesteps, "n_envs": args.n_envs, "subproc": subproc, "slots_per_team": venv.m,
+            "timesteps": args.timesteps, "n_envs": args.n_envs, "subproc": subproc, "batched": batched,
+            "slots_per_team": venv.m,
             "argv": list(argv) if argv is not None else None}
     (out / SPEC_FILE).write_text(json.dumps(meta, indent=2))
     cb, norm_of = _callbacks(args, spec, out, vec)
@@ -321,7 +368,7 @@ def train_main(argv=None) -> int:
            "cpu_s_main": round(cpu_main, 1), "cpu_s_children": round(cpu_children, 1),
            "cpu_s": round(cpu_main + cpu_children, 1),
            "slot_steps_per_cpu_s_train": round(model.num_timesteps / max(cpu_main + cpu_children - cb.eval_cpu, 1e-9), 1),
-           "n_envs": args.n_envs, "subproc": subproc}
+           "n_envs": args.n_envs, "subproc": subproc, "batched": batched}
     (out / "throughput.json").write_text(json.dumps(thr, indent=2))
     print(json.dumps({"out": str(out), "final_eval": final, **thr}))
     return 0
