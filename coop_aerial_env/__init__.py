@@ -49,7 +49,7 @@ def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render
                                  render_mode=render_mode, **options)
 
 
-def vector_env(scenario="two_bar", num_envs: int = 16, **options):
+def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, **options):
     """K = `num_envs` teams of the task stepped as arrays (`coop_aerial_env.envs.vector.CoopAerialVectorEnv`;
     its docstring holds the shapes, the autoreset modes and the infos): observations (K, N, D),
     actions (K, N, A), rewards, terminations and truncations (K, N).
@@ -60,10 +60,24 @@ def vector_env(scenario="two_bar", num_envs: int = 16, **options):
 
     `options`: `autoreset_mode` ("next_step", "same_step", "disabled"), `teams_per_client`,
     `infos` ("minimal" by default here), and the single env's arguments.
-    """
-    from coop_aerial_env.envs.vector import CoopAerialVectorEnv
 
-    return CoopAerialVectorEnv(scenario=scenario, num_envs=num_envs, **options)
+    `num_workers` = W > 1 steps the teams in W worker processes, K / W each, through shared memory
+    (`coop_aerial_env.envs.vector_workers.WorkerVectorEnv`: the same API and the same results, bit
+    for bit; `start_method` "forkserver" (default) or "spawn", `worker_timeout` s); W = 1 (the
+    default) is the in-process env (those two options then unused).
+    """
+    from coop_aerial_env.envs.vector_workers import DEFAULT_WORKER_TIMEOUT, check_worker_options
+
+    num_workers, start_method, worker_timeout = check_worker_options(
+        num_workers, options.pop("start_method", None), options.pop("worker_timeout", DEFAULT_WORKER_TIMEOUT))
+    if num_workers == 1:
+        from coop_aerial_env.envs.vector import CoopAerialVectorEnv
+
+        return CoopAerialVectorEnv(scenario=scenario, num_envs=num_envs, **options)
+    from coop_aerial_env.envs.vector_workers import WorkerVectorEnv
+
+    return WorkerVectorEnv(scenario=scenario, num_envs=num_envs, num_workers=num_workers, start_method=start_method,
+                           worker_timeout=worker_timeout, **options)
 
 
 def _with_arguments(func):
