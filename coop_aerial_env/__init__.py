@@ -6,7 +6,8 @@ Layout (the folders show the architecture):
 - `dynamics/`: the Pinocchio model of one aerial manipulator (M, C, g, Jacobians, input map).
 - `estimation/`: observers and estimators of the paper (and ours).
 - `control/`: controllers (the simple tracking controller; the paper's controller lives in `baselines`).
-- `envs/`: the PettingZoo ParallelEnv and the Gymnasium view.
+- `envs/`: the task's step over a batch of teams (`core.py`), the PettingZoo ParallelEnv (its K = 1
+  view), the vector env (K teams; in worker processes), the Gymnasium views.
 - `wrappers/`: observation wrappers.
 
 Conventions: world frame z up, gravity -9.81 m/s^2 along z, SI units, angles in rad; paper-form agent
@@ -16,6 +17,7 @@ its own odometry frame (`sim/noise.py`).
 
     import coop_aerial_env
     env = coop_aerial_env.parallel_env(scenario="two_bar", action_mode="thrust", noise="paper")
+    venv = coop_aerial_env.vector_env(scenario="two_bar", num_envs=64)   # K teams as arrays
 """
 
 from __future__ import annotations
@@ -112,7 +114,10 @@ def _register() -> None:
     except ImportError:  # pragma: no cover - gymnasium is a core dependency
         return
     if "CoopAerial-v0" not in gymnasium.registry:
-        gymnasium.register(id="CoopAerial-v0", entry_point="coop_aerial_env.envs.gym_env:CoopAerialGymEnv")
+        # make_vec("CoopAerial-v0", num_envs=K) without a vectorization mode takes the batched team
+        # view (envs/gym_vector.py), as Gymnasium does for CartPole
+        gymnasium.register(id="CoopAerial-v0", entry_point="coop_aerial_env.envs.gym_env:CoopAerialGymEnv",
+                           vector_entry_point="coop_aerial_env.envs.gym_vector:CoopAerialTeamVectorEnv")
 
 
 _register()
