@@ -1,7 +1,11 @@
 """The rerunnable mission check of the baseline policy: seeded episodes per scenario and variant.
 
-    coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30
+    coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30 [--grasp tree]
     coop-aerial mission-check --bench 600      # controller cost per agent per step
+
+The env's grasp model is `--grasp` (default "tree", the env's; "constraint": the SPEC's reference
+model); every episode record and table row names it (a log line without one was flown with
+"constraint", release 0.1's default).
 
 Episode k of every (scenario, variant) uses `env.reset(seed=k)`: the same odometry frames and the
 same noise draws for every variant (the env draws the noise from its own seeded generator, a fixed
@@ -19,7 +23,7 @@ Per episode, from the simulator's ground truth (the policy never sees it):
   mode the normalised action);
 - the largest base tilt over the episode, deg.
 
-`run_check` returns one row (dict) per (scenario, variant) with the means/stds over episodes;
+`run_check` returns one row (dict) per (scenario, variant, grasp) with the means/stds over episodes;
 `main(argv)` prints them as a Markdown table.
 """
 
@@ -33,7 +37,7 @@ import time
 
 import numpy as np
 
-from coop_aerial_env.cli import ArgumentParser
+from coop_aerial_env.cli import ArgumentParser, add_grasp_option
 
 SUCCESS_RADIUS = 0.1  # m
 
@@ -54,6 +58,7 @@ class EpisodeResult:
     max_tilt_deg: float
     steps: int
     wall_time: float
+    grasp: str
 
     @property
     def success(self) -> bool:
@@ -61,12 +66,13 @@ class EpisodeResult:
 
 
 def run_episode(scenario, variant: str, seed: int, noise="paper", action_mode: str = "thrust",
-                frames: str = "local", policy_kwargs: dict | None = None) -> EpisodeResult:
-    """Fly one seeded episode of `variant` on `scenario` and measure it against ground truth."""
+                frames: str = "local", policy_kwargs: dict | None = None, grasp: str = "tree") -> EpisodeResult:
+    """Fly one seeded episode of `variant` on `scenario` (the env's grasp model `grasp`) and measure
+    it against ground truth."""
     import coop_aerial_env
     from baselines.policy import make_policy
 
-    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise, frames=frames)
+    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise, frames=frames, grasp=grasp)
     try:
         policy = make_policy(variant, env, **(policy_kwargs or {}))
         obs, infos = env.reset(seed=seed)
@@ -100,7 +106,7 @@ def run_episode(scenario, variant: str, seed: int, noise="paper", action_mode: s
                          float(np.sqrt(np.mean(errs ** 2))) if errs.size else float("nan"),
                          float(np.mean(fint)) if fint else float("nan"), float(np.max(fint)) if fint else float("nan"),
                          float(np.mean(sat)) if sat else float("nan"), float(np.max(tilt)) if tilt else float("nan"),
-                         steps, wall)
+                         steps, wall, str(grasp))
 
 
 def _run(args) -> EpisodeResult:
@@ -115,13 +121,13 @@ def _stat(values) -> dict:
 
 
 def summarise(results: list[EpisodeResult]) -> list[dict]:
-    """One row per (scenario, variant), in first-seen order."""
-    keys = list(dict.fromkeys((r.scenario, r.variant) for r in results))
+    """One row per (scenario, variant, grasp model), in first-seen order."""
+    keys = list(dict.fromkeys((r.scenario, r.variant, r.grasp) for r in results))
     rows = []
-    for scen, var in keys:
-        rs = [r for r in results if (r.scenario, r.variant) == (scen, var)]
+    for scen, var, grasp in keys:
+        rs = [r for r in results if (r.scenario, r.variant, r.grasp) == (scen, var, grasp)]
         rows.append({
-            "scenario": scen, "variant": var, "episodes": len(rs),
+            "scenario": scen, "variant": var, "grasp": grasp, "episodes": len(rs),
             "success_rate": float(np.mean([r.success for r in rs])),
             "crashes": int(sum(r.crashed is not None for r in rs)),
             "crash_kinds": sorted({r.crashed for r in rs if r.crashed is not None}),
@@ -136,11 +142,12 @@ def summarise(results: list[EpisodeResult]) -> list[dict]:
     return rows
 
 
-def check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path=None) -> None:
+def check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path=None,
+               grasp: str = "tree") -> None:
     """Everything `run_check` can check before flying (in this process, not in a worker); ValueError
     naming the bad value."""
     from baselines.policy import VARIANTS
-    from coop_aerial_env.cli import check_writable_dir
+    from coop_aerial_env.cli import GRASP_MODELS, check_writable_dir
     from coop_aerial_env.sim.noise import NoiseModel
     from coop_aerial_env.sim.scenario import load_scenario
 
@@ -164,6 +171,8 @@ def check_args(scenarios, episodes, noise, action_mode, variants, workers, frame
         raise ValueError(f"action_mode must be 'thrust' or 'wrench', got {action_mode!r}")
     if frames not in ("local", "shared"):
         raise ValueError(f"frames must be 'local' or 'shared', got {frames!r}")
+    if grasp not in GRASP_MODELS:
+        raise ValueError(f"grasp must be one of {GRASP_MODELS}, got {grasp!r}")
     if log_path is not None:
         from pathlib import Path
 
@@ -174,13 +183,13 @@ def check_args(scenarios, episodes, noise, action_mode, variants, workers, frame
 
 def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise="paper", action_mode: str = "thrust",
               variants=("paper", "nominal"), workers: int = 2, frames: str = "local", seed0: int = 0,
-              policy_kwargs: dict | None = None, log_path=None) -> list[dict]:
+              policy_kwargs: dict | None = None, log_path=None, grasp: str = "tree") -> list[dict]:
     """Run `episodes` seeded episodes (seeds seed0 .. seed0 + episodes - 1) of every variant on
-    every scenario; return the summary rows (`summarise`). workers > 1 uses a process pool. Jobs
+    every scenario, with the env's grasp model `grasp`; return the summary rows (`summarise`). workers > 1 uses a process pool. Jobs
     run seed by seed (every scenario and variant of seed k before seed k + 1); with `log_path`,
     each finished episode is appended to that file as one JSON line (`load_log` reads it back)."""
-    check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path)
-    jobs = [(s, v, seed0 + k, noise, action_mode, frames, policy_kwargs)
+    check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path, grasp)
+    jobs = [(s, v, seed0 + k, noise, action_mode, frames, policy_kwargs, grasp)
             for k in range(episodes) for s in scenarios for v in variants]
     results = []
 
@@ -227,9 +236,10 @@ def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise
 
 
 def load_log(path) -> list[EpisodeResult]:
-    """The episodes a `run_check(..., log_path=path)` run has written so far."""
+    """The episodes a `run_check(..., log_path=path)` run has written so far. A line without a
+    "grasp" key was written before the option existed: flown with "constraint" (release 0.1's default)."""
     with open(path) as f:
-        return [EpisodeResult(**json.loads(line)) for line in f if line.strip()]
+        return [EpisodeResult(**{"grasp": "constraint", **json.loads(line)}) for line in f if line.strip()]
 
 
 def markdown(rows: list[dict]) -> str:
@@ -237,19 +247,19 @@ def markdown(rows: list[dict]) -> str:
     def f(d, scale=1.0, digits=3):
         return f"{d['mean'] * scale:.{digits}f} +- {d['std'] * scale:.{digits}f}"
 
-    head = ("| scenario | variant | episodes | success | crashes | final error (m) | tracking RMSE after PE (m) "
+    head = ("| scenario | variant | grasp | episodes | success | crashes | final error (m) | tracking RMSE after PE (m) "
             "| internal force mean / max (N) | saturated ticks | max tilt (deg) |")
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         crashes = f"{r['crashes']}" + (f" ({', '.join(r['crash_kinds'])})" if r["crash_kinds"] else "")
-        lines.append(f"| {r['scenario']} | {r['variant']} | {r['episodes']} | {100 * r['success_rate']:.0f} % | {crashes} "
+        lines.append(f"| {r['scenario']} | {r['variant']} | {r.get('grasp', 'constraint')} | {r['episodes']} | {100 * r['success_rate']:.0f} % | {crashes} "
                      f"| {f(r['final_error'])} | {f(r['tracking_rmse'])} | {f(r['internal_force_mean'], digits=2)} / "
                      f"{f(r['internal_force_max'], digits=1)} | {f(r['saturation'], 100, 1)} % | {f(r['max_tilt_deg'], digits=1)} |")
     return "\n".join(lines)
 
 
 def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, noise="paper",
-              action_mode: str = "thrust", seed: int = 0) -> dict:
+              action_mode: str = "thrust", seed: int = 0, grasp: str = "tree") -> dict:
     """Controller cost: CPU seconds (time.process_time, robust on a shared machine) per agent per
     control step of the policy's per-agent part (filter, frame relation, planner, IK, eqs. 34-36,
     cascade and allocation: `BaselinePolicy.control`), and of the estimation pipeline's
@@ -257,7 +267,7 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
     import coop_aerial_env
     from baselines.policy import make_policy
 
-    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise)
+    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise, grasp=grasp)
     try:
         policy = make_policy(variant, env)
         obs, _ = env.reset(seed=seed)
@@ -280,7 +290,7 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
     finally:
         env.close()
     agents = len(names)
-    return {"scenario": str(scenario), "variant": variant, "steps": n, "agents": agents,
+    return {"scenario": str(scenario), "variant": variant, "grasp": grasp, "steps": n, "agents": agents,
             "controller_ms_per_agent_step": 1e3 * t_ctl / (n * agents),
             "estimation_ms_per_agent_step": 1e3 * t_est / (n * agents)}
 
@@ -294,6 +304,7 @@ def main(argv=None) -> int:
     p.add_argument("--variants", nargs="+", default=["paper", "nominal"])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--frames", default="local", choices=["local", "shared"])
+    add_grasp_option(p)
     p.add_argument("--seed0", type=int, default=0)
     p.add_argument("--kinematics", default=None, choices=["estimated", "layout"],
                    help="override the policy's source of rho/heading (default: the variant's)")
@@ -312,15 +323,16 @@ def main(argv=None) -> int:
         except (TypeError, UnicodeDecodeError) as exc:
             raise ValueError(f"--from-log {a.from_log!r} is not a mission-check log: {exc}") from None
         print(markdown(summarise(results)))
-        print(f"\n{len(results)} episodes from {a.from_log}")
+        grasps = ", ".join(dict.fromkeys(r.grasp for r in results)) or "-"
+        print(f"\n{len(results)} episodes from {a.from_log} (grasp {grasps})")
         return 0
     if a.bench < 0:
         raise ValueError(f"--bench must be a number of steps >= 1, got {a.bench}")
     if a.bench:
         for scen in a.scenarios:
             for var in a.variants:
-                b = benchmark(scen, var, a.bench, a.noise, a.action_mode)
-                print(f"{b['scenario']} {b['variant']}: controller {b['controller_ms_per_agent_step']:.3f} ms CPU "
+                b = benchmark(scen, var, a.bench, a.noise, a.action_mode, grasp=a.grasp)
+                print(f"{b['scenario']} {b['variant']} (grasp {b['grasp']}): controller {b['controller_ms_per_agent_step']:.3f} ms CPU "
                       f"per agent per step, estimation pipeline {b['estimation_ms_per_agent_step']:.3f} ms "
                       f"({b['steps']} steps, {b['agents']} agents)")
         return 0
@@ -335,13 +347,14 @@ def main(argv=None) -> int:
 
     try:
         rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames,
-                         a.seed0, kw, a.log)
+                         a.seed0, kw, a.log, a.grasp)
     except WorkerDied as exc:
         print(f"coop-aerial mission-check: error: {exc}" + (f"; the finished episodes are in {a.log}" if a.log else ""),
               file=sys.stderr)
         return 1
     print(markdown(rows))
     print(f"\n{a.episodes} episodes per row, noise={a.noise}, action_mode={a.action_mode}, frames={a.frames}, "
+          f"grasp={a.grasp}, "
           f"seeds {a.seed0}..{a.seed0 + a.episodes - 1}; {time.perf_counter() - t0:.0f} s wall")
     return 0
 

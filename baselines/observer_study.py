@@ -5,7 +5,8 @@ the payload mass built from it) with the smaller error, and by how much?
 
 Method
 ------
-1. Record each episode ONCE (`record_episode`): the env (`thrust` mode, `frames="local"`) flown by
+1. Record each episode ONCE (`record_episode`): the env (`thrust` mode, `frames="local"`, grasp model
+   `StudySettings.grasp`, default "tree" - the env's; `--grasp constraint`: the SPEC's reference model) flown by
    `TeamTracker` from the true state; per step and agent the observation slices `q`, `qdot` (paper
    form, own odometry frame, noisy if noise="paper") and `tau_applied`, and the ground-truth vertical
    grasp force `grasp_wrench_odom[:, 2]` (the force each gripper applies ON the payload, odometry
@@ -60,7 +61,7 @@ invariant (the env is otherwise deterministic and TeamTracker flies from the tru
 noise-free episodes (mission and hover) are recorded once per scenario, with the first seed; the
 noisy missions once per seed.
 
-    PYTHONPATH=/work/main /work/venv/bin/python -m baselines.observer_study --out-dir docs
+    PYTHONPATH=/work/main /work/venv/bin/python -m baselines.observer_study --out-dir docs [--grasp tree]
 
 prints the tables and writes docs/observer_study.png; the measured results, the command's wall time
 and the reading are in docs/observer_study.md (`--quick`: a short two_bar check).
@@ -76,7 +77,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coop_aerial_env.cli import ArgumentParser
+from coop_aerial_env.cli import GRASP_MODELS, ArgumentParser, add_grasp_option
 import coop_aerial_env
 from coop_aerial_env.control.tracking import TeamTracker
 from coop_aerial_env.dynamics.robot_model import RobotModel
@@ -139,7 +140,7 @@ class Recording:
     step; q, qdot (K+1, N, 8) paper form, each agent's odometry frame; tau (K+1, N, 8) the generalized
     input held over the step that ended there (zeros at index 0), Pinocchio coordinates; fz_true
     (K+1, N) N, true vertical force each gripper applies on the payload (index 0 from reset's truth,
-    before any step: 0); payload_mass kg (true)."""
+    before any step: 0); payload_mass kg (true); grasp: the env's grasp model."""
 
     scenario: str
     noise: str
@@ -153,6 +154,7 @@ class Recording:
     fz_true: np.ndarray
     payload_mass: float
     crashed: str | None = None
+    grasp: str = "tree"
 
 
 class _MemoModel(RobotModel):
@@ -206,11 +208,11 @@ def _default_model() -> RobotModel:
 
 
 def record_episode(scenario: str, noise: str = "none", seed: int = 0, duration: float | None = None,
-                   hold: bool = False) -> Recording:
+                   hold: bool = False, grasp: str = "tree") -> Recording:
     """Fly one episode with TeamTracker (the mission, or hovering at the start pose with hold=True) for
-    `duration` s (None: the scenario's full episode) and record every agent's observations and true
-    grasp f_z. A crash ends the recording early (`crashed` names it)."""
-    env = coop_aerial_env.parallel_env(scenario, action_mode="thrust", noise=noise, frames="local")
+    `duration` s (None: the scenario's full episode) with the env's grasp model `grasp`, and record
+    every agent's observations and true grasp f_z. A crash ends the recording early (`crashed` names it)."""
+    env = coop_aerial_env.parallel_env(scenario, action_mode="thrust", noise=noise, frames="local", grasp=grasp)
     try:
         obs, infos = env.reset(seed=seed)
         tracker = TeamTracker(env, hold=hold)
@@ -242,7 +244,7 @@ def record_episode(scenario: str, noise: str = "none", seed: int = 0, duration: 
             if any(trunc.values()):
                 break
         return Recording(scenario, noise, seed, hold, float(env.dt), np.array(ts), np.array(qs),
-                         np.array(qds), np.array(taus), np.array(fz), mass, crashed)
+                         np.array(qds), np.array(taus), np.array(fz), mass, crashed, grasp)
     finally:
         env.close()
 
@@ -353,7 +355,8 @@ def mass_errors(t: np.ndarray, fz: np.ndarray, mass_true: float, settle: float =
 # --------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class StudySettings:
-    """What a run used. Gains: `fo_gains` K_o (1/s); `st_scales` x DEFAULT_DERIVATIVE_BOUND. Times in s."""
+    """What a run used. Gains: `fo_gains` K_o (1/s); `st_scales` x DEFAULT_DERIVATIVE_BOUND. Times in s.
+    grasp: the env's grasp model of every recorded episode ("tree", the env's default, or "constraint")."""
 
     scenarios: tuple[str, ...] = ("two_bar", "three_triangle")
     noises: tuple[str, ...] = ("none", "paper")
@@ -367,10 +370,13 @@ class StudySettings:
     band_fraction: float = BAND_FRACTION
     min_hold: float = MIN_HOLD
     compare_times: tuple[float, ...] = DEFAULT_COMPARE_TIMES
+    grasp: str = "tree"
 
     def __post_init__(self):
         from coop_aerial_env.sim.scenario import load_scenario
 
+        if self.grasp not in GRASP_MODELS:
+            raise ValueError(f"grasp must be one of {GRASP_MODELS}, currently {self.grasp!r}")
         if not self.scenarios:
             raise ValueError("scenarios must not be empty")
         for scen in self.scenarios:
@@ -474,7 +480,7 @@ def run_study(settings: StudySettings | None = None, out_dir=None, verbose: bool
     crashes: dict = {}
     for sc in s.scenarios:
         # convergence: noise-free hover, observers switched on at hover_start
-        rec = record_episode(sc, "none", s.seeds[0], s.hover_duration, hold=True)
+        rec = record_episode(sc, "none", s.seeds[0], s.hover_duration, hold=True, grasp=s.grasp)
         if rec.crashed:
             raise RuntimeError(f"{sc}: the hover episode crashed ({rec.crashed}); no convergence metric")
         k0 = int(np.searchsorted(rec.t, s.hover_start - 1e-9))
@@ -498,7 +504,7 @@ def run_study(settings: StudySettings | None = None, out_dir=None, verbose: bool
         # errors: the missions
         for nz in s.noises:
             for seed in (s.seeds[:1] if nz == "none" else s.seeds):
-                rec = record_episode(sc, nz, seed, s.mission_duration)
+                rec = record_episode(sc, nz, seed, s.mission_duration, grasp=s.grasp)
                 log(f"{sc}: mission noise={nz} seed={seed} recorded ({len(rec.t) - 1} steps"
                     f"{', crash ' + str(rec.crashed) if rec.crashed else ''})")
                 if rec.crashed:
@@ -586,7 +592,7 @@ def format_table(result: StudyResult) -> str:
     """Markdown: the equal-convergence-time comparison, then every (scenario, noise, observer, gain)."""
     s = result.settings
     lines = [
-        f"Convergence: noise-free hover step of the team's sum f_z (the eq. 29 mass) to within "
+        f"Grasp model `{s.grasp}`. Convergence: noise-free hover step of the team's sum f_z (the eq. 29 mass) to within "
         f"{100 * s.band_fraction:g} % of m_o g, "
         f"observers switched on at t = {s.hover_start:g} s of the hover; errors over the missions' "
         f"t >= {s.settle:g} s; seeds {', '.join(map(str, s.seeds))} (noise-free: first seed only).",
@@ -685,8 +691,8 @@ def plot(result: StudyResult, path) -> None:
             ax.grid(True, which="both", alpha=0.3)
             if row == 0 and col == 0:
                 ax.legend(fontsize=7, loc="best")
-    fig.suptitle(f"Momentum observers: error vs convergence time ({len(result.settings.seeds)} noisy seeds); "
-                 "labels: K_o (blue), L scale (red)", fontsize=10)
+    fig.suptitle(f"Momentum observers: error vs convergence time ({len(result.settings.seeds)} noisy seeds, "
+                 f"grasp {result.settings.grasp}); labels: K_o (blue), L scale (red)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -702,6 +708,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noises", nargs="+", default=None)
     ap.add_argument("--fo-gains", nargs="+", type=float, default=None, help="K_o values, 1/s")
     ap.add_argument("--st-scales", nargs="+", type=float, default=None, help="scales of DEFAULT_DERIVATIVE_BOUND")
+    add_grasp_option(ap)
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     base = (StudySettings(scenarios=("two_bar",), seeds=(0,), fo_gains=QUICK_FO_GAINS, st_scales=QUICK_ST_SCALES,
@@ -709,6 +716,7 @@ def main(argv=None) -> int:
             if a.quick else StudySettings())
     over = {k: tuple(v) for k, v in (("seeds", a.seeds), ("scenarios", a.scenarios), ("noises", a.noises),
                                      ("fo_gains", a.fo_gains), ("st_scales", a.st_scales)) if v is not None}
+    over["grasp"] = a.grasp
     settings = dataclasses.replace(base, **over)   # ValueError naming a bad value (one line: coop_aerial_env.cli)
     if a.out_dir is not None:
         from coop_aerial_env.cli import check_writable_dir, require_extra

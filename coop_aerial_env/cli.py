@@ -1,6 +1,6 @@
 """The `coop-aerial` command.
 
-    coop-aerial demo [--scenario two_bar] [--action-mode thrust] [--noise paper] [--out out/demo]
+    coop-aerial demo [--scenario two_bar] [--action-mode thrust] [--noise paper] [--grasp tree] [--out out/demo]
     coop-aerial bench [--json] ...
     coop-aerial evaluate | table2 | leaderboard | train | observer-study | mission-check ...
 
@@ -26,6 +26,11 @@ from pathlib import Path
 import numpy as np
 
 PACKAGE = "coop-aerial-env"
+
+# the env's grasp models, its default first (`coop_aerial_env.parallel_env(grasp=...)`)
+GRASP_MODELS = ("tree", "constraint")
+GRASP_HELP = ("grasp model: tree (default: exact rigid grasp, sim/tree_world.py) or constraint "
+              "(PyBullet fixed constraints, SPEC's reference model)")
 
 
 # ------------------------------------------------------------------ shared by the subcommands
@@ -67,6 +72,11 @@ def has_modules(*modules: str) -> bool:
     except MissingExtra:
         return False
     return True
+
+
+def add_grasp_option(parser: argparse.ArgumentParser, flag: str = "--grasp") -> None:
+    """The subcommands' `--grasp` option: one of GRASP_MODELS, default the env's ("tree")."""
+    parser.add_argument(flag, default=GRASP_MODELS[0], choices=GRASP_MODELS, help=GRASP_HELP)
 
 
 def check_writable_dir(path: "str | Path", what: str = "--out") -> Path:
@@ -237,7 +247,8 @@ def _fly_demo(args, env, out: Path, write_video) -> int:
     after = t >= pe
     spec = env.scenario.payload
     print(f"coop-aerial demo: {env.scenario.name}, {env.n} agents, action mode {env.action_mode}, noise {args.noise}, "
-          f"frames {args.frames}, {env.world.physics_hz:g} Hz physics / {env.world.control_hz:g} Hz control")
+          f"frames {args.frames}, grasp {args.grasp}, {env.world.physics_hz:g} Hz physics / "
+          f"{env.world.control_hz:g} Hz control")
     print(f"  policy              {label}")
     print(f"  steps               {step} ({env.world.time:.2f} s simulated in {wall:.1f} s wall)")
     print(f"  outcome             {'crash: ' + crash if crash else 'no crash'}")
@@ -263,7 +274,7 @@ def _fly_demo(args, env, out: Path, write_video) -> int:
         paths.append(_save_png(frame, out / "final_frame.png"))
         if len(t):
             title = (f"{env.scenario.name}, policy {args.policy}, noise {args.noise}, seed {args.seed}, "
-                     f"{env.action_mode} mode")
+                     f"{env.action_mode} mode, grasp {args.grasp}")
             paths.append(_plot_flight(log, env, out / "flight.png", title))
     if args.video and frames:
         paths.append(write_video(frames, out / "episode.gif", fps=args.fps))
@@ -385,8 +396,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
     d.add_argument("--noise", default="paper", help="none, paper or a scale factor (default paper)")
     d.add_argument("--frames", default="local", choices=["local", "shared"])
-    d.add_argument("--grasp", default="constraint", choices=["constraint", "tree"],
-                   help="grasp model: PyBullet constraints (default) or the multibody tree (sim/tree_world.py)")
+    add_grasp_option(d)
     d.add_argument("--policy", default="paper", choices=["paper", "first_order", "improved", "nominal", "tracker"],
                    help="scripted baseline variant, or the simple tracking controller (default paper)")
     d.add_argument("--seed", type=int, default=0)

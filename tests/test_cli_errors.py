@@ -56,6 +56,7 @@ def test_demo_bad_arguments(capsys, tmp_path, a_file, no_flight):
     _one_line_error(capsys, ["demo", "--out", str(a_file / "sub")], str(a_file), "is a file")
     _one_line_error(capsys, ["demo", "--action-mode", "force", *out], "'force'")
     _one_line_error(capsys, ["demo", "--scenario"], "--scenario")
+    _one_line_error(capsys, ["demo", "--grasp", "glue", *out], "'glue'", "'tree'")
     assert not (tmp_path / "demo").exists()
 
 
@@ -75,6 +76,7 @@ def test_observer_study_bad_arguments(capsys, a_file):
     _one_line_error(capsys, ["observer-study", "--quick", "--fo-gains", "-1"], "fo_gains", "-1")
     _one_line_error(capsys, ["observer-study", "--quick", "--seeds", "-1"], "seeds", "-1")
     _one_line_error(capsys, ["observer-study", "--quick", "--out-dir", str(a_file)], str(a_file))
+    _one_line_error(capsys, ["observer-study", "--quick", "--grasp", "glue"], "'glue'")
 
 
 def test_mission_check_bad_arguments_are_caught_before_the_pool(capsys, tmp_path, a_file):
@@ -87,6 +89,7 @@ def test_mission_check_bad_arguments_are_caught_before_the_pool(capsys, tmp_path
     _one_line_error(capsys, ["mission-check", "--log", str(a_file / "log.jsonl")], str(a_file))
     _one_line_error(capsys, ["mission-check", "--from-log", str(tmp_path / "none.jsonl")], "none.jsonl")
     _one_line_error(capsys, ["mission-check", "--bench", "-5"], "--bench", "-5")
+    _one_line_error(capsys, ["mission-check", "--episodes", "1", "--grasp", "glue"], "'glue'")
 
 
 def test_evaluate_table2_leaderboard_bad_arguments(capsys, tmp_path, a_file, no_flight):
@@ -100,6 +103,8 @@ def test_evaluate_table2_leaderboard_bad_arguments(capsys, tmp_path, a_file, no_
     _one_line_error(capsys, ["table2", "--workers", "0", "--scenarios", "two_bar", "--out", str(tmp_path / "t2")],
                     "workers", "0")
     _one_line_error(capsys, ["leaderboard", "--entries", "nobody", "--out-dir", str(tmp_path)], "nobody")
+    _one_line_error(capsys, ["evaluate", "--grasp", "glue", *out], "'glue'")
+    _one_line_error(capsys, ["table2", "--grasp", "glue", "--out", str(tmp_path / "t2")], "'glue'")
     assert not (tmp_path / "ev").exists() and not (tmp_path / "t2").exists()
 
 

@@ -1,6 +1,7 @@
 """Policy specs of the evaluation (baselines/evaluation/policies.py) and the leaderboard's files."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,6 +9,8 @@ import pytest
 import coop_aerial_env
 from baselines.evaluation import leaderboard
 from baselines.evaluation.policies import RandomPolicy, check_policy_spec, make_policy
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -103,3 +106,39 @@ def test_entry_scenario_subset(tmp_path):
                           "frames": "local"},
              "entries": {"bar_only": {**e.as_dict(), "tasks": {task: row}}}}
     assert "| bar_only (two_bar only) |" in leaderboard.format_leaderboard(board)
+
+
+def test_leaderboard_task_set_v2_never_merges_a_v1_file(tmp_path, capsys, monkeypatch):
+    """Task set v2 is v1's tasks flown with grasp "tree"; the committed v1 file (grasp "constraint", no key)
+    is refused for a run of some entries (before anything is flown) and replaced by a run of all of them."""
+    assert leaderboard.TASK_SET_VERSION == "v2" and leaderboard.GRASP == "tree"
+    wanted = leaderboard.task_set()
+    assert wanted["grasp"] == "tree" and wanted["version"] == "v2"
+    assert leaderboard.RUNS_DIR.name == "v2"                     # v1's evaluation folders are not reused
+    v1 = json.loads((REPO / "leaderboard.json").read_text())
+    assert v1["task_set"]["version"] == "v1" and "grasp" not in v1["task_set"]
+    assert "grasp model `constraint`" in leaderboard.format_leaderboard(v1)
+    board = tmp_path / "leaderboard.json"
+    board.write_text(json.dumps(v1))
+    def refuse(*a, **k):
+        raise AssertionError("an env was built before the task set was checked")
+
+    monkeypatch.setattr(coop_aerial_env, "parallel_env", refuse)
+    with pytest.raises(ValueError, match=r"task set v1 \(grasp constraint.*not task set v2 \(grasp tree") as exc:
+        leaderboard.run_leaderboard(["random"], out_dir=tmp_path, runs_dir=tmp_path / "runs", progress=False)
+    assert "grasp: None there, 'tree' now" in str(exc.value) and "version: 'v1' there, 'v2' now" in str(exc.value)
+    assert json.loads(board.read_text()) == v1 and not (tmp_path / "runs").exists()
+    assert not (tmp_path / "LEADERBOARD.md").exists()
+    # the command line says it in one line, exit status 2
+    from baselines.evaluation.cli import leaderboard_main
+
+    assert leaderboard_main(["--entries", "random", "--out-dir", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "task set v1" in err[0] and "--out-dir" in err[0]
+    # a run of every entry replaces it (said on stderr); a file of the same task set keeps its rows
+    assert leaderboard._existing_entries(board, wanted, all_names=True) == {}
+    assert "is replaced by task set v2" in capsys.readouterr().err
+    same = {"task_set": wanted, "entries": {"random": {"tasks": {}}}}
+    board.write_text(json.dumps(same))
+    assert leaderboard._existing_entries(board, wanted, all_names=False) == same["entries"]
+    assert "grasp model `tree`" in leaderboard.format_leaderboard({"task_set": wanted, "entries": {}})

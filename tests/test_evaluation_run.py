@@ -5,6 +5,7 @@ Shortened scenarios (tests/data/eval_*.toml: 2 s PE, 2.5 s transport, window t >
 estimator runs side by side, and their errors are checked against the simulator's ground truth.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -82,6 +83,34 @@ def test_resume_after_interruption_runs_only_missing_episodes(tmp_path):
     # a different identity in the same folder is refused, naming the key
     with pytest.raises(ValueError, match="noise"):
         run_evaluation(_config(policy="hover", noise="none"), out, workers=1, progress=False)
+
+
+def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_path, capsys):
+    """A folder flown with grasp="constraint" (release 0.1's default: its run.json has no grasp key) resumes
+    only with grasp="constraint"; a rerun with the default (tree) is refused, naming the key, before flying."""
+    assert EvalConfig(scenario="two_bar", policy="random").grasp == "tree"
+    assert "grasp" not in _config(grasp="constraint").identity()          # the identity of release 0.1's folders
+    assert _config().identity()["grasp"] == "tree"
+    out = tmp_path / "constraint_run"
+    cfg = _config(grasp="constraint", estimators=(), episodes=1)
+    res = run_evaluation(cfg, out, workers=1, progress=False)
+    assert res["grasp"] == "constraint" and "grasp constraint" in (out / "results.md").read_text()
+    assert "grasp" not in json.loads((out / "run.json").read_text())
+    with pytest.raises(ValueError, match=r"grasp: None there, 'tree' asked"):
+        run_evaluation(dataclasses.replace(cfg, grasp="tree"), out, workers=1, progress=False)
+    # the command line's default is the tree too: refused with one line naming the key, status 2
+    argv = ["--scenario", cfg.scenario, "--policy", "random", "--estimators", "none", "--episodes", "1",
+            "--noise", "paper", "--seed", "5", "--t-eval", "1", "--out", str(out), "--no-progress"]
+    assert evaluate_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "grasp" in err and "'tree' asked" in err
+    # the same folder resumes with the constraint model (nothing flown again) and is unchanged
+    flown = []
+    again = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: flown.append(rec.index))
+    assert flown == [] and again["grasp"] == "constraint"
+    with pytest.raises(ValueError, match="grasp must be one of"):
+        run_evaluation(_config(grasp="glue"), tmp_path / "glue", workers=1, progress=False)
+    assert not (tmp_path / "glue").exists()
 
 
 def test_bad_scenario_or_policy_fails_cleanly(tmp_path, capsys):

@@ -4,6 +4,7 @@ and the two named tracking RMSEs."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -179,3 +180,34 @@ def test_tracking_rmse_is_named_in_every_table():
            "return": {"mean": 1.0, "std": 0.0}}
     assert "payload tracking RMSE (whole episode) 0.1000" in markdown_table(res)
     assert "tracking RMSE after PE (m)" in markdown([])
+
+
+def test_every_table_names_its_grasp_model(tmp_path):
+    """Each tool's output says which grasp model flew it; results written before the option existed
+    (no grasp key) read as "constraint", release 0.1's default."""
+    from baselines import mission_check, observer_study
+    from baselines.evaluation import table2
+    from baselines.evaluation.results import markdown_table
+
+    res = {"scenario": "two_bar", "policy": "p", "action_mode": "thrust", "noise": "paper", "episodes": 1, "seed": 0,
+           "estimators": {}, "tracking_rmse": {"mean": 0.1, "std": 0.0}, "success_rate": 1.0,
+           "return": {"mean": 1.0, "std": 0.0}}
+    assert "/ grasp constraint /" in markdown_table(res)
+    assert "/ grasp tree /" in markdown_table({**res, "grasp": "tree"})
+    meta = {"episodes": 30, "noise": "paper", "action_mode": "thrust", "policy": "improved", "frames": "local",
+            "t_eval": 10.0, "wall_time_s": 1.0, "workers": 2, "machine": {"processor": "cpu", "cpus": 2}}
+    assert "grasp constraint" in table2.format_table([], meta).splitlines()[0]
+    assert "grasp tree" in table2.format_table([], {**meta, "grasp": "tree"}).splitlines()[0]
+    # mission-check: the committed log (release 0.1) reads as constraint; a new row names its model
+    old = mission_check.load_log(REPO / "docs" / "mission_check_30.jsonl")
+    assert {r.grasp for r in old} == {"constraint"}
+    rows = mission_check.summarise(old[:1] + [dataclasses.replace(old[0], grasp="tree")])
+    assert [r["grasp"] for r in rows] == ["constraint", "tree"]         # the models are never pooled
+    table = mission_check.markdown(rows)
+    assert "| variant | grasp |" in table and "| constraint |" in table and "| tree |" in table
+    settings = observer_study.StudySettings()
+    assert settings.grasp == "tree"
+    empty = observer_study.StudyResult([], [], settings, 0.0, {}, {})
+    assert observer_study.format_table(empty).startswith("Grasp model `tree`.")
+    with pytest.raises(ValueError, match="grasp"):
+        observer_study.StudySettings(grasp="glue")

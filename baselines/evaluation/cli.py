@@ -2,9 +2,9 @@
 
     coop-aerial evaluate --scenario NAME|FILE.toml --policy NAME|module:callable|sb3:PATH.zip
                          [--estimators all|a,b,c|none] [--episodes 30] [--noise paper]
-                         [--action-mode thrust] [--frames local] [--seed 0] [--t-eval 10] [--pipeline P]
-                         [--workers N] [--out DIR] [--no-progress]
-    coop-aerial table2 [--episodes 30] [--workers N] [--out out/table2]
+                         [--action-mode thrust] [--frames local] [--grasp tree] [--seed 0] [--t-eval 10]
+                         [--pipeline P] [--workers N] [--out DIR] [--no-progress]
+    coop-aerial table2 [--episodes 30] [--grasp tree] [--workers N] [--out out/table2]
     coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--out-dir .]
 
 Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sys
 
-from coop_aerial_env.cli import ArgumentParser, MissingExtra, has_modules, one_line
+from coop_aerial_env.cli import ArgumentParser, MissingExtra, add_grasp_option, has_modules, one_line
 
 __all__ = ["evaluate_main", "table2_main", "leaderboard_main"]
 
@@ -67,8 +67,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", default="paper", help="none, paper or a scale (default paper)")
     p.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
     p.add_argument("--frames", default="local", choices=["local", "shared"])
-    p.add_argument("--grasp", default="constraint", choices=["constraint", "tree"],
-                   help="grasp model: PyBullet constraints (default) or the multibody tree")
+    add_grasp_option(p)
     p.add_argument("--seed", type=int, default=0, help="episode k uses seed + k (default 0)")
     p.add_argument("--t-eval", type=float, default=10.0, help="start of the metric window, s (default 10)")
     p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
@@ -132,7 +131,7 @@ def table2_main(argv: list[str] | None = None) -> int:
 def leaderboard_main(argv: list[str] | None = None) -> int:
     from baselines.evaluation import leaderboard
 
-    return _guarded("leaderboard", leaderboard.main, argv, "out/leaderboard")
+    return _guarded("leaderboard", leaderboard.main, argv, f"the --runs-dir folder (default {leaderboard.RUNS_DIR})")
 
 
 if __name__ == "__main__":   # python -m baselines.evaluation.cli evaluate ...

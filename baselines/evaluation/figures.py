@@ -9,7 +9,7 @@
   (NaN: a line starts where the estimate becomes valid). Headings (rad) are averaged on the circle
   (`metrics.circular_mean`, the band +- the circular std), so that +pi and -pi average to pi, not 0.
 
-Every figure's title names the scenario, the policy, the noise and the seeds; the vertical lines are
+Every figure's title names the scenario, the policy, the noise, the grasp model and the seeds; the vertical lines are
 labelled (dashed: the end of the PE phase; dotted: the metric window's start t_eval); the 3-D panel
 has equal axes.
 """
@@ -113,7 +113,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
 
     pe = load_scenario(config.scenario).mission.pe_duration
     title = (f"{Path(str(config.scenario)).stem}, policy {config.policy}, noise {config.noise}, "
-             f"{len(series)} runs ({_seeds(records)})")
+             f"grasp {getattr(config, 'grasp', 'constraint')}, {len(series)} runs ({_seeds(records)})")
     written = []
 
     fig = plt.figure(figsize=(6.5, 5.5))

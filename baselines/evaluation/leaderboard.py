@@ -1,8 +1,17 @@
 """The leaderboard: a fixed, versioned task set, every registered entry, LEADERBOARD.md + leaderboard.json.
 
-Task set `TASK_SET_VERSION` ("v1"): `two_bar` and `three_triangle` x noise `none` and `paper`,
-`thrust` mode, local odometry frames, `EPISODES` = 10 episodes a task with seeds 0..9 (episode k:
-seed k, for the env and the policy), metric window t >= 10 s. Changing any of this is a new version.
+Task set `TASK_SET_VERSION` ("v2"): `two_bar` and `three_triangle` x noise `none` and `paper`,
+`thrust` mode, local odometry frames, grasp model `GRASP` = "tree" (the env's default), `EPISODES` =
+10 episodes a task with seeds 0..9 (episode k: seed k, for the env and the policy), metric window
+t >= 10 s. Changing any of this is a new version. v1 was the same tasks flown with grasp
+"constraint" (release 0.1's default; its task set record has no "grasp" key).
+
+Versions are never mixed. `leaderboard.json` keeps its rows only for the same task set (`task_set`,
+the version and grasp model included): a run of some entries (`--entries`) over a file of another
+task set is refused before anything is flown (it would drop the other entries' rows); a run of
+every entry replaces it (saying so on stderr). The entries' evaluation folders are per version
+(`out/leaderboard/<version>/`), and each folder's run identity names the grasp model
+(`runner.EvalConfig.identity`), so v1 episodes are never reused for v2.
 
 Columns per task: success rate (payload within 0.1 m of the goal at the end, no crash), payload
 tracking RMSE (m, whole episode), team return mean +- std and its interquartile mean with a seeded
@@ -33,7 +42,7 @@ see `policies.py`), then run it alone - the other rows of leaderboard.json are k
     coop-aerial leaderboard --entries my_agent
 
 Rerun one entry the same way; `coop-aerial leaderboard` reruns all (finished episodes are reused
-from `out/leaderboard/<entry>/<task>/`; `--fresh` deletes them first).
+from `out/leaderboard/<version>/<entry>/<task>/`; `--fresh` deletes them first).
 """
 
 from __future__ import annotations
@@ -53,16 +62,18 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["TASK_SET_VERSION", "TASKS", "EPISODES", "Entry", "builtin_entries", "load_entries", "run_leaderboard",
-           "format_leaderboard", "main"]
+__all__ = ["TASK_SET_VERSION", "TASKS", "EPISODES", "GRASP", "Entry", "builtin_entries", "load_entries",
+           "task_set", "run_leaderboard", "format_leaderboard", "main"]
 
-TASK_SET_VERSION = "v1"
+TASK_SET_VERSION = "v2"
 TASKS = tuple((s, n) for s in ("two_bar", "three_triangle") for n in ("none", "paper"))
 EPISODES = 10
 SEED = 0
 ACTION_MODE = "thrust"
 FRAMES = "local"
+GRASP = "tree"
 REPO_ROOT = Path(__file__).resolve().parents[2]
+RUNS_DIR = Path("out/leaderboard") / TASK_SET_VERSION
 ENTRIES_FILE = Path(__file__).resolve().parent / "entries.toml"
 
 
@@ -162,14 +173,55 @@ def _task_row(res: dict) -> dict:
             "episodes": res["episodes"]}
 
 
+def task_set(episodes: int = EPISODES) -> dict:
+    """The task set's record in leaderboard.json (what must match for its rows to be merged)."""
+    return {"version": TASK_SET_VERSION, "tasks": [task_id(s, n) for s, n in TASKS], "episodes": episodes,
+            "seeds": f"{SEED}..{SEED + episodes - 1}", "action_mode": ACTION_MODE, "frames": FRAMES,
+            "grasp": GRASP, "t_eval": metrics.DEFAULT_T_EVAL}
+
+
+def _describe_task_set(ts: dict) -> str:
+    return (f"task set {ts.get('version', '?')} (grasp {ts.get('grasp', 'constraint')}, "
+            f"{ts.get('episodes', '?')} episodes a task)")
+
+
+def _existing_entries(board_path: Path, wanted: dict, all_names: bool) -> dict:
+    """The rows of `board_path` to keep: all of them if it holds the task set `wanted`; none if it
+    holds another one and every entry is being run (it is replaced: said on stderr); ValueError
+    naming the differing keys if it holds another one and only some entries are run."""
+    if not board_path.is_file():
+        return {}
+    try:
+        old = json.loads(board_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{board_path} is not a readable leaderboard ({type(exc).__name__}: {exc}); "
+                         "move it away or use another --out-dir") from None
+    ts = old.get("task_set") if isinstance(old, dict) else None
+    if ts == wanted:
+        return dict(old.get("entries", {}))
+    ts = ts if isinstance(ts, dict) else {}
+    diff = sorted(k for k in set(ts) | set(wanted) if ts.get(k) != wanted.get(k))
+    what = "; ".join(f"{k}: {ts.get(k)!r} there, {wanted.get(k)!r} now" for k in diff)
+    if not all_names:
+        raise ValueError(f"{board_path} holds {_describe_task_set(ts)}, not {_describe_task_set(wanted)} ({what}); "
+                         "its rows cannot be merged with this run's: run every entry (coop-aerial leaderboard, "
+                         "no --entries) to replace it, or write elsewhere with --out-dir")
+    print(f"coop-aerial leaderboard: {board_path} holds {_describe_task_set(ts)} ({what}); it is replaced by "
+          f"{_describe_task_set(wanted)} as the entries finish", file=sys.stderr)
+    return {}
+
+
 def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir: Path = REPO_ROOT,
-                    runs_dir: Path = Path("out/leaderboard"), fresh: bool = False, progress: bool = True) -> dict:
+                    runs_dir: Path = RUNS_DIR, fresh: bool = False, progress: bool = True) -> dict:
     """Evaluate the entries `names` (default all) on the task set; merge into out_dir/leaderboard.json
-    and rewrite out_dir/LEADERBOARD.md. Returns the leaderboard dict."""
+    and rewrite out_dir/LEADERBOARD.md. Returns the leaderboard dict. A leaderboard.json of another
+    task set (another version, grasp model or episode count) is refused when only some entries are
+    run, replaced when all are (`_existing_entries`)."""
     from baselines.evaluation.results import machine, versions
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, default_pipeline, run_evaluation
 
     entries = all_entries()
+    all_names = not names or set(names) >= set(entries)
     names = list(entries) if not names else list(names)
     unknown = [n for n in names if n not in entries]
     if unknown:
@@ -178,14 +230,8 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
         raise ValueError(f"episodes must be an integer >= {EPISODES} (task set {TASK_SET_VERSION}), got {episodes!r}")
     out_dir = Path(out_dir)
     board_path = out_dir / "leaderboard.json"
-    task_set = {"version": TASK_SET_VERSION, "tasks": [task_id(s, n) for s, n in TASKS], "episodes": episodes,
-                "seeds": f"{SEED}..{SEED + episodes - 1}", "action_mode": ACTION_MODE, "frames": FRAMES,
-                "t_eval": metrics.DEFAULT_T_EVAL}
-    board = {"task_set": task_set, "entries": {}}
-    if board_path.is_file():
-        old = json.loads(board_path.read_text())
-        if old.get("task_set") == task_set:
-            board["entries"] = old.get("entries", {})
+    wanted = task_set(episodes)
+    board = {"task_set": wanted, "entries": _existing_entries(board_path, wanted, all_names)}
     for name in names:
         e = entries[name]
         row = {**e.as_dict(), "tasks": {}}
@@ -195,7 +241,8 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
             if fresh and run.exists():
                 shutil.rmtree(run)
             cfg = EvalConfig(scenario=scen, policy=e.policy, estimators=e.estimators, episodes=episodes, noise=noise,
-                             action_mode=ACTION_MODE, seed=SEED, frames=FRAMES, pipeline=default_pipeline(e.policy))
+                             action_mode=ACTION_MODE, seed=SEED, frames=FRAMES, pipeline=default_pipeline(e.policy),
+                             grasp=GRASP)
             res = run_evaluation(cfg, run, workers=workers, progress=progress)
             row["privileged"] = row["privileged"] or res["privileged"]
             row["tasks"][task_id(scen, noise)] = _task_row(res)
@@ -219,7 +266,8 @@ def format_leaderboard(board: dict) -> str:
     lines = [f"# coop-aerial leaderboard (task set {ts['version']})", "",
              "Generated by `coop-aerial leaderboard`; do not edit by hand. Tasks: "
              + ", ".join(f"`{t}`" for t in ts["tasks"])
-             + f"; {ts['action_mode']} mode, {ts['frames']} odometry frames, {ts['episodes']} episodes a task "
+             + f"; {ts['action_mode']} mode, {ts['frames']} odometry frames, grasp model "
+             f"`{ts.get('grasp', 'constraint')}`, {ts['episodes']} episodes a task "
              f"(seeds {ts['seeds']}). Success: payload within 0.1 m of the goal at the end and no crash. "
              "Tracking RMSE: RMS of the payload position error over the whole flown episode, PE phase included "
              "(a crashed episode ends early; mission-check reports it after the PE phase instead). Rows: by success rate, "
@@ -270,7 +318,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=EPISODES)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--out-dir", default=str(REPO_ROOT), help="where LEADERBOARD.md and leaderboard.json go")
-    ap.add_argument("--runs-dir", default="out/leaderboard", help="the entries' evaluation folders")
+    ap.add_argument("--runs-dir", default=str(RUNS_DIR),
+                    help=f"the entries' evaluation folders (default {RUNS_DIR}: one folder per task set version)")
     ap.add_argument("--fresh", action="store_true", help="delete an entry's finished episodes first")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     args = ap.parse_args(argv)

@@ -11,6 +11,8 @@ Schema (`FORMAT` = "coop-aerial-results/1"); SPEC.md's keys first, then ours:
      "success_rate": float in [0, 1],
      "return": {"mean", "std", "iqm", "iqm_ci95": [lo, hi]},
      "format", "frames", "t_eval" (s), "pipeline" (the side-by-side pipeline's preset),
+     "grasp" (the env's grasp model, "tree" | "constraint"; absent in results written before the
+     option existed: those were flown with "constraint"),
      "estimator_info": {method: {"quantity", "origin", "observer" (the one that fed it)}},
      "crash_rate", "crashes": {reason: count}, "max_internal_force": {"mean", "std"} (N),
      "privileged": bool, "wall_time_s", "episode_wall_time_s", "workers", "versions", "machine"}
@@ -122,6 +124,7 @@ def build_results(config, records: list[dict], privileged: bool = False, wall_ti
         "estimator_info": {m: {"quantity": registry.get(m).quantity, "origin": registry.get(m).origin,
                                "observer": pcfg.observer_of(m)} for m in config.estimators},
         "pipeline": config.pipeline,
+        "grasp": config.grasp,
         "crash_rate": float(np.mean([r["crash"] is not None for r in records])) if records else 0.0,
         "crashes": crashes,
         "max_internal_force": {k: v for k, v in _summary(r["max_internal_force"] for r in records).items()
@@ -192,6 +195,8 @@ def validate_results(obj: dict) -> dict:
     sr = obj["success_rate"]
     if not isinstance(sr, (int, float)) or isinstance(sr, bool) or not 0.0 <= sr <= 1.0:
         raise ValueError(f"results.success_rate must be in [0, 1], got {sr!r}")
+    if "grasp" in obj and obj["grasp"] not in ("tree", "constraint"):
+        raise ValueError(f"results.grasp must be 'tree' or 'constraint', got {obj['grasp']!r}")
     return obj
 
 
@@ -205,7 +210,8 @@ def markdown_table(res: dict) -> str:
     ci = ret.get("iqm_ci95") or [None, None]
     lines = [
         f"## {res['scenario']} / policy `{res['policy']}`{' (privileged reference)' if res.get('privileged') else ''}"
-        f" / {res['action_mode']} / noise {res['noise']} / {res['episodes']} episodes from seed {res['seed']}",
+        f" / {res['action_mode']} / noise {res['noise']} / grasp {res.get('grasp', 'constraint')}"
+        f" / {res['episodes']} episodes from seed {res['seed']}",
         "",
         f"success rate {res['success_rate']:.2f}; crash rate {res.get('crash_rate', 0):.2f}; payload tracking RMSE "
         f"(whole episode) {_fmt(r['mean'])} +- {_fmt(r['std'])} m; return {_fmt(ret['mean'], 1)} +- {_fmt(ret['std'], 1)} "

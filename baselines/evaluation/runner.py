@@ -8,7 +8,7 @@ Output folder (every file written to a temporary name and renamed, so nothing is
 
 | file | content |
 |---|---|
-| `run.json` | the run's identity (scenario and its file's SHA-256, policy, estimators, noise, mode, frames, seed, t_eval) |
+| `run.json` | the run's identity (scenario and its file's SHA-256, policy, estimators, noise, mode, frames, seed, t_eval, grasp - absent for `constraint`, see `EvalConfig.identity`) |
 | `episodes/ep_00007.json` | one finished episode's record (`EpisodeRecord.summary`) - with a sound `.npz` beside it, it marks the episode done |
 | `episodes/ep_00007.npz` | its time series at `record_hz` (figures) |
 | `results.json` | SPEC.md's results format (`results.py`), once every episode is done |
@@ -22,7 +22,7 @@ ones (a larger `episodes` extends a run). A damaged record - its JSON unreadable
 seed not those of its file name, its `.npz` missing or unreadable - is reported and flown again;
 only files named exactly `ep_<5-digit index>.json` with an index below `episodes` count. A different identity in an existing folder is refused,
 naming the keys that differ. Everything that can be checked before flying (scenario file, policy
-spec, estimator names, noise, mode, workers, a writable --out) is checked before the folder is
+spec, estimator names, noise, mode, frames, grasp, workers, a writable --out) is checked before the folder is
 created, and one step of the whole chain (env, policy, pipeline) is flown in the parent as a preflight.
 
 Workers: spawned processes, each flying one episode at a time (`_run_workers`). One that dies (a
@@ -49,7 +49,7 @@ import numpy as np
 
 from baselines.evaluation import metrics
 from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode
-from coop_aerial_env.cli import check_writable_dir, import_pybullet_quietly
+from coop_aerial_env.cli import GRASP_MODELS, check_writable_dir, import_pybullet_quietly
 
 __all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "scan_episodes", "load_series",
            "atomic_write_text", "check_writable_dir", "check_workers", "WorkerDied"]
@@ -63,7 +63,7 @@ class EvalConfig:
     estimators: registry names (resolved, see `resolve_estimators`); episodes >= 1; noise: "none",
     "paper" or a scale; action_mode: "thrust" | "wrench"; seed: episode k uses seed + k;
     frames: "local" | "shared"; t_eval: s, start of the metric window; record_hz: stored series rate;
-    grasp: the env's grasp model, "constraint" | "tree" (`parallel_env(grasp=...)`);
+    grasp: the env's grasp model, "tree" (the env's default) | "constraint" (`parallel_env(grasp=...)`);
     pipeline: the side-by-side pipeline's main configuration, a `PipelineConfig` preset ("paper",
     "first_order", "improved"): it decides which observer feeds the main mass/com/shares methods
     (for a baseline variant, its own preset, so that its estimators are scored exactly as it runs
@@ -80,14 +80,20 @@ class EvalConfig:
     t_eval: float = metrics.DEFAULT_T_EVAL
     record_hz: float = 20.0
     pipeline: str = "paper"
-    grasp: str = "constraint"
+    grasp: str = "tree"
 
     def identity(self) -> dict:
-        """What must match for a rerun to resume (everything but the episode count)."""
+        """What must match for a rerun to resume (everything but the episode count).
+
+        The grasp model is in it unless it is "constraint": the folders written before the grasp
+        option existed (all flown with the constraint model, release 0.1's default) keep their
+        identity and resume with grasp="constraint", while a run with the tree default carries
+        grasp="tree" and is refused in such a folder (naming the grasp key) instead of mixing the
+        two models' episodes."""
         ident = {k: getattr(self, k) for k in ("scenario", "policy", "noise", "action_mode", "seed", "frames",
                                                "t_eval", "record_hz", "pipeline")}
         ident["estimators"] = list(self.estimators)
-        if self.grasp != "constraint":  # results of the default model keep their earlier identity
+        if self.grasp != "constraint":  # absent = constraint: the folders of release 0.1 keep their identity
             ident["grasp"] = self.grasp
         path = Path(str(self.scenario))
         ident["scenario_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
@@ -477,6 +483,8 @@ def validate_config(config: EvalConfig) -> None:
         raise ValueError(f"action_mode must be 'thrust' or 'wrench', got {config.action_mode!r}")
     if config.frames not in ("local", "shared"):
         raise ValueError(f"frames must be 'local' or 'shared', got {config.frames!r}")
+    if config.grasp not in GRASP_MODELS:
+        raise ValueError(f"grasp must be one of {GRASP_MODELS}, got {config.grasp!r}")
     if int(config.episodes) != config.episodes or config.episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {config.episodes!r}")
     if config.estimators and not 0.0 <= config.t_eval < scen.mission.duration:

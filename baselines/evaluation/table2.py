@@ -2,11 +2,13 @@
 
 Our numbers come from `evaluate` runs (one per scenario, the same episodes for every method):
 
-    coop-aerial table2 [--policy improved] [--episodes 30] [--noise paper] [--pipeline improved] [--workers N] [--out out/table2]
+    coop-aerial table2 [--policy improved] [--episodes 30] [--noise paper] [--pipeline improved] [--grasp tree]
+                       [--workers N] [--out out/table2]
 
 which is `coop-aerial evaluate --scenario S --policy improved --estimators <TABLE2_METHODS> --episodes 30
---noise paper --action-mode thrust --seed 0 --pipeline improved --out out/table2/S` for S in two_bar, three_triangle, then
-`out/table2/TABLE2.md` and `table2.json`.
+--noise paper --action-mode thrust --seed 0 --pipeline improved --grasp tree --out out/table2/S` for S in two_bar,
+three_triangle, then `out/table2/TABLE2.md` and `table2.json` (their header / meta name the grasp model; a
+table without one was flown with `constraint`, release 0.1's default).
 
 The team is flown by the `improved` baseline, whose own estimator is the side-by-side pipeline's
 main configuration: the pipeline then runs once per step and drives the controller, and every other
@@ -29,7 +31,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from coop_aerial_env.cli import ArgumentParser
+from coop_aerial_env.cli import ArgumentParser, add_grasp_option
 from baselines.evaluation import metrics
 
 __all__ = ["PAPER_TABLE2", "TABLE2_ROWS", "TABLE2_METHODS", "build_table", "format_table", "main"]
@@ -110,7 +112,7 @@ def _f(x, d=4):
 def format_table(rows: list[dict], meta: dict) -> str:
     lines = [f"# Table 2 redone: {meta['episodes']} runs per scenario, noise {meta['noise']}, "
              f"{meta['action_mode']} mode, policy `{meta['policy']}`, side-by-side pipeline "
-             f"`{meta.get('pipeline', 'paper')}`, frames {meta['frames']}, "
+             f"`{meta.get('pipeline', 'paper')}`, frames {meta['frames']}, grasp {meta.get('grasp', 'constraint')}, "
              f"window t >= {meta['t_eval']:g} s", "",
              "Ours: E_ae and E_me per run, then mean (std) over runs. Paper: as printed in its Table 2 "
              "(two robots only; its E_me has no std and is below its E_ae in the rho rows). "
@@ -145,6 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--noise", default="paper")
     ap.add_argument("--frames", default="local", choices=["local", "shared"])
+    add_grasp_option(ap)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--t-eval", type=float, default=metrics.DEFAULT_T_EVAL)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
@@ -167,13 +170,13 @@ def main(argv=None) -> int:
     for scen in args.scenarios.split(","):
         cfg = EvalConfig(scenario=scen, policy=args.policy, estimators=TABLE2_METHODS, episodes=args.episodes,
                          noise=noise, action_mode="thrust", seed=args.seed, frames=args.frames, t_eval=args.t_eval,
-                         pipeline=args.pipeline)
+                         pipeline=args.pipeline, grasp=args.grasp)
         results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress)
         workers = results[scen].get("workers")
     wall = time.perf_counter() - t0
     rows = build_table(results)
     meta = {"episodes": args.episodes, "noise": noise, "action_mode": "thrust", "policy": args.policy,
-            "pipeline": args.pipeline,
+            "pipeline": args.pipeline, "grasp": args.grasp,
             "frames": args.frames, "t_eval": args.t_eval, "wall_time_s": wall, "workers": workers,
             "machine": machine(), "seed": args.seed,
             "episode_wall_time_s": sum(r.get("episode_wall_time_s") or 0.0 for r in results.values())}
