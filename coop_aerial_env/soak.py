@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=100_000, help="steps of the long single-env phase (default 1e5)")
     ap.add_argument("--cycle-steps", type=int, default=20, help="steps per cycle (default 20)")
     ap.add_argument("--long-scenario", default="two_bar", choices=SCENARIOS)
-    ap.add_argument("--long-grasp", default="constraint", choices=GRASPS)
+    ap.add_argument("--long-grasp", default="tree", choices=GRASPS)
     ap.add_argument("--samples", type=int, default=20, help="samples per phase (default 20)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("docs/soak.json"), help="JSON output (default docs/soak.json)")

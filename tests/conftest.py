@@ -24,15 +24,16 @@ DATA = Path(__file__).parent / "data"
 
 
 def pytest_addoption(parser):
-    parser.addoption("--grasp", default="constraint", choices=("constraint", "tree"),
-                     help="the envs' default grasp model for this run: `pytest --grasp tree` runs the suite on "
-                          "the multibody tree (in this process; explicit grasp= arguments are kept)")
+    parser.addoption("--grasp", default="tree", choices=("constraint", "tree"),
+                     help="the envs' default grasp model for this run (the env's own default: tree): "
+                          "`pytest --grasp constraint` runs the suite on the PyBullet constraints (in this "
+                          "process and its workers; explicit grasp= arguments are kept)")
 
 
 def pytest_configure(config):
-    """`--grasp tree`: make "tree" the default of `CoopAerialParallelEnv(grasp=...)` for the run."""
+    """`--grasp constraint`: make it the default of `CoopAerialParallelEnv(grasp=...)` for the run."""
     grasp = config.getoption("--grasp")
-    if grasp == "constraint":
+    if grasp == "tree":
         return
     from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 
