@@ -97,6 +97,7 @@ __all__ = ["WorkerVectorEnv", "WorkerDied", "SharedLayout", "START_METHODS", "ch
 
 START_METHODS = ("forkserver", "spawn")
 DEFAULT_WORKER_TIMEOUT = 600.0  # s, per answer of a worker
+STARTUP_TIMEOUT = 120.0  # s, the least a worker is given to build its teams and answer
 _ALIGN = 64  # bytes
 _STEP_ARRAYS = ("obs", "rewards", "terminations", "truncations")
 _FINAL_KEYS = ("final_obs", "_final_obs", "final_info", "_final_info")
@@ -466,7 +467,10 @@ class WorkerVectorEnv:
             p.start()
             child.close()
         self._outstanding = set(range(self.num_workers))
-        attrs = self._gather(range(self.num_workers))[0]
+        # building the teams (imports, URDFs) takes seconds on a loaded machine: the start-up answer
+        # may take up to STARTUP_TIMEOUT s even with a shorter per-step worker_timeout
+        attrs = self._gather(range(self.num_workers), timeout=None if self.worker_timeout is None
+                             else max(self.worker_timeout, STARTUP_TIMEOUT))[0]
         for name, value in attrs.items():
             if name != "metadata":
                 setattr(self, name, value)
@@ -616,20 +620,21 @@ class WorkerVectorEnv:
             self._outstanding.add(w)
         return self._gather(list(cmds))
 
-    def _gather(self, workers, raise_errors: bool = True) -> dict:
+    def _gather(self, workers, raise_errors: bool = True, timeout: float | None = -1.0) -> dict:
         pool = self._pool
         pending = list(workers)
         replies = {}
-        deadline = None if self.worker_timeout is None else time.monotonic() + self.worker_timeout
+        timeout = self.worker_timeout if timeout == -1.0 else timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
         while pending:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             objs = [pool.conns[w] for w in pending] + [pool.processes[w].sentinel for w in pending]
             ready = wait(objs, timeout=remaining)
             if not ready:
                 pool.processes[pending[0]].kill()  # hung: it gets no grace
-                self._abort(f" (worker {pending[0]} did not answer within {self.worker_timeout} s)")
+                self._abort(f" (worker {pending[0]} did not answer within {timeout} s)")
                 raise TimeoutError(f"worker {pending[0]} ({self._worker_name(pending[0])}) did not answer within "
-                                   f"worker_timeout={self.worker_timeout} s; the env is closed (its workers "
+                                   f"worker_timeout={timeout} s; the env is closed (its workers "
                                    "stopped): create a new one")
             for w in list(pending):
                 conn, proc = pool.conns[w], pool.processes[w]
