@@ -17,6 +17,7 @@ Units SI, world frame z up, positions relative to each team's slot origin.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import numbers
 
 import numpy as np
@@ -211,9 +212,11 @@ class TeamBatch:
         others meanwhile; the reset overwrites all of it)."""
         live = [k for k in range(self.num_teams) if reset is None or not reset[k]]
         worlds = [self.worlds[k] for k in live]
+        fl, tl, jl = force.tolist(), torque.tolist(), joint_torque.tolist()  # Python floats, once
         for k, w in zip(live, worlds):
             n = w.n_agents
-            w.begin_step(Actuation(force[k, :n], torque[k, :n], joint_torque[k, :n], force_in_world))
+            w.begin_lists(Actuation(force[k, :n], torque[k, :n], joint_torque[k, :n], force_in_world),
+                          fl[k][:n], tl[k][:n], jl[k][:n])
         for i in range(self.substeps):
             for w in worlds:
                 w.apply_substep(i == 0)
@@ -245,8 +248,12 @@ class TeamBatch:
             rows += r
             joints += j
             payload.append(pl)
-        return state_from_rows(np.array(rows), np.array(joints), np.array(payload), self.n_max, self.origins,
-                               self._com, self._axes_t, None if self._uniform else self.mask)
+        flat = itertools.chain.from_iterable  # np.fromiter of the flattened tuples: 2-3x np.array's speed
+        links = np.fromiter(flat(rows), float, 13 * len(rows))
+        joint_values = np.fromiter(flat(joints), float, 2 * len(joints))
+        payload_values = np.fromiter(flat(payload), float, 13 * len(payload)).reshape(len(payload), 13)
+        return state_from_rows(links, joint_values, payload_values, self.n_max, self.origins, self._com,
+                               self._axes_t, None if self._uniform else self.mask)
 
     def close(self) -> None:
         for w in self.worlds:

@@ -408,13 +408,15 @@ class TreeWorld(World):
                 p.resetJointState(self.team, j, -float(a), 0.0, physicsClientId=c)
 
     # ------------------------------------------------------------------ run
-    def begin_step(self, act: Actuation) -> None:
-        self._forces = np.asarray(act.force, dtype=float).tolist()
-        self._torques = np.asarray(act.torque, dtype=float).tolist()
-        self._joint_cmd = (-np.asarray(act.joint_torque, dtype=float)).reshape(-1).tolist()  # reversed joints
+    def begin_lists(self, act: Actuation, forces: list, torques: list, joints: list) -> None:
+        self._forces, self._torques = forces, torques
+        self._joint_cmd = [-t for row in joints for t in row]  # reversed joints: the opposite torque
         self._in_world = act.force_in_world
-        self._act_arrays = (np.array(act.force, dtype=float), np.array(act.torque, dtype=float))
-        self._states = [self._tree_state()] if self._record_wrench else None
+        if self._record_wrench:
+            self._act_arrays = (np.array(act.force, dtype=float), np.array(act.torque, dtype=float))
+            self._states = [self._tree_state()]
+        else:
+            self._states = None
         self.last_actuation = act
 
     def apply_substep(self, first: bool = False) -> None:

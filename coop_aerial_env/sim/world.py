@@ -335,10 +335,13 @@ class World:
     # begin_step, then per substep apply_substep / (the client's stepSimulation) / end_substep, then
     # finish_step.
     def begin_step(self, act: Actuation) -> None:
-        """Take the control period's actuation (Python floats, converted once per step)."""
-        self._commands = list(zip(self.robots, np.asarray(act.force, dtype=float).tolist(),
-                                  np.asarray(act.torque, dtype=float).tolist(),
-                                  np.asarray(act.joint_torque, dtype=float).tolist()))
+        """Take the control period's actuation (converted to Python floats once per step)."""
+        self.begin_lists(act, np.asarray(act.force, dtype=float).tolist(), np.asarray(act.torque, dtype=float).tolist(),
+                         np.asarray(act.joint_torque, dtype=float).tolist())
+
+    def begin_lists(self, act: Actuation, forces: list, torques: list, joints: list) -> None:
+        """`begin_step` with `act`'s force, torque and joint torque already as (N, k) lists of floats."""
+        self._commands = list(zip(self.robots, forces, torques, joints))
         self._in_world = act.force_in_world
         self._substep_wrenches: list = []
         self.last_actuation = act
