@@ -65,6 +65,27 @@ from coop_aerial_env.sim.scenario import load_scenario
 AUTORESET_MODES = ("next_step", "same_step", "disabled")
 
 
+def reset_mask(options, num_envs: int, started: bool) -> np.ndarray | None:
+    """The (K,) bool `reset_mask` of a vector env's `reset(options=...)`, or None (every team); a
+    TypeError or ValueError names a bad option (the first reset must reset every team)."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, currently {options!r}")
+    unknown = set(options) - {"reset_mask"}
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; the vector env takes 'reset_mask'")
+    if "reset_mask" not in options:
+        return None
+    mask = np.asarray(options["reset_mask"])
+    if mask.shape != (num_envs,) or mask.dtype != bool:
+        raise ValueError(f"reset_mask must be a bool array of shape ({num_envs},), "
+                         f"currently {options['reset_mask']!r}"[:300])
+    if not started and not mask.all():
+        raise ValueError("the first reset() must reset every team (reset_mask all True)")
+    return mask
+
+
 class CoopAerialVectorEnv:
     """K teams of the transport task (module docstring)."""
 
@@ -131,20 +152,7 @@ class CoopAerialVectorEnv:
         """Reset every team (or those of `options["reset_mask"]`, (K,) bool). seed: an int s (team k
         seeded s + k), a list of K ints or None (each team continues its generator)."""
         self._check_open("reset")
-        mask = None
-        if options is not None:
-            if not isinstance(options, dict):
-                raise TypeError(f"options must be a dict or None, currently {options!r}")
-            unknown = set(options) - {"reset_mask"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; the vector env takes 'reset_mask'")
-            if "reset_mask" in options:
-                mask = np.asarray(options["reset_mask"])
-                if mask.shape != (self.num_envs,) or mask.dtype != bool:
-                    raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},), "
-                                     f"currently {options['reset_mask']!r}"[:300])
-                if not self._started and not mask.all():
-                    raise ValueError("the first reset() must reset every team (reset_mask all True)")
+        mask = reset_mask(options, self.num_envs, self._started)
         teams = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
         for k, s in zip(teams, self._seeds(seed, teams)):
             if s is not None:

@@ -91,7 +91,7 @@ from gymnasium.vector.utils import batch_space
 
 from coop_aerial_env.envs.core import REWARD_TERMS
 from coop_aerial_env.envs.lifecycle import ClosedEnvError
-from coop_aerial_env.envs.vector import CoopAerialVectorEnv
+from coop_aerial_env.envs.vector import CoopAerialVectorEnv, reset_mask
 
 __all__ = ["WorkerVectorEnv", "WorkerDied", "SharedLayout", "START_METHODS", "check_worker_options", "split_teams"]
 
@@ -488,20 +488,7 @@ class WorkerVectorEnv:
         """Reset every team (or those of `options["reset_mask"]`, (K,) bool). seed: an int s (team k
         seeded s + k), a list of K ints or None (each team continues its generator)."""
         self._check_open("reset")
-        mask = None
-        if options is not None:
-            if not isinstance(options, dict):
-                raise TypeError(f"options must be a dict or None, currently {options!r}")
-            unknown = set(options) - {"reset_mask"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; the vector env takes 'reset_mask'")
-            if "reset_mask" in options:
-                mask = np.asarray(options["reset_mask"])
-                if mask.shape != (self.num_envs,) or mask.dtype != bool:
-                    raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},), "
-                                     f"currently {options['reset_mask']!r}"[:300])
-                if not self._started and not mask.all():
-                    raise ValueError("the first reset() must reset every team (reset_mask all True)")
+        mask = reset_mask(options, self.num_envs, self._started)
         seeds = self._block_seeds(seed)
         cmds = {}
         for w, teams in enumerate(self.team_blocks):
