@@ -65,6 +65,24 @@ from coop_aerial_env.sim.scenario import load_scenario
 AUTORESET_MODES = ("next_step", "same_step", "disabled")
 
 
+def check_actions(actions, shape: tuple, agent_mask: np.ndarray | None) -> np.ndarray:
+    """(K, N, A) actions as float64, clipped to [-1, 1]; a ValueError names a misshaped array or the
+    first non-finite action of a present agent (`agent_mask` (K, N); None: all present)."""
+    try:
+        a = np.asarray(actions, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"actions must be an array of shape {shape}, currently {actions!r}"[:300]) from None
+    if a.shape != shape:
+        raise ValueError(f"actions must be shape {shape} (teams, agents, action), currently {a.shape}")
+    finite = np.isfinite(a).all(axis=2)
+    if agent_mask is not None:
+        finite |= ~agent_mask
+    if not finite.all():
+        k, i = map(int, np.argwhere(~finite)[0])
+        raise ValueError(f"action of team {k} agent {i} is not finite: {a[k, i].tolist()}")
+    return np.minimum(np.maximum(a, -1.0), 1.0)
+
+
 def reset_mask(options, num_envs: int, started: bool) -> np.ndarray | None:
     """The (K,) bool `reset_mask` of a vector env's `reset(options=...)`, or None (every team); a
     TypeError or ValueError names a bad option (the first reset must reset every team)."""
@@ -273,19 +291,7 @@ class CoopAerialVectorEnv:
         raise TypeError(f"seed must be an int, a list of {self.num_envs} ints or None, currently {seed!r}"[:300])
 
     def _actions(self, actions) -> np.ndarray:
-        try:
-            a = np.asarray(actions, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be an array of shape {self.action_space.shape}, currently "
-                             f"{actions!r}"[:300]) from None
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions must be shape {self.action_space.shape} (teams, agents, action), "
-                             f"currently {a.shape}")
-        finite = np.isfinite(a).all(axis=2) | ~self.core.mask
-        if not finite.all():
-            k, i = map(int, np.argwhere(~finite)[0])
-            raise ValueError(f"action of team {k} agent {i} is not finite: {a[k, i].tolist()}")
-        return np.minimum(np.maximum(a, -1.0), 1.0)
+        return check_actions(actions, self.action_space.shape, self.core.mask)
 
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         return obs.astype(self.obs_dtype, copy=True)

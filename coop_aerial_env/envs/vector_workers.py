@@ -91,7 +91,7 @@ from gymnasium.vector.utils import batch_space
 
 from coop_aerial_env.envs.core import REWARD_TERMS
 from coop_aerial_env.envs.lifecycle import ClosedEnvError
-from coop_aerial_env.envs.vector import CoopAerialVectorEnv, reset_mask
+from coop_aerial_env.envs.vector import CoopAerialVectorEnv, check_actions, reset_mask
 
 __all__ = ["WorkerVectorEnv", "WorkerDied", "SharedLayout", "START_METHODS", "check_worker_options", "split_teams"]
 
@@ -576,21 +576,7 @@ class WorkerVectorEnv:
         raise TypeError(f"seed must be an int, a list of {self.num_envs} ints or None, currently {seed!r}"[:300])
 
     def _actions(self, actions) -> np.ndarray:
-        try:
-            a = np.asarray(actions, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be an array of shape {self.action_space.shape}, currently "
-                             f"{actions!r}"[:300]) from None
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions must be shape {self.action_space.shape} (teams, agents, action), "
-                             f"currently {a.shape}")
-        finite = np.isfinite(a).all(axis=2)
-        if self._agent_mask is not None:
-            finite |= ~self._agent_mask
-        if not finite.all():
-            k, i = map(int, np.argwhere(~finite)[0])
-            raise ValueError(f"action of team {k} agent {i} is not finite: {a[k, i].tolist()}")
-        return a
+        return check_actions(actions, self.action_space.shape, self._agent_mask)  # the workers' own check, clip
 
     # ------------------------------------------------------------ talking to the workers
     def _call(self, cmds: dict) -> dict:
