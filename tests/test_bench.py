@@ -14,7 +14,8 @@ from coop_aerial_env.sim.scenario import initial_base_layout
 
 TINY = bench.BenchSettings(scenarios=("two_bar",), action_modes=("thrust",), steps=20, fly_steps=6, warmup_steps=5,
                            physics_batch=4, repeats=2, pipeline_steps=3, reset_count=2, scaling_n=(2, 3),
-                           vector_processes=(1,), vector_steps=3, grasps=("constraint", "tree"))
+                           vector_num_envs=2, vector_teams_per_client=(16, 1), vector_steps=2, vector_single_steps=5,
+                           vector_gpd_steps=3, vector_memory_envs=2, grasps=("constraint", "tree"))
 
 
 def _check_stats(s: dict, positive: bool = True):
@@ -57,15 +58,88 @@ def test_run_bench_tiny_all_sections():
     for r in res["scaling"]:
         _check_stats(r["env_step_us"])
         _check_stats(r["physics_per_control_step_us"])
-    assert [(v["grasp"], v["processes"]) for v in res["vector"]] == [("constraint", 1), ("tree", 1)]
-    for vec in res["vector"]:
-        _check_stats(vec["env_steps_per_s"])
+    _check_vector(res["vector"], TINY)
     assert [(r["grasp"], r["control_hz"], r["substeps"]) for r in res["rates"]] == [
         ("constraint", 120.0, 2), ("tree", 120.0, 2), ("constraint", 30.0, 8), ("tree", 30.0, 8)]
     for r in res["rates"]:
         _check_stats(r["real_time_factor"])
     text = bench.format_tables(res)
     assert "two_bar" in text and "| 3 |" in text
+    assert "Batched core" in text and "| >= 5 |" in text and "| <= 1.1 |" in text
+
+
+def _check_vector(v: dict, settings):
+    """The vector section's figures are well formed: every target reported (measured, or skipped
+    with a reason), each ratio's runs present and consistent."""
+    assert v["num_envs"] == settings.vector_num_envs and v["rounds"] == settings.repeats
+    assert [f["key"] for f in v["figures"]] == [t[0] for t in bench.VECTOR_TARGETS]
+    for f in v["figures"]:
+        if f["measured"] is None:
+            assert f["met"] is None and f["skipped"]
+        else:
+            _check_stats(f["measured"])
+            assert f["measured"]["n"] == (1 if f["key"] == "memory_mb_per_team" else settings.repeats)
+            assert isinstance(f["met"], bool)
+    figs = {f["key"]: f for f in v["figures"]}
+    for key in ("vector_over_single", "vector_over_physics_120", "vector_over_physics_30", "memory_mb_per_team"):
+        assert figs[key]["measured"] is not None, key
+    # the env step contains its physics: the physics alone runs more team-steps per second
+    assert figs["vector_over_physics_120"]["measured"]["median"] < 1.0
+    assert figs["vector_over_physics_30"]["measured"]["median"] < 1.0
+    assert figs["single_over_previous"]["skipped"]  # no --previous given
+    subj = v["subjects"]
+    k = settings.vector_num_envs
+    for name in ("vector_120", "physics_120", "single_120", "vector_30", "physics_30"):
+        _check_stats(subj[name]["team_steps_per_s"])
+    assert subj["vector_120"]["team_steps_per_block"] == k * settings.vector_steps
+    assert subj["single_120"]["team_steps_per_block"] == settings.vector_single_steps
+    assert (subj["vector_120"]["substeps"], subj["vector_30"]["substeps"]) == (2, 8)
+    assert 0 < subj["vector_120"]["own_physics_share"]["median"] < 1
+    if "gpd_30" in subj:
+        _check_stats(subj["gpd_30"]["team_steps_per_s"])
+        assert figs["vector_over_gpd_30"]["measured"] is not None
+    else:
+        assert "not importable" in v["gpd"]["skipped"]
+    assert [(r["teams_per_client"], r["clients"]) for r in v["teams_per_client"]] == [
+        (tpc, -(-k // tpc)) for tpc in settings.vector_teams_per_client]
+    assert v["teams_per_client"][0]["over_main"]["median"] == 1.0
+    m = v["memory"]
+    assert m["num_envs"] == settings.vector_memory_envs and m["growth_mb"] > 0
+    assert m["mb_per_team"] == pytest.approx(m["growth_mb"] / m["num_envs"])
+    if "skipped" in v["workers"]:  # vector_env without num_workers
+        assert figs["workers_2_over_1"]["measured"] is None
+    else:
+        _check_stats(v["workers"]["ratio"])
+        _check_stats(subj["workers_2"]["workers_concurrency"])
+        assert "own_physics_share" not in subj["workers_2"]  # its physics runs in the workers
+
+
+def test_vector_previous_release_against_itself():
+    """The previous-release figure's child interpreters, with this tree given as the previous one:
+    both children import the tree they are pointed at and report step times."""
+    root = str(bench._TREE)
+    settings = bench.BenchSettings(vector_single_steps=5, repeats=2, previous=root)
+    pv = bench._previous_figure(settings)
+    assert pv["previous_tree"] == root and pv["steps_per_block"] == 5
+    for key in ("current_step_us", "previous_step_us", "ratio"):
+        _check_stats(pv[key])
+    assert pv["ratio"]["n"] == 2
+
+
+def test_vector_previous_release_errors(tmp_path):
+    assert "no previous release" in bench._previous_figure(bench.BenchSettings())["skipped"]
+    with pytest.raises(ValueError, match="--previous"):
+        bench._check_args(dict(scenarios=("two_bar",), action_modes=("thrust",), previous=str(tmp_path)),
+                          ("vector",), None)
+
+
+def test_gym_pybullet_drones_missing_is_a_reason(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "gym_pybullet_drones", None)
+    monkeypatch.delitem(sys.modules, "gym_pybullet_drones.envs", raising=False)
+    cls, reason = bench._import_gpd()
+    assert cls is None and "not importable" in reason
 
 
 def test_pipeline_section_reports_or_explains():
@@ -102,6 +176,10 @@ def test_bad_settings_raise():
         bench.BenchSettings(scaling_n=(9,))
     with pytest.raises(ValueError, match="'weld'"):
         bench.BenchSettings(grasps=("weld",))
+    with pytest.raises(ValueError, match="vector_teams_per_client"):
+        bench.BenchSettings(vector_teams_per_client=(0,))
+    with pytest.raises(ValueError, match="vector_num_envs"):
+        bench.BenchSettings(vector_num_envs=0)
     with pytest.raises(ValueError, match="section"):
         bench.run_bench(TINY, sections=("nope",))
 
