@@ -110,7 +110,9 @@ def _check_vector(v: dict, settings):
         assert figs["workers_2_over_1"]["measured"] is None
     else:
         _check_stats(v["workers"]["ratio"])
-        _check_stats(subj["workers_2"]["workers_concurrency"])
+        # the workers' CPU seconds come from /proc in clock ticks (10 ms): a tiny block can read 0
+        _check_stats(subj["workers_2"]["workers_concurrency"], positive=False)
+        assert subj["workers_2"]["workers_concurrency"]["min"] >= 0
         assert "own_physics_share" not in subj["workers_2"]  # its physics runs in the workers
 
 
