@@ -110,6 +110,9 @@ def test_random_family_teams_of_different_sizes_are_the_single_family_env():
         env.close()
     mask = venv.core.mask
     assert mask.shape == (k, 4) and len(set(mask.sum(axis=1).tolist()) | sizes) > 1, "every team had one size"
+    # absent agents' rows of the global state are zero, whatever the team's slot
+    state = venv.state()[:, :16 * 4].reshape(k, 4, 16)
+    assert np.all(state[~mask] == 0) and not np.all(state[mask] == 0)
     venv.close()
 
 

@@ -116,8 +116,10 @@ def state_from_rows(links: np.ndarray, joints: np.ndarray, payload: np.ndarray, 
     pos, gp, com = links[:, :m, 0:3] - origin, links[:, m:, 0:3] - origin, payload[:, 0:3] - origins
     quats = np.concatenate([links[:, :, 3:7], payload[:, None, 3:7]], axis=1)
     rot = quat_to_matrix(quats)  # bases, grippers, payload inertial frame
-    if mask is not None:  # absent agents: zero quaternions give rotation I; make them zero
+    if mask is not None:  # absent agents: zero rows (not minus the slot origin; zero quaternions give I)
         rot[:, :2 * m] *= np.concatenate([mask, mask], axis=1)[:, :, None, None]
+        pos *= mask[:, :, None]
+        gp *= mask[:, :, None]
     prot = rot[:, 2 * m] @ axes_t  # world <- payload = (world <- inertial) principal_axes^T
     ppos = com - matvec(prot, com_offset)
     return BatchState(pos, links[:, :m, 3:7], rot[:, :m], links[:, :m, 7:10], links[:, :m, 10:13],
