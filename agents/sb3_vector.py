@@ -56,23 +56,12 @@ __all__ = ["BatchedSharedPolicyVecEnv", "batched_unsupported"]
 def batched_unsupported(spec) -> str | None:
     """Why the batched VecEnv cannot train on `spec` (an `EnvSpec`), or None if it can: the batched
     core has the raw observation only (the estimates, privileged-truth and residual wrappers are
-    per-team ParallelEnv wrappers), and the random family needs a vector env that takes it."""
+    per-team ParallelEnv wrappers)."""
     if spec.observation != "plain":
         return f"the {spec.observation!r} observation wrapper is not batched (it wraps one team's ParallelEnv)"
     if spec.residual:
         return "the residual-action wrapper is not batched (it wraps one team's ParallelEnv)"
-    if spec.scenario == "random" and not _vector_env_takes_random():
-        return "this vector env does not take scenario='random' (the randomised family) yet"
     return None
-
-
-def _vector_env_takes_random() -> bool:
-    """Whether `CoopAerialVectorEnv` takes the random family (`random_config=`: work in progress)."""
-    import inspect
-
-    from coop_aerial_env.envs.vector import CoopAerialVectorEnv
-
-    return "random_config" in inspect.signature(CoopAerialVectorEnv).parameters
 
 
 class BatchedSharedPolicyVecEnv(VecEnv):

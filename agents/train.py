@@ -61,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--action-mode", default="thrust", choices=("thrust", "wrench"))
     p.add_argument("--noise", default="paper", help="none, paper or a scale")
     p.add_argument("--frames", default="local", choices=("local", "shared"))
-    p.add_argument("--grasp", default="constraint", choices=("constraint", "tree"),
-                   help="grasp model: PyBullet constraints (default) or the multibody tree (3-7x cheaper physics)")
+    p.add_argument("--grasp", default="tree", choices=("tree", "constraint"),
+                   help="grasp model: the multibody tree (default: exact rigid grasp, sim/tree_world.py) or "
+                        "PyBullet fixed constraints (SPEC's reference model)")
     p.add_argument("--random-config", default="{}", help="JSON overrides of RandomPayloadConfig")
     p.add_argument("--no-agent-index", action="store_true", help="do not append the agent one-hot")
     p.add_argument("--timesteps", type=int, default=50_000)

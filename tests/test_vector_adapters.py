@@ -231,8 +231,6 @@ def test_make_vec_vector_entry_point(closing):
     assert env.reset(seed=0)[0].shape == (3, 94)
 
 
-@pytest.mark.skipif(gymnasium.spec("CoopAerial-v0").vector_entry_point is None,
-                    reason="CoopAerial-v0 is registered without vector_entry_point (coop_aerial_env/__init__.py)")
 def test_registered_vector_entry_point(closing):
     env = gymnasium.make_vec("CoopAerial-v0", num_envs=2, vectorization_mode="vector_entry_point")
     closing(env)
@@ -329,14 +327,11 @@ def _compare_until_first_ends(vec, ref, actions):
     raise AssertionError("not every team ended its first episode")
 
 
-@pytest.mark.skipif(batched_unsupported(EnvSpec(scenario="random")) is not None,
-                    reason="this vector env does not take the random family yet")
 def test_random_family_slots_equal_the_per_team_adaptor(closing):
     """The random family (2-4 agents padded to 4 slots): absent slots zero with `present` False, as the
-    per-team adaptor. One team per client (teams_per_client=1): the family in shared clients is the
-    vector env's work in progress."""
+    per-team adaptor, with the teams sharing one client."""
     spec = EnvSpec(scenario="random")
-    vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=3, seed=1, teams_per_client=1)
+    vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=3, seed=1)
     ref = SharedPolicyVecEnv(spec, n_envs=3, seed=1)
     closing(vec), closing(ref)
     assert np.array_equal(vec.reset(), ref.reset())

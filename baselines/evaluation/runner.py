@@ -50,6 +50,7 @@ import numpy as np
 from baselines.evaluation import metrics
 from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode
 from coop_aerial_env.cli import GRASP_MODELS, check_writable_dir, import_pybullet_quietly
+from coop_aerial_env.processes import describe_exit
 
 __all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "scan_episodes", "load_series",
            "atomic_write_text", "check_writable_dir", "check_workers", "WorkerDied"]
@@ -197,19 +198,6 @@ class WorkerDied(RuntimeError):
     def __init__(self, message: str, lost: Sequence[int] = (), exitcode: int | None = None):
         super().__init__(message)
         self.lost, self.exitcode = tuple(lost), exitcode
-
-
-def describe_exit(exitcode: int | None) -> str:
-    """'killed by signal 9 (SIGKILL)' or 'exit status 3' for a process's exit code."""
-    if exitcode is None:
-        return "no exit code"
-    if exitcode < 0:
-        try:
-            name = signal.Signals(-exitcode).name
-        except ValueError:
-            name = "unknown signal"
-        return f"killed by signal {-exitcode} ({name})"
-    return f"exit status {exitcode}"
 
 
 def _worker_main(conn, config: EvalConfig) -> None:

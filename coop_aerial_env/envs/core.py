@@ -215,11 +215,8 @@ class TransportCore:
     def _outcome(self, reset_idx: np.ndarray, actions: np.ndarray | None) -> CoreStep:
         """Read the batch and compute observations, crashes, rewards and episode ends; teams in
         `reset_idx` (and every team when `actions` is None) report their reset."""
-        st = self.batch.read()
-        self.state = st
-        q, qd = paper_state(st.rotation, st.position, st.linear_velocity, st.angular_velocity, st.joint_position,
-                            st.joint_velocity)
-        self.paper = (q, qd)
+        st = self._read()
+        q, qd = self.paper
         crash = self._crash(st)
         fresh = np.zeros(self.k, dtype=bool)
         fresh[reset_idx] = True
@@ -250,6 +247,13 @@ class TransportCore:
         return self.last
 
     # ------------------------------------------------------------ pieces
+    def _read(self) -> BatchState:
+        """Read the batch's state now; keeps it (`state`) and its paper form (`paper`)."""
+        st = self.state = self.batch.read()
+        self.paper = paper_state(st.rotation, st.position, st.linear_velocity, st.angular_velocity,
+                                 st.joint_position, st.joint_velocity)
+        return st
+
     def _actuation(self, a: np.ndarray):
         """force, torque (K, M, 3), joint torque (K, M, 2), whether the force is in world axes, and
         the generalized input tau_applied (K, M, 8) (base force and torque in base axes, joints)."""
@@ -393,17 +397,20 @@ class TransportCore:
         n = int(self.n_agents[k])
         return OdometryFrames(self.translation[k, :n].copy(), self.yaw[k, :n].copy())
 
-    def ground_truth(self, k: int) -> GroundTruth:
-        """Team k's `GroundTruth` of the last step (its gripper-derived fields computed when read)."""
+    def ground_truth(self, k: int, offsets: OdometryFrames | None = None) -> GroundTruth:
+        """Team k's `GroundTruth` of the last step (its gripper-derived fields computed when read);
+        `offsets`: `self.offsets(k)` if the caller has it."""
         n = int(self.n_agents[k])
         q, qd = self.paper
-        return ground_truth(self.batch.worlds[k], self.state.team(k, n), self.state.payload(k), self.offsets(k),
+        return ground_truth(self.batch.worlds[k], self.state.team(k, n), self.state.payload(k),
+                            offsets if offsets is not None else self.offsets(k),
                             paper=(q[k, :n].copy(), qd[k, :n].copy()))
 
     def global_state(self) -> np.ndarray:
         """(K, 16 M + 13): every agent's true paper-form q and qdot (world), then the payload's
-        position, roll-pitch-yaw, linear and angular velocity, and time / duration."""
-        st = self.state
+        position, roll-pitch-yaw, linear and angular velocity, and time / duration (the state is
+        read now if no reset or step has read it yet)."""
+        st = self.state if self.state is not None else self._read()
         q, qd = self.paper
         r = st.payload_rotation
         euler = np.stack([np.arctan2(r[:, 2, 1], r[:, 2, 2]), -np.arcsin(np.clip(r[:, 2, 0], -1.0, 1.0)),

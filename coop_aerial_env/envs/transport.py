@@ -254,13 +254,6 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         the payload's position (3), roll-pitch-yaw (3), linear (3) and angular (3) velocity, world,
         and time / duration."""
         self._check_open("state")
-        if self._core.state is None:
-            self._core.state = self._core.batch.read()
-            from coop_aerial_env.envs.core import paper_state
-
-            st = self._core.state
-            self._core.paper = paper_state(st.rotation, st.position, st.linear_velocity, st.angular_velocity,
-                                          st.joint_position, st.joint_velocity)
         return self._core.global_state()[0]
 
     def render(self):
@@ -297,8 +290,8 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         if self.infos_mode == "minimal":  # numeric arrays only, the same keys at reset and every step
             return {a: {"time": np.array(time), "crash_code": np.array(code, dtype=np.int64),
                         "reward_terms": terms[i].copy()} for i, a in enumerate(self.possible_agents)}
-        truth = None if code == CRASH_CODES["non_finite"] else self._core.ground_truth(0)
         offsets = self._core.offsets(0)
+        truth = None if code == CRASH_CODES["non_finite"] else self._core.ground_truth(0, offsets)
         infos = {}
         for i, a in enumerate(self.possible_agents):
             info = {"obs_slices": dict(self.obs_slices), "time": time,

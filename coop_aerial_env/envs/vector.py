@@ -9,7 +9,11 @@ as the single env reset with seed s, for the same actions, while it stays in its
 (`sim/client.py`; the teams of a client never touch each other - a floor contact of one leaves
 the others unchanged, also bit for bit; `teams_per_client=1` isolates every team in its own client
 whatever happens). The randomised family (`scenario="random"`) pads every team to the family's M
-slots (its observation layout, `envs/random_family.py`) with `infos["agent_mask"]`.
+slots (its observation layout, `envs/random_family.py`) with `infos["agent_mask"]`. One
+exception to the bitwise rule, measured: the family on `grasp="constraint"` with several teams per
+client - a team rebuilt for a new payload takes new places in Bullet's constraint arrays, and its
+path then drifts from the single env's at the 200-iteration solver's tolerance (~1e-7 m);
+`teams_per_client=1` keeps it exact (the tree grasp, the default, is exact either way).
 
 | | |
 |---|---|

@@ -92,6 +92,7 @@ from gymnasium.vector.utils import batch_space
 from coop_aerial_env.envs.core import REWARD_TERMS
 from coop_aerial_env.envs.lifecycle import ClosedEnvError
 from coop_aerial_env.envs.vector import CoopAerialVectorEnv, check_actions, reset_mask
+from coop_aerial_env.processes import describe_exit
 
 __all__ = ["WorkerVectorEnv", "WorkerDied", "SharedLayout", "START_METHODS", "check_worker_options", "split_teams"]
 
@@ -124,19 +125,6 @@ class _RemoteTraceback(Exception):
 
     def __str__(self) -> str:
         return self.args[0]
-
-
-def describe_exit(exitcode: int | None) -> str:
-    """'killed by signal 9 (SIGKILL)' or 'exit status 3' for a process's exit code."""
-    if exitcode is None:
-        return "its pipe closed, no exit code yet"
-    if exitcode < 0:
-        try:
-            name = signal.Signals(-exitcode).name
-        except ValueError:
-            name = "unknown signal"
-        return f"killed by signal {-exitcode} ({name})"
-    return f"exit status {exitcode}"
 
 
 def split_teams(num_envs: int, num_workers: int) -> list[range]:

@@ -13,7 +13,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 |---|---|---|
 | scenario | "two_bar" | built-in name, TOML path, or "random" |
 | action_mode, noise, frames | "thrust", "paper", "local" | the transport env's |
-| grasp | "constraint" | the transport env's grasp model: "constraint" or "tree" |
+| grasp | "tree" | the transport env's grasp model: "tree" (the env's default) or "constraint"; a saved spec without the key (release 0.1) reads "constraint", the model it was trained on |
 | observation | "plain" | "plain", "estimates", "privileged" or "estimates+privileged" |
 | pipeline | "paper" | estimates preset: "paper", "first_order", "improved" |
 | residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy, named (`base_policies.py` resolves the name) |
@@ -41,7 +41,7 @@ class EnvSpec:
     residual_scale: float = 0.2
     agent_index: bool = True
     random_config: tuple = ()  # ((field, value), ...): hashable form of the overrides
-    grasp: str = "constraint"
+    grasp: str = "tree"
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -92,4 +92,4 @@ class EnvSpec:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown EnvSpec keys {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
+        return cls(**{"grasp": "constraint", **d})  # specs saved before the key: release 0.1's model
