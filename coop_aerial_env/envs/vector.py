@@ -161,6 +161,10 @@ class CoopAerialVectorEnv:
         self.possible_agents = [f"drone_{i}" for i in range(self.n_agents)]
         self.dt = self.core.dt
         self.obs_slices = dict(self.core.obs_slices)
+        # the static facts an agent knows by construction (as the single env's attributes): the
+        # estimators and the baseline policy read these; the family's layouts differ per team
+        self.action_mode, self.noise, self.vehicle = action_mode, self.core.noise, self.core.vehicle
+        self.grasp_points = None if self.family else self.scenario.payload.grasp_points.copy()
         d, a = self.core.obs_dim, self.core.act_dim
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (self.n_agents, d), dtype=self.obs_dtype)
         self.single_action_space = spaces.Box(-1.0, 1.0, (self.n_agents, a), dtype=np.float32)
@@ -219,6 +223,11 @@ class CoopAerialVectorEnv:
             return obs, *self._results(out, infos)[1:]
         self._ended = ended
         return self._results(out, infos)
+
+    @property
+    def model(self):
+        """The vehicle's `RobotModel` (its URDF: `model.urdf_path`)."""
+        return self.core.model
 
     def state(self) -> np.ndarray:
         """(K, 16 N + 13) the single env's `state()` of every team, after the last reset or step."""

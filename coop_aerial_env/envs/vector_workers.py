@@ -105,7 +105,8 @@ _FINAL_KEYS = ("final_obs", "_final_obs", "final_info", "_final_info")
 # the in-process env's attributes that do not depend on its number of teams (copied from worker 0)
 _SHARED_ATTRIBUTES = ("n_agents", "possible_agents", "dt", "obs_slices", "single_observation_space",
                       "single_action_space", "autoreset_mode", "infos_mode", "obs_dtype", "render_mode",
-                      "render_size", "scenario", "family", "config")
+                      "render_size", "scenario", "family", "config", "action_mode", "noise", "vehicle",
+                      "grasp_points")
 
 
 class WorkerDied(RuntimeError):

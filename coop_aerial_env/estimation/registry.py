@@ -77,24 +77,39 @@ class EstimatorContext:
     gravity: m/s^2. attitude_noise: rad, std of the roll/pitch noise (heading sample gate).
     omega_cov: the end-effector angular-rate noise covariance (variance, (3,) or (3, 3),
     rad^2/s^2) or None; the rho methods use it (the PE monitor's and rho_lsq's compensation).
+    batch: None (one agent, the unbatched API) or B >= 1: the estimator runs B agents at once
+    (rows), agent_index then an int or a (B,) int array; layout (N, 3) or (B, N, 3).
     """
 
     n_agents: int
-    agent_index: int = 0
+    agent_index: Any = 0
     layout: Any = None
     gravity: float = GRAVITY
     attitude_noise: float = 0.01
     omega_cov: Any = None
+    batch: int | None = None
 
     def __post_init__(self) -> None:
         if int(self.n_agents) != self.n_agents or self.n_agents < 2:
             raise ValueError(f"n_agents must be an integer >= 2, got {self.n_agents!r}")
-        if not 0 <= self.agent_index < self.n_agents:
-            raise ValueError(f"agent_index must be in [0, {self.n_agents}), got {self.agent_index!r}")
+        if self.batch is not None and (int(self.batch) != self.batch or self.batch < 1):
+            raise ValueError(f"batch must be None or an integer >= 1, got {self.batch!r}")
+        idx = np.asarray(self.agent_index)
+        if self.batch is None and idx.ndim != 0:
+            raise ValueError(f"agent_index must be an int without batch, got {self.agent_index!r}")
+        if idx.ndim not in (0, 1) or (idx.ndim == 1 and idx.shape != (self.batch,)) or \
+                not np.all((0 <= idx) & (idx < self.n_agents)):
+            raise ValueError(f"agent_index must be in [0, {self.n_agents}) (an int, or (batch,) ints), "
+                             f"got {self.agent_index!r}")
         if self.layout is not None:
             lay = np.asarray(self.layout, dtype=float)
-            if lay.shape != (self.n_agents, 3):
+            ok = lay.shape == (self.n_agents, 3) or (self.batch is not None and lay.shape == (self.batch, self.n_agents, 3))
+            if not ok:
                 raise ValueError(f"layout must be shape ({self.n_agents}, 3), currently {lay.shape}")
+
+    def batch_kwargs(self) -> dict:
+        """{"batch": B} for a batched context, {} otherwise (the unbatched constructors' call)."""
+        return {} if self.batch is None else {"batch": int(self.batch)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,14 +154,14 @@ class EstimatorSpec:
 def _heading_factory(cls):
     def make(ctx: EstimatorContext, **kw):
         kw.setdefault("attitude_noise", ctx.attitude_noise)
-        return cls(ctx.n_agents, ctx.agent_index, **kw)
+        return cls(ctx.n_agents, ctx.agent_index, **kw, **ctx.batch_kwargs())
     return make
 
 
 def _rho_factory(cls):
     def make(ctx: EstimatorContext, **kw):
         kw.setdefault("omega_cov", ctx.omega_cov)
-        return cls(ctx.n_agents, ctx.agent_index, **kw)
+        return cls(ctx.n_agents, ctx.agent_index, **kw, **ctx.batch_kwargs())
     return make
 
 
@@ -154,15 +169,15 @@ def _rho_layout_factory(ctx: EstimatorContext, **kw):
     if ctx.layout is None:
         raise ValueError("RhoLayout needs context.layout, the (N, 3) grasp points")
     kw.setdefault("omega_cov", ctx.omega_cov)
-    return _rho.RhoLayout(ctx.n_agents, ctx.agent_index, layout=ctx.layout, **kw)
+    return _rho.RhoLayout(ctx.n_agents, ctx.agent_index, layout=ctx.layout, **kw, **ctx.batch_kwargs())
 
 
 def _mass_factory(cls, with_index: bool = False):
     def make(ctx: EstimatorContext, **kw):
         kw.setdefault("gravity", ctx.gravity)
         if with_index:
-            return cls(ctx.n_agents, ctx.agent_index, **kw)
-        return cls(ctx.n_agents, **kw)
+            return cls(ctx.n_agents, ctx.agent_index, **kw, **ctx.batch_kwargs())
+        return cls(ctx.n_agents, **kw, **ctx.batch_kwargs())
     return make
 
 
@@ -170,12 +185,12 @@ def _com_factory(cls):
     def make(ctx: EstimatorContext, **kw):
         if ctx.layout is None:
             raise ValueError(f"{cls.__name__} needs context.layout, the (N, 3) grasp points")
-        return cls(ctx.layout, **kw)
+        return cls(ctx.layout, **kw, **ctx.batch_kwargs())
     return make
 
 
 def _shares_factory(ctx: EstimatorContext, **kw):
-    return _pp.ForceShares(ctx.n_agents, **kw)
+    return _pp.ForceShares(ctx.n_agents, **kw, **ctx.batch_kwargs())
 
 
 def _spec(name, quantity, description, origin, factory, observer=None, **presets) -> EstimatorSpec:

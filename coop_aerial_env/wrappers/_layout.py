@@ -53,3 +53,25 @@ def pack(i: int, m: int, mass, com, share, centroid, rho, heading, valid: dict) 
 
 def zeros(m: int) -> np.ndarray:
     return np.zeros(sum(size for _, size in layout("x", m)))
+
+
+def pack_batch(mass, com, shares, centroid, rho, heading, valid: dict, m: int | None = None) -> np.ndarray:
+    """`pack` for K teams of N agents at once: mass (K, N), com (K, N, 2), shares (K, N, N) (agent
+    i's own share is [k, i, i]), centroid (K, N, 3), rho (K, N, N, 3), heading (K, N, N), valid
+    {quantity: (K, N) bool} -> (K, N, size) (M = m slots, default N; padded slots zero)."""
+    rho = np.asarray(rho, dtype=float)
+    k, n = rho.shape[:2]
+    m = n if m is None else int(m)
+    others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp).reshape(n, n - 1)
+    ii = np.arange(n)
+    rho_pad = np.zeros((k, n, m - 1, 3))
+    rho_pad[:, :, :n - 1] = rho[:, ii[:, None], others]
+    head_pad = np.zeros((k, n, m - 1))
+    head_pad[:, :, :n - 1] = np.asarray(heading, dtype=float)[:, ii[:, None], others]
+    vals = np.concatenate([np.asarray(mass, dtype=float).reshape(k, n, 1), np.asarray(com, dtype=float).reshape(k, n, 2),
+                           np.asarray(shares, dtype=float)[:, ii, ii].reshape(k, n, 1),
+                           np.asarray(centroid, dtype=float).reshape(k, n, 3), rho_pad.reshape(k, n, -1), head_pad],
+                          axis=-1)
+    flags = np.stack([np.asarray(valid.get(q, np.zeros((k, n), bool)), dtype=bool) for q in VALID_KEYS],
+                     axis=-1).astype(float)
+    return np.concatenate([np.nan_to_num(vals, nan=0.0, posinf=0.0, neginf=0.0), flags], axis=-1)
