@@ -30,6 +30,15 @@ Discretisation (both observers run at the control rate, ~48 Hz by default):
   last interval implied by the momentum balance. `substeps` > 1 splits each interval into equal
   implicit sub-steps against linearly interpolated p and beta: not needed for stability (default 1;
   in our test flights it was no more accurate, the interpolation of p being only first order).
+
+Batch axis (issue 16): `batch=None` (default) observes one vehicle as above; `batch=B` observes B
+vehicles (rows) at once - q (B, 9), v (B, 8), tau_applied (B, 8), tau_ext_hat (B, 8) - with a
+model that forms the terms of every row, `observer_terms(q, v) -> (p (B, 8), beta (B, 8))`
+(`BatchRobotModel`), or with the terms passed in: `update(..., terms=(p, beta))` and
+`reset(q, v, rows=None, terms=None)` (the pipeline forms them once for both observers).
+`reset(..., rows=mask)` restarts only the rows of a (B,) bool mask. Every operation is per row and
+per component, so each row gives exactly what an unbatched observer gives on its inputs (the
+unbatched observer is the same code on one row).
 """
 
 from __future__ import annotations
@@ -91,41 +100,124 @@ def _dt(dt) -> float:
     return dt
 
 
+def _check_batch(batch) -> int | None:
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, got {batch!r}")
+    return int(batch)
+
+
 class _MomentumBalance:
     """Shared part of both observers: the model terms p = M v and beta = C^T v - g at each update;
-    over one interval the model predicts the momentum increment tau * dt + dt/2 (beta_prev + beta)."""
+    over one interval the model predicts the momentum increment tau * dt + dt/2 (beta_prev + beta).
 
-    def __init__(self, model: RobotModel):
-        if not isinstance(model, RobotModel):
-            raise TypeError(f"model must be a RobotModel, currently {type(model).__name__}")
+    The state is held per row, arrays (B, 8) (unbatched: one row); the rows never mix."""
+
+    def __init__(self, model, batch: int | None):
+        self.batch = _check_batch(batch)
+        self._nb = 1 if self.batch is None else self.batch
+        if self.batch is None:
+            if not isinstance(model, RobotModel):
+                raise TypeError(f"model must be a RobotModel, currently {type(model).__name__}")
+        elif model is not None and not callable(getattr(model, "observer_terms", None)):
+            raise TypeError(f"model must have observer_terms(q, v) (a BatchRobotModel) or be None with "
+                            f"batch={self.batch}, currently {type(model).__name__}")
         self.model = model
-        self._beta_prev: np.ndarray | None = None
-        self._estimate = np.zeros(NV)
+        nb = self._nb
+        self._started = np.zeros(nb, dtype=bool)  # rows reset at least once
+        self._beta_prev = np.zeros((nb, NV))      # beta at the previous update (N, N m)
+        self._estimate = np.zeros((nb, NV))       # tau_ext_hat (N, N m)
 
-    def _terms(self, q, v) -> tuple[np.ndarray, np.ndarray]:
-        v = np.asarray(v, dtype=float)
-        p = self.model.momentum(q, v)
-        beta = self.model.coriolis(q, v).T @ v - self.model.gravity(q)
-        return p, beta
+    def model_terms(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """(p, beta) of the state (q, v): p = M(q) v (N s, N m s) and beta = C(q, v)^T v - g(q)
+        (N, N m), Pinocchio coordinates. Unbatched q (9,), v (8,) -> (8,) each from the
+        `RobotModel`; batched q (B, 9), v (B, 8) -> (B, 8) each from `model.observer_terms`."""
+        if self.batch is None:
+            v = np.asarray(v, dtype=float)
+            p = self.model.momentum(q, v)
+            beta = self.model.coriolis(q, v).T @ v - self.model.gravity(q)
+            return p, beta
+        if self.model is None:
+            raise ValueError(f"{type(self).__name__} has no model (model=None): pass terms=(p, beta)")
+        return self.model.observer_terms(q, v)
 
-    def _begin(self, q, v, tau_applied, dt, terms=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-        """Validate an update's inputs; return (p, tau, beta_prev, beta, dt) and roll beta forward.
-        terms: `_terms(q, v)` if already formed (e.g. by another observer of the same model and
-        state, as the estimation pipeline does), else None."""
-        if self._beta_prev is None:
-            raise RuntimeError(f"{type(self).__name__}.update called before reset(q, v)")
+    _terms = model_terms  # the name HEAD's pipeline.py calls
+
+    def _mask(self, rows) -> np.ndarray:
+        """(B,) bool of `reset(..., rows)`: None = every row."""
+        if rows is None:
+            return np.ones(self._nb, dtype=bool)
+        if self.batch is None:
+            raise ValueError("rows is for a batched observer (batch=B); reset(q, v) restarts this one")
+        mask = np.asarray(rows, dtype=bool)
+        if mask.shape != (self._nb,):
+            raise ValueError(f"rows must be a ({self._nb},) bool mask, currently shape {mask.shape}")
+        return mask
+
+    def _rows_of(self, x, n: int, name: str) -> np.ndarray:
+        """x as (B, n) floats: unbatched (n,) gets the axis of one row."""
+        a = np.asarray(x, dtype=float)
+        shape = (n,) if self.batch is None else (self._nb, n)
+        if a.shape != shape:
+            raise ValueError(f"{name} must be shape {shape}, currently {a.shape}")
+        return a[None] if self.batch is None else a
+
+    def _terms_rows(self, q, v, terms, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(p, beta) as (B, 8) arrays of our own: `terms` if given, else `model_terms(q, v)` (of the
+        rows `rows` only, when some rows are left out; the others' entries are then 0)."""
+        if terms is None and rows is not None and not rows.all():
+            q, v = self._rows_of(q, RobotModel.nq, "q"), self._rows_of(v, NV, "v")
+            p, beta = np.zeros((self._nb, NV)), np.zeros((self._nb, NV))
+            if rows.any():
+                p[rows], beta[rows] = self.model_terms(q[rows], v[rows])
+            return p, beta
+        p, beta = self.model_terms(q, v) if terms is None else terms
+        return self._rows_of(p, NV, "p").copy(), self._rows_of(beta, NV, "beta").copy()
+
+    def reset(self, q, v, rows=None, terms=None) -> None:
+        """Start from the state (q (9,), v (8,)); batched q (B, 9), v (B, 8) and only the rows of
+        the (B,) bool mask `rows` (None: all). terms: `model_terms(q, v)` if already formed."""
+        mask = self._mask(rows)
+        p, beta = self._terms_rows(q, v, terms, mask)
+        self._restart(mask, p, beta)
+        self._beta_prev[mask] = beta[mask]
+        self._estimate[mask] = 0.0
+        self._started |= mask
+
+    def _restart(self, mask: np.ndarray, p: np.ndarray, beta: np.ndarray) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    def update(self, q, v, tau_applied, dt, terms=None) -> np.ndarray:
+        """Advance by dt (s) to the measured state (q (9,), v (8,)); `tau_applied` (8,) is the
+        generalized force held over that interval (N, N m; Pinocchio coordinates). Batched: q
+        (B, 9), v, tau_applied (B, 8). terms: `model_terms(q, v)` if already formed (the pipeline
+        forms them once for both observers), else None. Returns tau_ext_hat (8,) or (B, 8)."""
+        if not self._started.all():
+            rows = "" if self.batch is None else f" (rows {np.flatnonzero(~self._started).tolist()})"
+            raise RuntimeError(f"{type(self).__name__}.update called before reset(q, v){rows}")
         dt = _dt(dt)
         tau = np.asarray(tau_applied, dtype=float)
-        if tau.shape != (NV,):
-            raise ValueError(f"tau_applied must be shape ({NV},), currently {tau.shape}")
-        p, beta = self._terms(q, v) if terms is None else terms
+        if tau.shape != ((NV,) if self.batch is None else (self._nb, NV)):
+            shape = f"({NV},)" if self.batch is None else f"({self._nb}, {NV})"
+            raise ValueError(f"tau_applied must be shape {shape}, currently {tau.shape}")
+        p, beta = self._terms_rows(q, v, terms)
         beta_prev, self._beta_prev = self._beta_prev, beta
-        return p, tau, beta_prev, beta, dt
+        self._advance(p, tau[None] if self.batch is None else tau, beta_prev, beta, dt)
+        return self.tau_ext_hat
+
+    def _update(self, q, v, tau_applied, dt, terms) -> np.ndarray:
+        """`update(q, v, tau_applied, dt, terms=terms)` (the call of HEAD's pipeline.py)."""
+        return self.update(q, v, tau_applied, dt, terms=terms)
+
+    def _advance(self, p, tau, beta_prev, beta, dt: float) -> None:
+        raise NotImplementedError  # pragma: no cover
 
     @property
     def tau_ext_hat(self) -> np.ndarray:
-        """(8,) latest estimate of tau_ext (N, N m), Pinocchio coordinates; zeros after reset."""
-        return self._estimate.copy()
+        """(8,) latest estimate of tau_ext (N, N m), Pinocchio coordinates; zeros after reset.
+        Batched (B, 8)."""
+        return self._estimate[0].copy() if self.batch is None else self._estimate.copy()
 
 
 class MomentumObserver(_MomentumBalance):
@@ -135,38 +227,31 @@ class MomentumObserver(_MomentumBalance):
     each component of r is tau_ext low-passed with time constant 1/K_o.
 
     Args:
-        model: the vehicle's `RobotModel` (no payload).
+        model: the vehicle's `RobotModel` (no payload); batched: an object with
+            `observer_terms(q, v) -> (p, beta)` over rows (`BatchRobotModel`), or None if every
+            `reset` and `update` is given `terms`.
         gain: K_o, 1/s, a scalar or one value per component (8,); default `DEFAULT_FIRST_ORDER_GAIN`
             = 1 s^-1 (see its comment: smallest noise-driven error at the paper's noise levels).
+        batch: None (one vehicle) or B (B vehicles, rows; every array gets a leading axis B).
 
     Usage: `reset(q, v)` once, then `update(q, v, tau_applied, dt)` every control tick.
     """
 
-    def __init__(self, model: RobotModel, gain=DEFAULT_FIRST_ORDER_GAIN):
-        super().__init__(model)
+    def __init__(self, model, gain=DEFAULT_FIRST_ORDER_GAIN, batch: int | None = None):
+        super().__init__(model, batch)
         self.gain = _per_component(gain, "gain", positive=True)
-        self._z: np.ndarray | None = None  # model-predicted momentum p(0) + int (tau + beta + r)
+        self._z = np.zeros((self._nb, NV))  # model-predicted momentum p(0) + int (tau + beta + r)
 
-    def reset(self, q, v) -> None:
-        """Start from the state (q (9,), v (8,)) with r = 0."""
-        p, beta = self._terms(q, v)
-        self._z, self._beta_prev = p, beta
-        self._estimate = np.zeros(NV)
+    def _restart(self, mask, p, beta) -> None:
+        self._z[mask] = p[mask]  # r = 0
 
-    def update(self, q, v, tau_applied, dt) -> np.ndarray:
-        """Advance by dt (s) to the measured state (q (9,), v (8,)); `tau_applied` (8,) is the
-        generalized force held over that interval. Returns tau_ext_hat (8,) = r (N, N m)."""
-        return self._update(q, v, tau_applied, dt, None)
-
-    def _update(self, q, v, tau_applied, dt, terms) -> np.ndarray:
-        """`update` with the model terms (p, beta) of (q, v) given (None: formed here)."""
-        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt, terms)
-        # z_k = z_prev + tau dt + dt/2 (beta_prev + beta) + dt/2 (r_prev + r_k), r_k = K (p_k - z_k):
+    def _advance(self, p, tau, beta_prev, beta, dt) -> None:
+        # eqs. 21-24 discretised: z_k = z_prev + tau dt + dt/2 (beta_prev + beta) + dt/2 (r_prev + r_k),
+        # r_k = K (p_k - z_k) (trapezoid; the bilinear map of dr/dt = K (tau_ext - r)):
         z_star = self._z + tau * dt + 0.5 * dt * (beta_prev + beta + self._estimate)
         c = 0.5 * dt * self.gain
         self._z = (z_star + c * p) / (1.0 + c)
         self._estimate = self.gain * (p - self._z)
-        return self._estimate.copy()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +298,7 @@ class SuperTwistingObserver(_MomentumBalance):
     not on tau_ext).
 
     Args:
-        model: the vehicle's `RobotModel` (no payload).
+        model: the vehicle's `RobotModel` (no payload); batched: as `MomentumObserver`.
         gains: `SuperTwistingGains`; default `SuperTwistingGains.from_derivative_bound()` with
             `DEFAULT_DERIVATIVE_BOUND` = (2, 2, 2, 1, 1, 1, 1, 0.5) (N/s, N m/s) and S2 = 10 1/s^2
             (see their comments; ALGORITHM-NOTES section 5).
@@ -227,16 +312,18 @@ class SuperTwistingObserver(_MomentumBalance):
             N s). The implicit step needs no smoothing to avoid chattering, and at the paper's noise
             a width did not lower the noise-driven error there, hence the default 0.
         substeps: implicit Euler steps per update (>= 1, default 1; see the module docstring).
+        batch: None (one vehicle) or B (rows).
     """
 
     def __init__(
         self,
-        model: RobotModel,
+        model,
         gains: SuperTwistingGains | None = None,
         boundary_width=0.0,
         substeps: int = 1,
+        batch: int | None = None,
     ):
-        super().__init__(model)
+        super().__init__(model, batch)
         self.gains = SuperTwistingGains.from_derivative_bound() if gains is None else gains
         if not isinstance(self.gains, SuperTwistingGains):
             raise TypeError(f"gains must be a SuperTwistingGains, currently {type(self.gains).__name__}")
@@ -244,29 +331,21 @@ class SuperTwistingObserver(_MomentumBalance):
         if not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, currently {substeps!r}")
         self.substeps = int(substeps)
-        self._p_hat: np.ndarray | None = None
-        self._p_prev: np.ndarray | None = None
-        self._sigma = np.zeros(NV)
+        nb = self._nb
+        self._p_hat = np.zeros((nb, NV))   # p^ (N s, N m s)
+        self._p_prev = np.zeros((nb, NV))  # p at the previous update
+        self._sigma = np.zeros((nb, NV))   # sigma = tau_ext_hat (N, N m)
         self._smooth = self.boundary_width > 0.0
         self._any_smooth = bool(np.any(self._smooth))
         self._constants_h: float | None = None
         self._constants: tuple[np.ndarray, ...] = ()
 
-    def reset(self, q, v) -> None:
-        """Start from the state (q (9,), v (8,)) with p^ = p and sigma = 0."""
-        p, beta = self._terms(q, v)
-        self._p_hat, self._p_prev, self._beta_prev = p, p, beta
-        self._sigma = np.zeros(NV)
-        self._estimate = np.zeros(NV)
+    def _restart(self, mask, p, beta) -> None:
+        self._p_hat[mask] = p[mask]  # p^ = p, sigma = 0
+        self._p_prev[mask] = p[mask]
+        self._sigma[mask] = 0.0
 
-    def update(self, q, v, tau_applied, dt) -> np.ndarray:
-        """Advance by dt (s) to the measured state (q (9,), v (8,)); `tau_applied` (8,) is the
-        generalized force held over that interval. Returns tau_ext_hat (8,) = sigma (N, N m)."""
-        return self._update(q, v, tau_applied, dt, None)
-
-    def _update(self, q, v, tau_applied, dt, terms) -> np.ndarray:
-        """`update` with the model terms (p, beta) of (q, v) given (None: formed here)."""
-        p, tau, beta_prev, beta, dt = self._begin(q, v, tau_applied, dt, terms)
+    def _advance(self, p, tau, beta_prev, beta, dt) -> None:
         n = self.substeps
         if n == 1:
             self._implicit_step(p, tau * dt + 0.5 * dt * (beta_prev + beta), dt)
@@ -278,10 +357,9 @@ class SuperTwistingObserver(_MomentumBalance):
                 self._implicit_step(p_prev + (j / n) * (p - p_prev), (tau + beta_mid) * h, h)
         self._p_prev = p
         self._estimate = self._sigma.copy()
-        return self._estimate.copy()
 
     def _step_constants(self, h: float) -> tuple[np.ndarray, ...]:
-        """Per-component constants of `_implicit_step` for step h (s), cached for the last h."""
+        """Per-component constants (8,) of `_implicit_step` for step h (s), cached for the last h."""
         if self._constants_h != h:
             g, smooth = self.gains, self._smooth
             eps = np.where(smooth, self.boundary_width, 1.0)  # 1.0: unused placeholder
@@ -297,8 +375,9 @@ class SuperTwistingObserver(_MomentumBalance):
         return self._constants
 
     def _implicit_step(self, p: np.ndarray, increment: np.ndarray, h: float) -> None:
-        """One backward-Euler step of length h (s) of the correction terms towards the momentum p at
-        its end, given the model's momentum increment over the step; closed form per component.
+        """One backward-Euler step of length h (s) of the correction terms towards the momentum p
+        (B, 8) at its end, given the model's momentum increment (B, 8) over the step; closed form
+        per component (eqs. 25-27 discretised).
 
         With e = p~ at the end of the step, substituting sigma_new = sigma - h (S1 s(e) + S2 e) into
         p^_new = p^ + increment + h (-T1 |e|^(1/2) sgn(e) - T2 e + sigma_new) gives
@@ -326,5 +405,5 @@ class SuperTwistingObserver(_MomentumBalance):
             x = 2.0 * W / (b + np.sqrt(b2 + a4 * W))
             e = sign_w * x * x
             s = np.where(W > 0.0, sign_w, w * inv_c)
-        self._sigma -= hs1 * s + hs2 * e
+        self._sigma = self._sigma - (hs1 * s + hs2 * e)
         self._p_hat = p + e

@@ -51,6 +51,20 @@ is (o_x, o_y) in m, payload frame, from the geometric centroid:
 - `ComFullWrench` (ours): least squares over samples of sum_j ((r^g_j - o) x f_j + m_j) = 0.
 Shares: `ForceShares.update(f_z, dt)`, `estimate` (N,) c_i = f_iz / sum f_z (eq. 5: sum c_i = 1).
 Geometry: `geometric_centroid` (eq. 19), `grasp_vectors` (r_i), `grasp_yaw`, `to_payload_axes`.
+
+Batch axis (every stateful estimator; docs/ issue 16 contract)
+--------------------------------------------------------------
+`batch=None` (default): the single estimator above. `batch=B`: B independent estimators (rows;
+the pipeline's row b = k N + i is agent i of team k) in one object: every input gets a leading
+axis B - f_z, vel_z (B, N), forces, moments (B, N, 3), accel_z a number or (B,), MassRef4Agent's
+f_z_own (B,) and theta_others (B, N) - and `estimate`, `valid` and the other properties return
+(B, ...) arrays. `layout` may be (N, 3) or (B, N, 3), `agent_index` an int or (B,) ints; N,
+dt and every option are common to the rows. `reset(rows=None)`: rows a (B,) bool mask, only those
+rows restart. Each row computes exactly what the unbatched estimator computes from its inputs
+(the unbatched one is the same code on one row); every data-dependent branch (min_force, free
+fall, valid counts, the low-pass's first sample, the RLS solve, the central difference filling
+up) is taken per row. One difference: a vel_z with no finite entry raises ValueError unbatched,
+and batched makes only its row's mass NaN.
 """
 
 from __future__ import annotations
@@ -149,7 +163,8 @@ def force_shares(f_z) -> np.ndarray:
 
 
 def _centred(layout: np.ndarray) -> np.ndarray:
-    return layout - layout.mean(axis=0)
+    """r^g_j = l_j - l_bar of (..., N, 3) layouts (m, payload frame)."""
+    return layout - layout.mean(axis=-2, keepdims=True)
 
 
 def com_eq33(f_z, layout) -> np.ndarray:
@@ -256,83 +271,201 @@ def grasp_vectors(rho0, com, gamma0: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# helpers for the stateful estimators
+# the batch axis of the stateful estimators
+# ---------------------------------------------------------------------------------------------
+def _check_batch(batch) -> int | None:
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, got {batch!r}")
+    return int(batch)
+
+
+def _check_layouts(layout, batch: int | None) -> np.ndarray:
+    """`_check_layout`, or with a batch also (B, N, 3) (one layout per row), read-only."""
+    lay = np.array(layout, dtype=float)
+    if batch is not None and lay.ndim == 3:
+        if lay.shape[0] != batch or lay.shape[2] != 3 or lay.shape[1] < 2 or not np.all(np.isfinite(lay)):
+            raise ValueError(f"layout must be a finite (N, 3) or ({batch}, N, 3) array with N >= 2, "
+                             f"got shape {lay.shape}")
+    else:
+        lay = _check_layout(lay)
+    lay.setflags(write=False)
+    return lay
+
+
+def _check_index(agent_index, n: int, batch: int | None):
+    """agent_index: an int in [0, N), or (batch=B only) a (B,) int array; as int or read-only array."""
+    idx = np.asarray(agent_index)
+    if idx.ndim == 0 or batch is None:
+        if idx.ndim != 0 or not 0 <= agent_index < n:
+            raise ValueError(f"agent_index must be in [0, {n}), got {agent_index!r}")
+        return int(agent_index)
+    if idx.shape != (batch,) or idx.dtype.kind not in "iu" or np.any((idx < 0) | (idx >= n)):
+        raise ValueError(f"agent_index must be an int or ({batch},) ints in [0, {n}), got {agent_index!r}")
+    idx = idx.astype(np.intp)
+    idx.setflags(write=False)
+    return idx
+
+
+def _ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """num / den where ok (broadcast), 0 elsewhere (without the other rows' division warnings)."""
+    out = np.zeros(np.broadcast(num, den).shape)
+    return np.divide(num, den, out=out, where=ok)
+
+
+class _Rows:
+    """The batch axis of a stateful estimator (issue 16): `batch` None - the unbatched API, inputs
+    and outputs without a leading axis, the state held as one row - or B rows. Every per-row state
+    is an ndarray attribute with the leading axis B (of the estimator or of a helper object)."""
+
+    batch: int | None
+    _nb: int
+
+    def _set_batch(self, batch) -> None:
+        self.batch = _check_batch(batch)
+        self._nb = 1 if self.batch is None else self.batch
+
+    def _mask(self, rows) -> np.ndarray:
+        """(B,) bool of `reset(rows)`: None = every row."""
+        if rows is None:
+            return np.ones(self._nb, dtype=bool)
+        if self.batch is None:
+            raise ValueError("rows is for a batched estimator (batch=B); reset() restarts this one")
+        mask = np.asarray(rows, dtype=bool)
+        if mask.shape != (self._nb,):
+            raise ValueError(f"rows must be a ({self._nb},) bool mask, currently shape {mask.shape}")
+        return mask
+
+    def _in(self, x, tail: tuple, name: str) -> np.ndarray:
+        """x as a float (B,) + tail array; unbatched x has the shape tail and gets the axis of one row."""
+        a = np.asarray(x, dtype=float)
+        if self.batch is None:
+            if a.shape != tail:
+                raise ValueError(f"{name} must be shape {tail}, currently {a.shape}")
+            return a[None]
+        if a.shape != (self._nb,) + tail:
+            raise ValueError(f"{name} must be shape {(self._nb,) + tail}, currently {a.shape}")
+        return a
+
+    def _per_row(self, x, name: str) -> np.ndarray:
+        """A per-row number (accel_z, f_z_own): a float (unbatched), a float or (B,) (batched) -> (B,)."""
+        if self.batch is None:
+            return np.array([float(x)])
+        a = np.asarray(x, dtype=float)
+        if a.shape not in ((), (self._nb,)):
+            raise ValueError(f"{name} must be a number or shape ({self._nb},), currently {a.shape}")
+        return np.array(np.broadcast_to(a, (self._nb,)))
+
+    def _out(self, a: np.ndarray):
+        """A (B, ...) state array as an output: a copy, or unbatched its row (a float / bool / int
+        if the row is a number)."""
+        if self.batch is None:
+            return a[0].item() if a.ndim == 1 else a[0].copy()
+        return a.copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers for the stateful estimators (arrays (B, ...), one row per estimator)
 # ---------------------------------------------------------------------------------------------
 class _Lowpass:
-    """First-order low-pass of a statistics vector, x_f += dt / (tau + dt) (x - x_f); tau = 0: x."""
+    """First-order low-pass of B statistics vectors (B, k): x_f += dt / (tau + dt) (x - x_f);
+    tau = 0: x. A row's first sample after its reset is taken as it is."""
 
-    __slots__ = ("tau", "value")
-
-    def __init__(self, tau: float) -> None:
+    def __init__(self, tau: float, shape: tuple) -> None:
         self.tau = tau
-        self.value = None
+        self.value = np.zeros(shape)
+        self.fresh = np.ones(shape[0], dtype=bool)  # rows without a sample since their reset
 
-    def __call__(self, x: np.ndarray, dt: float) -> np.ndarray:
-        if self.value is None or self.tau == 0.0:
-            self.value = np.array(x, dtype=float)
+    def reset(self, rows: np.ndarray) -> None:
+        self.fresh[rows] = True
+
+    def __call__(self, x: np.ndarray, dt: float, take: np.ndarray | None = None) -> np.ndarray:
+        """Filter x (B, k) over dt (s); take (B,) bool: the rows that take the sample (None: all)."""
+        if self.tau == 0.0:
+            new = np.array(x, dtype=float)
         else:
-            self.value += (dt / (self.tau + dt)) * (x - self.value)
+            new = np.where(self.fresh[:, None], x, self.value + (dt / (self.tau + dt)) * (x - self.value))
+        if take is None:
+            self.value = new
+            self.fresh[:] = False
+        else:
+            self.value = np.where(take[:, None], new, self.value)
+            self.fresh &= ~take
         return self.value
 
 
 class _VerticalAccel:
-    """Central difference of the mean vertical grasp-point velocity, one step behind.
+    """Per row, the central difference of the mean vertical grasp-point velocity, one step behind.
 
-    push(F, vbar, dt) returns (F_{k-1}, a_{k-1}) once three samples are in, else None:
-    a_{k-1} = (vbar_k - vbar_{k-2}) / (dt_k + dt_{k-1}) (second-order accurate at t_{k-1}),
-    paired with the force of the same instant.
+    push(F, vbar, dt) -> (F_{k-1}, a_{k-1}, have), (B,) each (N, m/s^2, bool); have: the row has
+    had three samples since its reset. a_{k-1} = (vbar_k - vbar_{k-2}) / (dt_k + dt_{k-1})
+    (second-order accurate at t_{k-1}), paired with the force of the same instant.
     """
 
-    __slots__ = ("_v", "_f", "_dt")
+    def __init__(self, nb: int) -> None:
+        self._v = np.zeros((nb, 3))   # vbar (m/s) of the last three samples, oldest first
+        self._f = np.zeros((nb, 3))   # sum f_z (N) of the same samples
+        self._dt = np.zeros((nb, 3))  # their dt (s)
+        self._count = np.zeros(nb, dtype=np.int64)  # samples since the row's reset, at most 3
 
-    def __init__(self) -> None:
-        self._v: list = []
-        self._f: list = []
-        self._dt: list = []
+    def reset(self, rows: np.ndarray) -> None:
+        self._count[rows] = 0
 
-    def push(self, F: float, vbar: float, dt: float):
-        self._v.append(vbar)
-        self._f.append(F)
-        self._dt.append(dt)
-        if len(self._v) > 3:
-            del self._v[0], self._f[0], self._dt[0]
-        if len(self._v) < 3:
-            return None
-        a = (self._v[2] - self._v[0]) / (self._dt[2] + self._dt[1])
-        return self._f[1], a
-
-
-def _force_accel_pair(F: float, vel_z, accel_z, diff: "_VerticalAccel", n: int, dt: float):
-    """(sum f_z, a_z) of one sample for the acceleration-aware mass forms, or None while the
-    central difference fills up: accel_z if given (no delay), else the central difference of the
-    mean vertical grasp-point velocity (`_VerticalAccel`, one step behind), else hover (a_z = 0).
-    Shared by `MassAccel` and `MassRLS(regressor="instantaneous")`."""
-    if accel_z is not None:
-        return F, float(accel_z)
-    if vel_z is not None:
-        return diff.push(F, _mean_vz(vel_z, n), dt)
-    return F, 0.0
+    def push(self, F: np.ndarray, vbar: np.ndarray, dt: float):
+        self._v = np.column_stack([self._v[:, 1:], vbar])
+        self._f = np.column_stack([self._f[:, 1:], F])
+        self._dt = np.column_stack([self._dt[:, 1:], np.full(len(F), dt)])
+        self._count = np.minimum(self._count + 1, 3)
+        a = (self._v[:, 2] - self._v[:, 0]) / (self._dt[:, 2] + self._dt[:, 1])
+        return self._f[:, 1].copy(), a, self._count == 3
 
 
-def _filtered_ratio(lp: "_Lowpass", F: float, G: float, dt: float, gravity: float):
-    """Low-pass (F, G) together and return (F_f, G_f, F_f / G_f or None when G_f <= 0.1 g, i.e.
-    near free fall, where the ratio means nothing). Shared by `MassEq29` and `MassAccel`."""
-    s = lp(np.array([F, G]), dt)
-    return s[0], s[1], (s[0] / s[1] if s[1] > 0.1 * gravity else None)
-
-
-def _mean_vz(vel_z, n: int) -> float:
-    v = _vec(vel_z, n, "vel_z")
+def _mean_vz(est: _Rows, vel_z, need: np.ndarray | None = None) -> np.ndarray:
+    """(B,) mean of each row's finite vertical grasp-point velocities (m/s; NaN = missing).
+    Unbatched, no finite entry is a ValueError (when `need`, (1,) bool, says the mean is used);
+    batched, such a row's mean is NaN (it makes only that row's estimate NaN)."""
+    v = est._in(vel_z, (est.n_agents,), "vel_z")
     ok = np.isfinite(v)
-    if not ok.any():
-        raise ValueError(f"vel_z has no finite entry: {v}")
-    return float(np.mean(v[ok]))
+    count = ok.sum(axis=1)
+    if est.batch is None and count[0] == 0 and (need is None or need[0]):
+        raise ValueError(f"vel_z has no finite entry: {v[0]}")
+    return np.divide(np.where(ok, v, 0.0).sum(axis=1), count, out=np.full(len(v), np.nan), where=count > 0)
+
+
+def _force_accel_pair(est: _Rows, F: np.ndarray, vel_z, accel_z, diff: _VerticalAccel, dt: float):
+    """(sum f_z, a_z, have), (B,) each, of one sample for the acceleration-aware mass forms; have
+    is False while a row's central difference fills up: accel_z if given (no delay), else the
+    central difference of the mean vertical grasp-point velocity (`_VerticalAccel`, one step
+    behind), else hover (a_z = 0). Shared by `MassAccel` and `MassRLS(regressor="instantaneous")`."""
+    if accel_z is not None:
+        return F, est._per_row(accel_z, "accel_z"), np.ones(len(F), dtype=bool)
+    if vel_z is not None:
+        return diff.push(F, _mean_vz(est, vel_z), dt)
+    return F, np.zeros(len(F)), np.ones(len(F), dtype=bool)
+
+
+def _filtered_ratio(lp: _Lowpass, F: np.ndarray, G: np.ndarray, dt: float, gravity: float,
+                    take: np.ndarray | None = None):
+    """Low-pass (F, G) (B,) together (the rows `take`, None: all) and return (F_f, G_f, F_f / G_f,
+    ok), ok False (ratio 0) where G_f <= 0.1 g, near free fall, where the ratio means nothing.
+    Shared by `MassEq29` and `MassAccel`."""
+    s = lp(np.column_stack([F, G]), dt, take)
+    F_f, G_f = s[:, 0].copy(), s[:, 1].copy()
+    ok = G_f > 0.1 * gravity
+    return F_f, G_f, _ratio(F_f, G_f, ok), ok
+
+
+def _check_gravity(gravity) -> float:
+    if not gravity > 0.0:
+        raise ValueError(f"gravity must be > 0 m/s^2, got {gravity!r}")
+    return float(gravity)
 
 
 # ---------------------------------------------------------------------------------------------
 # mass
 # ---------------------------------------------------------------------------------------------
-class MassEq29:
+class MassEq29(_Rows):
     """Eq. 29 corrected: m = sum_j f_jz / g in hover, sum_j f_jz / (g + accel_z) outside it.
 
     Assumes the grasp forces carry the whole payload (no other contact) and, without accel_z, a
@@ -341,47 +474,59 @@ class MassEq29:
 
     Args: n_agents (N), gravity (m/s^2), smoothing (s, first-order low-pass on sum f_z and the
     divisor; 0 = the instantaneous value, as the paper), printed (divide by N as printed: for the
-    errata check only), min_samples (updates before `valid`).
+    errata check only), min_samples (updates before `valid`), batch (None or B rows).
 
-    `update(f_z, dt, vel_z=None, accel_z=None)`: f_z (N,) N (vel_z unused). `estimate`: kg.
-    `valid`: at least `min_samples` updates and the (smoothed) sum f_z > 0.
+    `update(f_z, dt, vel_z=None, accel_z=None)`: f_z (N,) N, world-vertical grasp forces on the
+    payload (vel_z unused); accel_z m/s^2 or None. Batched: f_z (B, N), accel_z a number or (B,).
+    `estimate`: kg (float; batched (B,)). `valid`: at least `min_samples` updates and the
+    (smoothed) sum f_z > 0. `reset(rows=None)`: batched, rows a (B,) bool mask.
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, smoothing: float = 0.0,
-                 printed: bool = False, min_samples: int = 1) -> None:
+                 printed: bool = False, min_samples: int = 1, batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
-        if not gravity > 0.0:
-            raise ValueError(f"gravity must be > 0 m/s^2, got {gravity!r}")
-        self.gravity, self.smoothing = float(gravity), _check_smoothing(smoothing)
+        self.gravity, self.smoothing = _check_gravity(gravity), _check_smoothing(smoothing)
         self.printed, self.min_samples = bool(printed), int(min_samples)
+        self._set_batch(batch)
+        nb = self._nb
+        self._lp = _Lowpass(self.smoothing, (nb, 2))
+        self._m = np.zeros(nb)        # kg
+        self._sum = np.zeros(nb)      # N, smoothed sum f_z
+        self._samples = np.zeros(nb, dtype=np.int64)
         self.reset()
 
-    def reset(self) -> None:
-        self._lp = _Lowpass(self.smoothing)
-        self._m = 0.0
-        self._sum = 0.0
-        self.samples = 0
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._lp.reset(r)
+        self._m[r] = 0.0
+        self._sum[r] = 0.0
+        self._samples[r] = 0
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
-        f = _vec(f_z, self.n_agents, "f_z")
+        f = self._in(f_z, (self.n_agents,), "f_z")
         dt = _check_dt(dt)
-        G = self.gravity + (0.0 if accel_z is None else float(accel_z))
-        self._sum, _, m = _filtered_ratio(self._lp, float(np.sum(f)), G, dt, self.gravity)
-        if m is not None:
-            self._m = m / (self.n_agents if self.printed else 1)
-        self.samples += 1
+        G = self.gravity + (np.zeros(self._nb) if accel_z is None else self._per_row(accel_z, "accel_z"))
+        # eq. 29: m = sum_j f_jz / (g + a_z)
+        self._sum, _, m, ok = _filtered_ratio(self._lp, f.sum(axis=1), G, dt, self.gravity)
+        self._m = np.where(ok, m / (self.n_agents if self.printed else 1), self._m)
+        self._samples += 1
 
     @property
-    def estimate(self) -> float:
+    def samples(self):
+        """Updates since reset (int; batched (B,))."""
+        return self._out(self._samples)
+
+    @property
+    def estimate(self):
         """Payload mass, kg."""
-        return float(self._m)
+        return self._out(self._m)
 
     @property
-    def valid(self) -> bool:
-        return bool(self.samples >= self.min_samples and self._sum > 0.0)
+    def valid(self):
+        return self._out((self._samples >= self.min_samples) & (self._sum > 0.0))
 
 
-class MassAccel:
+class MassAccel(_Rows):
     """Acceleration-aware mass (ours): sum_j f_jz = m (g + a_z), a_z from measured velocities.
 
     a_z is the vertical acceleration of the grasp-point centroid, the central difference of the
@@ -394,54 +539,63 @@ class MassAccel:
     independent between samples (differentiation amplifies it: keep `smoothing` ~0.1-0.5 s).
     If accel_z is given to `update` it is used directly (no delay).
 
-    Args: n_agents, gravity, smoothing (s), min_samples (paired samples before `valid`).
-    `update(f_z, dt, vel_z=None, accel_z=None)`: vel_z (N,) m/s vertical (NaN = missing); without
-    vel_z and accel_z the sample counts as hover (a_z = 0). `estimate`: kg (sum f_z / g until
-    the first paired sample). `valid`: >= min_samples paired samples and g + a_z (smoothed)
-    > 0.1 g (no free fall).
+    Args: n_agents, gravity, smoothing (s), min_samples (paired samples before `valid`), batch.
+    `update(f_z, dt, vel_z=None, accel_z=None)`: f_z (N,) N; vel_z (N,) m/s world-vertical
+    (NaN = missing); without vel_z and accel_z the sample counts as hover (a_z = 0). Batched:
+    f_z, vel_z (B, N), accel_z a number or (B,); a row whose vel_z has no finite entry gets a
+    NaN estimate (unbatched: a ValueError). `estimate`: kg (sum f_z / g until the first paired
+    sample). `valid`: >= min_samples paired samples and g + a_z (smoothed) > 0.1 g (no free fall).
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, smoothing: float = 0.2,
-                 min_samples: int = 3) -> None:
+                 min_samples: int = 3, batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
-        if not gravity > 0.0:
-            raise ValueError(f"gravity must be > 0 m/s^2, got {gravity!r}")
-        self.gravity, self.smoothing = float(gravity), _check_smoothing(smoothing)
+        self.gravity, self.smoothing = _check_gravity(gravity), _check_smoothing(smoothing)
         self.min_samples = int(min_samples)
+        self._set_batch(batch)
+        nb = self._nb
+        self._lp = _Lowpass(self.smoothing, (nb, 2))
+        self._diff = _VerticalAccel(nb)
+        self._m = np.zeros(nb)  # kg
+        self._G = np.zeros(nb)  # m/s^2, smoothed g + a_z
+        self._samples = np.zeros(nb, dtype=np.int64)
         self.reset()
 
-    def reset(self) -> None:
-        self._lp = _Lowpass(self.smoothing)
-        self._diff = _VerticalAccel()
-        self._m = 0.0
-        self._G = 0.0
-        self.samples = 0
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._lp.reset(r)
+        self._diff.reset(r)
+        self._m[r] = 0.0
+        self._G[r] = 0.0
+        self._samples[r] = 0
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
-        f = _vec(f_z, self.n_agents, "f_z")
+        f = self._in(f_z, (self.n_agents,), "f_z")
         dt = _check_dt(dt)
-        F = float(np.sum(f))
-        pair = _force_accel_pair(F, vel_z, accel_z, self._diff, self.n_agents, dt)
-        if pair is None:
-            if self.samples == 0:
-                self._m = F / self.gravity
-            return
-        _, self._G, m = _filtered_ratio(self._lp, pair[0], self.gravity + pair[1], dt, self.gravity)
-        if m is not None:
-            self._m = m
-        self.samples += 1
+        F = f.sum(axis=1)
+        F_pair, a, have = _force_accel_pair(self, F, vel_z, accel_z, self._diff, dt)
+        m = np.where(~have & (self._samples == 0), F / self.gravity, self._m)
+        _, G, ratio, ok = _filtered_ratio(self._lp, F_pair, self.gravity + a, dt, self.gravity, have)
+        self._G = np.where(have, G, self._G)
+        self._m = np.where(have & ok, ratio, m)
+        self._samples += have
 
     @property
-    def estimate(self) -> float:
+    def samples(self):
+        """Paired samples since reset (int; batched (B,))."""
+        return self._out(self._samples)
+
+    @property
+    def estimate(self):
         """Payload mass, kg."""
-        return float(self._m)
+        return self._out(self._m)
 
     @property
-    def valid(self) -> bool:
-        return bool(self.samples >= self.min_samples and self._G > 0.1 * self.gravity)
+    def valid(self):
+        return self._out((self._samples >= self.min_samples) & (self._G > 0.1 * self.gravity))
 
 
-class MassRLS:
+class MassRLS(_Rows):
     """Recursive least squares for the mass over the whole episode (ours).
 
     regressor="integrated" (default; ALGORITHM-NOTES.md 6): the momentum balance of the payload,
@@ -458,108 +612,166 @@ class MassRLS:
 
     Args: n_agents, gravity, forgetting (per-sample factor in (0, 1]; 1 = growing window),
     intercept (bool), regressor ("integrated" | "instantaneous"), min_samples (regression rows
-    before `valid`).
-    `update(f_z, dt, vel_z=None, accel_z=None)`. `estimate`: kg; `intercept_value`: c (N s or N).
+    before `valid`), batch.
+    `update(f_z, dt, vel_z=None, accel_z=None)`: as `MassAccel` (f_z N, vel_z m/s, accel_z
+    m/s^2; batched (B, N), (B, N), (B,)). `estimate`: kg; `intercept_value`: c (N s or N).
     `valid`: >= min_samples rows and a well-conditioned normal matrix.
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, forgetting: float = 1.0,
                  intercept: bool = False, regressor: str = "integrated",
-                 min_samples: int = 10) -> None:
+                 min_samples: int = 10, batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
-        if not gravity > 0.0:
-            raise ValueError(f"gravity must be > 0 m/s^2, got {gravity!r}")
+        gravity = _check_gravity(gravity)
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         if regressor not in ("integrated", "instantaneous"):
             raise ValueError(f"regressor must be 'integrated' or 'instantaneous', got {regressor!r}")
-        self.gravity, self.forgetting = float(gravity), float(forgetting)
+        self.gravity, self.forgetting = gravity, float(forgetting)
         self.intercept, self.regressor = bool(intercept), regressor
         self.min_samples = int(min_samples)
+        self._set_batch(batch)
+        nb = self._nb
+        # normal equations [[Spp, Sp], [Sp, S1]] [m, c] = [Spy, Sy], per row
+        self._Spp, self._Sp, self._S1, self._Spy, self._Sy = (np.zeros(nb) for _ in range(5))
+        self._m, self._c = np.zeros(nb), np.zeros(nb)  # kg; N s (integrated) or N
+        self._samples = np.zeros(nb, dtype=np.int64)   # regression rows
+        self._k = np.zeros(nb, dtype=np.int64)         # updates (integrated form)
+        self._t = np.zeros(nb)                         # s since the first sample
+        self._y = np.zeros(nb)                         # N s, int sum f_z dt
+        self._F_prev = np.zeros(nb)                    # N, the previous sum f_z
+        self._v0 = np.zeros(nb)                        # m/s, vbar_z of the first sample ...
+        self._has_v0 = np.zeros(nb, dtype=bool)        # ... if it had vel_z
+        self._dv = np.zeros(nb)                        # m/s, int a_z dt (accel_z given)
+        self._a_prev = np.zeros(nb)                    # m/s^2, the previous accel_z ...
+        self._has_a_prev = np.zeros(nb, dtype=bool)    # ... if there was one
+        self._diff = _VerticalAccel(nb)
         self.reset()
 
-    def reset(self) -> None:
-        # normal equations [[Spp, Sp], [Sp, S1]] [m, c] = [Spy, Sy]
-        self._Spp = self._Sp = self._S1 = self._Spy = self._Sy = 0.0
-        self._m, self._c = 0.0, 0.0
-        self.samples = 0
-        self._k = 0
-        self._t = 0.0
-        self._y = 0.0
-        self._F_prev = 0.0
-        self._v0 = None
-        self._dv = 0.0
-        self._a_prev = None
-        self._diff = _VerticalAccel()
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        for a in (self._Spp, self._Sp, self._S1, self._Spy, self._Sy, self._m, self._c, self._t, self._y,
+                  self._F_prev, self._v0, self._dv, self._a_prev):
+            a[r] = 0.0
+        self._samples[r] = 0
+        self._k[r] = 0
+        self._has_v0[r] = False
+        self._has_a_prev[r] = False
+        self._diff.reset(r)
 
-    def _row(self, phi: float, y: float) -> None:
+    def _row(self, phi: np.ndarray, y: np.ndarray, take: np.ndarray) -> None:
+        """Add the regression row y = m phi (+ c) ((B,) each) to the rows `take`; solve them."""
         lam = self.forgetting
-        self._Spp = lam * self._Spp + phi * phi
-        self._Sp = lam * self._Sp + phi
-        self._S1 = lam * self._S1 + 1.0
-        self._Spy = lam * self._Spy + phi * y
-        self._Sy = lam * self._Sy + y
-        self.samples += 1
+
+        def acc(S, x):
+            return np.where(take, lam * S + x, S)
+
+        self._Spp = acc(self._Spp, phi * phi)
+        self._Sp = acc(self._Sp, phi)
+        self._S1 = acc(self._S1, 1.0)
+        self._Spy = acc(self._Spy, phi * y)
+        self._Sy = acc(self._Sy, y)
+        self._samples += take
         if self.intercept:
             det = self._Spp * self._S1 - self._Sp * self._Sp
-            if det > 1e-12 * self._Spp * self._S1:
-                self._m = (self._S1 * self._Spy - self._Sp * self._Sy) / det
-                self._c = (self._Spp * self._Sy - self._Sp * self._Spy) / det
-        elif self._Spp > 0.0:
-            self._m = self._Spy / self._Spp
+            ok = take & (det > 1e-12 * self._Spp * self._S1)
+            self._m = np.where(ok, _ratio(self._S1 * self._Spy - self._Sp * self._Sy, det, ok), self._m)
+            self._c = np.where(ok, _ratio(self._Spp * self._Sy - self._Sp * self._Spy, det, ok), self._c)
+        else:
+            ok = take & (self._Spp > 0.0)
+            self._m = np.where(ok, _ratio(self._Spy, self._Spp, ok), self._m)
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
-        f = _vec(f_z, self.n_agents, "f_z")
+        f = self._in(f_z, (self.n_agents,), "f_z")
         dt = _check_dt(dt)
-        F = float(np.sum(f))
+        F = f.sum(axis=1)
         if self.regressor == "instantaneous":
-            pair = _force_accel_pair(F, vel_z, accel_z, self._diff, self.n_agents, dt)
-            if pair is not None:
-                self._row(self.gravity + pair[1], pair[0])
+            F_pair, a, have = _force_accel_pair(self, F, vel_z, accel_z, self._diff, dt)
+            self._row(self.gravity + a, F_pair, have)
             return
-        # integrated momentum balance
-        if self._k == 0:
-            self._v0 = None if vel_z is None else _mean_vz(vel_z, self.n_agents)
-            self._F_prev = F
-            self._a_prev = None if accel_z is None else float(accel_z)
-            self._k = 1
-            return
-        self._t += dt
-        self._y += 0.5 * (F + self._F_prev) * dt
+        # integrated momentum balance: int_0^t sum f_z dt = m (g t + vbar_z(t) - vbar_z(0)) (+ c)
+        first = self._k == 0  # a row's first sample anchors the integral
+        later = ~first
+        vbar = None if vel_z is None else _mean_vz(self, vel_z, need=first | self._has_v0)
+        a = None if accel_z is None else self._per_row(accel_z, "accel_z")
+        if vbar is not None:
+            self._v0 = np.where(first, vbar, self._v0)
+        self._has_v0 = np.where(first, vbar is not None, self._has_v0)
+        self._t = np.where(later, self._t + dt, self._t)
+        self._y = np.where(later, self._y + 0.5 * (F + self._F_prev) * dt, self._y)
         self._F_prev = F
-        if vel_z is not None and self._v0 is not None:
-            dv = _mean_vz(vel_z, self.n_agents) - self._v0
-        elif accel_z is not None:
-            a = float(accel_z)
-            self._dv += 0.5 * (a + (a if self._a_prev is None else self._a_prev)) * dt
-            self._a_prev = a
-            dv = self._dv
+        dv = np.zeros(self._nb)  # hover: vbar_z(t) - vbar_z(0) = 0
+        by_velocity = later & self._has_v0 if vbar is not None else np.zeros(self._nb, dtype=bool)
+        if vbar is not None:
+            dv = np.where(by_velocity, vbar - self._v0, dv)
+        if a is not None:  # trapezoid integral of accel_z where there is no velocity anchor
+            by_accel = later & ~by_velocity
+            prev = np.where(self._has_a_prev, self._a_prev, a)
+            self._dv = np.where(by_accel, self._dv + 0.5 * (a + prev) * dt, self._dv)
+            self._a_prev = np.where(by_accel | first, a, self._a_prev)
+            self._has_a_prev |= by_accel | first
+            dv = np.where(by_accel, self._dv, dv)
         else:
-            dv = 0.0
+            self._has_a_prev &= ~first
         self._k += 1
-        self._row(self.gravity * self._t + dv, self._y)
+        self._row(self.gravity * self._t + dv, self._y, later)
 
     @property
-    def estimate(self) -> float:
+    def samples(self):
+        """Regression rows since reset (int; batched (B,))."""
+        return self._out(self._samples)
+
+    @property
+    def estimate(self):
         """Payload mass, kg (0 before the first regression row)."""
-        return float(self._m)
+        return self._out(self._m)
 
     @property
-    def intercept_value(self) -> float:
+    def intercept_value(self):
         """The fitted intercept c (N s for the integrated form, N for the instantaneous one)."""
-        return float(self._c)
+        return self._out(self._c)
 
     @property
-    def valid(self) -> bool:
-        if self.samples < self.min_samples:
-            return False
+    def valid(self):
+        ok = self._samples >= self.min_samples
         if self.intercept:
             det = self._Spp * self._S1 - self._Sp * self._Sp
-            return bool(det > 1e-9 * self._Spp * self._S1)
-        return bool(self._Spp > 0.0)
+            ok &= det > 1e-9 * self._Spp * self._S1
+        else:
+            ok &= self._Spp > 0.0
+        return self._out(ok)
 
 
-class MassRef4Agent:
+def _ref4_params(gravity, gamma, k_c, theta0, settle) -> tuple[float, float, float, float, float]:
+    """Checked (gravity, gamma, k_c, theta0, settle) of the ref. [4] estimators (their defaults)."""
+    gravity = float(gravity)
+    gamma = 1.0 / gravity ** 2 if gamma is None else float(gamma)
+    if not gamma > 0.0:
+        raise ValueError(f"gamma must be > 0, got {gamma!r}")
+    if not k_c >= 0.0:
+        raise ValueError(f"k_c must be >= 0 1/s, got {k_c!r}")
+    settle = 3.0 / (gamma * gravity ** 2) if settle is None else float(settle)
+    return gravity, gamma, float(k_c), float(theta0), settle
+
+
+def _ref4_step(theta, f_own, th, ok, Y, dt: float, gamma: float, k_c: float) -> np.ndarray:
+    """One Euler step of the ref. [4] law: the new shares theta (..., kg) from theta (...), the own
+    vertical grasp forces f_own (..., N), the received shares th (..., N) with ok (..., N) the
+    ones that count (neighbours, finite) and the regressor Y = g + a_z (..., m/s^2):
+
+        dtheta/dt = -gamma Y (Y theta - f_own) - k_c sum_{j ok} (theta - theta_j),
+
+    the step clipped to dt (gamma Y^2 + k_c n_ok) <= 1."""
+    n_nb = ok.sum(axis=-1)
+    rate = -gamma * Y * (Y * theta - f_own)
+    rate = rate - k_c * np.where(ok, theta[..., None] - th, 0.0).sum(axis=-1)
+    h = dt * (gamma * Y * Y + k_c * n_nb)
+    scale = np.ones(np.shape(h))
+    np.divide(1.0, h, out=scale, where=h > 1.0)
+    return theta + rate * dt * scale
+
+
+class MassRef4Agent(_Rows):
     """One agent's ref. [4]-type uniform-share mass estimator (reconstruction).
 
     ALGORITHM-NOTES.md 2.4 reconstructs [4] as a Slotine-Li adaptive law on the agent's payload
@@ -574,187 +786,218 @@ class MassRef4Agent:
     mean_j f_jz/Y) N / (gamma Y^2 + k_c N) when the shares are not uniform (an off-centre COM):
     the paper's point that [4] assumes a uniform mass distribution.
 
-    Args: n_agents, agent_index, gravity, gamma (kg/(N s) per (m/s^2): default 1/g^2, a 1 s
-    time constant), k_c (1/s, consensus gain), theta0 (kg, initial share), settle (s of updates
-    before `valid`; default 3 time constants 3/(gamma g^2)).
-    `update(f_z_own, theta_others, dt, accel_z=None)`: f_z_own N; theta_others (N,) kg (row i
-    ignored, NaN = not received). Euler step clipped to dt (gamma Y^2 + k_c (N-1)) <= 1.
-    `estimate`: N theta_i, kg; `theta`: theta_i, kg. `valid`: `settle` seconds of updates.
+    Args: n_agents, agent_index (an int; batched also a (B,) int array, one agent per row),
+    gravity, gamma (kg/(N s) per (m/s^2): default 1/g^2, a 1 s time constant), k_c (1/s,
+    consensus gain), theta0 (kg, initial share), settle (s of updates before `valid`; default 3
+    time constants 3/(gamma g^2)), batch.
+    `update(f_z_own, theta_others, dt, accel_z=None)`: f_z_own N (world-vertical grasp force on
+    the payload); theta_others (N,) kg (row i ignored, NaN = not received); accel_z m/s^2.
+    Batched: f_z_own (B,), theta_others (B, N), accel_z a number or (B,). Euler step clipped to
+    dt (gamma Y^2 + k_c (N-1)) <= 1. `estimate`: N theta_i, kg; `theta`: theta_i, kg; `elapsed`:
+    s of updates. `valid`: `settle` seconds of updates.
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, gravity: float = GRAVITY,
+    def __init__(self, n_agents: int, agent_index=0, gravity: float = GRAVITY,
                  gamma: float | None = None, k_c: float = 2.0, theta0: float = 0.0,
-                 settle: float | None = None) -> None:
+                 settle: float | None = None, batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
-        if not 0 <= agent_index < self.n_agents:
-            raise ValueError(f"agent_index must be in [0, {self.n_agents}), got {agent_index!r}")
-        self.agent_index = int(agent_index)
-        self.gravity = float(gravity)
-        self.gamma = 1.0 / self.gravity ** 2 if gamma is None else float(gamma)
-        if not self.gamma > 0.0:
-            raise ValueError(f"gamma must be > 0, got {gamma!r}")
-        if not k_c >= 0.0:
-            raise ValueError(f"k_c must be >= 0 1/s, got {k_c!r}")
-        self.k_c, self.theta0 = float(k_c), float(theta0)
-        self.settle = 3.0 / (self.gamma * self.gravity ** 2) if settle is None else float(settle)
-        self._others = np.arange(self.n_agents) != self.agent_index
+        self._set_batch(batch)
+        self.agent_index = _check_index(agent_index, self.n_agents, self.batch)
+        self.gravity, self.gamma, self.k_c, self.theta0, self.settle = _ref4_params(
+            gravity, gamma, k_c, theta0, settle)
+        others = np.arange(self.n_agents) != np.reshape(self.agent_index, (-1, 1))  # (1 or B, N)
+        others.setflags(write=False)
+        self._others = others
+        self._theta = np.zeros(self._nb)    # kg
+        self._elapsed = np.zeros(self._nb)  # s
         self.reset()
 
-    def reset(self) -> None:
-        self._theta = self.theta0
-        self.elapsed = 0.0
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._theta[r] = self.theta0
+        self._elapsed[r] = 0.0
 
     def update(self, f_z_own, theta_others, dt, accel_z=None) -> None:
         dt = _check_dt(dt)
-        th = _vec(theta_others, self.n_agents, "theta_others")
-        self._step(f_z_own, th, np.isfinite(th), dt, accel_z)
-
-    def _step(self, f_z_own, th: np.ndarray, finite: np.ndarray, dt: float, accel_z) -> None:
-        """`update` on checked inputs; finite = np.isfinite(th) (shared by a `MassRef4` team)."""
-        ok = self._others & finite
-        Y = self.gravity + (0.0 if accel_z is None else float(accel_z))
-        n_nb = int(np.count_nonzero(ok))
-        rate = -self.gamma * Y * (Y * self._theta - float(f_z_own))
-        rate -= self.k_c * float((self._theta - th[ok]).sum())
-        h = dt * (self.gamma * Y * Y + self.k_c * n_nb)
-        self._theta += rate * dt * (1.0 if h <= 1.0 else 1.0 / h)
-        self.elapsed += dt
+        th = self._in(theta_others, (self.n_agents,), "theta_others")
+        f = self._per_row(f_z_own, "f_z_own")
+        Y = self.gravity + (np.zeros(self._nb) if accel_z is None else self._per_row(accel_z, "accel_z"))
+        self._theta = _ref4_step(self._theta, f, th, self._others & np.isfinite(th), Y, dt, self.gamma, self.k_c)
+        self._elapsed += dt
 
     @property
-    def theta(self) -> float:
-        return float(self._theta)
+    def theta(self):
+        return self._out(self._theta)
 
     @property
-    def estimate(self) -> float:
+    def elapsed(self):
+        return self._out(self._elapsed)
+
+    @property
+    def estimate(self):
         """m_hat = N theta_i, kg."""
-        return float(self.n_agents * self._theta)
+        return self._out(self.n_agents * self._theta)
 
     @property
-    def valid(self) -> bool:
-        return self.elapsed >= self.settle
+    def valid(self):
+        return self._out(self._elapsed >= self.settle)
 
 
-class MassRef4:
-    """The ref. [4] comparator run as a team: N `MassRef4Agent`s exchanging theta each step.
+class MassRef4(_Rows):
+    """The ref. [4] comparator run as a team: N agents (the law of `MassRef4Agent`) exchanging
+    theta each step.
 
     Equivalent to N agents that each know only their own f_iz and receive the others' theta_j
     (all-to-all, one step of latency-free communication). Same `update(f_z, dt, vel_z=None,
     accel_z=None)` as the other mass estimators (vel_z unused: [4] runs on the hover regressor
     unless accel_z is given). `estimate`: agent `agent_index`'s N theta_i, kg; `estimates`: (N,)
-    every agent's. `valid`: the agents' `settle` time has elapsed.
-    Args: n_agents, agent_index (whose estimate is reported), gravity, gamma, k_c, theta0, settle.
+    every agent's. `valid`: the agents' `settle` time has elapsed. Batched: B teams, f_z (B, N),
+    accel_z a number or (B,), agent_index an int or (B,) (whose estimate each row reports);
+    `estimate` (B,), `estimates` (B, N).
+    Args: n_agents, agent_index, gravity, gamma, k_c, theta0, settle (as `MassRef4Agent`), batch.
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, gravity: float = GRAVITY,
+    def __init__(self, n_agents: int, agent_index=0, gravity: float = GRAVITY,
                  gamma: float | None = None, k_c: float = 2.0, theta0: float = 0.0,
-                 settle: float | None = None) -> None:
+                 settle: float | None = None, batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
-        self.agents = [MassRef4Agent(n_agents, i, gravity, gamma, k_c, theta0, settle)
-                       for i in range(self.n_agents)]
-        if not 0 <= agent_index < self.n_agents:
-            raise ValueError(f"agent_index must be in [0, {self.n_agents}), got {agent_index!r}")
-        self.agent_index = int(agent_index)
+        self.gravity, self.gamma, self.k_c, self.theta0, self.settle = _ref4_params(
+            gravity, gamma, k_c, theta0, settle)
+        self._set_batch(batch)
+        self.agent_index = _check_index(agent_index, self.n_agents, self.batch)
+        others = ~np.eye(self.n_agents, dtype=bool)  # [i, j]: agent i counts theta_j
+        others.setflags(write=False)
+        self._others = others
+        self._theta = np.zeros((self._nb, self.n_agents))  # kg, every agent's share
+        self._elapsed = np.zeros(self._nb)                  # s
+        self._rows = np.arange(self._nb)
+        self._rows.setflags(write=False)
+        self.reset()
 
-    def reset(self) -> None:
-        for a in self.agents:
-            a.reset()
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._theta[r] = self.theta0
+        self._elapsed[r] = 0.0
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
-        f = _vec(f_z, self.n_agents, "f_z")
+        f = self._in(f_z, (self.n_agents,), "f_z")
         dt = _check_dt(dt)
-        th = np.array([a.theta for a in self.agents])
-        finite = np.isfinite(th)
-        for i, a in enumerate(self.agents):
-            a._step(f[i], th, finite, dt, accel_z)
+        Y = self.gravity + (np.zeros(self._nb) if accel_z is None else self._per_row(accel_z, "accel_z"))
+        th = self._theta  # (B, N): agent i receives every theta_j of the previous step
+        ok = self._others & np.isfinite(th)[:, None, :]  # (B, N, N)
+        self._theta = _ref4_step(th, f, th[:, None, :], ok, Y[:, None], dt, self.gamma, self.k_c)
+        self._elapsed += dt
 
     @property
-    def estimate(self) -> float:
-        return self.agents[self.agent_index].estimate
+    def estimate(self):
+        return self._out(self.n_agents * self._theta[self._rows, self.agent_index])
 
     @property
-    def estimates(self) -> np.ndarray:
-        return np.array([a.estimate for a in self.agents])
+    def estimates(self):
+        return self._out(self.n_agents * self._theta)
 
     @property
-    def valid(self) -> bool:
-        return self.agents[self.agent_index].valid
+    def valid(self):
+        return self._out(self._elapsed >= self.settle)
 
 
 # ---------------------------------------------------------------------------------------------
 # force shares
 # ---------------------------------------------------------------------------------------------
-class ForceShares:
+class ForceShares(_Rows):
     """c_i = f_iz / sum_j f_jz (eq. 5 weights, Section 5.2), optionally low-passed.
 
-    Args: n_agents, smoothing (s, on the f_z before the ratio), min_force (N, sum f_z needed).
-    `update(f_z, dt)`; `estimate` (N,) shares (sum 1; the last valid value is held while sum f_z
-    <= min_force; 1/N before any); `valid`: the last smoothed sum f_z > min_force.
+    Args: n_agents, smoothing (s, on the f_z before the ratio), min_force (N, sum f_z needed), batch.
+    `update(f_z, dt)`: f_z (N,) N world-vertical (batched (B, N)); `estimate` (N,) shares (sum 1;
+    the last valid value is held while sum f_z <= min_force; 1/N before any; batched (B, N));
+    `valid`: the last smoothed sum f_z > min_force.
     """
 
-    def __init__(self, n_agents: int, smoothing: float = 0.0, min_force: float = 1e-3) -> None:
+    def __init__(self, n_agents: int, smoothing: float = 0.0, min_force: float = 1e-3,
+                 batch: int | None = None) -> None:
         self.n_agents = _check_n(n_agents)
         self.smoothing, self.min_force = _check_smoothing(smoothing), float(min_force)
+        self._set_batch(batch)
+        self._lp = _Lowpass(self.smoothing, (self._nb, self.n_agents))
+        self._c = np.zeros((self._nb, self.n_agents))
+        self._ok = np.zeros(self._nb, dtype=bool)
         self.reset()
 
-    def reset(self) -> None:
-        self._lp = _Lowpass(self.smoothing)
-        self._c = np.full(self.n_agents, 1.0 / self.n_agents)
-        self._ok = False
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._lp.reset(r)
+        self._c[r] = 1.0 / self.n_agents
+        self._ok[r] = False
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
-        f = self._lp(_vec(f_z, self.n_agents, "f_z"), _check_dt(dt))
-        tot = float(np.sum(f))
-        self._ok = bool(tot > self.min_force)
-        if self._ok:
-            self._c = f / tot
+        f = self._lp(self._in(f_z, (self.n_agents,), "f_z"), _check_dt(dt))
+        tot = f.sum(axis=1)[:, None]
+        ok = tot > self.min_force  # eq. 5: c_i = f_iz / sum_j f_jz
+        self._ok = ok[:, 0]
+        self._c = np.where(ok, _ratio(f, tot, ok), self._c)
 
     @property
-    def estimate(self) -> np.ndarray:
-        return self._c.copy()
+    def estimate(self):
+        return self._out(self._c)
 
     @property
-    def valid(self) -> bool:
-        return self._ok
+    def valid(self):
+        return self._out(self._ok)
 
 
 # ---------------------------------------------------------------------------------------------
 # centre of mass
 # ---------------------------------------------------------------------------------------------
-class _ComStatic:
+def _layout_arms(layout: np.ndarray) -> np.ndarray:
+    """r^g_j = l_j - l_bar (m, payload frame) of (N, 3) or (B, N, 3) layouts, as (1 or B, N, 3)."""
+    lay = layout if layout.ndim == 3 else layout[None]
+    r = _centred(lay)
+    r.setflags(write=False)
+    return r
+
+
+class _ComStatic(_Rows):
     """Shared part of the closed-form COM estimators: low-passed statistics, one ratio."""
 
-    def __init__(self, layout, smoothing: float = 0.0, min_force: float = 1e-3) -> None:
-        self.layout = _check_layout(layout)
-        self.n_agents = self.layout.shape[0]
-        self._r = _centred(self.layout)
+    def __init__(self, layout, smoothing: float = 0.0, min_force: float = 1e-3,
+                 batch: int | None = None) -> None:
+        self._set_batch(batch)
+        self.layout = _check_layouts(layout, self.batch)
+        self.n_agents = self.layout.shape[-2]
+        self._r = _layout_arms(self.layout)
         self.smoothing, self.min_force = _check_smoothing(smoothing), float(min_force)
+        self._lp = _Lowpass(self.smoothing, (self._nb, 3))
+        self._o = np.zeros((self._nb, 2))
+        self._ok = np.zeros(self._nb, dtype=bool)
         self.reset()
 
-    def reset(self) -> None:
-        self._lp = _Lowpass(self.smoothing)
-        self._o = np.zeros(2)
-        self._ok = False
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._lp.reset(r)
+        self._o[r] = 0.0
+        self._ok[r] = False
 
     def _stats(self, forces: np.ndarray, moments: np.ndarray | None) -> np.ndarray:
+        """(B, 3): the numerators of o_x, o_y and their denominator sum f_z."""
         raise NotImplementedError  # pragma: no cover
 
     def update(self, forces, moments, dt) -> None:
-        f = _mat(forces, self.n_agents, "forces")
-        m = None if moments is None else _mat(moments, self.n_agents, "moments")
+        f = self._in(forces, (self.n_agents, 3), "forces")
+        m = None if moments is None else self._in(moments, (self.n_agents, 3), "moments")
         s = self._lp(self._stats(f, m), _check_dt(dt))
-        self._ok = bool(s[2] > self.min_force)
-        if self._ok:
-            self._o = s[:2] / s[2]
+        ok = s[:, 2:] > self.min_force
+        self._ok = ok[:, 0]
+        self._o = np.where(ok, _ratio(s[:, :2], s[:, 2:], ok), self._o)
 
     @property
-    def estimate(self) -> np.ndarray:
+    def estimate(self):
         """(o_x, o_y), m, payload frame, from the geometric centroid (0 before valid)."""
-        return self._o.copy()
+        return self._out(self._o)
 
     @property
-    def valid(self) -> bool:
+    def valid(self):
         """The last smoothed sum f_z > min_force (N)."""
-        return self._ok
+        return self._out(self._ok)
 
 
 class ComEq33(_ComStatic):
@@ -762,14 +1005,15 @@ class ComEq33(_ComStatic):
 
     Correct for vertical forces without grasp moments. With a rigid grasp the moments carry part
     of the balance: for two agents on a bar with the COM off the bar's line, it returns 0 across
-    the line. Args: layout (N, 3) m, smoothing (s), min_force (N).
+    the line. Args: layout (N, 3) m (batched also (B, N, 3)), smoothing (s), min_force (N), batch.
     `update(forces, moments, dt)`: forces (N, 3) N in payload axes (only z used; moments may
-    be None).
+    be None); batched (B, N, 3). `estimate` (2,) m, payload frame (batched (B, 2)).
     """
 
     def _stats(self, f, m):
-        fz = f[:, 2]
-        return np.array([fz @ self._r[:, 0], fz @ self._r[:, 1], np.sum(fz)])
+        fz, r = f[:, :, 2], self._r
+        # eq. 33: o = sum_j f_jz r^g_j / sum_j f_jz
+        return np.stack([(fz * r[:, :, 0]).sum(axis=1), (fz * r[:, :, 1]).sum(axis=1), fz.sum(axis=1)], axis=1)
 
 
 class ComMoment(_ComStatic):
@@ -779,18 +1023,20 @@ class ComMoment(_ComStatic):
     From sum_j (r^g_j - o) x f_j + m_j = 0 (x and y rows). Exact for the flat payload
     (r^g_jz = o_z = 0) with any forces, as long as the payload's angular acceleration is
     negligible (the balance omits I dw/dt + w x I w). Args as `ComEq33`.
-    `update(forces, moments, dt)`: forces, moments (N, 3) in payload axes (N, N m).
+    `update(forces, moments, dt)`: forces, moments (N, 3) in payload axes (N, N m); batched
+    (B, N, 3) each.
     """
 
     def _stats(self, f, m):
         if m is None:
             raise ValueError("moments (N, 3) are required by ComMoment")
-        fz = f[:, 2]
-        ms = m.sum(axis=0)
-        return np.array([fz @ self._r[:, 0] - ms[1], fz @ self._r[:, 1] + ms[0], np.sum(fz)])
+        fz, r = f[:, :, 2], self._r
+        ms = m.sum(axis=1)
+        return np.stack([(fz * r[:, :, 0]).sum(axis=1) - ms[:, 1], (fz * r[:, :, 1]).sum(axis=1) + ms[:, 0],
+                         fz.sum(axis=1)], axis=1)
 
 
-class ComFullWrench:
+class ComFullWrench(_Rows):
     """Full-wrench COM (ours): least squares over samples of sum_j ((r^g_j - o) x f_j + m_j) = 0.
 
     Per sample, with F = sum_j f_j and M = sum_j (r^g_j x f_j + m_j) (payload axes, about the
@@ -801,79 +1047,104 @@ class ComFullWrench:
     the payload frame (tilting), so by default o_z is fixed at `com_z` and (o_x, o_y) solved.
     Assumes negligible angular acceleration of the payload (quasi-static rotation).
 
-    Args: layout (N, 3) m; forgetting (per-sample, (0, 1]); estimate_z (bool); com_z (m, the
-    fixed o_z); min_samples; rel_floor (smallest eigenvalue / trace of the solved block for
-    `valid`).
-    `update(forces, moments, dt)` (N, 3) each, payload axes. `estimate`: (o_x, o_y) m;
-    `offset`: (3,) o with o_z. `valid`: >= min_samples and the solved block well conditioned.
+    Args: layout (N, 3) m (batched also (B, N, 3)); forgetting (per-sample, (0, 1]); estimate_z
+    (bool); com_z (m, the fixed o_z); min_samples; rel_floor (smallest eigenvalue / trace of the
+    solved block for `valid`); batch.
+    `update(forces, moments, dt)` (N, 3) each, N and N m, payload axes (batched (B, N, 3)).
+    `estimate`: (o_x, o_y) m; `offset`: (3,) o with o_z (payload frame, from the centroid).
+    `valid`: >= min_samples and the solved block well conditioned (a row whose sums are not
+    finite is not valid).
     """
 
     def __init__(self, layout, forgetting: float = 1.0, estimate_z: bool = False,
-                 com_z: float = 0.0, min_samples: int = 1, rel_floor: float = 1e-6) -> None:
-        self.layout = _check_layout(layout)
-        self.n_agents = self.layout.shape[0]
-        self._r = _centred(self.layout)
+                 com_z: float = 0.0, min_samples: int = 1, rel_floor: float = 1e-6,
+                 batch: int | None = None) -> None:
+        self._set_batch(batch)
+        self.layout = _check_layouts(layout, self.batch)
+        self.n_agents = self.layout.shape[-2]
+        self._r = _layout_arms(self.layout)
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.forgetting, self.estimate_z = float(forgetting), bool(estimate_z)
         self.com_z, self.min_samples, self.rel_floor = float(com_z), int(min_samples), float(rel_floor)
+        nb = self._nb
+        self._A = np.zeros((nb, 3, 3))  # N^2 s
+        self._b = np.zeros((nb, 3))     # N^2 m s
+        self._o = np.zeros((nb, 3))     # m
+        self._ok = np.zeros(nb, dtype=bool)
+        self._samples = np.zeros(nb, dtype=np.int64)
         self.reset()
 
-    def reset(self) -> None:
-        self._A = np.zeros((3, 3))
-        self._b = np.zeros(3)
-        self._o = np.array([0.0, 0.0, self.com_z])
-        self._ok = False
-        self.samples = 0
+    def reset(self, rows=None) -> None:
+        r = self._mask(rows)
+        self._A[r] = 0.0
+        self._b[r] = 0.0
+        self._o[r] = (0.0, 0.0, self.com_z)
+        self._ok[r] = False
+        self._samples[r] = 0
 
     def update(self, forces, moments, dt) -> None:
-        f = _mat(forces, self.n_agents, "forces")
-        m = _mat(moments, self.n_agents, "moments")
+        f = self._in(forces, (self.n_agents, 3), "forces")
+        m = self._in(moments, (self.n_agents, 3), "moments")
         dt = _check_dt(dt)
-        F = f.sum(axis=0)
+        F = f.sum(axis=1)  # (B, 3) resultant grasp force, N
         r = self._r
-        M = m.sum(axis=0) + np.array([
-            r[:, 1] @ f[:, 2] - r[:, 2] @ f[:, 1],
-            r[:, 2] @ f[:, 0] - r[:, 0] @ f[:, 2],
-            r[:, 0] @ f[:, 1] - r[:, 1] @ f[:, 0]])
+
+        def arm(a, b):  # sum_j r_ja f_jb
+            return (r[:, :, a] * f[:, :, b]).sum(axis=1)
+
+        # M = sum_j (r^g_j x f_j + m_j), N m about the centroid
+        M = m.sum(axis=1) + np.stack([arm(1, 2) - arm(2, 1), arm(2, 0) - arm(0, 2), arm(0, 1) - arm(1, 0)], axis=1)
         if self.forgetting < 1.0:
-            self._A *= self.forgetting
-            self._b *= self.forgetting
+            self._A = self._A * self.forgetting
+            self._b = self._b * self.forgetting
         # S(F)^T S(F) = |F|^2 I - F F^T;  S(F)^T M = -F x M = M x F
-        self._A += dt * (np.dot(F, F) * _I3 - F[:, None] * F)  # F[:, None] * F: np.outer's product
-        self._b -= dt * np.array([M[1] * F[2] - M[2] * F[1], M[2] * F[0] - M[0] * F[2],
-                                  M[0] * F[1] - M[1] * F[0]])
-        self.samples += 1
+        FF = (F * F).sum(axis=1)
+        self._A = self._A + dt * (FF[:, None, None] * _I3 - F[:, :, None] * F[:, None, :])
+        self._b = self._b - dt * np.stack([M[:, 1] * F[:, 2] - M[:, 2] * F[:, 1], M[:, 2] * F[:, 0] - M[:, 0] * F[:, 2],
+                                           M[:, 0] * F[:, 1] - M[:, 1] * F[:, 0]], axis=1)
+        self._samples += 1
         self._solve()
 
     def _solve(self) -> None:
         A, b = self._A, self._b
+        enough = self._samples >= self.min_samples
         if self.estimate_z:
-            lam = np.linalg.eigvalsh(A)
-            self._ok = bool(self.samples >= self.min_samples
-                            and lam[0] > self.rel_floor * max(lam.sum(), 1e-300))
-            if self._ok:
-                self._o = np.linalg.solve(A, b)
+            finite = np.isfinite(A).all(axis=(1, 2))
+            lam = np.full((self._nb, 3), np.nan)
+            if finite.any():
+                lam[finite] = np.linalg.eigvalsh(A[finite])
+            ok = enough & (lam[:, 0] > self.rel_floor * np.maximum(lam.sum(axis=1), 1e-300))
+            if ok.any():
+                self._o[ok] = np.linalg.solve(A[ok], b[ok][:, :, None])[:, :, 0]
+            self._ok = ok
             return
-        B = A[:2, :2]
-        rhs = b[:2] - A[:2, 2] * self.com_z
-        det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
-        tr = B[0, 0] + B[1, 1]
-        self._ok = bool(self.samples >= self.min_samples and det > (self.rel_floor * tr) * tr)
-        if self._ok:
-            self._o = np.array([(B[1, 1] * rhs[0] - B[0, 1] * rhs[1]) / det,
-                                (B[0, 0] * rhs[1] - B[1, 0] * rhs[0]) / det, self.com_z])
+        B = A[:, :2, :2]
+        rhs = b[:, :2] - A[:, :2, 2] * self.com_z
+        det = B[:, 0, 0] * B[:, 1, 1] - B[:, 0, 1] * B[:, 1, 0]
+        tr = B[:, 0, 0] + B[:, 1, 1]
+        ok = enough & (det > (self.rel_floor * tr) * tr)
+        o = np.stack([_ratio(B[:, 1, 1] * rhs[:, 0] - B[:, 0, 1] * rhs[:, 1], det, ok),
+                      _ratio(B[:, 0, 0] * rhs[:, 1] - B[:, 1, 0] * rhs[:, 0], det, ok),
+                      np.full(self._nb, self.com_z)], axis=1)
+        self._o = np.where(ok[:, None], o, self._o)
+        self._ok = ok
 
     @property
-    def estimate(self) -> np.ndarray:
+    def samples(self):
+        """Updates since reset (int; batched (B,))."""
+        return self._out(self._samples)
+
+    @property
+    def estimate(self):
         """(o_x, o_y), m, payload frame, from the geometric centroid."""
-        return self._o[:2].copy()
+        return self._out(self._o[:, :2])
 
     @property
-    def offset(self) -> np.ndarray:
+    def offset(self):
         """(3,) o, m (o_z = com_z unless estimate_z)."""
-        return self._o.copy()
+        return self._out(self._o)
 
     @property
-    def valid(self) -> bool:
-        return self._ok
+    def valid(self):
+        return self._out(self._ok)
