@@ -28,7 +28,7 @@ T = 400
 DT = 1.0 / 48.0
 TEAM = np.array([0, 0, 1, 1, 2, 2])          # team of each row
 AGENT = np.array([0, 1, 2, 0, 1, 2])         # agent of each row (MassRef4Agent, MassRef4)
-RESETS = {123: 4, 200: 2, 301: 1}            # step -> row restarted at that step
+RESETS = {122: 4, 200: 2, 301: 1}            # step -> row restarted at that step (122: without vel_z)
 NAN_FZ = (300, 1)                            # (step, row): a non-finite f_z (the row crashed)
 UNLOADED = (3, range(50, 90))                # row, steps: nothing carried (sum f_z < min_force)
 FREE_FALL = (5, range(140, 170))             # row, steps: accel_z = -g

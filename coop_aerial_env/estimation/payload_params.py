@@ -63,8 +63,9 @@ dt and every option are common to the rows. `reset(rows=None)`: rows a (B,) bool
 rows restart. Each row computes exactly what the unbatched estimator computes from its inputs
 (the unbatched one is the same code on one row); every data-dependent branch (min_force, free
 fall, valid counts, the low-pass's first sample, the RLS solve, the central difference filling
-up) is taken per row. One difference: a vel_z with no finite entry raises ValueError unbatched,
-and batched makes only its row's mass NaN.
+up) is taken per row. One difference: a vel_z with no finite entry raises ValueError unbatched;
+batched, it spoils only its row (NaN in that row's sums: its mass held and not valid until the
+row's reset).
 """
 
 from __future__ import annotations
@@ -308,9 +309,10 @@ def _check_index(agent_index, n: int, batch: int | None):
     return idx
 
 
-def _ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """num / den where ok (broadcast), 0 elsewhere (without the other rows' division warnings)."""
-    out = np.zeros(np.broadcast(num, den).shape)
+def _ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray, held: np.ndarray | None = None) -> np.ndarray:
+    """num / den where ok (broadcast to num's shape), elsewhere `held` (None: 0), without the
+    other rows' division warnings."""
+    out = np.zeros(num.shape) if held is None else np.array(held, dtype=float)
     return np.divide(num, den, out=out, where=ok)
 
 
@@ -413,9 +415,10 @@ class _VerticalAccel:
         self._count[rows] = 0
 
     def push(self, F: np.ndarray, vbar: np.ndarray, dt: float):
-        self._v = np.column_stack([self._v[:, 1:], vbar])
-        self._f = np.column_stack([self._f[:, 1:], F])
-        self._dt = np.column_stack([self._dt[:, 1:], np.full(len(F), dt)])
+        v, f, h = np.empty_like(self._v), np.empty_like(self._f), np.empty_like(self._dt)
+        v[:, :2], f[:, :2], h[:, :2] = self._v[:, 1:], self._f[:, 1:], self._dt[:, 1:]
+        v[:, 2], f[:, 2], h[:, 2] = vbar, F, dt
+        self._v, self._f, self._dt = v, f, h
         self._count = np.minimum(self._count + 1, 3)
         a = (self._v[:, 2] - self._v[:, 0]) / (self._dt[:, 2] + self._dt[:, 1])
         return self._f[:, 1].copy(), a, self._count == 3
@@ -424,7 +427,7 @@ class _VerticalAccel:
 def _mean_vz(est: _Rows, vel_z, need: np.ndarray | None = None) -> np.ndarray:
     """(B,) mean of each row's finite vertical grasp-point velocities (m/s; NaN = missing).
     Unbatched, no finite entry is a ValueError (when `need`, (1,) bool, says the mean is used);
-    batched, such a row's mean is NaN (it makes only that row's estimate NaN)."""
+    batched, such a row's mean is NaN (it spoils only that row's estimator, until its reset)."""
     v = est._in(vel_z, (est.n_agents,), "vel_z")
     ok = np.isfinite(v)
     count = ok.sum(axis=1)
@@ -450,7 +453,9 @@ def _filtered_ratio(lp: _Lowpass, F: np.ndarray, G: np.ndarray, dt: float, gravi
     """Low-pass (F, G) (B,) together (the rows `take`, None: all) and return (F_f, G_f, F_f / G_f,
     ok), ok False (ratio 0) where G_f <= 0.1 g, near free fall, where the ratio means nothing.
     Shared by `MassEq29` and `MassAccel`."""
-    s = lp(np.column_stack([F, G]), dt, take)
+    x = np.empty((len(F), 2))
+    x[:, 0], x[:, 1] = F, G
+    s = lp(x, dt, take)
     F_f, G_f = s[:, 0].copy(), s[:, 1].copy()
     ok = G_f > 0.1 * gravity
     return F_f, G_f, _ratio(F_f, G_f, ok), ok
@@ -505,7 +510,7 @@ class MassEq29(_Rows):
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
         f = self._in(f_z, (self.n_agents,), "f_z")
         dt = _check_dt(dt)
-        G = self.gravity + (np.zeros(self._nb) if accel_z is None else self._per_row(accel_z, "accel_z"))
+        G = np.full(self._nb, self.gravity) if accel_z is None else self.gravity + self._per_row(accel_z, "accel_z")
         # eq. 29: m = sum_j f_jz / (g + a_z)
         self._sum, _, m, ok = _filtered_ratio(self._lp, f.sum(axis=1), G, dt, self.gravity)
         self._m = np.where(ok, m / (self.n_agents if self.printed else 1), self._m)
@@ -542,8 +547,8 @@ class MassAccel(_Rows):
     Args: n_agents, gravity, smoothing (s), min_samples (paired samples before `valid`), batch.
     `update(f_z, dt, vel_z=None, accel_z=None)`: f_z (N,) N; vel_z (N,) m/s world-vertical
     (NaN = missing); without vel_z and accel_z the sample counts as hover (a_z = 0). Batched:
-    f_z, vel_z (B, N), accel_z a number or (B,); a row whose vel_z has no finite entry gets a
-    NaN estimate (unbatched: a ValueError). `estimate`: kg (sum f_z / g until the first paired
+    f_z, vel_z (B, N), accel_z a number or (B,); a row whose vel_z has no finite entry is held
+    and not valid until its reset (unbatched: a ValueError). `estimate`: kg (sum f_z / g until the first paired
     sample). `valid`: >= min_samples paired samples and g + a_z (smoothed) > 0.1 g (no free fall).
     """
 
@@ -675,11 +680,11 @@ class MassRLS(_Rows):
         if self.intercept:
             det = self._Spp * self._S1 - self._Sp * self._Sp
             ok = take & (det > 1e-12 * self._Spp * self._S1)
-            self._m = np.where(ok, _ratio(self._S1 * self._Spy - self._Sp * self._Sy, det, ok), self._m)
-            self._c = np.where(ok, _ratio(self._Spp * self._Sy - self._Sp * self._Spy, det, ok), self._c)
+            self._m = _ratio(self._S1 * self._Spy - self._Sp * self._Sy, det, ok, self._m)
+            self._c = _ratio(self._Spp * self._Sy - self._Sp * self._Spy, det, ok, self._c)
         else:
             ok = take & (self._Spp > 0.0)
-            self._m = np.where(ok, _ratio(self._Spy, self._Spp, ok), self._m)
+            self._m = _ratio(self._Spy, self._Spp, ok, self._m)
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
         f = self._in(f_z, (self.n_agents,), "f_z")
@@ -934,7 +939,7 @@ class ForceShares(_Rows):
         tot = f.sum(axis=1)[:, None]
         ok = tot > self.min_force  # eq. 5: c_i = f_iz / sum_j f_jz
         self._ok = ok[:, 0]
-        self._c = np.where(ok, _ratio(f, tot, ok), self._c)
+        self._c = _ratio(f, tot, ok, self._c)
 
     @property
     def estimate(self):
@@ -987,7 +992,7 @@ class _ComStatic(_Rows):
         s = self._lp(self._stats(f, m), _check_dt(dt))
         ok = s[:, 2:] > self.min_force
         self._ok = ok[:, 0]
-        self._o = np.where(ok, _ratio(s[:, :2], s[:, 2:], ok), self._o)
+        self._o = _ratio(s[:, :2], s[:, 2:], ok, self._o)
 
     @property
     def estimate(self):
