@@ -36,7 +36,6 @@ import dataclasses
 
 import numpy as np
 
-from coop_aerial_env.sim.rotations import euler_to_matrix
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 __all__ = ["FilterParams", "AgentStateFilter"]
@@ -128,6 +127,26 @@ class _LinearKF:
         return P[0] if self.batch is None else P
 
 
+def _euler_rotations(rpy: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) R = Rz(psi) Ry(theta) Rx(phi) of (B, 3) ZYX angles (rad): `sim.rotations.euler_to_matrix`
+    of every row, the same float operations."""
+    c, s = np.cos(rpy), np.sin(rpy)
+    cf, ct, cp = c[:, 0], c[:, 1], c[:, 2]
+    sf, st, sp = s[:, 0], s[:, 1], s[:, 2]
+    R = np.empty((len(rpy), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -st, ct * sf, ct * cf
+    return R
+
+
+def _pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(B, C, 2) measurement pairs [a, b] per channel of a, b (B, C)."""
+    z = np.empty(a.shape + (2,))
+    z[:, :, 0], z[:, :, 1] = a, b
+    return z
+
+
 @dataclasses.dataclass
 class FilteredState:
     """One agent's filtered paper-form state, own odometry frame: q (8,) [m, rad], qdot (8,)
@@ -214,9 +233,10 @@ class AgentStateFilter:
             mask = np.asarray(rows, dtype=bool)
             if mask.shape != (self._nb,):
                 raise ValueError(f"rows must be a ({self._nb},) bool mask, currently shape {mask.shape}")
-        x0 = np.stack([q_meas[:, :3], qdot_meas[:, :3], np.zeros((self._nb, 3))], axis=2)
+        x0 = np.zeros((self._nb, 3, 3))  # [p, v, d = 0] per axis
+        x0[:, :, :2] = _pairs(q_meas[:, :3], qdot_meas[:, :3])
         self._base.reset(x0, mask)
-        self._joints.reset(np.stack([q_meas[:, 6:], qdot_meas[:, 6:]], axis=2), mask)
+        self._joints.reset(_pairs(q_meas[:, 6:], qdot_meas[:, 6:]), mask)
         self._q[mask], self._qdot[mask], self._d[mask] = q_meas[mask], qdot_meas[mask], 0.0
         self._started |= mask
         self.state = self._state()
@@ -234,10 +254,10 @@ class AgentStateFilter:
             self._q, self._qdot, self._d = q_meas.copy(), qdot_meas.copy(), np.zeros((self._nb, 3))
             self.state = self._state()
             return self.state
-        R = np.ascontiguousarray(np.moveaxis(euler_to_matrix(q_meas[:, 3:6].T), 2, 0))  # (B, 3, 3) odometry <- body
+        R = _euler_rotations(q_meas[:, 3:6])  # (B, 3, 3) odometry <- body
         u = (R @ tau[:, :3, None])[:, :, 0] / self.mass - self._gravity  # (B, 3) m/s^2, odometry axes
-        xb = self._base.step(u, np.stack([q_meas[:, :3], qdot_meas[:, :3]], axis=2))
-        xj = self._joints.step(self._no_input, np.stack([q_meas[:, 6:], qdot_meas[:, 6:]], axis=2))
+        xb = self._base.step(u, _pairs(q_meas[:, :3], qdot_meas[:, :3]))
+        xj = self._joints.step(self._no_input, _pairs(q_meas[:, 6:], qdot_meas[:, 6:]))
         q, qd = q_meas.copy(), qdot_meas.copy()
         q[:, :3], qd[:, :3] = xb[:, :, 0], xb[:, :, 1]
         q[:, 6:], qd[:, 6:] = xj[:, :, 0], xj[:, :, 1]
