@@ -25,25 +25,64 @@ about the vertical, omega x r and alpha x r + omega x (omega x r).
 
 `ArmInverseKinematics.arm_angles` solves the arm alone (base pose given) for a gripper position in
 the arm's plane, with `ReachError` (a ValueError) when it is out of reach or off the plane.
+
+Batches (issue 16): `ArmInverseKinematics(..., batch=B)` takes and returns every array with a
+leading axis of B rows (scalars become (B,) arrays); `batch=None` is the single-vehicle form above,
+computed as batch 1. The arm offset is the URDF's kinematic chain (Pinocchio's joint and frame
+placements, the two joints' rotations about y) evaluated for all rows at once.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 import numpy as np
 import pinocchio as pin
 
-from coop_aerial_env.sim.rotations import euler_to_matrix
-
 __all__ = ["ReachError", "StateTarget", "ArmInverseKinematics"]
 
 
-def _cross_list(a, b) -> list:
-    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
-    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+def _check_batch(batch) -> int | None:
+    """`batch` as None or an int >= 1, or a ValueError quoting it."""
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
+    return int(batch)
 
+
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+def _euler_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) R = Rz(psi) Ry(theta) Rx(phi) of (B, 3) ZYX angles, rad (`rotations.euler_to_matrix`
+    row by row, the same products)."""
+    cf, sf = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    ct, st = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cp, sp = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    return np.stack([cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+                     sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+                     -st, ct * sf, ct * cf], axis=1).reshape(-1, 3, 3)
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) rotations by a (B,) rad about y."""
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    return R
+
+
+def _rows(x, n: int) -> np.ndarray:
+    """x as a float (n,) array (a scalar repeated)."""
+    a = np.asarray(x, float)
+    return a if a.shape == (n,) else np.full(n, a)
 
 
 class ReachError(ValueError):
@@ -54,7 +93,7 @@ class ReachError(ValueError):
 class StateTarget:
     """Desired 8-D state of one agent, paper form, own odometry frame: q (8,) [m, rad], qdot (8,)
     [m/s, rad/s] and qddot (8,) [m/s^2, rad/s^2] (world-axes linear part, Euler-angle rates,
-    joint rates)."""
+    joint rates); (B, 8) each for B rows."""
 
     q: np.ndarray
     qdot: np.ndarray
@@ -62,97 +101,142 @@ class StateTarget:
 
 
 class ArmInverseKinematics:
-    """IK for one vehicle (module docstring).
+    """IK for one vehicle (module docstring), or B rows (`batch=B`).
 
     Args:
         urdf_path: the vehicle URDF (Pinocchio reads the arm's geometry from it).
         arm_nominal: (2,) nominal joint angles, rad (`env.vehicle.arm_nominal`).
         joint_limit: |eta| limit, rad (the URDF's revolute limits).
+        batch: None (one vehicle) or B.
     """
 
-    def __init__(self, urdf_path: str, arm_nominal, joint_limit: float = 3.0):
-        self._model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
-        self._data = self._model.createData()
-        self._gid = self._model.getFrameId("gripper")
+    def __init__(self, urdf_path: str, arm_nominal, joint_limit: float = 3.0, batch: int | None = None):
+        self.batch = _check_batch(batch)
+        model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
+        gid = model.getFrameId("gripper")
         self.arm_nominal = np.asarray(arm_nominal, dtype=float)
         if self.arm_nominal.shape != (2,):
             raise ValueError(f"arm_nominal must be shape (2,), currently {self.arm_nominal.shape}")
         self.joint_limit = float(joint_limit)
-        j1 = self._model.getJointId("joint1")
-        j2 = self._model.getJointId("joint2")
-        self.shoulder = np.array(self._model.jointPlacements[j1].translation)  # base frame, m
-        self.l1 = float(np.linalg.norm(self._model.jointPlacements[j2].translation))
-        self.l2 = float(np.linalg.norm(self._model.frames[self._gid].placement.translation))
-        self._offset_of: tuple = (None, None)  # (eta bytes, arm_offset) of the last solve
+        j1 = model.getJointId("joint1")
+        j2 = model.getJointId("joint2")
+        if (model.joints[j1].shortname(), model.joints[j2].shortname()) != ("JointModelRY", "JointModelRY") or \
+                model.parents[j2] != j1 or model.frames[gid].parentJoint != j2:
+            raise ValueError(f"urdf {urdf_path!r}: the arm must be base -> joint1 -> joint2 -> gripper, both joints "
+                             "revolute about y")
+        # the chain base <- joint1 <- joint2 <- gripper: placements (R, p) in the parent's frame
+        self._chain = [(np.array(model.jointPlacements[j].rotation), np.array(model.jointPlacements[j].translation))
+                       for j in (j1, j2)]
+        self._gripper_in_link2 = np.array(model.frames[gid].placement.translation)
+        self.shoulder = self._chain[0][1].copy()  # base frame, m
+        self.l1 = float(np.linalg.norm(self._chain[1][1]))
+        self.l2 = float(np.linalg.norm(self._gripper_in_link2))
 
-    def _arm_offset_cached(self, eta: np.ndarray) -> np.ndarray:
-        """`arm_offset(eta)`, recomputed only when eta changes (the planned arm is mostly constant)."""
-        key = eta.tobytes()  # bitwise (a float compare would take -0.0 for 0.0)
-        if self._offset_of[0] != key:
-            self._offset_of = (key, self.arm_offset(eta))
-        return self._offset_of[1]
-
+    # ------------------------------------------------------------ public (one vehicle or B rows)
     def arm_offset(self, eta) -> np.ndarray:
-        """(3,) gripper position relative to the base origin, base axes, m (Pinocchio FK)."""
-        q = pin.neutral(self._model)
-        q[7:] = eta
-        pin.framesForwardKinematics(self._model, self._data, q)
-        return np.array(self._data.oMf[self._gid].translation)
+        """(3,) gripper position relative to the base origin, base axes, m, for joints eta (2,)
+        rad (the URDF's forward kinematics); (B, 3) for eta (B, 2)."""
+        eta = np.asarray(eta, float)
+        if self.batch is None:
+            return self._arm_offset(eta[None])[0]
+        return self._arm_offset(eta)
 
     def arm_angles(self, base_position, rpy, gripper_position) -> np.ndarray:
         """(eta1, eta2), rad, that put the gripper at `gripper_position` (odometry frame, m) from a
         base at `base_position` with attitude `rpy` (elbow-up branch: eta2 <= 0). Raises ReachError
-        out of reach or more than 1 mm off the arm's plane (the base's x-z plane)."""
-        R = euler_to_matrix(np.asarray(rpy, float))
-        d = R.T @ (np.asarray(gripper_position, float) - np.asarray(base_position, float)) - self.shoulder
-        if abs(d[1]) > 1e-3:
-            raise ReachError(f"gripper target {np.round(gripper_position, 4).tolist()} is {d[1]:.4f} m off the arm's "
-                             f"plane (base y); a pitch arm cannot reach it")
-        r = float(np.hypot(d[0], d[2]))
-        if r > self.l1 + self.l2 + 1e-9 or r < abs(self.l1 - self.l2) - 1e-9:
-            raise ReachError(f"gripper target {np.round(gripper_position, 4).tolist()} is {r:.4f} m from the shoulder; "
-                             f"the arm reaches [{abs(self.l1 - self.l2):.3f}, {self.l1 + self.l2:.3f}] m")
-        # link k points along -z rotated by the cumulative joint angle about y: tip = l1 u(e1) + l2 u(e1+e2),
-        # u(a) = (-sin a, 0, -cos a)
-        c2 = np.clip((r * r - self.l1 ** 2 - self.l2 ** 2) / (2 * self.l1 * self.l2), -1.0, 1.0)
-        e2 = -np.arccos(c2)
-        phi_t = np.arctan2(-d[0], -d[2])  # direction of the target in the joint-angle convention
-        e1 = phi_t - np.arctan2(self.l2 * np.sin(e2), self.l1 + self.l2 * np.cos(e2))
-        eta = np.array([e1, e2])
-        if np.any(np.abs(eta) > self.joint_limit):
-            raise ReachError(f"gripper target {np.round(gripper_position, 4).tolist()} needs joints "
-                             f"{np.round(eta, 3).tolist()} rad beyond the limit {self.joint_limit}")
-        return eta
+        out of reach or more than 1 mm off the arm's plane (the base's x-z plane). Batched: (B, 3)
+        inputs, (B, 2) out; the error names the first row that fails."""
+        args = [np.asarray(x, float) for x in (base_position, rpy, gripper_position)]
+        if self.batch is None:
+            return self._arm_angles(*(x[None] for x in args), batched=False)[0]
+        return self._arm_angles(*args, batched=True)
 
-    def solve(self, gripper_position, gripper_yaw: float, gripper_velocity, gripper_yaw_rate: float,
-              gripper_acceleration, gripper_yaw_acceleration: float = 0.0, roll: float = 0.0,
-              pitch: float = 0.0, gripper_pitch: float = 0.0, pitch_rate: float = 0.0) -> StateTarget:
+    def solve(self, gripper_position, gripper_yaw, gripper_velocity, gripper_yaw_rate,
+              gripper_acceleration, gripper_yaw_acceleration=0.0, roll=0.0,
+              pitch=0.0, gripper_pitch=0.0, pitch_rate=0.0) -> StateTarget:
         """Desired 8-D state for a gripper target (odometry frame; m, m/s, m/s^2, rad, rad/s).
 
         roll, pitch: the base attitude to plan with (rad); gripper_pitch: the gripper's pitch
         (the payload's, 0 for a level payload). Raises ReachError when the shoulder angle this
-        needs is beyond the joint limit."""
-        eta = np.array([gripper_pitch - np.pi / 2 - pitch - self.arm_nominal[1], self.arm_nominal[1]])
-        if np.any(np.abs(eta) > self.joint_limit):
-            raise ReachError(f"base pitch {pitch:.3f} rad with gripper pitch {gripper_pitch:.3f} rad needs "
-                             f"shoulder {eta[0]:.3f} rad beyond the limit {self.joint_limit}")
-        rpy = np.array([roll, pitch, gripper_yaw])
-        r = (euler_to_matrix(rpy) @ self._arm_offset_cached(eta)).tolist()  # odometry axes
-        # element-wise in Python floats (the same operations as numpy's): w = (0, 0, yaw rate),
-        # al = (0, 0, yaw acceleration); v = v_e - w x r, a = a_e - al x r - w x (w x r)
-        w = (0.0, 0.0, float(gripper_yaw_rate))
-        al = (0.0, 0.0, float(gripper_yaw_acceleration))
-        wr = _cross_list(w, r)
-        alr = _cross_list(al, r)
-        wwr = _cross_list(w, wr)
-        pg = np.asarray(gripper_position, float).tolist()
-        vg = np.asarray(gripper_velocity, float).tolist()
-        ag = np.asarray(gripper_acceleration, float).tolist()
-        eta1, eta2 = eta.tolist()
-        q = np.array([pg[0] - r[0], pg[1] - r[1], pg[2] - r[2], float(roll), float(pitch), float(gripper_yaw),
-                      eta1, eta2])
-        qd = np.array([vg[0] - wr[0], vg[1] - wr[1], vg[2] - wr[2], 0.0, float(pitch_rate), w[2],
-                       -float(pitch_rate), 0.0])
-        qdd = np.array([ag[0] - alr[0] - wwr[0], ag[1] - alr[1] - wwr[1], ag[2] - alr[2] - wwr[2],
-                        0.0, 0.0, al[2], 0.0, 0.0])
+        needs is beyond the joint limit. Batched: vectors (B, 3), angles and rates (B,) (or
+        scalars, the same for every row)."""
+        if self.batch is None:
+            out = self._solve(*(np.asarray(x, float)[None] for x in (
+                gripper_position, gripper_yaw, gripper_velocity, gripper_yaw_rate, gripper_acceleration,
+                gripper_yaw_acceleration, roll, pitch, gripper_pitch, pitch_rate)), batched=False)
+            return StateTarget(out.q[0], out.qdot[0], out.qddot[0])
+        p = np.asarray(gripper_position, float)
+        n = len(p)
+        return self._solve(p, _rows(gripper_yaw, n), np.asarray(gripper_velocity, float), _rows(gripper_yaw_rate, n),
+                           np.asarray(gripper_acceleration, float), _rows(gripper_yaw_acceleration, n), _rows(roll, n),
+                           _rows(pitch, n), _rows(gripper_pitch, n), _rows(pitch_rate, n), batched=True)
+
+    # ------------------------------------------------------------ the arithmetic, (B, ...) arrays
+    def _arm_offset(self, eta: np.ndarray) -> np.ndarray:
+        (R1, p1), (R2, p2) = self._chain
+        A1 = R1 @ _rot_y(eta[:, 0])       # base <- link 1
+        A2 = A1 @ (R2 @ _rot_y(eta[:, 1]))  # base <- link 2
+        return p1 + A1 @ p2 + (A2 @ self._gripper_in_link2)
+
+    def _arm_angles(self, base_position, rpy, gripper_position, batched: bool) -> np.ndarray:
+        R = _euler_to_matrix(rpy)
+        d = np.matmul(R.transpose(0, 2, 1), (gripper_position - base_position)[:, :, None])[:, :, 0] - self.shoulder
+        r = np.hypot(d[:, 0], d[:, 2])
+        l1, l2 = self.l1, self.l2
+
+        def fail(mask, message):
+            b = int(np.flatnonzero(mask)[0])
+            prefix = f"row {b}: " if batched else ""
+            raise ReachError(prefix + message(b))
+
+        off = np.abs(d[:, 1]) > 1e-3
+        if off.any():
+            fail(off, lambda b: f"gripper target {np.round(gripper_position[b], 4).tolist()} is {d[b, 1]:.4f} m off "
+                                f"the arm's plane (base y); a pitch arm cannot reach it")
+        out = (r > l1 + l2 + 1e-9) | (r < abs(l1 - l2) - 1e-9)
+        if out.any():
+            fail(out, lambda b: f"gripper target {np.round(gripper_position[b], 4).tolist()} is {r[b]:.4f} m from the "
+                                f"shoulder; the arm reaches [{abs(l1 - l2):.3f}, {l1 + l2:.3f}] m")
+        # link k points along -z rotated by the cumulative joint angle about y: tip = l1 u(e1) + l2 u(e1+e2),
+        # u(a) = (-sin a, 0, -cos a)
+        c2 = np.clip((r * r - l1 ** 2 - l2 ** 2) / (2 * l1 * l2), -1.0, 1.0)
+        e2 = -np.arccos(c2)
+        phi_t = np.arctan2(-d[:, 0], -d[:, 2])  # direction of the target in the joint-angle convention
+        e1 = phi_t - np.arctan2(l2 * np.sin(e2), l1 + l2 * np.cos(e2))
+        eta = np.stack([e1, e2], axis=1)
+        beyond = np.any(np.abs(eta) > self.joint_limit, axis=1)
+        if beyond.any():
+            fail(beyond, lambda b: f"gripper target {np.round(gripper_position[b], 4).tolist()} needs joints "
+                                   f"{np.round(eta[b], 3).tolist()} rad beyond the limit {self.joint_limit}")
+        return eta
+
+    def _solve(self, pg, yaw, vg, yaw_rate, ag, yaw_acc, roll, pitch, gripper_pitch, pitch_rate,
+               batched: bool) -> StateTarget:
+        n = len(pg)
+        nominal = self.arm_nominal[1]
+        eta = np.empty((n, 2))
+        eta[:, 0], eta[:, 1] = gripper_pitch - np.pi / 2 - pitch - nominal, nominal
+        beyond = np.any(np.abs(eta) > self.joint_limit, axis=1)
+        if beyond.any():
+            b = int(np.flatnonzero(beyond)[0])
+            raise ReachError(("" if not batched else f"row {b}: ") +
+                             f"base pitch {pitch[b]:.3f} rad with gripper pitch {gripper_pitch[b]:.3f} rad needs "
+                             f"shoulder {eta[b, 0]:.3f} rad beyond the limit {self.joint_limit}")
+        q = np.empty((n, 8))
+        q[:, 3], q[:, 4], q[:, 5], q[:, 6:] = roll, pitch, yaw, eta
+        r = np.matmul(_euler_to_matrix(q[:, 3:6]), self._arm_offset(eta)[:, :, None])[:, :, 0]  # odometry axes
+        # v = v_e - w x r, a = a_e - al x r - w x (w x r) with w = (0, 0, yaw rate), al = (0, 0, yaw
+        # acceleration) vertical: w x r = w_z (-r_y, r_x, 0)
+        wr = np.zeros((n, 3))
+        wr[:, 0], wr[:, 1] = -(yaw_rate * r[:, 1]), yaw_rate * r[:, 0]
+        q[:, :3] = pg - r
+        qd = np.zeros((n, 8))
+        qd[:, :3] = vg - wr
+        qd[:, 4], qd[:, 5], qd[:, 6] = pitch_rate, yaw_rate, -pitch_rate
+        qdd = np.zeros((n, 8))
+        # al x r = al_z (-r_y, r_x, 0), w x (w x r) = w_z (-(w x r)_y, (w x r)_x, 0)
+        qdd[:, 0] = (ag[:, 0] + yaw_acc * r[:, 1]) + yaw_rate * wr[:, 1]
+        qdd[:, 1] = (ag[:, 1] - yaw_acc * r[:, 0]) - yaw_rate * wr[:, 0]
+        qdd[:, 2] = ag[:, 2]
+        qdd[:, 5] = yaw_acc
         return StateTarget(q, qd, qdd)

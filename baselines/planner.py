@@ -30,38 +30,82 @@ broadcast gripper pose in the world. Then
 
 Both are constants of the episode, so `FrameEstimator` low-pass filters them (time constant
 `time_constant` s) against the measurement noise. The leader's frame is the world frame.
+
+Batches (issue 16): the trajectories and frames (`GripperTrajectory`, `OdometryFrame`,
+`PayloadReference`) hold one agent's values or B rows (a leading axis on every field; scalars
+become (B,) arrays), and the functions here broadcast over that leading axis. The stateful classes
+take `batch: int | None = None` and `reset(rows=None)` ((B,) bool mask); `PayloadPlanner(...,
+batch=K)` evaluates the mission at K per-team times at once (`Mission.at` vectorised, with its two
+phases as masks).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import numbers
 
 import numpy as np
 
-from coop_aerial_env.sim.mission import PHASE_PE, Mission, PayloadReference
-from coop_aerial_env.sim.rotations import rot_z, wrap_angle, yaw_of
+from coop_aerial_env.sim.mission import PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference
 from coop_aerial_env.sim.scenario import initial_base_layout
 
 __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_centroid", "grasp_yaws",
            "nominal_rho", "nominal_heading", "plan_gripper", "PayloadPlanner", "ReferenceSmoother"]
 
 
-def _cross_list(a, b) -> list:
-    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
-    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+def _check_batch(batch) -> int | None:
+    """`batch` as None or an int >= 1, or a ValueError quoting it."""
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
+    return int(batch)
 
 
-def _clip(x, lo, hi):
-    """np.clip of one float (NaN stays NaN, ties keep x), without numpy's per-call overhead."""
-    return lo if x < lo else (hi if x > hi else x)
+def _rows_mask(rows, n: int) -> np.ndarray:
+    """A `reset(rows)` argument as a (n,) bool mask (None: every row), or a ValueError."""
+    if rows is None:
+        return np.ones(n, dtype=bool)
+    mask = np.asarray(rows)
+    if mask.shape != (n,) or mask.dtype != bool:
+        raise ValueError(f"rows must be None or a bool array of shape ({n},), currently {rows!r}"[:300])
+    return mask
 
 
-def _wrap(a: float) -> float:
-    """`rotations.wrap_angle` of one Python float, rad (the same float operations)."""
-    return -((-a + math.pi) % (2.0 * math.pi) - math.pi)
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
 
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) @ (..., 3) -> (..., 3), broadcast."""
+    return np.matmul(A, x[..., None])[..., 0]
+
+
+def _wrap(a):
+    """`rotations.wrap_angle`: angle(s) to (-pi, pi], rad."""
+    return -((-a + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def _rot_z(psi) -> np.ndarray:
+    """(..., 3, 3) rotations by psi (...) rad about z (`rotations.rot_z`, broadcast)."""
+    psi = np.asarray(psi, float)
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.zeros(psi.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _yaw_of(R: np.ndarray):
+    """`rotations.yaw_of` of (..., 3, 3): the heading of the frame's x axis, rad."""
+    return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def _scalar(x, batched: bool):
+    return x if batched else float(x)
 
 
 @dataclasses.dataclass
@@ -69,39 +113,41 @@ class GripperTrajectory:
     """Desired gripper motion at one time in one frame (world or an odometry frame):
     position (3,) m, velocity (3,) m/s, acceleration (3,) m/s^2 (that frame's axes); yaw, yaw_rate,
     yaw_acceleration (rad, rad/s, rad/s^2) about the vertical; pitch (rad, about the gripper's y:
-    the payload's tilt seen by this gripper)."""
+    the payload's tilt seen by this gripper). B rows: (B, 3) and (B,)."""
 
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
-    yaw: float
-    yaw_rate: float
-    yaw_acceleration: float
-    pitch: float = 0.0
+    yaw: float | np.ndarray
+    yaw_rate: float | np.ndarray
+    yaw_acceleration: float | np.ndarray
+    pitch: float | np.ndarray = 0.0
 
 
 @dataclasses.dataclass
 class OdometryFrame:
-    """An odometry frame relative to the world: p_W = Rz(yaw) p_O + translation (m, rad)."""
+    """An odometry frame relative to the world: p_W = Rz(yaw) p_O + translation (m, rad);
+    translation (3,) and yaw a float, or (B, 3) and (B,)."""
 
     translation: np.ndarray
-    yaw: float
+    yaw: float | np.ndarray
 
     def to_odometry(self, traj: GripperTrajectory) -> GripperTrajectory:
-        """A world-frame trajectory expressed in this odometry frame."""
-        Rt = rot_z(self.yaw).T
-        return GripperTrajectory(Rt @ (traj.position - self.translation), Rt @ traj.velocity, Rt @ traj.acceleration,
-                                 _wrap(float(traj.yaw - self.yaw)), traj.yaw_rate, traj.yaw_acceleration,
-                                 traj.pitch)
+        """A world-frame trajectory expressed in this odometry frame (row by row)."""
+        Rt = np.swapaxes(_rot_z(self.yaw), -1, -2)
+        batched = np.ndim(self.yaw) > 0
+        return GripperTrajectory(_mv(Rt, traj.position - self.translation), _mv(Rt, traj.velocity),
+                                 _mv(Rt, traj.acceleration), _scalar(_wrap(traj.yaw - self.yaw), batched),
+                                 traj.yaw_rate, traj.yaw_acceleration, traj.pitch)
 
 
 def geometric_centroid(rho: np.ndarray) -> np.ndarray:
     """Eq. 19: r_g = sum_{j != i} rho^i_j / N, (3,) m, in agent i's gripper frame (rho (N, 3) with
-    row i = 0)."""
+    row i = 0); (B, 3) of (B, N, 3)."""
     rho = np.asarray(rho, dtype=float)
-    if rho.ndim != 2 or rho.shape[1] != 3:
-        raise ValueError(f"rho must be shape (N, 3), currently {rho.shape}")
-    return rho.sum(axis=0) / len(rho)
+    if rho.ndim not in (2, 3) or rho.shape[-1] != 3:
+        raise ValueError(f"rho must be shape (N, 3) or (B, N, 3), currently {rho.shape}")
+    return rho.sum(axis=-2) / rho.shape[-2]
 
 
 def grasp_yaws(scenario) -> np.ndarray:
@@ -110,118 +156,230 @@ def grasp_yaws(scenario) -> np.ndarray:
     return initial_base_layout(scenario.payload)[1]
 
 
-def nominal_rho(grasp_points: np.ndarray, yaws: np.ndarray, i: int) -> np.ndarray:
-    """rho^i_j of the known layout for a level payload, (N, 3) m in gripper i's frame."""
-    return (rot_z(yaws[i]).T @ (grasp_points - grasp_points[i]).T).T
+def nominal_rho(grasp_points: np.ndarray, yaws: np.ndarray, i) -> np.ndarray:
+    """rho^i_j of the known layout for a level payload, (N, 3) m in gripper i's frame; i (B,)
+    ints -> (B, N, 3)."""
+    i = np.asarray(i)
+    g = np.asarray(grasp_points, float)
+    Rt = np.swapaxes(_rot_z(np.asarray(yaws, float)[i]), -1, -2)  # gripper i <- payload
+    return np.matmul(Rt[..., None, :, :], (g - g[i][..., None, :])[..., None])[..., 0]
 
 
-def nominal_heading(yaws: np.ndarray, i: int) -> np.ndarray:
-    """psi^i_j of the known layout, (N,) rad (R_e,i^T R_e,j = Rz(gamma_j - gamma_i))."""
-    return wrap_angle(yaws - yaws[i])
+def nominal_heading(yaws: np.ndarray, i) -> np.ndarray:
+    """psi^i_j of the known layout, (N,) rad (R_e,i^T R_e,j = Rz(gamma_j - gamma_i)); i (B,) ints
+    -> (B, N)."""
+    yaws = np.asarray(yaws, float)
+    return _wrap(yaws - yaws[np.asarray(i)][..., None])
 
 
 def plan_gripper(ref: PayloadReference, angular_acceleration: np.ndarray, centroid: np.ndarray,
-                 grasp_yaw: float, grasp_rotation: np.ndarray | None = None) -> GripperTrajectory:
+                 grasp_yaw, grasp_rotation: np.ndarray | None = None) -> GripperTrajectory:
     """Eq. 20 (corrected): agent i's desired gripper trajectory in the world frame from the
     payload's desired motion `ref`, its angular acceleration (3,) rad/s^2, r_g (3,) in gripper i's
-    frame (eq. 19) and gripper i's yaw in the payload frame. grasp_rotation: rot_z(grasp_yaw)
-    (3, 3), payload <- gripper, if the caller keeps it."""
-    Rz = rot_z(grasp_yaw) if grasp_rotation is None else grasp_rotation
-    R_e = ref.rotation @ Rz
-    r = (-R_e @ centroid).tolist()  # from the payload origin to the gripper, world axes
-    w, al = ref.angular_velocity.tolist(), np.asarray(angular_acceleration).tolist()
-    p_o, v_o, a_o = ref.position.tolist(), ref.linear_velocity.tolist(), ref.linear_acceleration.tolist()
-    wr = _cross_list(w, r)
-    alr = _cross_list(al, r)
-    wwr = _cross_list(w, wr)
-    pos = np.array([p_o[k] + r[k] for k in range(3)])
-    vel = np.array([v_o[k] + wr[k] for k in range(3)])
-    acc = np.array([a_o[k] + alr[k] + wwr[k] for k in range(3)])
-    pitch = float(-np.arcsin(_clip(R_e[2, 0], -1.0, 1.0)))
-    return GripperTrajectory(pos, vel, acc, yaw_of(R_e), float(w[2]), float(al[2]), pitch)
+    frame (eq. 19) and gripper i's yaw in the payload frame (rad). grasp_rotation: rot_z(grasp_yaw)
+    (3, 3), payload <- gripper, if the caller keeps it. B rows: every input with a leading axis B
+    (ref's fields (B, 3), (B, 3, 3); grasp_yaw (B,)); the result's fields (B, 3) and (B,)."""
+    Rz = _rot_z(grasp_yaw) if grasp_rotation is None else grasp_rotation
+    R_e = np.matmul(ref.rotation, Rz)
+    r = -_mv(R_e, np.asarray(centroid, float))  # from the payload origin to the gripper, world axes
+    w, al = ref.angular_velocity, np.asarray(angular_acceleration, float)
+    wr = _cross(w, r)
+    pos = ref.position + r
+    vel = ref.linear_velocity + wr
+    acc = ref.linear_acceleration + _cross(al, r) + _cross(w, wr)
+    batched = R_e.ndim == 3
+    pitch = -np.arcsin(np.clip(R_e[..., 2, 0], -1.0, 1.0))
+    return GripperTrajectory(pos, vel, acc, _scalar(_yaw_of(R_e), batched), _scalar(w[..., 2], batched),
+                             _scalar(al[..., 2], batched), _scalar(pitch, batched))
 
 
 class PayloadPlanner:
     """The mission's payload reference with its angular acceleration (world frame).
 
     The mission is known to the leader and broadcast (`env.scenario.mission`): the leader evaluates
-    it and every agent receives the same reference (one instance shared by the policy's agents,
-    memoised per time); `at(t)` returns
+    it and every agent receives the same reference (memoised per time); `at(t)` returns
     (PayloadReference, alpha (3,) rad/s^2), alpha by a finite difference of the mission's angular
     velocity: the backward difference over the last step (the previous call), or a forward
-    difference of step `h` s at the first call."""
+    difference of step `h` s at the first call.
 
-    def __init__(self, scenario, h: float = 1e-3):
+    batch=K: K teams, each at its own time: `at(t (K,))` returns the reference's fields with a
+    leading axis K (phase (K,) ints) and alpha (K, 3); `reset(rows)` forgets the previous call of
+    the teams in the (K,) mask (a new episode)."""
+
+    def __init__(self, scenario, h: float = 1e-3, batch: int | None = None):
+        self.batch = _check_batch(batch)
         self.mission = Mission(scenario)
         self.h = float(h)
-        self._last: tuple | None = None
-        self._prev: tuple | None = None
+        m = scenario.mission
+        self._pe_duration, self._speed = float(m.pe_duration), float(m.speed)
+        delta = self.mission.goal - self.mission.start
+        self._direction = np.sign(delta)               # eq. 39: per axis toward the goal
+        self._axis_time = np.abs(delta) / m.speed      # s after the PE phase at which each axis arrives
+        self._w = 2 * np.pi * m.pe_frequency
+        self._yaw_amp, self._tilt_amp = float(m.pe_yaw_amplitude), float(m.pe_tilt_amplitude)
+        self._ez = np.array([0.0, 0.0, 1.0])
+        self._k_yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # skew(ez)
+        a = self.mission.tilt_axis
+        self._k_tilt = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])  # skew(tilt axis)
+        n = 1 if self.batch is None else self.batch
+        self._last_t = np.full(n, np.nan)   # the last call's time per team (memo)
+        self._last = None                    # its (reference, alpha) (K-row arrays)
+        self._prev_t = np.full(n, np.nan)   # the previous evaluated time per team (backward difference)
+        self._prev_omega = np.zeros((n, 3))
+        self._prev_phase = np.full(n, -1)
 
-    def at(self, t: float) -> tuple[PayloadReference, np.ndarray]:
-        if self._last is not None and self._last[0] == t:
-            return self._last[1]
-        out = self._at(t)
-        self._last = (t, out)
-        return out
+    def reset(self, rows=None) -> None:
+        """Forget the previous calls of the teams in `rows` ((K,) bool; None: all)."""
+        mask = _rows_mask(rows, len(self._last_t))
+        self._last_t[mask] = np.nan
+        self._prev_t[mask] = np.nan
+        self._prev_phase[mask] = -1
 
-    def _at(self, t: float) -> tuple[PayloadReference, np.ndarray]:
-        ref = self.mission.at(t)
-        prev, self._prev = self._prev, (t, ref)
-        if ref.phase != PHASE_PE:
-            return ref, np.zeros(3)  # transport: level, no rotation
-        if prev is not None and prev[1].phase == ref.phase and 0.0 < t - prev[0] <= 0.1:
-            return ref, (ref.angular_velocity - prev[1].angular_velocity) / (t - prev[0])  # backward difference
-        plus = self.mission.at(t + self.h)
-        if plus.phase != ref.phase:
-            return ref, np.zeros(3)
-        return ref, (plus.angular_velocity - ref.angular_velocity) / self.h
+    def at(self, t):
+        """(PayloadReference, alpha) at time t s (K teams: t (K,))."""
+        if self.batch is None:
+            ref, alpha = self._at(np.array([float(t)]))
+            return PayloadReference(ref.position[0], ref.rotation[0], ref.linear_velocity[0], ref.angular_velocity[0],
+                                    ref.linear_acceleration[0], int(ref.phase[0])), alpha[0]
+        t = np.asarray(t, float)
+        if t.shape != (self.batch,):
+            raise ValueError(f"t must be shape ({self.batch},), currently {t.shape}")
+        return self._at(t)
+
+    # ------------------------------------------------------------ the arithmetic, (K, ...) arrays
+    def _at(self, t: np.ndarray):
+        same = t == self._last_t
+        if same.all():
+            return self._last
+        ref = self.reference(t)
+        pe = ref.phase == PHASE_PE
+        dt_prev = t - self._prev_t
+        backward = pe & (self._prev_phase == ref.phase) & (dt_prev > 0.0) & (dt_prev <= 0.1)
+        alpha = np.zeros((len(t), 3))
+        if backward.any():
+            alpha[backward] = (ref.angular_velocity[backward] - self._prev_omega[backward]) / dt_prev[backward, None]
+        forward = pe & ~backward
+        if forward.any():
+            plus = self.reference(t[forward] + self.h)
+            ok = plus.phase == PHASE_PE
+            rows = np.flatnonzero(forward)[ok]
+            alpha[rows] = (plus.angular_velocity[ok] - ref.angular_velocity[rows]) / self.h
+        if same.any():  # a team asked again at its last time: the memoised answer
+            last_ref, last_alpha = self._last
+            ref = PayloadReference(*(np.where(same.reshape((-1,) + (1,) * (np.ndim(x) - 1)), y, x) for x, y in (
+                (ref.position, last_ref.position), (ref.rotation, last_ref.rotation),
+                (ref.linear_velocity, last_ref.linear_velocity), (ref.angular_velocity, last_ref.angular_velocity),
+                (ref.linear_acceleration, last_ref.linear_acceleration), (ref.phase, last_ref.phase))))
+            alpha = np.where(same[:, None], last_alpha, alpha)
+        new = ~same
+        self._prev_t[new], self._prev_phase[new] = t[new], ref.phase[new]
+        self._prev_omega[new] = ref.angular_velocity[new]
+        self._last_t = t.copy()
+        self._last = (ref, alpha)
+        return ref, alpha
+
+    def reference(self, t: np.ndarray) -> PayloadReference:
+        """`Mission.at` for (K,) times at once (sim/mission.py: the PE swing, then the transport),
+        fields with a leading axis K, phase (K,) ints."""
+        mis = self.mission
+        k = len(t)
+        pe = t < self._pe_duration
+        pos, rot = np.empty((k, 3)), np.empty((k, 3, 3))
+        vel, omega, acc = np.zeros((k, 3)), np.zeros((k, 3)), np.zeros((k, 3))
+        if pe.any():
+            tp = t[pe]
+            w, A, B = self._w, self._yaw_amp, self._tilt_amp
+            wt, wt2 = w * tp, 2 * w * tp
+            yaw, yaw_d, yaw_dd = A * np.sin(wt), A * w * np.cos(wt), -A * w * w * np.sin(wt)
+            tilt, tilt_d, tilt_dd = B * np.sin(wt2), 2 * w * B * np.cos(wt2), -4 * w * w * B * np.sin(wt2)
+            K1, K2 = self._k_yaw, self._k_tilt
+            r_yaw = np.eye(3) + np.sin(yaw)[:, None, None] * K1 + (1 - np.cos(yaw))[:, None, None] * (K1 @ K1)
+            r_tilt = np.eye(3) + np.sin(tilt)[:, None, None] * K2 + (1 - np.cos(tilt))[:, None, None] * (K2 @ K2)
+            R = r_yaw @ r_tilt
+            ra = _mv(r_yaw, mis.tilt_axis)
+            om = yaw_d[:, None] * self._ez + tilt_d[:, None] * ra
+            # d(omega)/dt: yaw_dd ez + tilt_dd r_yaw a + tilt_d (yaw_d ez x r_yaw a)
+            al = yaw_dd[:, None] * self._ez + tilt_dd[:, None] * ra + (tilt_d * yaw_d)[:, None] * _cross(self._ez, ra)
+            r = _mv(R, mis.start - mis.pivot)
+            v = _cross(om, r)
+            pos[pe], rot[pe], vel[pe], omega[pe] = mis.pivot + r, R, v, om
+            acc[pe] = _cross(al, r) + _cross(om, v)
+        tr = ~pe
+        if tr.any():  # eq. 39: each axis moves at `speed` until it reaches the goal; level, no rotation
+            tau = (t[tr] - self._pe_duration)[:, None]
+            moving = tau < self._axis_time
+            pos[tr] = np.where(moving, mis.start + self._direction * self._speed * tau, mis.goal)
+            vel[tr] = np.where(moving, self._direction * self._speed, 0.0)
+            rot[tr] = np.eye(3)
+        return PayloadReference(pos, rot, vel, omega, acc, np.where(pe, PHASE_PE, PHASE_TRANSPORT))
 
 
 class FrameEstimator:
     """A follower's estimate of its odometry frame relative to the world (module docstring).
 
-    Args: time_constant (s) of the first-order low-pass on the raw frame estimates; dt (s).
-    The leader (`is_leader=True`) returns the identity frame.
+    Args: dt (s); time_constant (s) of the first-order low-pass on the raw frame estimates;
+    is_leader (bool, or (B,) bool with `batch=B`): the leader's frame is the identity (world);
+    batch: None (one agent) or B rows (`frame` then holds (B, 3), (B,)).
     """
 
-    def __init__(self, dt: float, time_constant: float = 2.0, is_leader: bool = False):
+    def __init__(self, dt: float, time_constant: float = 2.0, is_leader=False, batch: int | None = None):
         if not dt > 0 or not time_constant > 0:
             raise ValueError(f"dt and time_constant must be > 0 s, got {dt!r}, {time_constant!r}")
+        self.batch = _check_batch(batch)
+        n = 1 if self.batch is None else self.batch
         self.alpha = float(dt / (time_constant + dt))
-        self.is_leader = bool(is_leader)
-        self.frame = OdometryFrame(np.zeros(3), 0.0)
-        self._n = 0
+        leader = np.asarray(is_leader, dtype=bool)
+        self._leader = np.broadcast_to(leader, (n,)).copy()
+        self.is_leader = bool(leader) if self.batch is None else self._leader
+        self._t = np.zeros((n, 3))   # filtered translation (m), yaw (rad), samples folded in, per row
+        self._yaw = np.zeros(n)
+        self._n = np.zeros(n, dtype=np.int64)
 
-    def reset(self) -> None:
-        self.frame = OdometryFrame(np.zeros(3), 0.0)
-        self._n = 0
+    @property
+    def frame(self) -> OdometryFrame:
+        if self.batch is None:
+            return OdometryFrame(self._t[0].copy(), float(self._yaw[0]))
+        return OdometryFrame(self._t.copy(), self._yaw.copy())
+
+    def reset(self, rows=None) -> None:
+        mask = _rows_mask(rows, len(self._n))
+        self._t[mask], self._yaw[mask], self._n[mask] = 0.0, 0.0, 0
 
     @staticmethod
     def raw(own_gripper_position, own_gripper_yaw, rho_to_leader, heading_to_leader, own_gripper_rotation,
             leader_position_world, leader_yaw_world) -> OdometryFrame:
         """One unfiltered frame estimate (module docstring); positions m, yaws rad;
-        own_gripper_rotation (3, 3) odometry <- own gripper."""
+        own_gripper_rotation (3, 3) odometry <- own gripper. Row by row for inputs with a leading
+        axis B."""
         yaw_leader_o = own_gripper_yaw + heading_to_leader
-        gamma = _wrap(float(leader_yaw_world - yaw_leader_o))
-        p_leader_o = np.asarray(own_gripper_position) + own_gripper_rotation @ np.asarray(rho_to_leader)
-        d = np.asarray(leader_position_world) - rot_z(gamma) @ p_leader_o
-        return OdometryFrame(d, gamma)
+        gamma = _wrap(leader_yaw_world - yaw_leader_o)
+        p_leader_o = np.asarray(own_gripper_position, float) + _mv(np.asarray(own_gripper_rotation, float),
+                                                                   np.asarray(rho_to_leader, float))
+        d = np.asarray(leader_position_world, float) - _mv(_rot_z(gamma), p_leader_o)
+        return OdometryFrame(d, _scalar(gamma, np.ndim(gamma) > 0))
 
     def update(self, raw: OdometryFrame | None) -> OdometryFrame:
-        """Fold one raw estimate into the filtered frame (None for the leader)."""
-        if self.is_leader or raw is None:
-            return self.frame
-        if self._n == 0:
-            self.frame = OdometryFrame(raw.translation.copy(), raw.yaw)
-        else:
-            a = self.alpha
-            # average while few samples are in (fast start), then the fixed time constant
-            a = max(a, 1.0 / (self._n + 1))
-            dyaw = _wrap(float(raw.yaw - self.frame.yaw))
-            self.frame = OdometryFrame((1 - a) * self.frame.translation + a * raw.translation,
-                                       _wrap(float(self.frame.yaw + a * dyaw)))
-        self._n += 1
+        """Fold one raw estimate into the filtered frame of every follower row (None: no update);
+        leader rows keep the identity."""
+        if raw is not None:
+            t, yaw = np.asarray(raw.translation, float), np.asarray(raw.yaw, float)
+            if self.batch is None:
+                t, yaw = t[None], yaw[None]
+            self._update(t, yaw)
         return self.frame
+
+    def _update(self, t: np.ndarray, yaw: np.ndarray) -> None:
+        follower = ~self._leader
+        n = self._n
+        # average while few samples are in (fast start), then the fixed time constant
+        a = np.maximum(self.alpha, 1.0 / (n + 1))
+        first = n == 0
+        dyaw = _wrap(yaw - self._yaw)
+        new_t = np.where(first[:, None], t, (1 - a)[:, None] * self._t + a[:, None] * t)
+        new_yaw = np.where(first, yaw, _wrap(self._yaw + a * dyaw))
+        self._t = np.where(follower[:, None], new_t, self._t)
+        self._yaw = np.where(follower, new_yaw, self._yaw)
+        self._n = n + follower
 
 
 class ReferenceSmoother:
@@ -242,41 +400,50 @@ class ReferenceSmoother:
     filter is linear, so the plans of a rigid payload stay consistent up to the filter's lag
     during rotations (millimetres for the PE swing at omega = 2 rad/s).
 
-    Args: dt (s), omega (rad/s; `None` or 0 disables the filter).
+    Args: dt (s), omega (rad/s; `None` or 0 disables the filter), batch (None: one agent; B: B
+    rows, trajectories with a leading axis B; `reset(rows)` restarts the rows of a (B,) mask).
     """
 
-    def __init__(self, dt: float, omega: float | None = 2.0):
+    def __init__(self, dt: float, omega: float | None = 2.0, batch: int | None = None):
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         if omega is not None and omega < 0:
             raise ValueError(f"omega must be >= 0 rad/s or None, got {omega!r}")
+        self.batch = _check_batch(batch)
         self.dt, self.omega = float(dt), (float(omega) if omega else 0.0)
-        self._x: list | None = None  # filter state [x, y, z (m), yaw (rad)] and its rate, floats
-        self._v: list | None = None
+        n = 1 if self.batch is None else self.batch
+        self._x = np.zeros((n, 4))  # filter state [x, y, z (m), yaw (rad)] and its rate, per row
+        self._v = np.zeros((n, 4))
+        self._started = np.zeros(n, dtype=bool)
 
-    def reset(self) -> None:
-        self._x = self._v = None
+    def reset(self, rows=None) -> None:
+        self._started[_rows_mask(rows, len(self._started))] = False
 
     def __call__(self, traj: GripperTrajectory) -> GripperTrajectory:
         if self.omega == 0.0:
             return traj
-        # per component [x, y, z, yaw] in Python floats (the same float operations as numpy's)
-        x = traj.position.tolist() + [float(traj.yaw)]
-        v = traj.velocity.tolist() + [float(traj.yaw_rate)]
-        a = traj.acceleration.tolist() + [float(traj.yaw_acceleration)]
-        if self._x is None:
-            self._x, self._v = list(x), [0.0, 0.0, 0.0, 0.0]
-        else:
-            # yaw continuous: the raw yaw is unwrapped next to the filtered one
-            x[3] = self._x[3] + _wrap(x[3] - self._x[3])
+        batched = self.batch is not None
+        lead = (lambda a: np.asarray(a, float)) if batched else (lambda a: np.asarray(a, float)[None])
+        x = np.concatenate([lead(traj.position), lead(traj.yaw)[:, None]], axis=1)
+        v = np.concatenate([lead(traj.velocity), lead(traj.yaw_rate)[:, None]], axis=1)
+        a = np.concatenate([lead(traj.acceleration), lead(traj.yaw_acceleration)[:, None]], axis=1)
+        fresh = ~self._started
+        if fresh.any():  # start at the raw plan, at rest
+            self._x[fresh], self._v[fresh] = x[fresh], 0.0
+            self._started[:] = True
         xf, vf = self._x, self._v
+        # yaw continuous: the raw yaw is unwrapped next to the filtered one
+        x[:, 3] = xf[:, 3] + _wrap(x[:, 3] - xf[:, 3])
         w = self.omega
-        w2, w1 = w * w, 2.0 * w
-        acc = [a[k] + w2 * (x[k] - xf[k]) + w1 * (v[k] - vf[k]) for k in range(4)]
-        out = GripperTrajectory(np.array(xf[:3]), np.array(vf[:3]), np.array(acc[:3]), _wrap(xf[3]),
-                                vf[3], acc[3], traj.pitch)
+        acc = a + (w * w) * (x - xf) + (2.0 * w) * (v - vf)
+        yaw = _wrap(xf[:, 3])
+        if batched:
+            out = GripperTrajectory(xf[:, :3].copy(), vf[:, :3].copy(), acc[:, :3], yaw, vf[:, 3].copy(), acc[:, 3],
+                                    traj.pitch)
+        else:
+            out = GripperTrajectory(xf[0, :3].copy(), vf[0, :3].copy(), acc[0, :3], float(yaw[0]), float(vf[0, 3]),
+                                    float(acc[0, 3]), traj.pitch)
         # semi-implicit Euler step to the next control time
-        dt = self.dt
-        self._v = vf = [vf[k] + acc[k] * dt for k in range(4)]
-        self._x = [xf[k] + vf[k] * dt for k in range(4)]
+        self._v = vf = vf + acc * self.dt
+        self._x = xf + vf * self.dt
         return out

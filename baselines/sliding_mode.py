@@ -62,58 +62,71 @@ squares feasible pattern phi = X^T (X X^T)^+ X phi_d (the grasp yaws are the kno
 pitch, free through the shoulder joint, stays its own. What the projection removes (a uniform
 roll pattern) is a yaw moment the rolls cannot produce anyway; the team yaws on its rotors' yaw
 torques.
+
+Batches (issue 16). Every class takes `batch: int | None = None`: with `batch=B` each method
+takes and returns arrays with a leading axis of B rows (B agents, of any teams), with None the
+single-agent shapes written above; the single-agent form is batch 1 (one implementation of the
+arithmetic). `allocate_rotors` and `ThrustCascade.roll_of` take either form. The model terms (M, C,
+g, the gripper Jacobian J and dJ/dt, the base rotation R) come from
+`coop_aerial_env.dynamics.batch_model.BatchRobotModel`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import numbers
 
 import numpy as np
-import pinocchio as pin
 
+from coop_aerial_env.dynamics.batch_model import BatchRobotModel
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
 
-try:  # the gufunc behind np.linalg.inv, without its per-call wrapper (the same LAPACK call and bits)
-    from numpy.linalg import _umath_linalg as _umath_linalg
-except ImportError:  # pragma: no cover - a numpy without it
-    _umath_linalg = None
-
-__all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "SlidingModeController", "ThrustCascade",
-           "allocate_rotors", "roll_projection"]
-
-
-def _cross_list(a, b) -> list:
-    """a x b for two 3-sequences of floats, as a list (np.cross is ~20x slower on single vectors;
-    numpy's element-wise arithmetic on (3,) arrays gives the same floats)."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _clip(x, lo, hi):
-    """np.clip of one float (NaN stays NaN), without numpy's per-call overhead."""
-    return lo if x < lo else (hi if x > hi else x)
-
+__all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "ModelTerms", "CascadeOutput", "SlidingModeController",
+           "ThrustCascade", "allocate_rotors", "roll_projection"]
 
 _EYE3 = np.eye(3)
 _EYE3.flags.writeable = False
-_EYE6 = np.eye(6)
-_EYE6.flags.writeable = False
-_UPPER8 = np.triu(np.ones((8, 8), dtype=bool))  # the upper triangle (with the diagonal) of an (8, 8) matrix
-_UPPER8.flags.writeable = False
 
 
-def _skew(a) -> np.ndarray:
-    """`rotations.skew` of a 3-sequence of floats (the same entries)."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+def _check_batch(batch) -> int | None:
+    """`batch` as None or an int >= 1, or a ValueError quoting it."""
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
+    return int(batch)
 
 
-def _inv(A: np.ndarray) -> np.ndarray:
-    """np.linalg.inv of a float matrix that is never singular here (I + a positive semi-definite
-    sum): the same LAPACK call (bit-identical), without np.linalg.inv's error-state wrapper, which
-    costs more than the 3x3 inverse itself."""
-    if _umath_linalg is None:
-        return np.linalg.inv(A)
-    return _umath_linalg.inv(A, signature="d->d")
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) S(a) with S(a) b = a x b, of (..., 3) vectors."""
+    S = np.zeros(a.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -a[..., 2], a[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = a[..., 2], -a[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -a[..., 1], a[..., 0]
+    return S
+
+
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Stacked matrix-vector products: (..., m, n) @ (..., n) -> (..., m)."""
+    return np.matmul(A, x[..., None])[..., 0]
+
+
+def _with_axis(obj):
+    """A dataclass of values with every field given a leading axis of one row."""
+    return type(obj)(**{f.name: np.asarray(getattr(obj, f.name))[None] for f in dataclasses.fields(obj)})
+
+
+def _row(obj, b: int = 0):
+    """Row b of a dataclass of batched arrays."""
+    return type(obj)(**{f.name: getattr(obj, f.name)[b] for f in dataclasses.fields(obj)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,40 +156,46 @@ class SlidingModeGains:
 
 @dataclasses.dataclass
 class PayloadModel:
-    """The estimated payload as agent i's controller uses it (odometry axes, SI units).
+    """The estimated payload as agent i's controller uses it (odometry axes, SI units), one agent
+    or B rows (leading axis B on every field).
 
-    mass: kg. r: (N, 3) vectors from the payload COM to every gripper, m. shares: (N,) c_k, sum 1.
-    inertia: (3, 3) kg m^2 about the COM. index: i."""
+    mass: kg, float or (B,). r: (N, 3) or (B, N, 3) vectors from the payload COM to every
+    gripper, m. shares: (N,) or (B, N) c_k, sum 1. inertia: (3, 3) or (B, 3, 3) kg m^2 about the
+    COM. index: i, int or (B,) int."""
 
-    mass: float
+    mass: float | np.ndarray
     r: np.ndarray
     shares: np.ndarray
     inertia: np.ndarray
-    index: int
+    index: int | np.ndarray
 
     @classmethod
-    def point_masses(cls, mass: float, r: np.ndarray, shares: np.ndarray, index: int) -> "PayloadModel":
+    def point_masses(cls, mass, r, shares, index) -> "PayloadModel":
         """J_o of the mass split equally over the grasp points about the COM (a documented
-        approximation: the paper does not estimate J_o), plus a small floor for two points."""
+        approximation: the paper does not estimate J_o), plus a small floor for two points:
+        J_o = sum_k (m / N) (|r_k|^2 I - r_k r_k^T) + 1e-4 I. r (N, 3) for one agent (mass a
+        float, index an int) or (B, N, 3) for B rows (mass (B,), index (B,))."""
         r = np.asarray(r, float)
-        n = len(r)
-        # = sum((mass / n) * (np.dot(rk, rk) * I - np.outer(rk, rk)) for rk in r) + 1e-4 I, the same
-        # float operations (the sum from 0, term by term)
-        dots = np.matmul(r[:, None, :], r[:, :, None])  # (N, 1, 1) np.dot(rk, rk), one BLAS dot each
-        terms = (mass / n) * (dots * _EYE3 - r[:, :, None] * r[:, None, :])
-        J = 0
-        for term in terms:
-            J = J + term
-        J = J + 1e-4 * _EYE3
-        return cls(float(mass), r, np.asarray(shares, float), J, int(index))
+        if r.ndim == 2:
+            return _row(cls.point_masses(np.array([float(mass)]), r[None], np.asarray(shares, float)[None],
+                                         np.array([int(index)])))
+        if r.ndim != 3 or r.shape[2] != 3:
+            raise ValueError(f"r must be shape (N, 3) or (B, N, 3), currently {r.shape}")
+        mass = np.asarray(mass, float)
+        n = r.shape[1]
+        dots = np.sum(r * r, axis=2)  # (B, N) |r_k|^2
+        terms = (dots[:, :, None, None] * _EYE3 - r[:, :, :, None] * r[:, :, None, :])
+        J = (mass / n)[:, None, None] * terms.sum(axis=1) + 1e-4 * _EYE3
+        return cls(mass, r, np.asarray(shares, float), J, np.asarray(index, dtype=np.intp))
 
 
 @dataclasses.dataclass
 class ControlTarget:
-    """Desired state for eq. 36, own odometry frame: position (3,) m, velocity (3,) m/s,
-    acceleration (3,) m/s^2; rotation (3, 3) odometry <- desired base, angular_velocity (3,) and
-    angular_acceleration (3,) rad/s, rad/s^2 in the desired body axes; joints, joint_rates,
-    joint_accelerations (2,) rad, rad/s, rad/s^2."""
+    """Desired state for eq. 36, own odometry frame (one agent; with a leading axis B on every
+    field for B rows): position (3,) m, velocity (3,) m/s, acceleration (3,) m/s^2; rotation
+    (3, 3) odometry <- desired base, angular_velocity (3,) and angular_acceleration (3,) rad/s,
+    rad/s^2 in the desired body axes; joints, joint_rates, joint_accelerations (2,) rad, rad/s,
+    rad/s^2."""
 
     position: np.ndarray
     velocity: np.ndarray
@@ -192,7 +211,7 @@ class ControlTarget:
 @dataclasses.dataclass
 class ModelTerms:
     """D (8, 8), C (8, 8), G (8,), delta (8, 8) of eqs. 8-10 and 35 at one state (Pinocchio
-    coordinates), and the base rotation R (3, 3) odometry <- base."""
+    coordinates), and the base rotation R (3, 3) odometry <- base; with a leading axis B for B rows."""
 
     D: np.ndarray
     C: np.ndarray
@@ -201,251 +220,291 @@ class ModelTerms:
     R: np.ndarray
 
 
-def allocate_rotors(vehicle: VehicleParams, thrust: float, torque: np.ndarray,
-                    allocation_inverse: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+def allocate_rotors(vehicle: VehicleParams, thrust, torque, allocation_inverse: np.ndarray | None = None):
     """Rotor thrusts (4,) N in [0, max_thrust] for [T, Mx, My, Mz] (N, N m, base axes), and
-    whether the command saturated. The yaw torque is reduced first (toward 0) to fit the limits;
-    what still does not fit is clipped. allocation_inverse: `vehicle.allocation_inverse` if the
-    caller keeps it (the property inverts the (4, 4) allocation at every access)."""
+    whether the command saturated; thrust (B,) and torque (B, 3) give (rotors (B, 4), saturated
+    (B,) bool). The yaw torque is reduced first (toward 0) to fit the limits: the largest s in
+    [0, 1] with 0 <= A^-1 [T, Mx, My, 0] + s Mz A^-1 e4 <= max_thrust per rotor; what still does
+    not fit is clipped. allocation_inverse: `vehicle.allocation_inverse` if the caller keeps it (the
+    property inverts the (4, 4) allocation at every access)."""
     Ainv = vehicle.allocation_inverse if allocation_inverse is None else allocation_inverse
-    base = Ainv @ np.array([thrust, torque[0], torque[1], 0.0])
-    mz = float(torque[2])
+    if np.ndim(thrust) == 0:
+        rotors, sat = allocate_rotors(vehicle, np.array([float(thrust)]), np.asarray(torque, float)[None], Ainv)
+        return rotors[0], bool(sat[0])
+    thrust, torque = np.asarray(thrust, float), np.asarray(torque, float)
+    wrench = np.zeros((len(thrust), 4))
+    wrench[:, 0], wrench[:, 1:3] = thrust, torque[:, :2]
+    base = wrench @ Ainv.T
+    step = torque[:, 2:3] * Ainv[:, 3]  # (B, 4): Mz's column
     lo, hi = 0.0, vehicle.max_thrust
-    if mz != 0.0:
-        # largest scale s in [0, 1] with lo <= base + s mz col <= hi
-        s = 1.0
-        step = (mz * Ainv[:, 3]).tolist()
-        rotors = base.tolist()
-        for b, c in zip(rotors, step):
-            if c > 0 and b + c > hi:
-                s = min(s, max(0.0, (hi - b) / c))
-            elif c < 0 and b + c < lo:
-                s = min(s, max(0.0, (lo - b) / c))
-        rotors = [b + s * c for b, c in zip(rotors, step)]
-    else:
-        rotors = base.tolist()
-    saturated = any(r < lo - 1e-9 or r > hi + 1e-9 for r in rotors)
-    return np.array([_clip(r, lo, hi) for r in rotors]), saturated
+    over, under = (step > 0) & (base + step > hi), (step < 0) & (base + step < lo)
+    scale = np.ones_like(base)
+    np.divide(hi - base, step, out=scale, where=over)
+    np.divide(lo - base, step, out=scale, where=under)
+    s = np.minimum(np.maximum(scale, 0.0).min(axis=1), 1.0)
+    rotors = base + s[:, None] * step
+    saturated = np.any((rotors < lo - 1e-9) | (rotors > hi + 1e-9), axis=1)
+    return np.minimum(np.maximum(rotors, lo), hi), saturated  # = np.clip (NaN kept)
 
 
 class SlidingModeController:
-    """Eqs. 34-36 for one agent (module docstring).
+    """Eqs. 34-36 (module docstring) for one agent (`batch=None`) or B rows (`batch=B`).
 
-    Args: urdf_path (the vehicle URDF), gains (`SlidingModeGains`).
+    Args: urdf_path (the vehicle URDF), gains (`SlidingModeGains`), batch.
+    Attribute `model`: the `BatchRobotModel` of the URDF (its terms feed `model_terms`).
     """
 
-    def __init__(self, urdf_path: str, gains: SlidingModeGains | None = None):
-        self._model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
-        self._model.gravity = pin.Motion(np.array([0.0, 0.0, -GRAVITY]), np.zeros(3))
-        self._data = self._model.createData()
-        self._gid = self._model.getFrameId("gripper")
+    def __init__(self, urdf_path: str, gains: SlidingModeGains | None = None, batch: int | None = None):
+        self.batch = _check_batch(batch)
         self.gains = gains or SlidingModeGains()
-        self._gain_of: tuple = (None, None)  # (ModelTerms, its gain_matrix) of the last call
-
-    def model_terms(self, q: np.ndarray, v: np.ndarray, payload: PayloadModel | None) -> ModelTerms:
-        """D, C, G, delta of eqs. 8-10/35 at (q, v); payload None = robot alone."""
-        m, d = self._model, self._data
-        pin.computeAllTerms(m, d, q, v)
-        # M = np.triu(d.M) + np.triu(d.M, 1).T (Pinocchio fills the upper triangle), C-ordered, with
-        # the same +0.0 added to every entry
-        M = d.M.T + 0.0
-        np.copyto(M, M.T, where=_UPPER8)
-        C = pin.computeCoriolisMatrix(m, d, q, v).copy()
-        G = np.array(d.g)
-        quat4 = q[3:7]
-        quat = quat4 / math.sqrt(quat4.dot(quat4))  # = q[3:7] / np.linalg.norm(q[3:7])
-        R = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).toRotationMatrix()
-        if payload is None or payload.mass <= 0.0:
-            return ModelTerms(M, C, G, np.zeros((8, 8)), R)
-        pin.updateFramePlacements(m, d)
-        J = pin.getFrameJacobian(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
-        dJ = pin.getFrameJacobianTimeVariation(m, d, self._gid, pin.LOCAL_WORLD_ALIGNED)
-        i, c = payload.index, payload.shares[payload.index]
-        shares, inertia, mass = payload.shares, payload.inertia, payload.mass
-        S = np.array([[[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
-                      for a in np.asarray(payload.r, float).tolist()])  # (N, 3, 3) S(r_k)
-        # I + sum_k c_k S(r_k) S(r_k)^T: the products (c_k S_k) S_k^T stacked (one BLAS product
-        # per k, as one by one), summed from 0 in order
-        Pi = 0
-        for P_k in (np.asarray(shares, float)[:, None, None] * S) @ S.transpose(0, 2, 1):
-            Pi = Pi + P_k
-        Pi = _EYE3 + Pi
-        Pi_inv = _inv(Pi)
-        cEp = np.zeros((6, 6))  # eq. 6
-        cEp[:3, :3] = c * _EYE3
-        cEp[:3, 3:] = -c * S[i] @ Pi_inv
-        cEp[3:, 3:] = c * Pi_inv
-        EmT = _EYE6.copy()
-        EmT[:3, 3:] = S[i]
-        H = np.zeros((6, 6))
-        H[:3, :3] = mass * _EYE3
-        H[3:, 3:] = inertia
-        w = (J @ v)[3:]  # payload angular velocity = gripper's (rigid grasp), odometry axes
-        Sw = _skew(w.tolist())
-        SwJ = Sw @ inertia
-        mu = np.zeros((6, 6))
-        mu[3:, 3:] = SwJ
-        Hdot = np.zeros((6, 6))
-        Hdot[3:, 3:] = SwJ - inertia @ Sw
-        Go = np.array([0.0, 0.0, mass * GRAVITY, 0.0, 0.0, 0.0])
-        JEm = EmT @ J
-        JTc = J.T @ cEp  # J^T (c E^+), shared by all four terms (the same products as written out)
-        JTcH = JTc @ H
-        D = M + JTcH @ JEm
-        Cc = C + JTc @ mu @ JEm + JTcH @ EmT @ dJ
-        Gg = G + JTc @ Go
-        # (0.5 J^T) cE^+ as written = 0.5 (J^T cE^+) bit for bit: a power-of-two scaling commutes
-        # with rounding (no subnormals here)
-        delta = 0.5 * JTc @ (Hdot - 2.0 * mu) @ JEm
-        return ModelTerms(D, Cc, Gg, delta, R)
-
-    def reference(self, terms: ModelTerms, v: np.ndarray, p: np.ndarray, target: ControlTarget,
-                  blocks: slice = slice(0, 8)) -> tuple[np.ndarray, np.ndarray]:
-        """(v_r (8,), a_r (8,)) of eq. 36 in v's coordinates (module docstring)."""
+        self.model = BatchRobotModel(str(urdf_path))
         g = self.gains
-        lam_pos, lam_att, lam_joint = g.lam_pos, g.lam_att, g.lam_joint
-        R = terms.R
-        pdot = (R @ v[:3]).tolist()
-        # the element-wise parts in Python floats (the same IEEE operations as numpy's), the matrix
-        # products with numpy (BLAS) as before
-        px, py, pz, eta1, eta2 = p.tolist()
-        vel = target.velocity.tolist()
-        acc = target.acceleration.tolist()
-        pos = target.position.tolist()
-        e_p = (px - pos[0], py - pos[1], pz - pos[2])
-        vr_lin_w = [vel[k] - lam_pos * e_p[k] for k in range(3)]
-        ar_lin_w = [acc[k] - lam_pos * (pdot[k] - vel[k]) for k in range(3)]
-        Rd = target.rotation
-        RtRd = R.T @ Rd
-        E = (Rd.T @ R - RtRd).tolist()
-        e_R = (0.5 * E[2][1], 0.5 * E[0][2], 0.5 * E[1][0])  # vee(0.5 (Rd^T R - R^T Rd))
-        w_d = (RtRd @ target.angular_velocity).tolist()
-        w = v[3:6].tolist()
-        al_d = (RtRd @ target.angular_acceleration).tolist()
-        vr_ang = [w_d[k] - lam_att * e_R[k] for k in range(3)]
-        ar_ang = [al_d[k] - lam_att * (w[k] - w_d[k]) for k in range(3)]
-        eta_d, etad = target.joints.tolist(), target.joint_rates.tolist()
-        etadd = target.joint_accelerations.tolist()
-        v6, v7 = v[6:8].tolist()
-        vr_j = [etad[0] - lam_joint * (eta1 - eta_d[0]), etad[1] - lam_joint * (eta2 - eta_d[1])]
-        ar_j = [etadd[0] - lam_joint * (v6 - etad[0]), etadd[1] - lam_joint * (v7 - etad[1])]
-        RT = R.T
-        vr_lin = (RT @ np.array(vr_lin_w)).tolist()
-        ar_lin_b = (RT @ np.array(ar_lin_w)).tolist()
-        wxv = _cross_list(w, vr_lin)
-        ar_lin = [ar_lin_b[k] - wxv[k] for k in range(3)]
-        return np.array(vr_lin + vr_ang + vr_j), np.array(ar_lin + ar_ang + ar_j)
+        self._k_unit = np.array([g.k_pos] * 3 + [g.k_att] * 3 + [g.k_joint] * 2)
+
+    # ------------------------------------------------------------ public (single agent or B rows)
+    def model_terms(self, q: np.ndarray, v: np.ndarray, payload: PayloadModel | None, kinematics=None) -> ModelTerms:
+        """D, C, G, delta of eqs. 8-10/35 at (q (9,), v (8,)), or (B, 9), (B, 8); payload None =
+        robot alone (a row with mass <= 0 too). kinematics: `BatchRobotModel.kinematics(q, v)` if
+        the caller has it (batched only)."""
+        if self.batch is None:
+            q, v = np.asarray(q, float)[None], np.asarray(v, float)[None]
+            return _row(self._model_terms(q, v, None if payload is None else _with_axis(payload), None))
+        return self._model_terms(*self._rows(q, v), payload, kinematics)
+
+    def reference(self, terms: ModelTerms, v: np.ndarray, p: np.ndarray,
+                  target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
+        """(v_r, a_r) of eq. 36 in v's coordinates (module docstring): (8,) each, or (B, 8); p the
+        position and joints [x, y, z, eta1, eta2] (5,) or (B, 5)."""
+        if self.batch is None:
+            v_r, a_r = self._reference(_with_axis(terms), np.asarray(v, float)[None], np.asarray(p, float)[None],
+                                       _with_axis(target))
+            return v_r[0], a_r[0]
+        return self._reference(terms, v, p, target)
 
     def gain_matrix(self, terms: ModelTerms) -> np.ndarray:
-        """K (8,) diagonal, per unit of D's diagonal (module docstring)."""
-        g = self.gains
-        k = np.array([g.k_pos] * 3 + [g.k_att] * 3 + [g.k_joint] * 2)
-        return k * np.abs(np.diag(terms.D))
+        """K (8,) or (B, 8) diagonal, per unit of D's diagonal (module docstring)."""
+        return self._k_unit * np.abs(np.diagonal(terms.D, axis1=-2, axis2=-1))
 
     def generalized_force(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget) -> np.ndarray:
-        """Eq. 34: tau (8,) in Pinocchio coordinates. q (9,) Pinocchio (position, quaternion,
-        joints), v (8,)."""
-        p = np.concatenate([q[:3], q[7:9]])
-        v_r, a_r = self.reference(terms, v, p, target)
+        """Eq. 34: tau (8,) or (B, 8) in Pinocchio coordinates. q (9,) Pinocchio (position,
+        quaternion, joints), v (8,); or (B, 9), (B, 8)."""
+        if self.batch is None:
+            q, v = np.asarray(q, float)[None], np.asarray(v, float)[None]
+            return self._generalized_force(_with_axis(terms), q, v, _with_axis(target))[0]
+        return self._generalized_force(terms, q, v, target)
+
+    # ------------------------------------------------------------ the arithmetic, (B, ...) arrays
+    def _rows(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        q, v = np.asarray(q, float), np.asarray(v, float)
+        if q.ndim != 2 or q.shape[1] != 9 or v.shape != (len(q), 8):
+            raise ValueError(f"q, v must be shapes (B, 9), (B, 8), currently {q.shape}, {v.shape}")
+        return q, v
+
+    def _model_terms(self, q, v, payload, kin) -> ModelTerms:
+        M, C, G = self.model.dynamics(q, v)
+        if kin is None:
+            kin = self.model.kinematics(q, v)
+        R = kin.base_rotation
+        B = len(q)
+        if payload is None:
+            return ModelTerms(M, C, G, np.zeros((B, 8, 8)), R)
+        mass = np.asarray(payload.mass, float)
+        r, shares, inertia = payload.r, payload.shares, payload.inertia
+        rows = np.arange(B)
+        c = shares[rows, payload.index]                       # (B,) own share c_i
+        S_i = _skew(r[rows, payload.index])                   # (B, 3, 3) S(r_i)
+        # Pi = I + sum_k c_k S(r_k) S(r_k)^T, with S(r) S(r)^T = |r|^2 I - r r^T (eq. 6)
+        SS = np.sum(r * r, axis=2)[:, :, None, None] * _EYE3 - r[:, :, :, None] * r[:, :, None, :]
+        Pi = _EYE3 + np.sum(shares[:, :, None, None] * SS, axis=1)
+        Pi_inv = np.linalg.inv(Pi)
+        cc = c[:, None, None]
+        cEp = np.zeros((B, 6, 6))                             # c E^+ of eq. 6
+        cEp[:, :3, :3] = cc * _EYE3
+        cEp[:, :3, 3:] = -cc * (S_i @ Pi_inv)
+        cEp[:, 3:, 3:] = cc * Pi_inv
+        EmT = np.zeros((B, 6, 6))                             # E^-T = [[I, S(r_i)], [0, I]]
+        EmT[:, :3, :3] = EmT[:, 3:, 3:] = _EYE3
+        EmT[:, :3, 3:] = S_i
+        H = np.zeros((B, 6, 6))                               # H_o = diag(m I, J_o)
+        H[:, :3, :3] = mass[:, None, None] * _EYE3
+        H[:, 3:, 3:] = inertia
+        J, dJ = kin.jacobian, kin.jacobian_dot               # LOCAL_WORLD_ALIGNED (B, 6, 8)
+        w = _mv(J[:, 3:], v)                                  # payload angular velocity = gripper's (rigid grasp)
+        Sw = _skew(w)
+        SwJ = Sw @ inertia
+        mu = np.zeros((B, 6, 6))                              # mu_o = diag(0, S(w) J_o)
+        mu[:, 3:, 3:] = SwJ
+        Hdot = np.zeros((B, 6, 6))                            # dH_o/dt = diag(0, S(w) J_o - J_o S(w))
+        Hdot[:, 3:, 3:] = SwJ - inertia @ Sw
+        Go = np.zeros((B, 6))                                 # G_o = [0, 0, m g, 0, 0, 0]
+        Go[:, 2] = mass * GRAVITY
+        JEm = EmT @ J
+        JTc = J.transpose(0, 2, 1) @ cEp                      # J^T (c E^+), shared by the four terms
+        JTcH = JTc @ H
+        D = M + JTcH @ JEm                                    # eq. 9
+        Cc = C + JTc @ mu @ JEm + JTcH @ EmT @ dJ             # eq. 8
+        Gg = G + _mv(JTc, Go)                                 # eq. 10
+        delta = 0.5 * JTc @ (Hdot - 2.0 * mu) @ JEm           # eq. 35
+        active = mass > 0.0
+        if not active.all():                                  # rows without a payload: the robot alone
+            a3 = active[:, None, None]
+            D, Cc, Gg = np.where(a3, D, M), np.where(a3, Cc, C), np.where(active[:, None], Gg, G)
+            delta = np.where(a3, delta, 0.0)
+        return ModelTerms(D, Cc, Gg, delta, R)
+
+    def _reference(self, terms: ModelTerms, v, p, target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
+        g = self.gains
+        R = terms.R
+        RT = R.transpose(0, 2, 1)
+        pdot = _mv(R, v[:, :3])                               # odometry-axes base velocity
+        e_p = p[:, :3] - target.position
+        vr_lin_w = target.velocity - g.lam_pos * e_p
+        ar_lin_w = target.acceleration - g.lam_pos * (pdot - target.velocity)
+        RtRd = RT @ target.rotation
+        E = RtRd.transpose(0, 2, 1) - RtRd                    # R_d^T R - R^T R_d
+        e_R = 0.5 * np.stack([E[:, 2, 1], E[:, 0, 2], E[:, 1, 0]], axis=1)
+        w_d = _mv(RtRd, target.angular_velocity)
+        al_d = _mv(RtRd, target.angular_acceleration)
+        w = v[:, 3:6]
+        vr_ang = w_d - g.lam_att * e_R
+        ar_ang = al_d - g.lam_att * (w - w_d)
+        vr_j = target.joint_rates - g.lam_joint * (p[:, 3:5] - target.joints)
+        ar_j = target.joint_accelerations - g.lam_joint * (v[:, 6:8] - target.joint_rates)
+        vr_lin = _mv(RT, vr_lin_w)
+        ar_lin = _mv(RT, ar_lin_w) - _cross(w, vr_lin)
+        return np.concatenate([vr_lin, vr_ang, vr_j], axis=1), np.concatenate([ar_lin, ar_ang, ar_j], axis=1)
+
+    def _generalized_force(self, terms: ModelTerms, q, v, target: ControlTarget) -> np.ndarray:
+        p = np.concatenate([q[:, :3], q[:, 7:9]], axis=1)
+        v_r, a_r = self._reference(terms, v, p, target)
         s = v - v_r
-        if self._gain_of[0] is not terms:  # K depends on D only: once per ModelTerms (the same bits)
-            self._gain_of = (terms, self.gain_matrix(terms))
-        K = self._gain_of[1]
-        return terms.D @ a_r + terms.C @ v_r + terms.G - K * s - terms.delta @ s
+        K = self.gain_matrix(terms)
+        return _mv(terms.D, a_r) + _mv(terms.C, v_r) + terms.G - K * s - _mv(terms.delta, s)
 
 
 @dataclasses.dataclass
 class CascadeOutput:
-    """Result of one `ThrustCascade` step: rotors (4,) N, joint_torques (2,) N m, saturated (bool:
-    the rotor command did not fit the limits), tau_desired (8,) the eq.-34 vector of step 1
-    (Pinocchio coordinates), desired_rotation (3, 3) R_d, odometry <- desired base."""
+    """Result of one `ThrustCascade` step (one agent; a leading axis B on every field for B rows):
+    rotors (4,) N, joint_torques (2,) N m, saturated (bool: the rotor command did not fit the
+    limits), tau_desired (8,) the eq.-34 vector of step 1 (Pinocchio coordinates),
+    desired_rotation (3, 3) R_d, odometry <- desired base."""
 
     rotors: np.ndarray
     joint_torques: np.ndarray
-    saturated: bool
+    saturated: bool | np.ndarray
     tau_desired: np.ndarray
     desired_rotation: np.ndarray
 
 
 class ThrustCascade:
-    """Eq. 34 realised by rotor thrusts and joint torques (module docstring, "Realisation")."""
+    """Eq. 34 realised by rotor thrusts and joint torques (module docstring, "Realisation"), for
+    the controller's rows (its `batch`)."""
 
     def __init__(self, controller: SlidingModeController, vehicle: VehicleParams):
         self.ctl, self.vehicle = controller, vehicle
+        self.batch = controller.batch
         self._allocation_inverse = vehicle.allocation_inverse  # (4, 4), constant per vehicle
 
-    def desired_rotation(self, force: np.ndarray, yaw: float, roll: float | None = None) -> np.ndarray:
+    def desired_rotation(self, force: np.ndarray, yaw, roll=None) -> np.ndarray:
         """R_d (3, 3) with body z along `force` (odometry axes, tilt limited to max_tilt) and the
         heading `yaw` (rad). With `roll` (rad) the body z axis keeps the force's pitch in the
         heading frame but takes this roll about the heading x axis (the team-consistent roll,
-        module docstring "Consistent roll")."""
-        f = np.asarray(force, float)
-        if f[2] <= 1e-6:
-            f = np.array([f[0], f[1], 1e-6])
-        tilt = np.arctan2(np.hypot(f[0], f[1]), f[2])
-        if tilt > self.ctl.gains.max_tilt:
-            h = np.hypot(f[0], f[1])
-            sin_t, cos_t = np.sin(self.ctl.gains.max_tilt), np.cos(self.ctl.gains.max_tilt)
-            f = np.array([f[0] / h * sin_t, f[1] / h * sin_t, cos_t])
-        c = (np.cos(yaw), np.sin(yaw), 0.0)
-        if roll is None:
-            b3 = (f / np.linalg.norm(f)).tolist()
-        else:
-            f0, f1, f2 = f.tolist()
-            fx, fz = c[0] * f0 + c[1] * f1, f2  # the force in the heading frame's x-z plane
-            pitch = np.arctan2(fx, fz)
-            cr, sr = np.cos(roll), np.sin(roll)
-            h = (np.sin(pitch) * cr, -sr, np.cos(pitch) * cr)  # heading frame
-            b3 = [float(c[0] * h[0] - c[1] * h[1]), float(c[1] * h[0] + c[0] * h[1]), float(h[2])]
-        b2 = np.array(_cross_list(b3, c))
-        b2 = (b2 / np.linalg.norm(b2)).tolist()
-        b1 = _cross_list(b2, b3)
-        return np.array([[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]], [b1[2], b2[2], b3[2]]])
+        module docstring "Consistent roll"). Batched: force (B, 3), yaw (B,), roll (B,) or None ->
+        (B, 3, 3)."""
+        if self.batch is None:
+            return self._desired_rotation(np.asarray(force, float)[None], np.array([float(yaw)]),
+                                          None if roll is None else np.array([float(roll)]))[0]
+        return self._desired_rotation(np.asarray(force, float), np.asarray(yaw, float),
+                                      None if roll is None else np.asarray(roll, float))
 
     @staticmethod
-    def roll_of(force: np.ndarray, yaw: float) -> float:
-        """The roll (rad) about the heading x axis that puts body z along `force` (odometry axes)."""
-        f0, f1, f2 = np.asarray(force, float).tolist()
+    def roll_of(force: np.ndarray, yaw):
+        """The roll (rad) about the heading x axis that puts body z along `force` (odometry axes):
+        force (3,) and yaw float -> float, or (B, 3), (B,) -> (B,)."""
+        f = np.asarray(force, float)
         s, c = np.sin(yaw), np.cos(yaw)
+        f0, f1, f2 = f[..., 0], f[..., 1], f[..., 2]
         fy = -s * f0 + c * f1
         fx = c * f0 + s * f1
-        return float(np.arctan2(-fy, np.hypot(fx, max(f2, 1e-6))))
+        roll = np.arctan2(-fy, np.hypot(fx, np.maximum(f2, 1e-6)))
+        return float(roll) if f.ndim == 1 else roll
 
     def force_demand(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray,
                      target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
-        """Stage 1: (F_d (3,) N odometry axes, tau_lvl (8,)), the translational rows of eq. 34 with
-        the attitude block of eq. 36 taken at the present attitude and rate (no attitude feedback
-        into the force: the attitude loop is the inner one)."""
-        tgt1 = ControlTarget(target.position, target.velocity, target.acceleration, terms.R,
-                             np.array(v[3:6], float), np.zeros(3), target.joints, target.joint_rates,
-                             target.joint_accelerations)
-        tau_lvl = self.ctl.generalized_force(terms, q, v, tgt1)
-        return terms.R @ tau_lvl[:3], tau_lvl
+        """Stage 1: (F_d (3,) N odometry axes, tau_lvl (8,)), or (B, 3), (B, 8): the translational
+        rows of eq. 34 with the attitude block of eq. 36 taken at the present attitude and rate (no
+        attitude feedback into the force: the attitude loop is the inner one)."""
+        if self.batch is None:
+            F, tau = self._force_demand(_with_axis(terms), np.asarray(q, float)[None], np.asarray(v, float)[None],
+                                        _with_axis(target))
+            return F[0], tau[0]
+        return self._force_demand(terms, q, v, target)
 
-    def command(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget,
-                yaw: float, roll: float | None = None,
-                demand: tuple[np.ndarray, np.ndarray] | None = None) -> CascadeOutput:
+    def command(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget, yaw,
+                roll=None, demand: tuple[np.ndarray, np.ndarray] | None = None) -> CascadeOutput:
         """One cascade step for the planned heading `yaw` (rad); `target` as for eq. 36 (its
         rotation is replaced by the present attitude in stage 1 and by R_d in stage 3). `roll`
         (rad): the team-consistent roll, or None for the roll of the force itself. `demand`: stage
-        1's result (`force_demand`) if already computed for this step."""
-        ctl = self.ctl
-        R = terms.R
-        F_d, tau_lvl = demand if demand is not None else self.force_demand(terms, q, v, target)
-        Rd = self.desired_rotation(F_d, yaw, roll)
-        tau = ctl.generalized_force(terms, q, v, ControlTarget(
-            target.position, target.velocity, target.acceleration, Rd, target.angular_velocity,
-            target.angular_acceleration, target.joints, target.joint_rates, target.joint_accelerations))
-        thrust = float(F_d @ R[:, 2])
-        torque = tau[3:6].copy()
+        1's result (`force_demand`) if already computed for this step. Batched: yaw (B,), roll (B,)
+        or None."""
+        if self.batch is None:
+            demand = None if demand is None else (np.asarray(demand[0])[None], np.asarray(demand[1])[None])
+            out = self._command(_with_axis(terms), np.asarray(q, float)[None], np.asarray(v, float)[None],
+                                _with_axis(target), np.array([float(yaw)]),
+                                None if roll is None else np.array([float(roll)]), demand)
+            out = _row(out)
+            out.saturated = bool(out.saturated)
+            return out
+        return self._command(terms, q, v, target, np.asarray(yaw, float),
+                             None if roll is None else np.asarray(roll, float), demand)
+
+    # ------------------------------------------------------------ the arithmetic, (B, ...) arrays
+    def _desired_rotation(self, force, yaw, roll) -> np.ndarray:
+        max_tilt = self.ctl.gains.max_tilt
+        f = force.copy()
+        f[:, 2] = np.where(f[:, 2] <= 1e-6, 1e-6, f[:, 2])
+        h = np.hypot(f[:, 0], f[:, 1])
+        over = np.arctan2(h, f[:, 2]) > max_tilt
+        if over.any():  # the tilt limit: keep the force's horizontal direction
+            sin_t, cos_t = np.sin(max_tilt), np.cos(max_tilt)
+            ho = h[over]
+            f[over] = np.stack([f[over, 0] / ho * sin_t, f[over, 1] / ho * sin_t, np.full(len(ho), cos_t)], axis=1)
+        c = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)  # the heading's x axis
+        if roll is None:
+            b3 = f / np.linalg.norm(f, axis=1)[:, None]
+        else:
+            fx, fz = c[:, 0] * f[:, 0] + c[:, 1] * f[:, 1], f[:, 2]  # the force in the heading frame's x-z plane
+            pitch = np.arctan2(fx, fz)
+            cr, sr = np.cos(roll), np.sin(roll)
+            h0, h1, h2 = np.sin(pitch) * cr, -sr, np.cos(pitch) * cr  # heading frame
+            b3 = np.stack([c[:, 0] * h0 - c[:, 1] * h1, c[:, 1] * h0 + c[:, 0] * h1, h2], axis=1)
+        b2 = _cross(b3, c)
+        b2 = b2 / np.linalg.norm(b2, axis=1)[:, None]
+        b1 = _cross(b2, b3)
+        return np.stack([b1, b2, b3], axis=2)
+
+    def _force_demand(self, terms, q, v, target):
+        B = len(q)
+        tgt1 = dataclasses.replace(target, rotation=terms.R, angular_velocity=v[:, 3:6],
+                                   angular_acceleration=np.zeros((B, 3)))
+        tau_lvl = self.ctl._generalized_force(terms, q, v, tgt1)
+        return _mv(terms.R, tau_lvl[:, :3]), tau_lvl
+
+    def _command(self, terms, q, v, target, yaw, roll, demand) -> CascadeOutput:
+        ctl, veh = self.ctl, self.vehicle
+        F_d, tau_lvl = demand if demand is not None else self._force_demand(terms, q, v, target)
+        Rd = self._desired_rotation(F_d, yaw, roll)
+        tau = ctl._generalized_force(terms, q, v, dataclasses.replace(target, rotation=Rd))
+        thrust = np.sum(F_d * terms.R[:, :, 2], axis=1)  # F_d . R e3
+        torque = tau[:, 3:6].copy()
         lim = ctl.gains.yaw_torque_limit
-        torque[2] = _clip(torque[2], -lim, lim)
-        rotors, sat = allocate_rotors(self.vehicle, thrust, torque, self._allocation_inverse)
+        torque[:, 2] = np.minimum(np.maximum(torque[:, 2], -lim), lim)
+        rotors, sat = allocate_rotors(veh, thrust, torque, self._allocation_inverse)
         # joint torques from stage 1: through D's arm-body coupling, stage 2's attitude references
         # (-Lambda_R e_w, large while the body turns to R_d) would drive the arm, and the arm's
         # reaction on the base (up to 3 N m) exceeds the rotors' pitch authority (~2.1 N m)
-        tj = self.vehicle.max_joint_torque
-        joints = np.array([_clip(tau_lvl[6], -tj, tj), _clip(tau_lvl[7], -tj, tj)])
+        tj = veh.max_joint_torque
+        joints = np.minimum(np.maximum(tau_lvl[:, 6:8], -tj), tj)
         return CascadeOutput(rotors, joints, sat, tau_lvl, Rd)
 
 
@@ -455,7 +514,8 @@ def roll_projection(grasp_yaws: np.ndarray) -> np.ndarray:
     With a rigid grasp and pitch-only arm joints, vehicle k's body roll about its arm axis x_k is
     the payload's tilt theta (a small rotation vector, horizontal) projected on x_k: phi_k =
     theta . x_k. Feasible rolls are therefore phi = X^T theta with X = [x_1 ... x_N] (2, N) from the
-    known grasp yaws (payload frame), and the closest to phi_d is X^T (X X^T)^+ X phi_d."""
+    known grasp yaws (payload frame), and the closest to phi_d is X^T (X X^T)^+ X phi_d. A team of
+    B = K N rows in order b = k N + i applies it as rolls (K, N) @ P^T."""
     y = np.asarray(grasp_yaws, float)
     X = np.vstack([np.cos(y), np.sin(y)])
     return X.T @ np.linalg.pinv(X @ X.T) @ X

@@ -83,7 +83,7 @@ def test_state_filter_passes_noise_free_data_and_beats_paper_noise(make_env):
         actions = policy.act(obs)  # filters obs, whose true state is `truth`
         raw.append(obs["drone_0"][sl][:3] - truth[:3])
         if k >= 120:  # after the filter's start-up
-            filt.append(policy.agents[0].state.q[:3] - truth[:3])
+            filt.append(policy.state.q[0, :3] - truth[:3])
         obs, _, terms, _, infos = env.step(actions)
         assert not any(terms.values())
         truth = infos["drone_0"]["ground_truth"].q[0]
