@@ -36,13 +36,19 @@ Interface (both classes): `reset()`; `update(R_e, tilts, dt=None) -> None`; `est
 psi^i_j in rad (entry i is 0); `valid` -> True once every pair j != i has at least `min_samples`
 accepted samples; `valid_pairs` -> the same per pair, (N,) bool (entry i True); `counts` -> (N,)
 accepted samples per pair.
+
+Batch (`batch=B`, the convention of `coop_aerial_env.estimation.rho.batching`): B agents at once
+(rows; `agent_index` an int or (B,) ints): `update(R_e (B, 3, 3), tilts (B, N, 2))`, `estimate`
+(B, N), `valid` (B,), `valid_pairs` / `counts` (B, N), `rotations` (B, N, 3, 3),
+`reset(rows=None)` with a (B,) bool mask. `batch=None` is batch 1 without the leading axis.
+`_step(R_e (B, 3, 3), tilts (B, N, 2))` is `update` without the checks (a pipeline's path).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from coop_aerial_env.estimation.rho.batching import _agent_rows, _Batched
 
 __all__ = ["HeadingLSQ", "HeadingPaper", "tilt_direction"]
 
@@ -59,22 +65,28 @@ def tilt_direction(phi, theta) -> np.ndarray:
     return np.stack([-np.sin(theta), np.cos(theta) * np.sin(phi)], axis=-1)
 
 
-class _HeadingBase:
-    """Shared bookkeeping of the heading estimators (see the module docstring)."""
+class _HeadingBase(_Batched):
+    """Shared bookkeeping of the heading estimators (see the module docstring).
+
+    Per-row state (B rows): `_acc` (B, N) complex, the sum of the weighted phasors
+    e^{i(alpha_i - alpha_j)}; `_counts` (B, N) accepted samples; `_psi` (B, N) rad; `_last_ok`
+    (B, N) the pairs accepted at the last step.
+    """
 
     def __init__(
         self,
         n_agents: int,
-        agent_index: int = 0,
+        agent_index=0,
         attitude_noise: float = 0.01,
         k_tilt: float = 3.0,
         min_samples: int = 10,
         forgetting: float = 1.0,
+        batch: int | None = None,
     ) -> None:
         if int(n_agents) != n_agents or n_agents < 2:
             raise ValueError(f"n_agents must be an integer >= 2, got {n_agents!r}")
-        if not 0 <= agent_index < n_agents:
-            raise ValueError(f"agent_index must be in [0, {n_agents}), got {agent_index!r}")
+        self._init_batch(batch)
+        idx = _agent_rows(agent_index, int(n_agents), self.batch)
         if not attitude_noise >= 0.0:
             raise ValueError(f"attitude_noise must be >= 0 rad, got {attitude_noise!r}")
         if not k_tilt >= 0.0:
@@ -84,87 +96,96 @@ class _HeadingBase:
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.n_agents = int(n_agents)
-        self.agent_index = int(agent_index)
+        self._idx = idx
+        self.agent_index = int(idx[0]) if self.batch is None else idx.copy()
         self.attitude_noise = float(attitude_noise)
         self.k_tilt = float(k_tilt)
         self.min_samples = int(min_samples)
         self.forgetting = float(forgetting)
-        self._others = np.arange(self.n_agents) != self.agent_index
+        self._others = np.arange(self.n_agents)[None, :] != idx[:, None]  # (B, N)
         self.reset()
 
-    def reset(self) -> None:
-        """Forget every sample."""
-        self._acc = np.zeros(self.n_agents, dtype=complex)  # sum of weighted e^{i(alpha_i - alpha_j)}
-        self._counts = np.zeros(self.n_agents, dtype=np.int64)
-        self._psi = np.zeros(self.n_agents)
-        self._last_ok = np.zeros(self.n_agents, dtype=bool)
+    def _fresh_state(self) -> dict:
+        B, N = self._B, self.n_agents
+        return {"_acc": np.zeros((B, N), dtype=complex), "_counts": np.zeros((B, N), dtype=np.int64),
+                "_psi": np.zeros((B, N)), "_last_ok": np.zeros((B, N), dtype=bool)}
+
+    def reset(self, rows=None) -> None:
+        """Forget every sample of the rows (None: all; else a (B,) bool mask)."""
+        self._reset_state(rows)
 
     # -- per-form weighting --------------------------------------------------------------------
-    def _terms(self, z_i: complex, z_j: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def _terms(self, z_i: np.ndarray, z_j: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def update(self, R_e: np.ndarray, tilts: np.ndarray, dt: float | None = None) -> None:
         """Add one time step.
 
         R_e: (3, 3) this agent's end-effector attitude in its odometry frame (only its tilt, the
-        third row R_e[2, :] = R_e^T e3, is used).
+        third row R_e[2, :] = R_e^T e3, is used); (B, 3, 3) with batch.
         tilts: (N, 2) the (phi_j, theta_j) roll and pitch (rad, ZYX) of every agent's end-effector,
-        as communicated; row i (own) is ignored; a row with a NaN (not received) is skipped.
+        as communicated; row i (own) is ignored; a row with a NaN (not received) is skipped;
+        (B, N, 2) with batch.
         dt: unused (the estimate is a sample mean); accepted for a uniform interface.
         """
-        R_e = np.asarray(R_e, dtype=float)
-        tilts = np.asarray(tilts, dtype=float)
-        if R_e.shape != (3, 3):
-            raise ValueError(f"R_e must be shape (3, 3), currently {R_e.shape}")
-        if tilts.shape != (self.n_agents, 2):
-            raise ValueError(f"tilts must be shape ({self.n_agents}, 2), currently {tilts.shape}")
+        R_e = self._lead(R_e, (3, 3), "R_e")
+        tilts = self._lead(tilts, (self.n_agents, 2), "tilts")
         self._step(R_e, tilts)
 
     def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
-        """`update` on checked inputs (float arrays (3, 3) and (N, 2)); the pipeline's path."""
-        b = R_e[2]  # gravity direction in Sigma_{e,i}
-        z_i = complex(b[0], b[1])
-        phi, theta = tilts[:, 0], tilts[:, 1]
-        z_j = -np.sin(theta) + 1j * (np.cos(theta) * np.sin(phi))
+        """`update` on checked inputs (float arrays (B, 3, 3) and (B, N, 2)); the pipeline's path."""
+        if R_e.ndim == 2:  # COMPATIBILITY: the per-agent pipeline's unbatched call (remove with it)
+            R_e, tilts = R_e[None], tilts[None]
+        B = self._B
+        z_i = np.empty(B, dtype=complex)  # gravity direction in Sigma_{e,i}, horizontal part
+        z_i.real, z_i.imag = R_e[:, 2, 0], R_e[:, 2, 1]
+        phi, theta = tilts[..., 0], tilts[..., 1]
+        z_j = -np.sin(theta) + 1j * (np.cos(theta) * np.sin(phi))  # (B, N), g_j as x + i y
         floor = self.k_tilt * self.attitude_noise
-        ok = self._others & (np.abs(z_j) >= floor) & np.isfinite(z_j)
-        if not (abs(z_i) >= floor and math.isfinite(z_i.real) and math.isfinite(z_i.imag)):
-            ok[:] = False
+        own_ok = (np.abs(z_i) >= floor) & np.isfinite(z_i)
+        ok = self._others & (np.abs(z_j) >= floor) & np.isfinite(z_j) & own_ok[:, None]
         self._last_ok = ok
         if self.forgetting < 1.0:
-            self._acc *= self.forgetting
-        if ok.any():
-            self._acc[ok] += self._terms(z_i, z_j[ok])
-            self._counts[ok] += 1
-            self._psi = np.where(self._others & (self._counts > 0), np.angle(self._acc), 0.0)
+            self._acc = self._acc * self.forgetting
+        any_ok = ok.any(axis=1)
+        if any_ok.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                terms = self._terms(z_i[:, None], z_j)
+            self._acc = np.where(ok, self._acc + terms, self._acc)
+            self._counts = self._counts + ok
+            psi = np.where(self._others & (self._counts > 0), np.angle(self._acc), 0.0)
+            self._psi = np.where(any_ok[:, None], psi, self._psi)
 
     @property
     def estimate(self) -> np.ndarray:
-        """(N,) psi^i_j in rad, wrapped to (-pi, pi]; entry i is 0, pairs without samples 0."""
-        return self._psi.copy()
+        """(N,) psi^i_j in rad, wrapped to (-pi, pi]; entry i is 0, pairs without samples 0;
+        (B, N) with batch."""
+        return self._out(self._psi.copy())
 
     @property
     def rotations(self) -> np.ndarray:
-        """(N, 3, 3) R_ij = Rz(psi^i_j): maps Sigma_{e,j} components to Sigma_{e,i}."""
+        """(N, 3, 3) R_ij = Rz(psi^i_j): maps Sigma_{e,j} components to Sigma_{e,i}; (B, N, 3, 3)
+        with batch."""
         c, s = np.cos(self._psi), np.sin(self._psi)
-        R = np.zeros((self.n_agents, 3, 3))
-        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
-        return R
+        R = np.zeros(self._psi.shape + (3, 3))
+        R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+        return self._out(R)
 
     @property
     def counts(self) -> np.ndarray:
-        """(N,) accepted samples per pair (entry i is 0)."""
-        return self._counts.copy()
+        """(N,) accepted samples per pair (entry i is 0); (B, N) with batch."""
+        return self._out(self._counts.copy())
 
     @property
     def valid_pairs(self) -> np.ndarray:
-        """(N,) bool: pair j has >= min_samples accepted samples (entry i True)."""
-        return (self._counts >= self.min_samples) | ~self._others
+        """(N,) bool: pair j has >= min_samples accepted samples (entry i True); (B, N) with batch."""
+        return self._out((self._counts >= self.min_samples) | ~self._others)
 
     @property
-    def valid(self) -> bool:
-        """True once every pair j != i has >= `min_samples` samples with enough tilt."""
-        return bool(np.all(self.valid_pairs))
+    def valid(self):
+        """True once every pair j != i has >= `min_samples` samples with enough tilt; (B,) with
+        batch."""
+        return self._out(np.all((self._counts >= self.min_samples) | ~self._others, axis=1))
 
 
 class HeadingPaper(_HeadingBase):
@@ -176,41 +197,43 @@ class HeadingPaper(_HeadingBase):
     atan(theta_j/phi_i) - atan(theta_j/phi_j), index typo and pi-ambiguous atan included - for the
     errata test only (it is wrong in general; never use it for control; no forgetting).
 
-    Args: n_agents (N >= 2), agent_index (this agent, i), attitude_noise (rad, std of roll/pitch
-    noise), k_tilt (samples with tilt sine below k_tilt * attitude_noise are skipped), min_samples
-    (accepted samples per pair before `valid`), forgetting (per-sample factor in (0, 1]; 1 = plain
-    sum over the episode), printed (bool).
+    Args: n_agents (N >= 2), agent_index (this agent, i; with batch an int or (B,) ints),
+    attitude_noise (rad, std of roll/pitch noise), k_tilt (samples with tilt sine below k_tilt *
+    attitude_noise are skipped), min_samples (accepted samples per pair before `valid`),
+    forgetting (per-sample factor in (0, 1]; 1 = plain sum over the episode), printed (bool),
+    batch (None or B rows).
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, attitude_noise: float = 0.01,
+    def __init__(self, n_agents: int, agent_index=0, attitude_noise: float = 0.01,
                  k_tilt: float = 3.0, min_samples: int = 10, forgetting: float = 1.0,
-                 printed: bool = False) -> None:
+                 printed: bool = False, batch: int | None = None) -> None:
         self.printed = bool(printed)
-        super().__init__(n_agents, agent_index, attitude_noise, k_tilt, min_samples, forgetting)
+        super().__init__(n_agents, agent_index, attitude_noise, k_tilt, min_samples, forgetting, batch)
 
-    def reset(self) -> None:
-        super().reset()
-        self._printed_sum = np.zeros(self.n_agents)
-        self._printed_n = np.zeros(self.n_agents, dtype=np.int64)
+    def _fresh_state(self) -> dict:
+        state = super()._fresh_state()
+        B, N = self._B, self.n_agents
+        state.update(_printed_sum=np.zeros((B, N)), _printed_n=np.zeros((B, N), dtype=np.int64))
+        return state
 
-    def _terms(self, z_i: complex, z_j: np.ndarray) -> np.ndarray:
-        u_i = z_i / abs(z_i)
+    def _terms(self, z_i: np.ndarray, z_j: np.ndarray) -> np.ndarray:
+        u_i = z_i / np.abs(z_i)
         return u_i * np.conj(z_j) / np.abs(z_j)
 
-    def update(self, R_e: np.ndarray, tilts: np.ndarray, dt: float | None = None) -> None:
-        super().update(R_e, tilts, dt)
+    def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
+        if R_e.ndim == 2:  # COMPATIBILITY: the per-agent pipeline's unbatched call (remove with it)
+            R_e, tilts = R_e[None], tilts[None]
+        super()._step(R_e, tilts)
         if not self.printed:
             return
         # eq. 12 as printed: mean_k [atan(theta_j / phi_i) - atan(theta_j / phi_j)]
-        R_e = np.asarray(R_e, dtype=float)
-        phi_i = math.atan2(R_e[2, 1], R_e[2, 2])
-        tilts = np.asarray(tilts, dtype=float)
-        phi_j, theta_j = tilts[:, 0], tilts[:, 1]
+        phi_i = np.arctan2(R_e[:, 2, 1], R_e[:, 2, 2])[:, None]
+        phi_j, theta_j = tilts[..., 0], tilts[..., 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             term = np.arctan(theta_j / phi_i) - np.arctan(theta_j / phi_j)
         ok = self._last_ok & np.isfinite(term)  # the same samples as the corrected form
-        self._printed_sum[ok] += term[ok]
-        self._printed_n[ok] += 1
+        self._printed_sum = np.where(ok, self._printed_sum + np.where(ok, term, 0.0), self._printed_sum)
+        self._printed_n = self._printed_n + ok
         self._psi = np.where(self._printed_n > 0, self._printed_sum / np.maximum(self._printed_n, 1), 0.0)
 
 
@@ -222,5 +245,5 @@ class HeadingLSQ(_HeadingBase):
     Same arguments as `HeadingPaper` (without `printed`).
     """
 
-    def _terms(self, z_i: complex, z_j: np.ndarray) -> np.ndarray:
+    def _terms(self, z_i: np.ndarray, z_j: np.ndarray) -> np.ndarray:
         return z_i * np.conj(z_j)

@@ -63,6 +63,17 @@ Interface (all): `reset()`; `update(v, omega, v_others, omega_others, psi, dt,
 rho_others=None, omega_cov=None) -> None`; `estimate` -> (N, 3) rho^i_j, m; `valid` -> bool (see
 each class); `pe` -> the `PEMonitor`.
 
+Batch (`batch=B`; convention in `batching.py`): every class runs B agents at once, row b one agent
+(`agent_index` an int or (B,) ints; rho0 / layout (N, 3) or (B, N, 3)): `update(v (B, 3),
+omega (B, 3), v_others (B, N, 3), omega_others (B, N, 3) or None, psi (B, N), dt,
+rho_others=(B, N, 3) or None, omega_cov=(B, 3, 3) or None[, omega_vel_cov=(B, 3, 3)])`,
+`estimate` (B, N, 3), `valid` (B,), `pe` a batched `PEMonitor` ((B,) lambda_min, reached, ...),
+`reset(rows=None)` with a (B,) bool mask. `batch=None` (the API above) is batch 1 without the
+leading axis. A pipeline forms one `RhoStep(v, omega, v_others, omega_others, psi, dt,
+omega_cov=None, omega_vel_cov=None)` (arrays (B, ...), unchecked) per step and passes it to every
+method's `_step(x, rho_others)`: S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias and the
+PE sample are then formed once for all methods and rows.
+
 Modules
 -------
 | module | holds |
@@ -73,11 +84,13 @@ Modules
 | `filtered_lsq.py` | `RhoFilteredLSQ`, prefiltered least squares with a noise-referenced floor |
 | `known_layout.py` | `RhoLayout`, the known-configuration estimator |
 | `pe_monitor.py` | `PEMonitor` (eq. 18) and the sliding-window sums |
-| `base.py` | `_RhoBase` (input checks, PE gate) and `_Step` (one step's terms, shared by the methods) |
+| `base.py` | `_RhoBase` (input checks, PE gate) and `RhoStep` (one step's terms of B rows, shared by the methods) |
+| `batching.py` | the leading batch axis: `batch`, `agent_index` rows, `reset(rows)`, the unbatched view |
 | `rate_noise.py` | `rate_noise_bias` and the covariance arguments (errors-in-variables terms) |
-| `linalg3.py` | closed-form (3, 3) kernels: `eigvalsh3`, S(w), S(w)^T S(w), inverse |
+| `linalg3.py` | closed-form kernels on (..., 3, 3) stacks: `eigvalsh3`, S(w), S(w)^T S(w), inverse |
 """
 
+from coop_aerial_env.estimation.rho.base import RhoStep
 from coop_aerial_env.estimation.rho.filtered_lsq import RhoFilteredLSQ
 from coop_aerial_env.estimation.rho.gradient import RhoGradient
 from coop_aerial_env.estimation.rho.known_layout import RhoLayout
@@ -87,5 +100,5 @@ from coop_aerial_env.estimation.rho.pe_monitor import PEMonitor
 from coop_aerial_env.estimation.rho.rate_noise import rate_noise_bias
 from coop_aerial_env.estimation.rho.ref10 import RhoRef10
 
-__all__ = ["PEMonitor", "RhoFilteredLSQ", "RhoGradient", "RhoLSQ", "RhoLayout", "RhoRef10", "eigvalsh3",
-           "rate_noise_bias"]
+__all__ = ["PEMonitor", "RhoFilteredLSQ", "RhoGradient", "RhoLSQ", "RhoLayout", "RhoRef10", "RhoStep",
+           "eigvalsh3", "rate_noise_bias"]

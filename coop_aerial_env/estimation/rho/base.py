@@ -1,100 +1,146 @@
-"""What every rho method shares: one step's inputs and derived terms (`_Step`), the input checks,
-the PE monitor and its gate (`_RhoBase`).
+"""What every rho method shares: one step's inputs and derived terms for B agents (`RhoStep`),
+the input checks, the per-row parameters, the PE monitor and its gate (`_RhoBase`).
 
 Frames and units as in the `coop_aerial_env.estimation.rho` docstring: the own twist v (m/s),
 omega (rad/s) in Sigma_{e,i}; every agent's twist in its own Sigma_{e,j}; psi^i_j rad; rho m.
+Batch convention: `batching.py` (row b = one agent; batch=None is batch 1 without the axis).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.linalg3 import _rotate_z, _skew, _sts
+from coop_aerial_env.estimation.rho.batching import _agent_rows, _Batched, _per_row
+from coop_aerial_env.estimation.rho.linalg3 import _dot3, _rotate_z, _skew, _sts
 from coop_aerial_env.estimation.rho.pe_monitor import PEMonitor
-from coop_aerial_env.estimation.rho.rate_noise import _as_cov, _BiasCache, rate_noise_bias
+from coop_aerial_env.estimation.rho.rate_noise import _as_cov, _cov_rows, _cross_cov_rows, rate_noise_bias
 
 _GATES = ("full", "partial", "none")
 
 
-class _Step:
-    """One control step's inputs of the rho methods (already checked), and the terms several of
-    them form from those inputs, each computed once on first use (private).
+class RhoStep:
+    """One control step's inputs of the rho methods of B agents (rows), and the terms several
+    methods form from them, each computed once on first use.
 
-    The public `update`s check their arguments and build one per call; the estimation pipeline
-    builds one per agent step and hands it to every rho method of that agent (`_step`), so that
-    S(omega), S(omega)^T S(omega), c = R_ij v_j - v_i, the rate-noise bias and the PE monitors'
-    sample dt (S^T S - B) are formed once instead of once per method - the same operations on the
-    same inputs, hence the same values.
+    A pipeline builds one per step for every rho method of all its B agents and passes it to
+    each method's `_step(x, rho_others)` (rho_others (B, N, 3) or None); the public `update`s
+    check their arguments and build one per call. Nothing here is checked: the arrays must have
+    the shapes below and rows must be the methods' rows (the same B, in the same order).
 
-    v, omega (3,) m/s, rad/s, own end-effector twist in Sigma_{e,i}; v_others, omega_others (N, 3)
-    every agent's twist in its own Sigma_{e,j} (omega_others may be None); psi (N,) rad; dt s > 0;
-    omega_cov: None or this sample's (3, 3) omega noise covariance (rad^2/s^2) as the method uses
-    it; omega_vel_cov: None or the checked (3, 3) E[n_w n_v^T]; bias_of: cov -> tr(cov) I - cov
-    (a `_BiasCache` or `rate_noise_bias`). memo: a dict where a method may leave what another
-    method in the same state would form from this step (see `RhoFilteredLSQ._step`).
+    Args:
+        v, omega: (B, 3) own end-effector twist in Sigma_{e,i}, m/s, rad/s.
+        v_others, omega_others: (B, N, 3) every agent's end-effector twist in its own Sigma_{e,j}
+            (row b, entry j: agent j of row b's team; the own entry is ignored); omega_others may
+            be None except for `RhoRef10`.
+        psi: (B, N) rad, psi^i_j (the heading estimate of row b's agent i).
+        dt: s, > 0, one for every row.
+        omega_cov: None or (B, 3, 3) this sample's omega noise covariance (rad^2/s^2), each row
+            finite with a non-negative diagonal.
+        omega_vel_cov: None or (B, 3, 3) E[n_w n_v^T] of the own twist noise (rad m / s^2); read by
+            `RhoLSQ` (compensate=True), `RhoFilteredLSQ` and `RhoLayout`, ignored by the others.
+
+    Terms: `S` (B, 3, 3) S(omega); `ST` its transpose; `M` (B, 3, 3) S^T S, rad^2/s^2; `w2` (B,) |omega|^2;
+    `c` (B, N, 3) c_j = R_ij v_j - v_i (R_ij = Rz(psi^i_j)), m/s, Sigma_{e,i};
+    `bias(default)` tr(Sigma) I - Sigma of omega_cov (`default` when omega_cov is None);
+    `pe_term(default)` dt (S^T S - bias(default)), the PE monitor's sample (one array per
+    distinct default, so that a monitor shared by several methods takes it once).
     """
 
     __slots__ = ("v", "omega", "v_others", "omega_others", "psi", "dt", "omega_cov", "omega_vel_cov",
-                 "_bias_of", "_S", "_M", "_w2", "_c", "_bias", "_pe", "memo")
+                 "_S", "_ST", "_M", "_w2", "_c", "_bias", "_pe")
 
-    def __init__(self, v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of) -> None:
+    def __init__(self, v, omega, v_others, omega_others, psi, dt, omega_cov=None, omega_vel_cov=None) -> None:
         self.v, self.omega, self.v_others, self.omega_others = v, omega, v_others, omega_others
-        self.psi, self.dt, self.omega_cov, self.omega_vel_cov = psi, dt, omega_cov, omega_vel_cov
-        self._bias_of = bias_of
-        self._S = self._M = self._w2 = self._c = self._bias = None
+        self.psi, self.dt, self.omega_cov, self.omega_vel_cov = psi, float(dt), omega_cov, omega_vel_cov
+        self._S = self._ST = self._M = self._w2 = self._c = self._bias = None
         self._pe = None
-        self.memo = {}  # terms of one method's state shared with another in the same state
 
     @property
     def S(self) -> np.ndarray:
-        """(3, 3) S(omega)."""
+        """(B, 3, 3) S(omega), rad/s."""
         if self._S is None:
             self._S = _skew(self.omega)
         return self._S
 
     @property
+    def ST(self) -> np.ndarray:
+        """(B, 3, 3) S(omega)^T = S(-omega) (a contiguous array: faster in `@` than a view)."""
+        if self._ST is None:
+            self._ST = _skew(-self.omega)
+        return self._ST
+
+    @property
     def M(self) -> np.ndarray:
-        """(3, 3) S(omega)^T S(omega), rad^2/s^2."""
+        """(B, 3, 3) S(omega)^T S(omega), rad^2/s^2."""
         if self._M is None:
             self._M = _sts(self.omega)
         return self._M
 
     @property
-    def w2(self) -> float:
-        """|omega|^2, rad^2/s^2."""
+    def w2(self) -> np.ndarray:
+        """(B,) |omega|^2, rad^2/s^2."""
         if self._w2 is None:
-            self._w2 = float(np.dot(self.omega, self.omega))
+            self._w2 = _dot3(self.omega, self.omega)
         return self._w2
 
     @property
     def c(self) -> np.ndarray:
-        """(N, 3) c_j = R_ij v_j - v_i, m/s, Sigma_{e,i}."""
+        """(B, N, 3) c_j = R_ij v_j - v_i, m/s, Sigma_{e,i}."""
         if self._c is None:
-            self._c = _rotate_z(self.psi, self.v_others) - self.v
+            self._c = _rotate_z(self.psi, self.v_others) - self.v[:, None, :]
         return self._c
 
     def bias(self, default):
-        """tr(Sigma) I - Sigma of this sample's omega_cov; `default` (the method's constant bias or
-        None) when the step has none."""
+        """(B, 3, 3) tr(Sigma) I - Sigma of this sample's omega_cov, rad^2/s^2; `default` (a
+        method's constant (3, 3) bias, or None) when the step has none."""
         if self.omega_cov is None:
             return default
         if self._bias is None:
-            self._bias = self._bias_of(self.omega_cov)
+            self._bias = rate_noise_bias(self.omega_cov)
         return self._bias
 
-    def pe_term(self, default):
-        """dt (S^T S - B) (3, 3) rad^2/s, the PE monitor's sample, B = `bias(default)` (none: dt S^T S);
-        formed once per distinct B."""
+    def pe_term(self, default) -> np.ndarray:
+        """(B, 3, 3) dt (S^T S - B) rad^2/s, the PE monitor's sample, B = `bias(default)` (None:
+        dt S^T S); formed once per distinct B."""
         b = self.bias(default)
-        key = id(b)
         if self._pe is None:
             self._pe = {}
-        term = self._pe.get(key)
-        if term is None:
+        hit = self._pe.get(id(b))
+        if hit is None:
             term = (self.M * self.dt) if b is None else (self.M - b) * self.dt
-            self._pe[key] = (term, b)  # b kept alive so that its id stays unique
+            self._pe[id(b)] = (term, b)  # b kept alive so that its id stays unique
             return term
-        return term[0]
+        return hit[0]
+
+
+class _Step(RhoStep):
+    """COMPATIBILITY ONLY, for the per-agent pipeline until its batched rewrite lands (then delete
+    this class and the `ndim == 2` branches of the `_step`s): the old unbatched
+    `_Step(v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of)` ((3,),
+    (N, 3), (N,), (3, 3) arrays) as a batch-1 `RhoStep`; `omega_vel_cov` may be reassigned as a
+    (3, 3) or None between methods, as that pipeline does. bias_of is ignored."""
+
+    __slots__ = ("_vel",)
+
+    def __init__(self, v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of=None) -> None:
+        super().__init__(v[None], omega[None], v_others[None], None if omega_others is None else omega_others[None],
+                         psi[None], dt, None if omega_cov is None else np.asarray(omega_cov, dtype=float)[None],
+                         omega_vel_cov)
+
+    @property
+    def omega_vel_cov(self):
+        return self._vel
+
+    @omega_vel_cov.setter
+    def omega_vel_cov(self, c) -> None:
+        self._vel = None if c is None else np.asarray(c, dtype=float).reshape(1, 3, 3)
+
+
+def _rows_of(rho_others):
+    """rho_others with the leading axis (the compatibility `_Step` path passes (N, 3))."""
+    if rho_others is not None and rho_others.ndim == 2:
+        return rho_others[None]
+    return rho_others
 
 
 def _check_gate(gate: str) -> str:
@@ -103,77 +149,93 @@ def _check_gate(gate: str) -> str:
     return gate
 
 
-class _RhoBase:
-    """Input checks, the residual's right-hand side c_j and the PE monitor, shared."""
+class _RhoBase(_Batched):
+    """Input checks, per-row parameters and the PE monitor, shared by the rho methods.
+
+    Per-row arrays (B rows): `_idx` (B,) agent index i; `_others` (B, N) bool, j != i;
+    `_mask` (B, N, 1) float of `_others`; `_rho0` (B, N, 3) the prior (row i zero), m.
+    Public: `agent_index` (int, or (B,) ints with batch), `rho0` ((N, 3), or (B, N, 3)), `batch`.
+    """
 
     # whether `update` reads rho_others (the pipeline forms that array only for those that do)
     uses_rho_others = False
 
-    def _fresh(self) -> None:
-        """Re-solve a lazily evaluated fit (subclasses with `_dirty` and `_solve`) if new samples
-        arrived since the last read."""
-        if getattr(self, "_dirty", False):
-            self._solve()
-
-    def __init__(self, n_agents: int, agent_index: int, rho0, pe_window: float,
-                 pe_threshold: float, omega_cov) -> None:
+    def __init__(self, n_agents: int, agent_index, rho0, pe_window: float,
+                 pe_threshold: float, omega_cov, batch: int | None = None) -> None:
         if int(n_agents) != n_agents or n_agents < 2:
             raise ValueError(f"n_agents must be an integer >= 2, got {n_agents!r}")
-        if not 0 <= agent_index < n_agents:
-            raise ValueError(f"agent_index must be in [0, {n_agents}), got {agent_index!r}")
+        self._init_batch(batch)
         self.n_agents = int(n_agents)
-        self.agent_index = int(agent_index)
-        if rho0 is None:
-            rho0 = np.zeros((self.n_agents, 3))
-        rho0 = np.array(rho0, dtype=float)
-        if rho0.shape != (self.n_agents, 3) or not np.all(np.isfinite(rho0)):
-            raise ValueError(f"rho0 must be a finite ({self.n_agents}, 3) array, got shape {rho0.shape}")
-        rho0[self.agent_index] = 0.0
-        self.rho0 = rho0
+        B, N = self._B, self.n_agents
+        self._idx = _agent_rows(agent_index, N, self.batch)
+        self.agent_index = int(self._idx[0]) if self.batch is None else self._idx.copy()
+        self._rows_all = np.arange(B)
+        rho0 = np.zeros((N, 3)) if rho0 is None else rho0
+        r0 = _per_row(rho0, (N, 3), self.batch, "rho0")
+        if not np.all(np.isfinite(r0)):
+            raise ValueError(f"rho0 must be a finite ({N}, 3) array, got shape {np.shape(rho0)}")
+        r0[self._rows_all, self._idx] = 0.0
+        self._rho0 = r0
+        self.rho0 = self._out(r0)
         self.omega_cov = _as_cov(omega_cov, "omega_cov")
         self._bias_const = None if self.omega_cov is None else rate_noise_bias(self.omega_cov)
-        self.pe = PEMonitor(pe_window, pe_threshold)
-        self._others = np.arange(self.n_agents) != self.agent_index
-        self._mask = self._others[:, None].astype(float)
-        self._cache = _BiasCache()
+        self.pe = PEMonitor(pe_window, pe_threshold, batch=self.batch)
+        self._others = np.arange(N)[None, :] != self._idx[:, None]
+        self._mask = self._others[:, :, None].astype(float)
 
-    def _check(self, v, omega, v_others, omega_others, psi, dt):
+    # -- the public inputs -----------------------------------------------------------------------
+    def _make_step(self, v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov=None,
+                   cov_name: str = "omega_cov") -> RhoStep:
+        """Check `update`'s arguments (shapes (3,), (N, 3), (N,) - with batch (B, 3), (B, N, 3),
+        (B, N)) and return the step's `RhoStep` (leading axis added without batch)."""
+        pre, N = self._prefix, self.n_agents
         v = np.asarray(v, dtype=float)
         omega = np.asarray(omega, dtype=float)
-        if v.shape != (3,) or omega.shape != (3,):
-            raise ValueError(f"v and omega must be shape (3,), currently {v.shape} and {omega.shape}")
-        v_others = np.asarray(v_others, dtype=float)
-        if v_others.shape != (self.n_agents, 3):
-            raise ValueError(f"v_others must be shape ({self.n_agents}, 3), currently {v_others.shape}")
+        if v.shape != pre + (3,) or omega.shape != pre + (3,):
+            raise ValueError(f"v and omega must be shape {pre + (3,)}, currently {v.shape} and {omega.shape}")
+        v_others = self._lead(v_others, (N, 3), "v_others")
         if omega_others is not None:
-            omega_others = np.asarray(omega_others, dtype=float)
-            if omega_others.shape != (self.n_agents, 3):
-                raise ValueError(
-                    f"omega_others must be shape ({self.n_agents}, 3), currently {omega_others.shape}")
-        psi = np.asarray(psi, dtype=float)
-        if psi.shape != (self.n_agents,):
-            raise ValueError(f"psi must be shape ({self.n_agents},), currently {psi.shape}")
+            omega_others = self._lead(omega_others, (N, 3), "omega_others")
+        psi = self._lead(psi, (N,), "psi")
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
-        return v, omega, v_others, omega_others, psi
+        if self.batch is None:
+            v, omega = v[None], omega[None]
+        return RhoStep(v, omega, v_others, omega_others, psi, dt, _cov_rows(omega_cov, self.batch, cov_name),
+                       _cross_cov_rows(omega_vel_cov, self.batch))
 
-    _rotate_z = staticmethod(_rotate_z)
+    def _rho_others(self, rho_others) -> np.ndarray | None:
+        """rho_others ((N, 3), with batch (B, N, 3)) with the leading axis, or None."""
+        if rho_others is None:
+            return None
+        return self._lead(rho_others, (self.n_agents, 3), "rho_others")
 
-    def _gate_open(self) -> bool:
-        """Whether `self.gate` lets this step adapt ("full": eq. 18 holds now; "partial": some
-        direction excited; "none": always)."""
+    # -- the PE gate -------------------------------------------------------------------------------
+    def _gate_open(self) -> np.ndarray:
+        """(B,) bool: whether `self.gate` lets this step adapt the row ("full": eq. 18 holds now;
+        "partial": some direction excited; "none": always)."""
+        eig = self.pe._eig
         if self.gate == "full":
-            return self.pe.excited
+            return eig[:, 0] >= self.pe.threshold
         if self.gate == "partial":
-            return self.pe.partially_excited
-        return True
+            return eig[:, 2] >= self.pe.threshold
+        return np.ones(self._B, dtype=bool)
+
+    def _fresh(self) -> None:
+        """Re-solve a lazily evaluated fit (subclasses with `_dirty` (B,) and `_solve(rows)`) on
+        the rows with new samples since the last read."""
+        dirty = getattr(self, "_dirty", None)
+        if dirty is not None and dirty.any():
+            self._solve(dirty)
 
     @property
     def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0)."""
-        return self._rho.copy()
+        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); (B, N, 3) with batch."""
+        self._fresh()
+        return self._out(self._rho.copy())
 
     @property
-    def valid(self) -> bool:
-        """Eq. 18 has held (the PE monitor's windowed lambda_min >= pe_threshold; latched)."""
+    def valid(self):
+        """Eq. 18 has held (the PE monitor's windowed lambda_min >= pe_threshold; latched):
+        bool, (B,) with batch."""
         return self.pe.reached

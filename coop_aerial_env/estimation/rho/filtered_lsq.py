@@ -7,14 +7,13 @@ A (3, 3) rad^2/s and b (N, 3) rad m / s^2 in Sigma_{e,i}; tau s; rho^i_j (m) in 
 from __future__ import annotations
 
 import functools
-import math
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, _Step
-from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _skew, _sts
+from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _skew, _sts, _swap, eigvalsh3
 from coop_aerial_env.estimation.rho.lsq import RhoLSQ
-from coop_aerial_env.estimation.rho.rate_noise import _as_cov, _cross_bias, rate_noise_bias
+from coop_aerial_env.estimation.rho.rate_noise import _cross_bias, rate_noise_bias
 
 
 @functools.lru_cache(maxsize=64)
@@ -75,19 +74,20 @@ class RhoFilteredLSQ(_RhoBase):
             noise x noise products of that axis leave the normal equations; compensated terms
             tr(K P) I - P K and E[(K n_w) x n_v]. Needs omega_cov (ignored without it).
         pe_window, pe_threshold: the `PEMonitor`, fed with the compensated filtered matrix.
-        rho0: (N, 3) prior, m.
+        rho0: (N, 3) prior, m (with batch also (B, N, 3)).
+        batch: None or B (rows; `batching.py`): the prefilters, the noise covariances, s_A and the
+            instrument gains are per row (a row reset restarts its filter from zero).
 
     `valid`: at least two directions of A pass the floor now (a yaw swing excites two); the
     `PEMonitor` (eq. 18 on the compensated filtered matrix) is kept for reporting. `observed`: (3, 3) projector on
     the solved directions. `floor`: the current floor, rad^2/s. `normal_matrix`, `rhs`: A, b.
-    Cost (update + estimate read, N = 3, measured on the shared 2-core machine under load ~4):
-    216 us, against 104 us for `RhoLSQ` and 220 us for `RhoRef10` in the same run.
+    (With batch each with a leading B axis.)
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, tau: float = 0.25, kappa: float = 4.0,
+    def __init__(self, n_agents: int, agent_index=0, tau: float = 0.25, kappa: float = 4.0,
                  eig_floor: float = 0.005, forgetting: float = 1.0, omega_cov=None,
                  omega_vel_cov=None, row_std=None, instrument: bool = False, pe_window: float = 5.0,
-                 pe_threshold: float = 0.02, rho0=None) -> None:
+                 pe_threshold: float = 0.02, rho0=None, batch: int | None = None) -> None:
         if not tau >= 0.0:
             raise ValueError(f"tau must be >= 0 s, got {tau!r}")
         if not kappa >= 0.0:
@@ -96,7 +96,7 @@ class RhoFilteredLSQ(_RhoBase):
             raise ValueError(f"eig_floor must be > 0 rad^2/s, got {eig_floor!r}")
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
-        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov)
+        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
         self.tau, self.kappa, self.eig_floor = float(tau), float(kappa), float(eig_floor)
         self.forgetting = float(forgetting)
         self.omega_vel_cov = None if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
@@ -109,170 +109,192 @@ class RhoFilteredLSQ(_RhoBase):
             w = (rs.min() / rs) ** 2  # weights, largest 1
             self._lam = w
             # E[S(n)^T L S(n)] = sum_ab P_ab S(e_a)^T L S(e_b): the (a, b) -> (3, 3) kernel
-            E = np.array([_skew(e) for e in _I3])
+            E = _skew(_I3)
             self._bias_kernel = np.einsum("aki,k,bkj->abij", E, w, E)
         self.row_std = None if row_std is None else tuple(float(x) for x in row_std)
         self.instrument = bool(instrument)
         self.reset()
 
-    def reset(self) -> None:
-        self._A = np.zeros((3, 3))
-        self._b = np.zeros((self.n_agents, 3))
-        self._var = 0.0  # s_A^2, (rad^2/s)^2
-        self._pow = np.zeros(3)  # running sums of wf_a^2 and P_aa (instrument gains)
-        self._noi = np.zeros(3)
-        self._wf = None  # filtered omega_i (3,), filtered c (N, 3)
-        self._cf = None
-        self._P = None  # (3, 3) covariance of the filtered omega noise
-        self._C = None  # (3, 3) cross-covariance of the filtered own omega / v noise
-        self._rho = self.rho0.copy()
-        self._proj = np.zeros((3, 3))
-        self._n_obs = 0
-        self._dirty = False
-        self.pe.reset()
+    def _fresh_state(self) -> dict:
+        B, N = self._B, self.n_agents
+        z3, z33 = np.zeros((B, 3)), np.zeros((B, 3, 3))
+        no = np.zeros(B, dtype=bool)
+        return {
+            "_A": z33, "_b": np.zeros((B, N, 3)),
+            "_var": np.zeros(B),  # s_A^2, (rad^2/s)^2
+            "_pow": z3, "_noi": z3.copy(),  # running sums of wf_a^2 and P_aa (instrument gains)
+            "_wf": z3.copy(), "_cf": np.zeros((B, N, 3)),  # filtered omega_i, filtered c
+            "_started": no,  # the prefilter has had a sample (else it starts from a x, eq. below)
+            "_P": z33.copy(), "_has_P": no.copy(),  # covariance of the filtered omega noise
+            "_C": z33.copy(), "_has_C": no.copy(),  # cross-covariance of the filtered own omega / v noise
+            "_rho": self._rho0.copy(), "_proj": z33.copy(), "_n_obs": np.zeros(B, dtype=np.int64),
+            "_dirty": no.copy(),
+        }
+
+    def reset(self, rows=None) -> None:
+        """Forget the rows' samples and filter states (None: all; else a (B,) bool mask)."""
+        self.pe.reset(self._reset_state(rows))
 
     @staticmethod
-    def _filter(x, prev, a):
+    def _filter(x, prev, a, started):
         # from a zero state: the relation cf = S(wf) rho stays exact (linear, same start), and
         # the first raw sample's noise is not carried unfiltered for ~tau
-        return a * x if prev is None else prev + a * (x - prev)
+        m = started.reshape((-1,) + (1,) * (x.ndim - 1))
+        return np.where(m, prev + a * (x - prev), a * x)
 
     def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
                omega_cov=None, omega_vel_cov=None) -> None:
         """One control step; arguments as `RhoLSQ.update` (omega_others, rho_others unused)."""
-        v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
-        cov = None if omega_cov is None else self._cov3(omega_cov)
-        cross = None if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
-        self._step(_Step(v, omega, v_others, None, psi, dt, cov, cross, rate_noise_bias), rho_others)
+        self._step(self._make_step(v, omega, v_others, None, psi, dt, omega_cov, omega_vel_cov), None)
 
-    def _step(self, x: _Step, rho_others) -> None:
-        """`update` on checked inputs (`_Step`; its omega_cov a (3, 3) array or None)."""
+    def _step(self, x: RhoStep, rho_others) -> None:
+        """`update` on checked inputs (`RhoStep` of the B rows; rho_others ignored)."""
         dt = x.dt
         a = 1.0 if self.tau == 0.0 else dt / (self.tau + dt)
-        first = self._wf is None
-        sig = self.omega_cov if x.omega_cov is None else x.omega_cov
+        started = self._started
+        sig = self.omega_cov if x.omega_cov is None else x.omega_cov  # (3, 3), (B, 3, 3) or None
         cross = self.omega_vel_cov if x.omega_vel_cov is None else x.omega_vel_cov
-        # The prefilter, the filtered noise covariance P, s_A^2 and the monitor's sample depend
-        # only on (their state, a, forgetting, this step's omega, c and covariance): another fit
-        # of this agent in the same state (the very same state arrays, as after sharing them the
-        # step before - e.g. rho_lsq_filtered and rho_layout's inner fit) reuses what the first
-        # one formed this step (`_Step.memo`); the state arrays are never changed in place.
-        key = ("filtered", id(self._wf), id(self._cf), id(self._P), self._var, a, self.forgetting, id(sig))
-        shared = x.memo.get(key)
-        if shared is None:
-            wf = self._filter(x.omega, self._wf, a)
-            cf = self._filter(x.c, self._cf, a)
-            P = self._P
-            if sig is not None:
-                P = a * a * sig if (first or P is None) else (1 - a) ** 2 * P + a * a * sig
-            Sw = _skew(wf)
-            M0 = _sts(wf)
-            B = None if P is None else rate_noise_bias(P)
-            var = self._var
-            if P is not None:
-                lam_b = P[0, 0] + P[1, 1] + P[2, 2]  # >= lambda_max(B), P PSD
-                var = (self.forgetting ** 2) * var + 2.0 * (dt * lam_b) ** 2 * _ar1_fluctuation_gain(a)
-            pe_dt = (M0 if B is None else M0 - B) * dt
-            # the previous state kept too, so that the ids in the key stay unique this step
-            shared = (wf, cf, P, var, Sw, pe_dt, (self._wf, self._cf, self._P, sig))
-            x.memo[key] = shared
-        self._wf, self._cf, self._P, self._var, Sw, pe_dt, _ = shared
+        # 1. the prefilter: the same one-pole low-pass on omega_i and c
+        wf = self._filter(x.omega, self._wf, a, started)
+        cf = self._filter(x.c, self._cf, a, started)
+        has_P = self._has_P
+        P = self._P
+        if sig is not None:  # P <- (1 - a)^2 P + a^2 Sigma (from a^2 Sigma after a (re)start)
+            cont = (started & has_P)[:, None, None]
+            P = np.where(cont, (1 - a) ** 2 * P + a * a * sig, a * a * sig)
+            has_P = np.ones(self._B, dtype=bool)
+        Sw = _skew(wf)
+        M0 = _sts(wf)
+        var = self._var
+        if has_P.any():
+            hp = has_P[:, None, None]
+            Bm = rate_noise_bias(P)
+            pe_dt = np.where(hp, M0 - Bm, M0) * dt
+            # 2. the fluctuation of the compensation: s_A^2 <- f^2 s_A^2 + 2 (dt tr P)^2 (1 + r^2)/(1 - r^2)
+            lam_b = P[:, 0, 0] + P[:, 1, 1] + P[:, 2, 2]  # >= lambda_max(B), P PSD
+            var = np.where(has_P, (self.forgetting ** 2) * var + 2.0 * (dt * lam_b) ** 2 * _ar1_fluctuation_gain(a),
+                           var)
+        else:
+            pe_dt = M0 * dt
+        has_C, C = self._has_C, self._C
         if cross is not None:
-            self._C = a * a * cross if (first or self._C is None) else (1 - a) ** 2 * self._C + a * a * cross
-        wf = self._wf
-        self.pe.push(pe_dt, dt)  # eq. 18, unweighted
-        if self.instrument and self._P is not None:
+            cont = (started & has_C)[:, None, None]
+            C = np.where(cont, (1 - a) ** 2 * C + a * a * cross, a * a * cross)
+            has_C = np.ones(self._B, dtype=bool)
+        self._wf, self._cf, self._P, self._has_P, self._var = wf, cf, P, has_P, var
+        self._C, self._has_C = C, has_C
+        self._started = np.ones(self._B, dtype=bool)
+        self.pe._push(pe_dt, dt)  # eq. 18, unweighted
+        mask = self._mask
+        use_iv = has_P if self.instrument else np.zeros(self._B, dtype=bool)
+        hc = has_C[:, None, None]
+        M = s = None
+        if not use_iv.all():
+            if self._lam is None:
+                M = None  # M dt = pe_dt (M = M0 - B, the monitor's matrix)
+                s = (cf @ Sw) * mask  # row j: S(wf)^T cf_j
+                s = np.where(hc, s - _cross_bias(C)[:, None, :] * mask, s)
+            else:  # row-weighted: S^T L S and S^T L c, with their noise terms
+                SL = _swap(Sw) * self._lam  # S^T L
+                M = SL @ Sw
+                M = np.where(has_P[:, None, None], M - np.einsum("zab,abij->zij", P, self._bias_kernel), M)
+                s = (cf @ _swap(SL)) * mask
+                s = np.where(hc, s - _cross_bias(C * self._lam[None, None, :])[:, None, :] * mask, s)
+            Mdt = pe_dt if M is None else M * dt
+        if use_iv.any():
             # instrument u = K wf, K_a = snr_a / (1 + snr_a): the rate axes whose excitation is
             # below their noise are shrunk out of the instrument (not of the regressor)
-            self._pow += wf * wf
-            self._noi += self._P.diagonal()
+            iv = use_iv[:, None]
+            Pd = np.diagonal(P, axis1=1, axis2=2)
+            self._pow = np.where(iv, self._pow + wf * wf, self._pow)
+            self._noi = np.where(iv, self._noi + Pd, self._noi)
             snr = np.maximum(self._pow - self._noi, 0.0) / np.maximum(self._noi, 1e-300)
             k = snr / (1.0 + snr)
             u = k * wf
             Su = _skew(u)
-            M = Su.T @ Sw - (float(np.dot(k, self._P.diagonal())) * _I3 - self._P * k[None, :])
-            s = (self._cf @ Su) * self._mask
-            if self._C is not None:
-                s = s - _cross_bias(k[:, None] * self._C)[None, :] * self._mask
-        elif self._lam is None:
-            M = None  # M dt = pe_dt (M = M0 - B, the monitor's matrix)
-            s = (self._cf @ Sw) * self._mask  # row j: S(wf)^T cf_j
-            if self._C is not None:
-                s = s - _cross_bias(self._C)[None, :] * self._mask
-        else:  # row-weighted: S^T L S and S^T L c, with their noise terms
-            SL = Sw.T * self._lam  # S^T L
-            M = SL @ Sw
-            if self._P is not None:
-                M = M - np.einsum("ab,abij->ij", self._P, self._bias_kernel)
-            s = (self._cf @ SL.T) * self._mask
-            if self._C is not None:
-                s = s - _cross_bias(self._C * self._lam[None, :])[None, :] * self._mask
+            kP = k[:, 0] * Pd[:, 0] + k[:, 1] * Pd[:, 1] + k[:, 2] * Pd[:, 2]
+            M_iv = _swap(Su) @ Sw - (kP[:, None, None] * _I3 - P * k[:, None, :])
+            s_iv = (cf @ Su) * mask
+            s_iv = np.where(hc, s_iv - _cross_bias(k[:, :, None] * C)[:, None, :] * mask, s_iv)
+            if s is None:
+                Mdt, s = M_iv * dt, s_iv
+            else:
+                Mdt = np.where(use_iv[:, None, None], M_iv * dt, Mdt)
+                s = np.where(use_iv[:, None, None], s_iv, s)
         if self.forgetting < 1.0:
-            self._A *= self.forgetting
-            self._b *= self.forgetting
-        self._A += pe_dt if M is None else M * dt
-        self._b += s * dt
-        self._dirty = True
-
-    @staticmethod
-    def _cov3(cov) -> np.ndarray:
-        """A per-sample covariance: (3, 3) arrays pass as they are (checked finite), the rest
-        through `_as_cov`."""
-        if isinstance(cov, np.ndarray) and cov.shape == (3, 3):
-            if not np.isfinite(cov).all():
-                raise ValueError(f"omega_cov must be finite, got {cov!r}")
-            return cov
-        return _as_cov(cov, "omega_cov")
+            self._A = self._A * self.forgetting
+            self._b = self._b * self.forgetting
+        self._A = self._A + Mdt
+        self._b = self._b + s * dt
+        self._dirty = np.ones(self._B, dtype=bool)
 
     @property
-    def floor(self) -> float:
-        """rad^2/s: eigenvalues of A below max(eig_floor, kappa s_A) are not solved for."""
-        return max(self.eig_floor, self.kappa * math.sqrt(self._var))
+    def floor(self):
+        """rad^2/s: eigenvalues of A below max(eig_floor, kappa s_A) are not solved for (float;
+        (B,) with batch)."""
+        return self._out(self._floor())
 
-    def _solve(self) -> None:
-        A = self._A
-        lam, V = np.linalg.eigh(0.5 * (A + A.T))
-        keep = lam >= self.floor
-        self._n_obs = int(np.count_nonzero(keep))
-        if keep.all():
-            self._rho = (self._b @ _inv3(A).T) * self._mask  # rows: (A^-1 b_j)^T
-            self._proj = _I3.copy()
-        elif keep.any():
-            Vk = V[:, keep]
-            Ak = Vk.T @ A @ Vk  # the equations projected on the kept directions
-            resid = self._b - self.rho0 @ A.T  # rows (b_j - A rho0_j)^T
-            self._rho = (self.rho0 + (resid @ Vk) @ np.linalg.inv(Ak).T @ Vk.T) * self._mask
-            self._proj = Vk @ Vk.T
+    def _floor(self) -> np.ndarray:
+        return np.maximum(self.eig_floor, self.kappa * np.sqrt(self._var))
+
+    def _solve(self, rows: np.ndarray) -> None:
+        """Solve A rho_j = b_j on the rows (B,) bool, along the directions of the symmetric part's
+        eigenvectors whose eigenvalue clears the floor; the others keep rho0. The rows whose
+        smallest eigenvalue (closed form) clears it take the plain solve; only the others are
+        eigen-decomposed."""
+        every = bool(rows.all())
+        pick = (lambda a: a) if every else (lambda a: a[rows])
+        A, b, r0, mask = pick(self._A), pick(self._b), pick(self._rho0), pick(self._mask)
+        As = 0.5 * (A + _swap(A))
+        floor = pick(self._floor())
+        full = eigvalsh3(As)[:, 0] >= floor
+        A_inv = _inv3(np.where(full[:, None, None], A, _I3))  # (the other rows are solved below)
+        rho = (b @ _swap(A_inv)) * mask  # every direction: rows (A^-1 b_j)^T
+        proj = np.broadcast_to(_I3, A.shape).copy()
+        n_obs = np.full(len(A), 3, dtype=np.int64)
+        part = ~full
+        if part.any():
+            Ap, bp, r0p, mp = A[part], b[part], r0[part], mask[part]
+            lam, V = np.linalg.eigh(As[part])
+            keep = lam >= floor[part][:, None]
+            nk = keep.sum(axis=1)
+            # some: the equations projected on the kept directions, Vk^T A Vk (k x k), solved
+            # there; padded to (3, 3) with the identity on the dropped directions (block diagonal)
+            Vk = V * keep[:, None, :]
+            Ak = np.where(keep[:, :, None] & keep[:, None, :], _swap(V) @ Ap @ V, _I3)
+            resid = bp - r0p @ _swap(Ap)  # rows (b_j - A rho0_j)^T
+            some = (r0p + ((resid @ Vk) @ _swap(np.linalg.inv(Ak))) @ _swap(Vk)) * mp
+            sel = np.where((nk == 0)[:, None, None], r0p, some)
+            rho[part] = np.where((nk == 3)[:, None, None], rho[part], sel)
+            proj[part] = np.where((nk == 3)[:, None, None], _I3, Vk @ _swap(Vk))
+            n_obs[part] = nk
+        if every:
+            self._rho, self._proj, self._n_obs = rho, proj, n_obs
         else:
-            self._rho = self.rho0.copy()
-            self._proj = np.zeros((3, 3))
-        self._dirty = False
-
-    @property
-    def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); directions below the floor hold rho0."""
-        self._fresh()
-        return self._rho.copy()
+            self._rho, self._proj, self._n_obs = self._rho.copy(), self._proj.copy(), self._n_obs.copy()
+            self._rho[rows], self._proj[rows], self._n_obs[rows] = rho, proj, n_obs
+        self._dirty = self._dirty & ~rows
 
     @property
     def observed(self) -> np.ndarray:
-        """(3, 3) projector onto the directions of Sigma_{e,i} the fit solved for."""
+        """(3, 3) projector onto the directions of Sigma_{e,i} the fit solved for ((B, 3, 3) with batch)."""
         self._fresh()
-        return self._proj.copy()
+        return self._out(self._proj.copy())
 
     @property
-    def valid(self) -> bool:
+    def valid(self):
         """At least two directions of A above the noise floor (a yaw swing excites two; this is
-        the PE test of this estimator - eq. 18's full rank is not needed for those two)."""
+        the PE test of this estimator - eq. 18's full rank is not needed for those two); bool,
+        (B,) with batch."""
         self._fresh()
-        return self._n_obs >= 2
+        return self._out(self._n_obs >= 2)
 
     @property
     def normal_matrix(self) -> np.ndarray:
-        """(3, 3) A, rad^2/s (compensated, prefiltered)."""
-        return self._A.copy()
+        """(3, 3) A, rad^2/s (compensated, prefiltered); (B, 3, 3) with batch."""
+        return self._out(self._A.copy())
 
     @property
     def rhs(self) -> np.ndarray:
-        """(N, 3) b, rad m / s^2 ... (row j: b_j, compensated, prefiltered)."""
-        return self._b.copy()
+        """(N, 3) b, rad m / s^2 (row j: b_j, compensated, prefiltered); (B, N, 3) with batch."""
+        return self._out(self._b.copy())

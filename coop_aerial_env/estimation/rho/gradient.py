@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, _Step
+from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, _rows_of, RhoStep
+from coop_aerial_env.estimation.rho.linalg3 import _dot3
 
 
 class RhoGradient(_RhoBase):
@@ -28,18 +29,23 @@ class RhoGradient(_RhoBase):
             omega, so unexcited directions stay put); "none" - always step.
         pe_window, pe_threshold: of the `PEMonitor` (s, rad^2/s).
         omega_cov: angular-rate noise covariance for the PE monitor's compensation (optional).
-        rho0: (N, 3) initial estimate, m (default 0).
+        rho0: (N, 3) initial estimate, m (default 0); with batch (N, 3) or (B, N, 3).
         printed: run eq. 17 as printed (no S(omega)^T factor, consensus against itself, i.e.
             rho <- rho - alpha a_e (v_i - R_ij v_j - omega_i x rho)); diverges; errata test only.
 
+        batch: None (one agent) or B (B agents, rows; `agent_index` an int or (B,) ints; every
+            input and output then has a leading B axis: `batching.py`).
+
     `valid`: True once the PE monitor's windowed lambda_min has reached pe_threshold (latched).
     The estimate then converges at a rate ~ gain * a_e * lambda_min / pe_window per second.
+    `steps`: gradient steps taken since reset (int; (B,) with batch). `a_r`: float, (B,) with
+    batch (0 on the leader's rows).
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, gain: float = 20.0, a_e: float = 1.0,
+    def __init__(self, n_agents: int, agent_index=0, gain: float = 20.0, a_e: float = 1.0,
                  a_r: float = 0.1, step_limit: float = 1.0, gate: str = "full",
                  pe_window: float = 5.0, pe_threshold: float = 0.02, omega_cov=None,
-                 rho0=None, printed: bool = False) -> None:
+                 rho0=None, printed: bool = False, batch: int | None = None) -> None:
         if not gain > 0.0:
             raise ValueError(f"gain must be > 0 s, got {gain!r}")
         if not a_e > 0.0:
@@ -48,21 +54,35 @@ class RhoGradient(_RhoBase):
             raise ValueError(f"a_r must be >= 0, got {a_r!r}")
         if not 0.0 < step_limit < 2.0:
             raise ValueError(f"step_limit must be in (0, 2) (alpha a_e |omega|^2 < 2), got {step_limit!r}")
-        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov)
+        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
         self.gain, self.a_e, self.step_limit = float(gain), float(a_e), float(step_limit)
-        self.a_r = 0.0 if self.agent_index == 0 else float(a_r)
+        self._a_r = np.where(self._idx == 0, 0.0, float(a_r))  # (B,) 1/s^2, 0 for the leader
         self.gate = _check_gate(gate)
         self.printed = bool(printed)
+        # the consensus term (a_r > 0 on some row) reads rho_others
+        self.uses_rho_others = bool(np.any(self._a_r > 0.0))
         self.reset()
 
-    def reset(self) -> None:
-        self._rho = self.rho0.copy()
-        self.pe.reset()
-        self.steps = 0  # gradient steps taken
+    def _fresh_state(self) -> dict:
+        return {"_rho": self._rho0.copy(), "_steps": np.zeros(self._B, dtype=np.int64)}
+
+    def reset(self, rows=None) -> None:
+        """Restart the rows (None: all; else a (B,) bool mask) from rho0."""
+        self.pe.reset(self._reset_state(rows))
+
+    @property
+    def a_r(self):
+        """1/s^2, the consensus weight (0 for the leader); (B,) with batch."""
+        return self._out(self._a_r.copy())
+
+    @property
+    def steps(self):
+        """Gradient steps taken since reset (int; (B,) with batch)."""
+        return self._out(self._steps.copy())
 
     def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
                omega_cov=None) -> None:
-        """One control step.
+        """One control step (with batch every array has a leading B axis).
 
         v, omega: (3,) own end-effector twist in Sigma_{e,i} (m/s, rad/s).
         v_others, omega_others: (N, 3) every agent's end-effector twist in its own Sigma_{e,j}
@@ -71,45 +91,43 @@ class RhoGradient(_RhoBase):
         dt: s, > 0.
         rho_others: (N, 3) or None, row j = rho^j_i as estimated and sent by robot j (only its
             norm is used; NaN rows = not received, no consensus from that robot).
-        omega_cov: (3, 3) (or variance) of this sample's omega noise, for the PE monitor.
+        omega_cov: (3, 3) (or variance) of this sample's omega noise, for the PE monitor; with
+            batch also a (B, 3, 3) stack.
         """
-        v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
-        self._step(_Step(v, omega, v_others, None, psi, dt, omega_cov, None, self._cache), rho_others)
+        x = self._make_step(v, omega, v_others, None, psi, dt, omega_cov)
+        self._step(x, self._rho_others(rho_others))
 
-    def _step(self, x: _Step, rho_others) -> None:
-        """`update` on checked inputs (`_Step`)."""
-        # PE monitor on dt (S^T S - B), B from this sample's omega_cov, else the constructor's
+    def _step(self, x: RhoStep, rho_others) -> None:
+        """`update` on checked inputs: x a `RhoStep` of the B rows, rho_others (B, N, 3) or None."""
+        rho_others = _rows_of(rho_others)
+        # PE monitor (eq. 18) on dt (S^T S - B), B from this sample's omega_cov, else the constructor's
         self.pe._push_once(x.pe_term(self._bias_const), x.dt)
-        if not self._gate_open():
+        gate = self._gate_open()
+        if not gate.any():
             return
-        S = x.S
-        c = x.c  # (N, 3): R_ij v_j - v_i
-        w2 = x.w2
-        alpha = self.gain * x.dt
-        lim = self.step_limit / max(self.a_e * w2, self.a_r, 1e-300)
-        alpha = min(alpha, lim)
+        S = x.S  # (B, 3, 3)
+        c = x.c  # (B, N, 3): R_ij v_j - v_i
+        a_r = self._a_r
+        # the step condition alpha a_e |omega|^2 <= step_limit (and alpha a_r <= step_limit)
+        lim = self.step_limit / np.maximum(np.maximum(self.a_e * x.w2, a_r), 1e-300)
+        alpha = np.minimum(self.gain * x.dt, lim)  # (B,)
         rho = self._rho
+        ST = x.ST
         if self.printed:
             # eq. 17 as printed: rho - alpha a_e (v_i - R v_j - omega x rho), consensus term = 0
-            step = self.a_e * (c + rho @ S.T)
+            step = self.a_e * (c + rho @ ST)
         else:
-            e = c - rho @ S.T  # (N, 3): e_j = c_j - omega x rho_j
+            # eqs. 15-17 corrected: e_j = c_j - omega x rho_j, step_j = a_e S^T e_j - consensus
+            e = c - rho @ ST
             step = self.a_e * (e @ S)  # row j: S^T e_j
-            if self.a_r > 0.0 and rho_others is not None:
-                ro = np.asarray(rho_others, dtype=float)
-                if ro.shape != (self.n_agents, 3):
-                    raise ValueError(
-                        f"rho_others must be shape ({self.n_agents}, 3), currently {ro.shape}")
-                n_own = np.sqrt(np.einsum("ij,ij->i", rho, rho))
-                n_oth = np.sqrt(np.einsum("ij,ij->i", ro, ro))
+            if rho_others is not None and np.any(a_r > 0.0):
+                # consensus a_r (|rho^i_j| - |rho^j_i|) rho^i_j / |rho^i_j| (NaN rows: not received)
+                n_own = np.sqrt(_dot3(rho, rho))  # (B, N)
+                n_oth = np.sqrt(_dot3(rho_others, rho_others))
                 ok = np.isfinite(n_oth) & (n_own > 1e-9) & self._others
-                if ok.any():
-                    k = np.where(ok, (n_own - np.where(ok, n_oth, 0.0)) / np.maximum(n_own, 1e-9), 0.0)
-                    step = step - self.a_r * k[:, None] * rho
-        self._rho = rho + alpha * step * self._mask
-        self.steps += 1
-
-    @property
-    def uses_rho_others(self) -> bool:
-        """The consensus term (a_r > 0) reads rho_others."""
-        return self.a_r > 0.0
+                k = np.where(ok, (n_own - np.where(ok, n_oth, 0.0)) / np.maximum(n_own, 1e-9), 0.0)
+                use = (a_r > 0.0) & ok.any(axis=1)
+                step = np.where(use[:, None, None], step - a_r[:, None, None] * k[:, :, None] * rho, step)
+        new = rho + alpha[:, None, None] * step * self._mask
+        self._rho = np.where(gate[:, None, None], new, rho)
+        self._steps = self._steps + gate

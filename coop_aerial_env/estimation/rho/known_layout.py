@@ -12,8 +12,10 @@ import math
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, _Step
+from coop_aerial_env.estimation.rho.base import _RhoBase, _rows_of, RhoStep
+from coop_aerial_env.estimation.rho.batching import _per_row, _sum_n
 from coop_aerial_env.estimation.rho.filtered_lsq import RhoFilteredLSQ
+from coop_aerial_env.estimation.rho.linalg3 import _swap
 
 
 class RhoLayout(_RhoBase):
@@ -47,7 +49,8 @@ class RhoLayout(_RhoBase):
     informed only through this agent) is left out.
 
     Args:
-        n_agents, agent_index: as `RhoGradient`. layout: (N, 3) grasp points, payload frame, m.
+        n_agents, agent_index: as `RhoGradient`. layout: (N, 3) grasp points, payload frame, m
+            (with batch also (B, N, 3): one layout per row).
         fuse: fuse with the others' angles through the heading (needs rho_others).
         min_information: m^2 rad^2/s, the least information of the angle, I = mean over gamma of
             sum_j t_j^T A t_j (t_j = d rho_j / d gamma), for the own angle to be fitted; the
@@ -56,65 +59,75 @@ class RhoLayout(_RhoBase):
         gamma0: rad, the prior angle (the estimate before the fit is informed).
         fit options (tau, kappa, eig_floor, forgetting, omega_cov, omega_vel_cov, row_std,
         pe_window, pe_threshold) go to the inner `RhoFilteredLSQ`.
+        batch: None or B (rows; `batching.py`): the angle fit, the fusion and the inner fit per row.
 
     `estimate` (N, 3) m; `gamma` this agent's angle (rad, own fit, fused if `fuse`);
     `gamma_local` the own fit alone; `information` (m^2 rad^2/s); `valid`: the own angle's
     information clears its floor, or (fuse) another agent's angle has been received.
-    `pe`: the inner fit's monitor.
+    `pe`: the inner fit's monitor. (With batch: gamma, gamma_local, information, valid (B,).)
     """
 
     _GRID = np.linspace(-math.pi, math.pi, 73)[:-1]
     _C1, _S1, _C2, _S2 = np.cos(_GRID), np.sin(_GRID), np.cos(2 * _GRID), np.sin(2 * _GRID)
 
-    def __init__(self, n_agents: int, agent_index: int = 0, layout=None, fuse: bool = True,
+    def __init__(self, n_agents: int, agent_index=0, layout=None, fuse: bool = True,
                  min_information: float = 0.01, gamma0: float = 0.0, tau: float = 0.25,
                  kappa: float = 4.0, eig_floor: float = 0.005, forgetting: float = 1.0,
                  omega_cov=None, omega_vel_cov=None, row_std=None, pe_window: float = 5.0,
-                 pe_threshold: float = 0.02) -> None:
+                 pe_threshold: float = 0.02, batch: int | None = None) -> None:
         if layout is None:
             raise ValueError("RhoLayout needs layout, the (N, 3) grasp points in the payload frame")
-        lay = np.array(layout, dtype=float)
-        if lay.shape != (int(n_agents), 3) or not np.all(np.isfinite(lay)):
-            raise ValueError(f"layout must be a finite ({n_agents}, 3) array, got shape {lay.shape}")
+        lay_in = np.array(layout, dtype=float)
+        try:
+            lay = _per_row(lay_in, (int(n_agents), 3), batch, "layout")
+        except ValueError:
+            raise ValueError(f"layout must be a finite ({n_agents}, 3) array, got shape {lay_in.shape}") from None
+        if not np.all(np.isfinite(lay)):
+            raise ValueError(f"layout must be a finite ({n_agents}, 3) array, got shape {lay_in.shape}")
         if not min_information > 0.0:
             raise ValueError(f"min_information must be > 0, got {min_information!r}")
-        super().__init__(n_agents, agent_index, None, pe_window, pe_threshold, omega_cov)
-        self.layout = lay
+        super().__init__(n_agents, agent_index, None, pe_window, pe_threshold, omega_cov, batch)
+        self.layout = self._out(lay)
         self.fuse, self.min_information, self.gamma0 = bool(fuse), float(min_information), float(gamma0)
         self.fit = RhoFilteredLSQ(n_agents, agent_index, tau=tau, kappa=kappa, eig_floor=eig_floor,
                                   forgetting=forgetting, omega_cov=omega_cov,
                                   omega_vel_cov=omega_vel_cov, row_std=row_std,
-                                  pe_window=pe_window, pe_threshold=pe_threshold)
+                                  pe_window=pe_window, pe_threshold=pe_threshold, batch=batch)
         self.pe = self.fit.pe
-        self._d = (lay - lay[self.agent_index]) * self._mask  # (N, 3) d_ij, payload frame
-        self._q = np.stack([-self._d[:, 1], self._d[:, 0], np.zeros(self.n_agents)], axis=1)  # Rz(90) d
-        self._d2 = float(np.sum(self._d[:, :2] ** 2))  # sum_j |t_j|^2, m^2
+        N = self.n_agents
+        self._d = (lay - lay[self._rows_all, self._idx][:, None, :]) * self._mask  # (B, N, 3) d_ij, payload frame
+        self._q = np.stack([-self._d[..., 1], self._d[..., 0], np.zeros((self._B, N))], axis=-1)  # Rz(90) d
+        self._d2 = _sum_n(self._d[..., 0] ** 2 + self._d[..., 1] ** 2)  # (B,) sum_j |t_j|^2, m^2
         # d_ji = l_i - l_j = -d_ij: what agent j's rho^j_i is turned onto (x, y components)
-        self._d_ji = (-self._d[:, 0], -self._d[:, 1])
+        self._d_ji = (-self._d[..., 0], -self._d[..., 1])
         self.reset()
 
-    def reset(self) -> None:
-        self.fit.reset()
-        self._gamma_local = self.gamma0
-        self._gamma = self.gamma0
-        self._info = 0.0
-        self._info_floor = self.min_information
-        self._others_gamma = np.full(self.n_agents, np.nan)
-        self._psi = np.zeros(self.n_agents)
+    def _prior_rho(self) -> np.ndarray:
         cg, sg = math.cos(self.gamma0), math.sin(self.gamma0)
-        self._rho = (cg * self._d - sg * self._q) * self._mask
-        self._dirty = False
+        return (cg * self._d - sg * self._q) * self._mask
+
+    def _fresh_state(self) -> dict:
+        B, N = self._B, self.n_agents
+        g0 = np.full(B, self.gamma0)
+        return {"_gamma_local": g0, "_gamma": g0.copy(), "_info": np.zeros(B),
+                "_info_floor": np.full(B, self.min_information), "_others_gamma": np.full((B, N), np.nan),
+                "_psi": np.zeros((B, N)), "_rho": self._prior_rho(), "_dirty": np.zeros(B, dtype=bool)}
+
+    def reset(self, rows=None) -> None:
+        """Restart the rows (None: all; else a (B,) bool mask) at the prior angle gamma0."""
+        self.fit.reset(rows)
+        self._reset_state(rows)
 
     def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
                omega_cov=None, omega_vel_cov=None) -> None:
         """One control step; arguments as `RhoLSQ.update`; rho_others (N, 3), row j = rho^j_i as
-        agent j estimates it (NaN rows: not received), used when `fuse`."""
-        self.fit.update(v, omega, v_others, omega_others, psi, dt, omega_cov=omega_cov,
-                        omega_vel_cov=omega_vel_cov)
-        self._after_fit(np.asarray(psi, dtype=float), rho_others)
+        agent j estimates it (NaN rows: not received), used when `fuse` (with batch (B, N, 3))."""
+        x = self._make_step(v, omega, v_others, None, psi, dt, omega_cov, omega_vel_cov)
+        self._step(x, self._rho_others(rho_others))
 
-    def _step(self, x: _Step, rho_others) -> None:
-        """`update` on checked inputs (`_Step`, as `RhoFilteredLSQ._step`)."""
+    def _step(self, x: RhoStep, rho_others) -> None:
+        """`update` on checked inputs (`RhoStep` of the B rows, rho_others (B, N, 3) or None)."""
+        rho_others = _rows_of(rho_others)
         self.fit._step(x, None)
         self._after_fit(x.psi, rho_others)
 
@@ -124,91 +137,100 @@ class RhoLayout(_RhoBase):
         return self.fuse
 
     def _after_fit(self, psi: np.ndarray, rho_others) -> None:
-        self._psi = psi
+        self._psi = psi.copy()  # (B, N) psi^i_j, rad, for the fusion at the next solve
         if self.fuse and rho_others is not None:
-            ro = np.asarray(rho_others, dtype=float)
-            if ro.shape != (self.n_agents, 3):
-                raise ValueError(f"rho_others must be shape ({self.n_agents}, 3), currently {ro.shape}")
+            ro = rho_others
             # gamma_j with Rz(gamma_j) rho^j_i = d_ji = -d_ij (2-D angle of one vector pair)
-            dx, dy = self._d_ji  # -d_ij's x and y components
-            cr = ro[:, 0] * dy - ro[:, 1] * dx
-            dot = ro[:, 0] * dx + ro[:, 1] * dy
+            dx, dy = self._d_ji  # -d_ij's x and y components (B, N)
+            cr = ro[..., 0] * dy - ro[..., 1] * dx
+            dot = ro[..., 0] * dx + ro[..., 1] * dy
             ok = self._others & np.isfinite(cr) & np.isfinite(dot) & (np.hypot(cr, dot) > 1e-9)
-            g = np.full(self.n_agents, np.nan)
-            g[ok] = np.arctan2(cr[ok], dot[ok])
+            g = np.where(ok, np.arctan2(np.where(ok, cr, 0.0), np.where(ok, dot, 1.0)), np.nan)
             # an agent whose own angle is not informed yet sends the prior: leave it out
-            g[np.abs(np.angle(np.exp(1j * (g - self.gamma0)))) < 1e-12] = np.nan
-            self._others_gamma = g
-        self._dirty = True
+            with np.errstate(invalid="ignore"):
+                prior = np.abs(np.angle(np.exp(1j * (g - self.gamma0)))) < 1e-12
+            self._others_gamma = np.where(prior, np.nan, g)
+        self._dirty = np.ones(self._B, dtype=bool)
 
     def _fit_gamma(self) -> None:
-        A = 0.5 * (self.fit._A + self.fit._A.T)
+        """The own angle gamma_i of every row: least squares on the inner fit's normal equations
+        restricted to rho_j = Rz(-gamma) d_ij (a trigonometric polynomial), grid + Newton."""
+        A = 0.5 * (self.fit._A + _swap(self.fit._A))
         b = self.fit._b
         p, q = self._d, self._q
         # rho_j(g) = cos g p_j - sin g q_j  (= Rz(-g) d_j)
         pA, qA = p @ A, q @ A
-        pAp, qAq, pAq = float((pA * p).sum()), float((qA * q).sum()), float((pA * q).sum())
-        bp = float((b * p).sum())
-        bq = float((b * q).sum())
+        pAp = _sum_n(_sum_n(pA * p))  # (B,) sums over the 3 components, then over j
+        qAq = _sum_n(_sum_n(qA * q))
+        pAq = _sum_n(_sum_n(pA * q))
+        bp = _sum_n(_sum_n(b * p))
+        bq = _sum_n(_sum_n(b * q))
         # J(g) = c^2 pAp - 2 c s pAq + s^2 qAq - 2 (c bp - s bq)
-        self._info = float(qAq + pAp) * 0.5  # mean of t^T A t over g (t_j = -sin g p - cos g q)
-        self._info_floor = max(self.min_information, self.fit.floor * self._d2)
-        if self._info < self._info_floor:
-            self._gamma_local = self.gamma0
-            return
+        self._info = (qAq + pAp) * 0.5  # mean of t^T A t over g (t_j = -sin g p - cos g q)
+        self._info_floor = np.maximum(self.min_information, self.fit._floor() * self._d2)
+        informed = self._info >= self._info_floor
         a1, a2 = 0.5 * (pAp - qAq), -pAq
         b1, b2 = -2.0 * bp, 2.0 * bq
-
-        grid = a1 * self._C2 + a2 * self._S2 + b1 * self._C1 + b2 * self._S1
-        g = float(self._GRID[int(np.argmin(grid))])
-        for _ in range(4):  # Newton on J'(g) = 0
-            d1 = -2 * a1 * math.sin(2 * g) + 2 * a2 * math.cos(2 * g) - b1 * math.sin(g) + b2 * math.cos(g)
-            d2 = -4 * a1 * math.cos(2 * g) - 4 * a2 * math.sin(2 * g) - b1 * math.cos(g) - b2 * math.sin(g)
-            if d2 <= 0.0:
+        grid = (a1[:, None] * self._C2 + a2[:, None] * self._S2 + b1[:, None] * self._C1
+                + b2[:, None] * self._S1)
+        g = self._GRID[np.argmin(grid, axis=1)]
+        going = np.ones(self._B, dtype=bool)
+        for _ in range(4):  # Newton on J'(g) = 0 (a row stops where J'' <= 0)
+            s1, c1, s2, c2 = np.sin(g), np.cos(g), np.sin(2 * g), np.cos(2 * g)
+            d1 = -2 * a1 * s2 + 2 * a2 * c2 - b1 * s1 + b2 * c1
+            d2 = -4 * a1 * c2 - 4 * a2 * s2 - b1 * c1 - b2 * s1
+            going = going & (d2 > 0.0)
+            if not going.any():
                 break
-            g -= d1 / d2
-        self._gamma_local = math.atan2(math.sin(g), math.cos(g))
+            g = np.where(going, g - d1 / np.where(going, d2, 1.0), g)
+        self._gamma_local = np.where(informed, np.arctan2(np.sin(g), np.cos(g)), self.gamma0)
 
-    def _solve(self) -> None:
+    def _solve(self, rows: np.ndarray) -> None:
+        """The angle of the rows (B,) bool: own fit, fused with the others' (`fuse`)."""
+        old = (self._gamma_local, self._info, self._info_floor)
         self._fit_gamma()
         g = self._gamma_local
+        informed = self._info >= self._info_floor
         if self.fuse:
             cand = self._others_gamma - self._psi  # gamma_j - psi^i_j
             ok = np.isfinite(cand)
-            own_w = 2.0 if self._info >= self._info_floor else 0.0
-            s = own_w * math.sin(g) + float(np.sin(cand[ok]).sum())
-            c = own_w * math.cos(g) + float(np.cos(cand[ok]).sum())
-            if own_w > 0.0 or ok.any():
-                g = math.atan2(s, c)
-        self._gamma = g
-        cg, sg = math.cos(g), math.sin(g)
-        self._rho = (cg * self._d - sg * self._q) * self._mask
-        self._dirty = False
+            own_w = np.where(informed, 2.0, 0.0)
+            s = own_w * np.sin(g) + _sum_n(np.where(ok, np.sin(np.where(ok, cand, 0.0)), 0.0))
+            c = own_w * np.cos(g) + _sum_n(np.where(ok, np.cos(np.where(ok, cand, 0.0)), 0.0))
+            g = np.where(informed | ok.any(axis=1), np.arctan2(s, c), g)
+        rho = (np.cos(g)[:, None, None] * self._d - np.sin(g)[:, None, None] * self._q) * self._mask
+        r1 = rows[:, None, None]
+        self._gamma = np.where(rows, g, self._gamma)
+        self._rho = np.where(r1, rho, self._rho)
+        self._gamma_local = np.where(rows, self._gamma_local, old[0])
+        self._info = np.where(rows, self._info, old[1])
+        self._info_floor = np.where(rows, self._info_floor, old[2])
+        self._dirty = self._dirty & ~rows
 
     @property
-    def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j = Rz(-gamma_i) (l_j - l_i) in Sigma_{e,i}, m (row i is 0)."""
+    def gamma(self):
+        """rad, this agent's angle (fused if `fuse`); (B,) with batch."""
         self._fresh()
-        return self._rho.copy()
+        return self._out(self._gamma.copy())
 
     @property
-    def gamma(self) -> float:
+    def gamma_local(self):
+        """rad, the own fit's angle alone; (B,) with batch."""
         self._fresh()
-        return float(self._gamma)
+        return self._out(self._gamma_local.copy())
 
     @property
-    def gamma_local(self) -> float:
+    def information(self):
+        """m^2 rad^2/s, the own angle's information; (B,) with batch."""
         self._fresh()
-        return float(self._gamma_local)
+        return self._out(self._info.copy())
 
     @property
-    def information(self) -> float:
-        self._fresh()
-        return self._info
-
-    @property
-    def valid(self) -> bool:
+    def valid(self):
         """The angle's information clears its floor (own fit used), or - with `fuse` - some other
-        agent's angle is in the fused estimate."""
+        agent's angle is in the fused estimate; bool, (B,) with batch."""
         self._fresh()
-        return self._info >= self._info_floor or (self.fuse and bool(np.isfinite(self._others_gamma).any()))
+        v = self._info >= self._info_floor
+        if self.fuse:
+            v = v | np.isfinite(self._others_gamma).any(axis=1)
+        return self._out(v)

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, _Step
-from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, eigvalsh3
+from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _swap, eigvalsh3
 from coop_aerial_env.estimation.rho.pe_monitor import _WindowSum
-from coop_aerial_env.estimation.rho.rate_noise import _cross_bias
+from coop_aerial_env.estimation.rho.rate_noise import _cross_bias, _cross_cov_rows
 
 
 class RhoLSQ(_RhoBase):
@@ -44,113 +44,123 @@ class RhoLSQ(_RhoBase):
             None; per-sample override in `update`.
         eig_floor: rad^2/s, smallest eigenvalue of A used in the solve.
         pe_window, pe_threshold: the `PEMonitor` (fed with the same compensated matrix).
-        rho0: (N, 3) prior, m.
+        rho0: (N, 3) prior, m (with batch also (B, N, 3)).
+        batch: None or B (rows; `batching.py`). The lazy solve runs on the rows with new
+            samples only (closed-form inverse where every direction is excited, an eigen-
+            decomposition on the others).
 
     `valid`: True once eq. 18 has held (the PE monitor's windowed, compensated lambda_min
-    >= pe_threshold; latched). `observed` -> (3, 3) projector onto the directions in the solve.
+    >= pe_threshold; latched). `observed` -> (3, 3) projector onto the directions in the solve ((B, 3, 3) with batch).
     """
 
-    def __init__(self, n_agents: int, agent_index: int = 0, mode: str = "recursive",
+    def __init__(self, n_agents: int, agent_index=0, mode: str = "recursive",
                  forgetting: float = 1.0, window: float = 10.0, compensate: bool = True,
                  omega_cov=None, omega_vel_cov=None, eig_floor: float | None = None,
-                 pe_window: float = 5.0, pe_threshold: float = 0.02, rho0=None) -> None:
+                 pe_window: float = 5.0, pe_threshold: float = 0.02, rho0=None,
+                 batch: int | None = None) -> None:
         if mode not in ("recursive", "window"):
             raise ValueError(f"mode must be 'recursive' or 'window', got {mode!r}")
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         if not window > 0.0:
             raise ValueError(f"window must be > 0 s, got {window!r}")
-        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov)
+        super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
         self.mode, self.forgetting, self.window = mode, float(forgetting), float(window)
         self.compensate = bool(compensate)
         self.omega_vel_cov = None if omega_vel_cov is None else self._cross_cov(omega_vel_cov)
         self.eig_floor = float(pe_threshold if eig_floor is None else eig_floor)
         if not self.eig_floor > 0.0:
             raise ValueError(f"eig_floor must be > 0 rad^2/s, got {eig_floor!r}")
+        self._win = _WindowSum(self.window, ((3, 3), (self.n_agents, 3)), self._B) if mode == "window" else None
         self.reset()
 
     @staticmethod
     def _cross_cov(c) -> np.ndarray:
+        """A constant (3, 3) E[n_w n_v^T] (rad m / s^2), checked finite."""
         c = np.asarray(c, dtype=float)
         if c.shape != (3, 3) or not np.isfinite(c).all():
             raise ValueError(f"omega_vel_cov must be a finite (3, 3) matrix, got {c!r}")
         return c
 
-    def reset(self) -> None:
-        self._A = np.zeros((3, 3))
-        self._b = np.zeros((self.n_agents, 3))
-        self._win = _WindowSum(self.window, (self._A, self._b))
-        self._dirty = True
-        self._rho = self.rho0.copy()
-        self._proj = np.zeros((3, 3))
-        self.pe.reset()
+    def _fresh_state(self) -> dict:
+        B, N = self._B, self.n_agents
+        return {"_A": np.zeros((B, 3, 3)), "_b": np.zeros((B, N, 3)), "_dirty": np.zeros(B, dtype=bool),
+                "_rho": self._rho0.copy(), "_proj": np.zeros((B, 3, 3))}
+
+    def reset(self, rows=None) -> None:
+        """Forget the rows' samples (None: all; else a (B,) bool mask); their estimate is rho0."""
+        m = self._reset_state(rows)
+        if self._win is not None:
+            self._win.reset(m)
+            self._A, self._b = self._win.sums
+        self.pe.reset(m)
 
     def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
                omega_cov=None, omega_vel_cov=None) -> None:
         """One control step; arguments as `RhoGradient.update` (omega_others, rho_others unused),
-        plus omega_vel_cov, this sample's (3, 3) E[n_w n_v^T] (overrides the constructor's)."""
-        v, omega, v_others, _, psi = self._check(v, omega, v_others, omega_others, psi, dt)
-        cross = None if (omega_vel_cov is None or not self.compensate) else self._cross_cov(omega_vel_cov)
-        self._step(_Step(v, omega, v_others, None, psi, dt, omega_cov, cross, self._cache), rho_others)
+        plus omega_vel_cov, this sample's (3, 3) E[n_w n_v^T] (overrides the constructor's; with
+        batch also a (B, 3, 3) stack)."""
+        cross = omega_vel_cov if self.compensate else None
+        self._step(self._make_step(v, omega, v_others, None, psi, dt, omega_cov, cross), None)
 
-    def _step(self, x: _Step, rho_others) -> None:
-        """`update` on checked inputs (`_Step`)."""
+    def _step(self, x: RhoStep, rho_others) -> None:
+        """`update` on checked inputs (`RhoStep` of the B rows; rho_others ignored)."""
         dt = x.dt
-        s = (x.c @ x.S) * self._mask  # row j: S^T c_j
+        s = (x.c @ x.S) * self._mask  # (B, N, 3), row j: S^T c_j
         Mc_dt = x.pe_term(self._bias_const)  # dt (S^T S - B), dt S^T S without a covariance
         if self.compensate:
             Mdt = Mc_dt
             cross = self.omega_vel_cov if x.omega_vel_cov is None else x.omega_vel_cov
-            if cross is not None:
-                s = s - _cross_bias(cross)[None, :] * self._mask
+            if cross is not None:  # E[n_w x n_v], the right-hand side's errors-in-variables term
+                s = s - _cross_bias(cross)[..., None, :] * self._mask
         else:
             Mdt = x.M * dt
         self.pe._push_once(Mc_dt, dt)  # eq. 18 on the compensated matrix whatever the fit does
         sdt = s * dt
-        if self.mode == "recursive":
+        if self._win is None:  # recursive: A <- f A + dt (S^T S - B), b <- f b + dt (S^T c - beta)
             if self.forgetting < 1.0:
-                self._A *= self.forgetting
-                self._b *= self.forgetting
-            self._A += Mdt
-            self._b += sdt
+                self._A = self._A * self.forgetting
+                self._b = self._b * self.forgetting
+            self._A = self._A + Mdt
+            self._b = self._b + sdt
         else:
             self._win.push((Mdt, sdt), dt)
             self._A, self._b = self._win.sums
-        self._dirty = True
+        self._dirty = np.ones(self._B, dtype=bool)
 
-    def _solve(self) -> None:
-        A = 0.5 * (self._A + self._A.T)
-        if eigvalsh3(A)[0] >= self.eig_floor:  # every direction excited: plain solve
+    def _solve(self, rows: np.ndarray) -> None:
+        """Solve A rho_j = b_j on the rows (B,) bool, along the directions with eigenvalue >= eig_floor."""
+        A = 0.5 * (self._A + _swap(self._A))
+        full = rows & (eigvalsh3(A)[:, 0] >= self.eig_floor)  # every direction excited: plain solve
+        part = rows & ~full
+        if full.all():
             self._rho = (self._b @ _inv3(A)) * self._mask  # A^-1 symmetric: rows b_j^T A^-1
-            self._proj = _I3.copy()
-            self._dirty = False
-            return
-        lam, V = np.linalg.eigh(A)
-        keep = lam >= self.eig_floor
-        if keep.any():
-            Vk = V[:, keep]
-            inv = (Vk / lam[keep]) @ Vk.T
-            resid = self._b - self.rho0 @ A  # A symmetric: (A rho0_j)^T = rho0_j^T A
-            self._rho = (self.rho0 + resid @ inv) * self._mask
-            self._proj = Vk @ Vk.T
+            self._proj = np.broadcast_to(_I3, A.shape).copy()
         else:
-            self._rho = self.rho0.copy()
-            self._proj = np.zeros((3, 3))
-        self._dirty = False
-
-    @property
-    def estimate(self) -> np.ndarray:
-        """(N, 3) rho^i_j in Sigma_{e,i}, m (row i is 0); unexcited directions hold rho0."""
-        self._fresh()
-        return self._rho.copy()  # the lazy solve first; otherwise as `_RhoBase.estimate`
+            rho, proj = self._rho.copy(), self._proj.copy()
+            if full.any():
+                rho[full] = (self._b[full] @ _inv3(A[full])) * self._mask[full]
+                proj[full] = _I3
+            if part.any():  # the excited directions only; the others keep rho0
+                Ap, r0 = A[part], self._rho0[part]
+                lam, V = np.linalg.eigh(Ap)
+                keep = lam >= self.eig_floor
+                Vk = V * keep[:, None, :]  # the kept eigenvectors, the others zeroed
+                inv = (Vk / np.where(keep, lam, 1.0)[:, None, :]) @ _swap(Vk)
+                resid = self._b[part] - r0 @ Ap  # A symmetric: (A rho0_j)^T = rho0_j^T A
+                sol = (r0 + resid @ inv) * self._mask[part]
+                rho[part] = np.where(keep.any(axis=1)[:, None, None], sol, r0)
+                proj[part] = Vk @ _swap(Vk)
+            self._rho, self._proj = rho, proj
+        self._dirty = self._dirty & ~rows
 
     @property
     def observed(self) -> np.ndarray:
-        """(3, 3) projector onto the directions of Sigma_{e,i} the fit used."""
+        """(3, 3) projector onto the directions of Sigma_{e,i} the fit used ((B, 3, 3) with batch)."""
         self._fresh()
-        return self._proj.copy()
+        return self._out(self._proj.copy())
 
     @property
     def normal_matrix(self) -> np.ndarray:
-        """(3, 3) A (rad^2/s)."""
-        return self._A.copy()
+        """(3, 3) A (rad^2/s); (B, 3, 3) with batch."""
+        return self._out(self._A.copy())
