@@ -1,7 +1,7 @@
 """The estimation pipeline's shared-work paths give exactly (bit for bit) what the methods' public
 `update`s give on the same inputs.
 
-The pipeline forms some terms once per agent step instead of once per method: one `rho._Step`
+The pipeline forms some terms once per agent step instead of once per method: one `rho.RhoStep`
 for every rho method (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias, the PE sample),
 one PE monitor shared by the rho methods whose monitors see the same samples, one evaluation of
 the model terms (p = M v, C^T v - g) for both momentum observers, and the heading methods'
@@ -117,11 +117,11 @@ def test_pipeline_shares_the_identical_pe_monitors(run):
     assert len({id(ref[r].pe) for r in RHOS}) == len(RHOS)  # the stand-alone ones are separate
 
 
-def test_pipeline_shares_the_prefilter_of_fits_in_the_same_state(run):
-    """rho_lsq_filtered and rho_layout's inner fit (same tau, same samples) end each step with the
-    very same prefiltered state; the stand-alone ones hold equal but separate arrays."""
+def test_fits_in_the_same_state_hold_equal_prefilters(run):
+    """rho_lsq_filtered and rho_layout's inner fit (same tau, same samples) end each step with equal
+    prefiltered states, in the pipeline and stand-alone. (The pipeline no longer shares the very
+    arrays between them: the batched prefilter is a handful of (B, ...) array operations.)"""
     ag, ref = run["ag"], run["ref"]
-    a, b = ag.methods["rho_lsq_filtered"], ag.methods["rho_layout"].fit
-    assert a._wf is b._wf and a._cf is b._cf and a._P is b._P
-    ra, rb = ref["rho_lsq_filtered"], ref["rho_layout"].fit
-    assert ra._wf is not rb._wf and np.array_equal(ra._wf, rb._wf)
+    for a, b in ((ag.methods["rho_lsq_filtered"], ag.methods["rho_layout"].fit),
+                 (ref["rho_lsq_filtered"], ref["rho_layout"].fit)):
+        assert np.array_equal(a._wf, b._wf) and np.array_equal(a._cf, b._cf) and np.array_equal(a._P, b._P)
