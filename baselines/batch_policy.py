@@ -51,7 +51,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from coop_aerial_env.estimation.pipeline import PipelineConfig
+from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 from baselines.inverse_kinematics import ArmInverseKinematics
@@ -61,7 +61,7 @@ from baselines.sliding_mode import (ControlTarget, PayloadModel, SlidingModeCont
                                     ThrustCascade, roll_projection)
 from baselines.state_filter import AgentStateFilter, FilteredState, FilterParams
 
-__all__ = ["VARIANTS", "KINEMATICS", "NOMINAL_MASS", "PayloadPrior", "BatchBaselinePolicy"]
+__all__ = ["VARIANTS", "KINEMATICS", "NOMINAL_MASS", "PayloadPrior", "TeamArrays", "BatchBaselinePolicy"]
 
 KINEMATICS = ("estimated", "layout")
 NOMINAL_MASS = 0.5  # kg, the `nominal` variant's payload mass (and every variant's prior)
@@ -95,6 +95,57 @@ def check_options(variant: str, nominal_mass: float, kinematics: str | None) -> 
     return kinematics
 
 
+@dataclasses.dataclass
+class TeamArrays:
+    """Estimates of K teams in the batched pipeline's form (the fields `control` reads): mass
+    (K, N) kg, com (K, N, 2) m payload frame, shares (K, N, N), rho (K, N, N, 3) m own gripper
+    frame, heading (K, N, N) rad, valid {quantity: (K, N) bool}."""
+
+    mass: np.ndarray
+    com: np.ndarray
+    shares: np.ndarray
+    rho: np.ndarray
+    heading: np.ndarray
+    valid: dict
+
+    @classmethod
+    def stack(cls, teams: list, n: int) -> "TeamArrays":
+        """The `TeamEstimates` of K teams (None: a team without estimates - NaN, not valid)."""
+        shapes = {"mass": (), "com": (2,), "shares": (n,), "rho": (n, 3), "heading": (n,)}
+        fields = {f: np.full((len(teams), n) + shape, np.nan) for f, shape in shapes.items()}
+        valid: dict = {}
+        for k, team in enumerate(teams):
+            if team is None:
+                continue
+            for i, a in enumerate(team.agents):
+                for f in shapes:
+                    fields[f][k, i] = getattr(a, f)
+                for name, ok in a.valid.items():
+                    valid.setdefault(name, np.zeros((len(teams), n), dtype=bool))[k, i] = bool(ok)
+        return cls(valid=valid, **fields)
+
+
+class _TeamPipelines:
+    """K `EstimationPipeline`s, one per team, in the form `BatchBaselinePolicy.estimate` drives:
+    `reset(obs, teams)`, `update(obs, teams) -> [TeamEstimates | None]` ((K, N, D) observations,
+    (K,) bool masks). (Stands in for the batched pipeline.)"""
+
+    def __init__(self, env, config: PipelineConfig, n_teams: int):
+        self.config = config
+        self.agent_names = list(env.possible_agents)
+        self.pipelines = [EstimationPipeline(env, config) for _ in range(n_teams)]
+
+    def _obs(self, obs, k: int) -> dict:
+        return dict(zip(self.agent_names, obs[k]))
+
+    def reset(self, obs: np.ndarray, teams: np.ndarray) -> None:
+        for k in np.flatnonzero(teams):
+            self.pipelines[k].reset(self._obs(obs, k))
+
+    def update(self, obs: np.ndarray, teams: np.ndarray) -> list:
+        return [p.update(self._obs(obs, k)) if on else None for k, (p, on) in enumerate(zip(self.pipelines, teams))]
+
+
 def _rot_z(psi: np.ndarray) -> np.ndarray:
     """(B, 3, 3) rotations by psi (B,) rad about z."""
     c, s = np.cos(psi), np.sin(psi)
@@ -107,20 +158,25 @@ class BatchBaselinePolicy:
     """The decentralised baseline policy for K teams of N agents (module docstring).
 
     Args: env (the static facts of `BaselinePolicy`: possible_agents, dt, grasp_points, vehicle,
-    action_mode, obs_slices, scenario, noise - a `vector_env`, a `parallel_env` or a namespace of
-    them), variant (a `VARIANTS` name; this class runs no estimator itself: `control` takes the
-    estimates), n_teams K (default: the vector env's num_envs, else 1), gains, filter_params,
-    nominal_mass (kg), kinematics ("layout" | "estimated"), smoothing (rad/s; None disables),
-    consistent_roll (`thrust` mode) - as `BaselinePolicy`.
+    action_mode, obs_slices, scenario, noise, and model for the estimators - a `vector_env`, a
+    `parallel_env` or a namespace of them), variant (a `VARIANTS` name: its estimators, run per
+    team by `estimate`; `nominal` runs none), n_teams K (default: the vector env's num_envs, else
+    1), gains, filter_params, nominal_mass (kg), kinematics ("layout" | "estimated"), smoothing
+    (rad/s; None disables), consistent_roll (`thrust` mode) - as `BaselinePolicy`; own_pipeline
+    (False: no estimators here, `control` takes the estimates - `BaselinePolicy` runs its own).
 
-    `act(obs (K, N, D), estimates=None) -> (K, N, A) float32` in [-1, 1]; `stats` after each step:
-    saturated (K, N) bool, tilt (K, N) rad; `state` the filtered `FilteredState` of the B rows.
+    `act(obs (K, N, D), estimates=None) -> (K, N, A) float32` in [-1, 1]: with estimates None,
+    `estimate(obs)` then `control(obs)`; with estimates given, `control(obs, estimates)` alone.
+    `estimate(obs)` updates every team's estimators (a team's first step after `reset` restarts
+    them: no estimates that step) and returns the `estimates` (`TeamArrays`, or None); `stats`
+    after each step: saturated (K, N) bool, tilt (K, N) rad; `state` the filtered `FilteredState`
+    of the B rows.
     """
 
     def __init__(self, env, variant: str = "paper", n_teams: int | None = None,
                  gains: SlidingModeGains | None = None, filter_params: FilterParams | None = None,
                  nominal_mass: float = NOMINAL_MASS, kinematics: str | None = None,
-                 smoothing: float | None = 2.0, consistent_roll: bool = True):
+                 smoothing: float | None = 2.0, consistent_roll: bool = True, own_pipeline: bool = True):
         self.kinematics = check_options(variant, nominal_mass, kinematics)
         self.variant = variant
         if n_teams is None:
@@ -172,8 +228,10 @@ class BatchBaselinePolicy:
         self.mass_limit = max(extra_lift / GRAVITY, 0.0)
         use_roll = consistent_roll and self.mode == "thrust"
         self.roll_projection = roll_projection(self.yaws) if use_roll else None
-        self.pipeline = None  # the estimates come in through `control`
-        self.estimates = None
+        make_cfg = VARIANTS[variant] if own_pipeline else None
+        self.pipeline = _TeamPipelines(env, make_cfg(), K) if make_cfg is not None else None
+        self.estimates: TeamArrays | None = None
+        self._estimating = np.zeros(K, dtype=bool)  # the team's estimators have started since reset
         self.state: FilteredState | None = None
         self.stats: dict = {}
         self._started = np.zeros(K, dtype=bool)  # the team has had its first step since reset
@@ -189,21 +247,43 @@ class BatchBaselinePolicy:
                 raise ValueError(f"teams must be None or a bool array of shape ({self.k},), currently {teams!r}"[:300])
         rows = np.repeat(mask, self.n)
         self._started[mask] = False
+        self._estimating[mask] = False
         self.frame.reset(rows)
         self.smoother.reset(rows)
         self.planner.reset(mask)
 
     def act(self, observations, estimates=None) -> np.ndarray:
-        """Actions (K, N, A) float32 in [-1, 1] for observations (K, N, D) (`control`)."""
+        """Actions (K, N, A) float32 in [-1, 1] for observations (K, N, D): `estimate` then
+        `control`, or with `estimates` given `control(observations, estimates)`."""
+        if estimates is None:
+            self.estimate(observations)
+            estimates = self.estimates
         return self.control(observations, estimates)
+
+    def estimate(self, observations) -> TeamArrays | None:
+        """The estimation half of `act`: every team's estimators (restarted on the team's first
+        step after `reset`), their estimates kept in `estimates` and returned (None without
+        estimators or before any team has an update)."""
+        obs = self._observations(observations)
+        if self.pipeline is None:
+            self.estimates = None
+            return None
+        fresh = ~self._estimating
+        if fresh.any():
+            self.pipeline.reset(obs, fresh)
+        teams = self.pipeline.update(obs, ~fresh) if not fresh.all() else []
+        self._estimating[:] = True
+        self.estimates = TeamArrays.stack(teams, self.n) if any(t is not None for t in teams) else None
+        return self.estimates
 
     def control(self, observations, estimates=None) -> np.ndarray:
         """One control step of every row: filter, frame relation, plan, IK, eqs. 34-36, cascade or
-        wrench clip (module docstring); estimates as described there (None: the prior)."""
-        obs = np.asarray(observations, dtype=float)
+        wrench clip (module docstring). estimates: as described there; None: `self.estimates`
+        when this policy runs its own estimators, else the prior."""
+        obs = self._observations(observations)
+        if estimates is None and self.pipeline is not None:
+            estimates = self.estimates
         K, N, B = self.k, self.n, self.rows
-        if obs.ndim != 3 or obs.shape[:2] != (K, N) or obs.shape[2] < self.obs_dim:
-            raise ValueError(f"observations must be shape ({K}, {N}, {self.obs_dim}), currently {obs.shape}")
         o = obs.reshape(B, -1)
         s = self.slices
         started_rows = np.repeat(self._started, N)
@@ -264,6 +344,12 @@ class BatchBaselinePolicy:
         self._started[:] = True
         self.stats = {"saturated": saturated.reshape(K, N), "tilt": tilt.reshape(K, N)}
         return np.clip(a, -1.0, 1.0).astype(np.float32).reshape(K, N, -1)
+
+    def _observations(self, observations) -> np.ndarray:
+        obs = np.asarray(observations, dtype=float)
+        if obs.ndim != 3 or obs.shape[:2] != (self.k, self.n) or obs.shape[2] < self.obs_dim:
+            raise ValueError(f"observations must be shape ({self.k}, {self.n}, {self.obs_dim}), currently {obs.shape}")
+        return obs
 
     def _filter(self, q_meas, qdot_meas, tau, fresh) -> FilteredState:
         """The Kalman filter's step: rows of `fresh` (B,) restart from their measurement, the

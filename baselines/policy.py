@@ -66,33 +66,11 @@ import numpy as np
 from coop_aerial_env.estimation.pipeline import EstimationPipeline, TeamEstimates
 
 from baselines.batch_policy import (KINEMATICS, NOMINAL_MASS, VARIANTS, BatchBaselinePolicy, PayloadPrior,
-                                    check_options)
+                                    TeamArrays, check_options)
 from baselines.sliding_mode import SlidingModeGains
 from baselines.state_filter import FilteredState, FilterParams
 
 __all__ = ["VARIANTS", "KINEMATICS", "NOMINAL_MASS", "PayloadPrior", "BaselinePolicy", "make_policy"]
-
-
-@dataclasses.dataclass
-class _TeamArrays:
-    """A `TeamEstimates` in the batched policy's form, K = 1: mass (1, N), com (1, N, 2), shares
-    (1, N, N), rho (1, N, N, 3), heading (1, N, N), valid {quantity: (1, N) bool}."""
-
-    mass: np.ndarray
-    com: np.ndarray
-    shares: np.ndarray
-    rho: np.ndarray
-    heading: np.ndarray
-    valid: dict
-
-    @classmethod
-    def of(cls, team: TeamEstimates) -> "_TeamArrays":
-        agents = team.agents
-        quantities = set().union(*(a.valid for a in agents))
-        valid = {name: np.array([[bool(a.valid.get(name, False)) for a in agents]]) for name in quantities}
-        rows = {f: np.array([[getattr(a, f) for a in agents]], dtype=float) for f in ("mass", "com", "shares", "rho",
-                                                                                      "heading")}
-        return cls(valid=valid, **rows)
 
 
 class BaselinePolicy:
@@ -118,7 +96,7 @@ class BaselinePolicy:
         self.variant = variant
         self.agent_names = list(env.possible_agents)
         self.controller = BatchBaselinePolicy(env, variant, 1, gains, filter_params, nominal_mass, kinematics,
-                                              smoothing, consistent_roll)
+                                              smoothing, consistent_roll, own_pipeline=False)
         make_cfg = VARIANTS[variant]
         self.pipeline = EstimationPipeline(env, make_cfg()) if make_cfg is not None else None
         self.roll_projection = self.controller.roll_projection
@@ -167,7 +145,7 @@ class BaselinePolicy:
     def control(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The control half of `act` (after `estimate`): filter, plan, consistent roll, controller."""
         obs = np.stack([np.asarray(observations[name], dtype=float) for name in self.agent_names])[None]
-        est = _TeamArrays.of(self.estimates) if self.estimates is not None else None
+        est = TeamArrays.stack([self.estimates], len(self.agent_names)) if self.estimates is not None else None
         actions = self.controller.control(obs, est)[0]
         self.stats = {key: value[0] for key, value in self.controller.stats.items()}
         return dict(zip(self.agent_names, actions))

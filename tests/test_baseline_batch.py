@@ -243,7 +243,7 @@ def test_estimates_are_bounded_per_row_as_the_single_agent_controller():
                                    for k in ("possible_agents", "dt", "grasp_points", "vehicle", "action_mode",
                                              "obs_slices", "scenario", "noise")})
     kt, n = 4, len(env.possible_agents)
-    policy = BatchBaselinePolicy(env, "paper", n_teams=kt)
+    policy = BatchBaselinePolicy(env, "nominal", n_teams=kt)
     rng = np.random.default_rng(3)
     est = {"mass": rng.normal(0.5, 2.0, (kt, n)), "com": rng.normal(0, 0.6, (kt, n, 2)),
            "shares": rng.normal(0.3, 0.4, (kt, n, n)),
@@ -319,3 +319,40 @@ def test_baseline_policy_acts_as_before_issue_16(action_mode, variant, kinematic
     assert worst <= 1e-6, worst
     if variant != "nominal":
         assert valid > 0, "the estimates never became valid: the test did not exercise them"
+
+
+def test_own_estimators_per_team_act_as_baseline_policy(data_dir):
+    """BatchBaselinePolicy("paper") runs each team's estimators (restarted with the team) and acts
+    per team as BaselinePolicy("paper") on the single env with that team's seed; the estimates
+    (shares valid from step ~121) reach the controller."""
+    scenario, k, steps, reset_at = str(data_dir / "baseline_three_triangle_short.toml"), 2, 140, 30
+    venv = coop_aerial_env.vector_env(scenario, num_envs=k, noise="paper")
+    policy = BatchBaselinePolicy(venv, "paper")
+    obs, _ = venv.reset(seed=SEED)
+    policy.reset()
+    actions, valid = [], 0
+    for t in range(steps):
+        if t == reset_at:
+            obs, _ = venv.reset(options={"reset_mask": np.array([False, True])})
+            policy.reset(np.array([False, True]))
+        actions.append(policy.act(obs))
+        if policy.estimates is not None:
+            valid += int(policy.estimates.valid.get("shares", np.zeros(1, bool)).sum())
+        obs, *_ = venv.step(actions[-1])
+    venv.close()
+    assert valid > 0
+    worst = 0.0
+    for team in range(k):
+        env = coop_aerial_env.parallel_env(scenario, noise="paper")
+        single = BaselinePolicy(env, "paper")
+        obs, _ = env.reset(seed=SEED + team)
+        single.reset()
+        for t in range(steps):
+            if t == reset_at and team == 1:
+                obs, _ = env.reset()
+                single.reset()
+            acts = single.act(obs)
+            worst = max(worst, _rel(np.stack([acts[a] for a in env.possible_agents]), actions[t][team]))
+            obs, *_ = env.step(acts)
+        env.close()
+    assert worst <= 1e-9, worst
