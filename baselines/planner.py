@@ -218,9 +218,12 @@ class PayloadPlanner:
         self._w = 2 * np.pi * m.pe_frequency
         self._yaw_amp, self._tilt_amp = float(m.pe_yaw_amplitude), float(m.pe_tilt_amplitude)
         self._ez = np.array([0.0, 0.0, 1.0])
-        self._k_yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # skew(ez)
         a = self.mission.tilt_axis
-        self._k_tilt = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])  # skew(tilt axis)
+        # Rodrigues' terms of the two swing axes: (S(u), S(u) S(u)) for u = e_z, the tilt axis
+        k_yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        k_tilt = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        self._rodrigues = ((k_yaw, k_yaw @ k_yaw), (k_tilt, k_tilt @ k_tilt))
+        self._eye = np.eye(3)
         n = 1 if self.batch is None else self.batch
         self._last_t = np.full(n, np.nan)   # the last call's time per team (memo)
         self._last = None                    # its (reference, alpha) (K-row arrays)
@@ -292,9 +295,9 @@ class PayloadPlanner:
             wt, wt2 = w * tp, 2 * w * tp
             yaw, yaw_d, yaw_dd = A * np.sin(wt), A * w * np.cos(wt), -A * w * w * np.sin(wt)
             tilt, tilt_d, tilt_dd = B * np.sin(wt2), 2 * w * B * np.cos(wt2), -4 * w * w * B * np.sin(wt2)
-            K1, K2 = self._k_yaw, self._k_tilt
-            r_yaw = np.eye(3) + np.sin(yaw)[:, None, None] * K1 + (1 - np.cos(yaw))[:, None, None] * (K1 @ K1)
-            r_tilt = np.eye(3) + np.sin(tilt)[:, None, None] * K2 + (1 - np.cos(tilt))[:, None, None] * (K2 @ K2)
+            (K1, K11), (K2, K22) = self._rodrigues  # rotation about u by a: I + sin a S(u) + (1 - cos a) S(u)^2
+            r_yaw = self._eye + np.sin(yaw)[:, None, None] * K1 + (1 - np.cos(yaw))[:, None, None] * K11
+            r_tilt = self._eye + np.sin(tilt)[:, None, None] * K2 + (1 - np.cos(tilt))[:, None, None] * K22
             R = r_yaw @ r_tilt
             ra = _mv(r_yaw, mis.tilt_axis)
             om = yaw_d[:, None] * self._ez + tilt_d[:, None] * ra

@@ -196,6 +196,26 @@ def test_stateful_stages_equal_batch_one_per_row(flight):
     assert worst <= REL, worst
 
 
+def test_planner_reference_is_the_mission_at_every_time():
+    """PayloadPlanner.reference (Mission.at over a batch of times) equals sim/mission.py's Mission.at
+    time by time, in both phases, with a tilt swing, within 1e-12 relative."""
+    from coop_aerial_env.sim.mission import Mission
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    worst = 0.0
+    for scenario in (load_scenario("three_triangle").with_mission(pe_tilt_amplitude=0.17), load_scenario("two_bar")):
+        mission, planner = Mission(scenario), PayloadPlanner(scenario, batch=5)
+        m = scenario.mission
+        t = np.concatenate([np.linspace(0.0, m.pe_duration + 30.0, 397), [m.pe_duration, m.pe_duration - 1e-9]])
+        ref = planner.reference(t)
+        for j, tj in enumerate(t):
+            one = mission.at(float(tj))
+            for f in ("position", "rotation", "linear_velocity", "angular_velocity", "linear_acceleration"):
+                worst = max(worst, _rel(getattr(ref, f)[j], getattr(one, f)))
+            assert ref.phase[j] == one.phase
+    assert worst <= REL, worst
+
+
 # ------------------------------------------------------------------ (2) the vector env = single envs
 def test_vector_env_teams_fly_as_single_envs_with_their_seeds(flight):
     """Team k (seed SEED + k in the vector env) acts as BaselinePolicy on parallel_env reset with
