@@ -1,13 +1,17 @@
 """The scripted baseline over a batch of teams: `BatchBaselinePolicy`, K teams x N agents at once.
 
-    venv = coop_aerial_env.vector_env("two_bar", num_envs=64)
-    policy = BatchBaselinePolicy(venv, "nominal")
+    venv = coop_aerial_env.vector_env("two_bar", num_envs=64)        # autoreset_mode="next_step"
+    policy = BatchBaselinePolicy(venv, "paper")
     obs, infos = venv.reset(seed=0); policy.reset()
-    started = np.zeros(64, dtype=bool)
+    ended = np.zeros(64, dtype=bool)
     for _ in range(1000):
         obs, rewards, terms, truncs, infos = venv.step(policy.act(obs))
-        policy.reset(started)   # next_step autoreset: this obs is the first of the ended teams' new episode
-        started = terms[:, 0] | truncs[:, 0]
+        if ended.any():
+            policy.reset(ended)  # the step after a team's last one returned its new episode's first obs
+        ended = terms[:, 0] | truncs[:, 0]
+
+(With `autoreset_mode="same_step"` the ending step itself returns the new episode's first
+observation: reset those teams right after it.)
 
 The method is the one of `baselines.policy` (its module docstring: decentralisation, the messages,
 the static facts, the estimates used, the variants), computed for B = K N agent rows at once, row

@@ -240,6 +240,43 @@ def test_vector_env_teams_fly_as_single_envs_with_their_seeds(flight):
     assert worst <= 1e-9, worst
 
 
+def test_next_step_autoreset_as_documented():
+    """The module docstring's loop (reset the teams that ended on the step after their last one) with
+    the vector env's next_step autoreset: every team's episodes act as BaselinePolicy on the single
+    env, reset there after each episode (the vector env's action on a last observation is ignored)."""
+    k, steps, cycles = 2, 110, 50
+    venv = coop_aerial_env.vector_env("two_bar", num_envs=k, noise="paper", max_cycles=cycles)
+    policy = BatchBaselinePolicy(venv, "nominal")
+    obs, _ = venv.reset(seed=SEED)
+    policy.reset()
+    ended, actions, last = np.zeros(k, dtype=bool), [], []
+    for _ in range(steps):
+        actions.append(policy.act(obs))
+        last.append(ended.copy())  # this action is ignored: the team is being reset
+        obs, _, terms, truncs, _ = venv.step(actions[-1])
+        if ended.any():
+            policy.reset(ended)
+        ended = terms[:, 0] | truncs[:, 0]
+    venv.close()
+    assert np.array(last).sum() == 2 * k  # two episode ends per team
+    worst = 0.0
+    for team in range(k):
+        env = coop_aerial_env.parallel_env("two_bar", noise="paper", max_cycles=cycles)
+        single = BaselinePolicy(env, "nominal")
+        obs, _ = env.reset(seed=SEED + team)
+        single.reset()
+        for t in range(steps):
+            if last[t][team]:
+                obs, _ = env.reset()
+                single.reset()
+                continue
+            acts = single.act(obs)
+            worst = max(worst, _rel(np.stack([acts[a] for a in env.possible_agents]), actions[t][team]))
+            obs, *_ = env.step(acts)
+        env.close()
+    assert worst <= 1e-9, worst
+
+
 # ------------------------------------------------------------------ estimates, bounded per row
 def _bounded_one_agent(est, i, prior_mass, radius, mass_limit, n):
     """The single-agent controller's bounds before issue 16 (AgentController._payload), one agent."""
