@@ -37,7 +37,10 @@ class RhoStep:
         omega_cov: None or (B, 3, 3) this sample's omega noise covariance (rad^2/s^2), each row
             finite with a non-negative diagonal.
         omega_vel_cov: None or (B, 3, 3) E[n_w n_v^T] of the own twist noise (rad m / s^2); read by
-            `RhoLSQ` (compensate=True), `RhoFilteredLSQ` and `RhoLayout`, ignored by the others.
+            `RhoLSQ` (compensate=True), `RhoFilteredLSQ` and `RhoLayout` (its inner fit), ignored
+            by the others. It is a plain attribute: a pipeline may reassign it between methods
+            (the per-agent pipeline passed it only to methods with an `omega_vel_cov` attribute,
+            i.e. not to `RhoLayout`); the cached terms do not depend on it.
 
     Terms: `S` (B, 3, 3) S(omega); `ST` its transpose; `M` (B, 3, 3) S^T S, rad^2/s^2; `w2` (B,) |omega|^2;
     `c` (B, N, 3) c_j = R_ij v_j - v_i (R_ij = Rz(psi^i_j)), m/s, Sigma_{e,i};
@@ -219,7 +222,7 @@ class _RhoBase(_Batched):
             return eig[:, 0] >= self.pe.threshold
         if self.gate == "partial":
             return eig[:, 2] >= self.pe.threshold
-        return np.ones(self._B, dtype=bool)
+        return self._every
 
     def _fresh(self) -> None:
         """Re-solve a lazily evaluated fit (subclasses with `_dirty` (B,) and `_solve(rows)`) on

@@ -69,6 +69,8 @@ class _Batched:
         self._B = _batch_size(batch)
         self.batch = None if batch is None else self._B
         self._prefix = () if batch is None else (self._B,)  # leading shape of the public inputs
+        self._every = np.ones(self._B, dtype=bool)  # (B,) all True, read-only (never changed in place)
+        self._every.setflags(write=False)
 
     def _fresh_state(self) -> dict:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -109,12 +111,11 @@ class _Batched:
         return x.item() if np.ndim(x) == 0 else x
 
 
-def _sum_n(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Sum over one small axis (N agents or 3 components) in index order - an explicit chain of
-    additions, so that a row's sum does not depend on the batch's shape (numpy's reductions may
+def _sum_n(x: np.ndarray) -> np.ndarray:
+    """Sum over the last, small axis (N agents or 3 components) in index order - an explicit chain
+    of additions, so that a row's sum does not depend on the batch's shape (numpy's reductions may
     pick another order for another layout)."""
-    x = np.moveaxis(x, axis, 0)
-    out = x[0].copy()
-    for k in range(1, x.shape[0]):
-        out += x[k]
+    out = x[..., 0].copy()
+    for k in range(1, x.shape[-1]):
+        out += x[..., k]
     return out

@@ -162,7 +162,7 @@ class RhoFilteredLSQ(_RhoBase):
         if sig is not None:  # P <- (1 - a)^2 P + a^2 Sigma (from a^2 Sigma after a (re)start)
             cont = (started & has_P)[:, None, None]
             P = np.where(cont, (1 - a) ** 2 * P + a * a * sig, a * a * sig)
-            has_P = np.ones(self._B, dtype=bool)
+            has_P = self._every.copy()
         Sw = _skew(wf)
         M0 = _sts(wf)
         var = self._var
@@ -180,10 +180,10 @@ class RhoFilteredLSQ(_RhoBase):
         if cross is not None:
             cont = (started & has_C)[:, None, None]
             C = np.where(cont, (1 - a) ** 2 * C + a * a * cross, a * a * cross)
-            has_C = np.ones(self._B, dtype=bool)
+            has_C = self._every.copy()
         self._wf, self._cf, self._P, self._has_P, self._var = wf, cf, P, has_P, var
         self._C, self._has_C = C, has_C
-        self._started = np.ones(self._B, dtype=bool)
+        self._started = self._every.copy()
         self.pe._push(pe_dt, dt)  # eq. 18, unweighted
         mask = self._mask
         use_iv = has_P if self.instrument else np.zeros(self._B, dtype=bool)
@@ -226,7 +226,7 @@ class RhoFilteredLSQ(_RhoBase):
             self._b = self._b * self.forgetting
         self._A = self._A + Mdt
         self._b = self._b + s * dt
-        self._dirty = np.ones(self._B, dtype=bool)
+        self._dirty = self._every.copy()
 
     @property
     def floor(self):

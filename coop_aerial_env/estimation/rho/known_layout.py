@@ -150,7 +150,7 @@ class RhoLayout(_RhoBase):
             with np.errstate(invalid="ignore"):
                 prior = np.abs(np.angle(np.exp(1j * (g - self.gamma0)))) < 1e-12
             self._others_gamma = np.where(prior, np.nan, g)
-        self._dirty = np.ones(self._B, dtype=bool)
+        self._dirty = self._every.copy()
 
     def _fit_gamma(self) -> None:
         """The own angle gamma_i of every row: least squares on the inner fit's normal equations
@@ -174,7 +174,7 @@ class RhoLayout(_RhoBase):
         grid = (a1[:, None] * self._C2 + a2[:, None] * self._S2 + b1[:, None] * self._C1
                 + b2[:, None] * self._S1)
         g = self._GRID[np.argmin(grid, axis=1)]
-        going = np.ones(self._B, dtype=bool)
+        going = self._every
         for _ in range(4):  # Newton on J'(g) = 0 (a row stops where J'' <= 0)
             s1, c1, s2, c2 = np.sin(g), np.cos(g), np.sin(2 * g), np.cos(2 * g)
             d1 = -2 * a1 * s2 + 2 * a2 * c2 - b1 * s1 + b2 * c1

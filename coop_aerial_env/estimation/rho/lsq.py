@@ -126,7 +126,7 @@ class RhoLSQ(_RhoBase):
         else:
             self._win.push((Mdt, sdt), dt)
             self._A, self._b = self._win.sums
-        self._dirty = np.ones(self._B, dtype=bool)
+        self._dirty = self._every.copy()
 
     def _solve(self, rows: np.ndarray) -> None:
         """Solve A rho_j = b_j on the rows (B,) bool, along the directions with eigenvalue >= eig_floor."""

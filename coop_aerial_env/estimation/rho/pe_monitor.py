@@ -66,7 +66,7 @@ class _WindowSum:
         self._due = int((self._start + k * _RESUM_EVERY).min())
 
     def _grow(self, need: int) -> None:
-        cap = max(need, 2 * self._cap, 16)
+        cap = max(need + need // 4, 16)  # grows during the first window only
         keep = min(self._n, self._cap)
         g = np.arange(self._n - keep, self._n)
         old, new = g % max(self._cap, 1), g % cap
