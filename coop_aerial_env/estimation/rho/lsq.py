@@ -11,7 +11,7 @@ import numpy as np
 from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _swap, eigvalsh3
 from coop_aerial_env.estimation.rho.pe_monitor import _WindowSum
-from coop_aerial_env.estimation.rho.rate_noise import _cross_bias, _cross_cov_rows
+from coop_aerial_env.estimation.rho.rate_noise import _cross_bias
 
 
 class RhoLSQ(_RhoBase):
