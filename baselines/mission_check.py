@@ -1,6 +1,6 @@
 """The rerunnable mission check of the baseline policy: seeded episodes per scenario and variant.
 
-    coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30 [--grasp tree]
+    coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30 [--grasp tree] [--batch K]
     coop-aerial mission-check --bench 600      # controller cost per agent per step
 
 The env's grasp model is `--grasp` (default "tree", the env's; "constraint": the SPEC's reference
@@ -9,7 +9,9 @@ model); every episode record and table row names it (a log line without one was 
 
 Episode k of every (scenario, variant) uses `env.reset(seed=k)`: the same odometry frames and the
 same noise draws for every variant (the env draws the noise from its own seeded generator, a fixed
-number of draws per step), so the rows compare like with like.
+number of draws per step), so the rows compare like with like. Up to `--batch` seeds fly at once,
+as the teams of a vector env (`run_batch`; team k reset with seed s flies as the single env with s,
+so the figures do not depend on the batch; a job's wall time is shared evenly by its episodes).
 
 Per episode, from the simulator's ground truth (the policy never sees it):
 - success: no crash and the payload (geometric centroid) within `SUCCESS_RADIUS` = 0.1 m of the
@@ -65,52 +67,91 @@ class EpisodeResult:
         return self.crashed is None and self.final_error <= SUCCESS_RADIUS
 
 
+def run_batch(scenario, variant: str, seeds, noise="paper", action_mode: str = "thrust", frames: str = "local",
+              policy_kwargs: dict | None = None, grasp: str = "tree") -> list[EpisodeResult]:
+    """Fly the seeded episodes `seeds` of `variant` on `scenario` at once - team k of a vector env
+    (autoreset disabled, full infos) reset with seeds[k], flown by the batched baseline
+    (`policies.make_batch_policy`) on its own estimates - and measure each against ground truth;
+    each team's results are those of the episode flown alone (`run_episode`). A team that ends
+    (a crash, the mission's end) is reset and flies unrecorded until the others end. wall_time:
+    the batch's wall time / len(seeds)."""
+    import coop_aerial_env
+    from baselines.evaluation.policies import make_batch_policy
+    from baselines.evaluation.runner import make_batch_pipeline
+
+    seeds = [int(s) for s in seeds]
+    k = len(seeds)
+    venv = coop_aerial_env.vector_env(scenario, num_envs=k, autoreset_mode="disabled", infos="full",
+                                      action_mode=action_mode, noise=noise, frames=frames, grasp=grasp)
+    try:
+        policy = make_batch_policy(variant, venv, **(policy_kwargs or {}))
+        own = None if policy.own_config is None else make_batch_pipeline(venv, k, policy.own_config)
+        everyone = np.ones(k, dtype=bool)
+        obs, _ = venv.reset(seed=seeds)
+        policy.reset(np.array(seeds), everyone)
+        if own is not None:
+            own.reset(obs)
+        pe = venv.scenario.mission.pe_duration
+        goal = np.asarray(venv.scenario.mission.goal, float)
+        t0 = time.perf_counter()
+        errs, fint, sat, tilt = ([[] for _ in range(k)] for _ in range(4))
+        crashed, final = [None] * k, [float("nan")] * k
+        steps = np.zeros(k, dtype=int)
+        live = everyone.copy()
+        est = None
+        while live.any():
+            last = obs
+            obs, rewards, terms, truncs, infos = venv.step(policy.act(obs, est))
+            broken = ~infos["_ground_truth"]
+            if own is not None:
+                est = own.update(np.where(broken[:, None, None], last, obs) if broken.any() else obs)
+            saturated = np.asarray(policy.stats["saturated"])
+            for j in np.flatnonzero(live):
+                steps[j] += 1
+                sat[j].append(np.mean(saturated[j]))
+                code = int(infos["crash_code"][j])
+                if code:
+                    from coop_aerial_env.envs.core import CRASH_NAMES
+
+                    crashed[j] = str(CRASH_NAMES[code])
+                    continue
+                gt = infos["ground_truth"][j]
+                if infos["time"][j] >= pe - 1e-9:
+                    errs[j].append(-float(infos["reward_terms"][j, 0, 1]))
+                fint[j].append(gt.internal_force)
+                tilt[j].append(float(np.degrees(np.max(np.abs(gt.q[:, 3:5])))))
+                final[j] = float(np.linalg.norm(gt.payload_position - goal))
+            done = terms.any(axis=1) | truncs.any(axis=1) | broken
+            live &= ~done
+            if done.any() and live.any():   # the ended teams fly on unrecorded (disabled autoreset)
+                obs, _ = venv.reset(seed=seeds, options={"reset_mask": done})
+                policy.reset(np.array(seeds), done)
+                if own is not None:
+                    own.reset(obs, teams=done)
+        wall = (time.perf_counter() - t0) / k
+    finally:
+        venv.close()
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
+    out = []
+    for j in range(k):
+        e = np.asarray(errs[j])
+        out.append(EpisodeResult(
+            str(name), variant, seeds[j], crashed[j], final[j], float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+            float(np.mean(fint[j])) if fint[j] else float("nan"), float(np.max(fint[j])) if fint[j] else float("nan"),
+            float(np.mean(sat[j])) if sat[j] else float("nan"), float(np.max(tilt[j])) if tilt[j] else float("nan"),
+            int(steps[j]), wall, str(grasp)))
+    return out
+
+
 def run_episode(scenario, variant: str, seed: int, noise="paper", action_mode: str = "thrust",
                 frames: str = "local", policy_kwargs: dict | None = None, grasp: str = "tree") -> EpisodeResult:
     """Fly one seeded episode of `variant` on `scenario` (the env's grasp model `grasp`) and measure
-    it against ground truth."""
-    import coop_aerial_env
-    from baselines.policy import make_policy
-
-    env = coop_aerial_env.parallel_env(scenario, action_mode=action_mode, noise=noise, frames=frames, grasp=grasp)
-    try:
-        policy = make_policy(variant, env, **(policy_kwargs or {}))
-        obs, infos = env.reset(seed=seed)
-        policy.reset(seed)
-        pe = env.scenario.mission.pe_duration
-        goal = np.asarray(env.scenario.mission.goal, float)
-        t0 = time.perf_counter()
-        errs, fint, sat, tilt = [], [], [], []
-        crashed, final = None, float("nan")
-        steps = 0
-        while env.agents:
-            obs, rewards, terms, truncs, infos = env.step(policy.act(obs))
-            steps += 1
-            info = infos[env.possible_agents[0]]
-            sat.append(np.mean(policy.stats["saturated"]))
-            if "crash" in info:
-                crashed = str(info["crash"])
-                break
-            gt = info["ground_truth"]
-            if info["time"] >= pe - 1e-9:
-                errs.append(-info["reward_terms"]["position"])
-            fint.append(gt.internal_force)
-            tilt.append(float(np.degrees(np.max(np.abs(gt.q[:, 3:5])))))
-            final = float(np.linalg.norm(gt.payload_position - goal))
-        wall = time.perf_counter() - t0
-    finally:
-        env.close()
-    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
-    errs = np.asarray(errs)
-    return EpisodeResult(str(name), variant, int(seed), crashed, final,
-                         float(np.sqrt(np.mean(errs ** 2))) if errs.size else float("nan"),
-                         float(np.mean(fint)) if fint else float("nan"), float(np.max(fint)) if fint else float("nan"),
-                         float(np.mean(sat)) if sat else float("nan"), float(np.max(tilt)) if tilt else float("nan"),
-                         steps, wall, str(grasp))
+    it against ground truth: `run_batch` of one seed."""
+    return run_batch(scenario, variant, [seed], noise, action_mode, frames, policy_kwargs, grasp)[0]
 
 
-def _run(args) -> EpisodeResult:
-    return run_episode(*args)
+def _run(args) -> list[EpisodeResult]:
+    return run_batch(*args)
 
 
 def _stat(values) -> dict:
@@ -183,21 +224,29 @@ def check_args(scenarios, episodes, noise, action_mode, variants, workers, frame
 
 def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise="paper", action_mode: str = "thrust",
               variants=("paper", "nominal"), workers: int = 2, frames: str = "local", seed0: int = 0,
-              policy_kwargs: dict | None = None, log_path=None, grasp: str = "tree") -> list[dict]:
+              policy_kwargs: dict | None = None, log_path=None, grasp: str = "tree", batch: int | None = None) -> list[dict]:
     """Run `episodes` seeded episodes (seeds seed0 .. seed0 + episodes - 1) of every variant on
-    every scenario, with the env's grasp model `grasp`; return the summary rows (`summarise`). workers > 1 uses a process pool. Jobs
-    run seed by seed (every scenario and variant of seed k before seed k + 1); with `log_path`,
-    each finished episode is appended to that file as one JSON line (`load_log` reads it back)."""
+    every scenario, with the env's grasp model `grasp`; return the summary rows (`summarise`).
+    Jobs of up to `batch` seeds (default `runner.DEFAULT_BATCH`; no larger than an even share of the
+    workers') fly at once on a vector env (`run_batch`: the same results as one at a time); workers > 1
+    uses a process pool. Jobs run seed chunk by seed chunk (every scenario and variant of one chunk
+    before the next); with `log_path`, each finished job's episodes are appended to that file as one
+    JSON line each (`load_log` reads it back)."""
+    from baselines.evaluation.runner import check_batch, chunks
+
     check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path, grasp)
-    jobs = [(s, v, seed0 + k, noise, action_mode, frames, policy_kwargs, grasp)
-            for k in range(episodes) for s in scenarios for v in variants]
+    batch = check_batch(batch)
+    pairs = [(s, v) for s in scenarios for v in variants]
+    seed_chunks = chunks(range(seed0, seed0 + episodes), batch, -(-workers // len(pairs)))
+    jobs = [(s, v, c, noise, action_mode, frames, policy_kwargs, grasp) for c in seed_chunks for s, v in pairs]
     results = []
 
-    def keep(r: EpisodeResult) -> None:
-        results.append(r)
+    def keep(rs: list[EpisodeResult]) -> None:
+        results.extend(rs)
         if log_path is not None:
             with open(log_path, "a") as f:
-                f.write(json.dumps(dataclasses.asdict(r)) + "\n")
+                for r in rs:
+                    f.write(json.dumps(dataclasses.asdict(r)) + "\n")
 
     if workers == 1:
         for j in jobs:
@@ -218,8 +267,8 @@ def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise
             except BrokenProcessPool:
                 for fut in futures:
                     fut.cancel()
-                lost = [f"{j[0]}/{j[1]} seed {j[2]}" for j, fut in zip(jobs, futures)
-                        if not fut.done() or fut.exception() is not None]
+                lost = [f"{j[0]}/{j[1]} seed {seed}" for j, fut in zip(jobs, futures)
+                        if not fut.done() or fut.exception() is not None for seed in j[2]]
                 from baselines.evaluation.runner import WorkerDied
 
                 raise WorkerDied(f"a worker process died (a signal: segfault or out-of-memory kill); "
@@ -296,6 +345,9 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
 
 
 def main(argv=None) -> int:
+    from baselines.evaluation.cli import positive_int
+    from baselines.evaluation.runner import DEFAULT_BATCH
+
     p = ArgumentParser(prog="coop-aerial mission-check", description=__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=["two_bar", "three_triangle"])
     p.add_argument("--episodes", type=int, default=30)
@@ -303,6 +355,9 @@ def main(argv=None) -> int:
     p.add_argument("--action-mode", default="thrust", choices=["thrust", "wrench"])
     p.add_argument("--variants", nargs="+", default=["paper", "nominal"])
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--batch", type=positive_int, default=None, metavar="K",
+                   help=f"seeds flown at once per job on a vector env (default {DEFAULT_BATCH}; the same results as "
+                        "one at a time)")
     p.add_argument("--frames", default="local", choices=["local", "shared"])
     add_grasp_option(p)
     p.add_argument("--seed0", type=int, default=0)
@@ -347,7 +402,7 @@ def main(argv=None) -> int:
 
     try:
         rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames,
-                         a.seed0, kw, a.log, a.grasp)
+                         a.seed0, kw, a.log, a.grasp, batch=a.batch)
     except WorkerDied as exc:
         print(f"coop-aerial mission-check: error: {exc}" + (f"; the finished episodes are in {a.log}" if a.log else ""),
               file=sys.stderr)

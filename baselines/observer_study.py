@@ -59,9 +59,10 @@ linear part, ~2 s to 2 %).
 Seeds. Noise-free, the seed changes only the odometry frames' offsets, to which the observers are
 invariant (the env is otherwise deterministic and TeamTracker flies from the true state): the
 noise-free episodes (mission and hover) are recorded once per scenario, with the first seed; the
-noisy missions once per seed.
+noisy missions once per seed (`--batch K`: K seeds' missions flown at once, as the teams of a vector
+env - `record_episodes`, the same recordings as one at a time).
 
-    PYTHONPATH=/work/main /work/venv/bin/python -m baselines.observer_study --out-dir docs [--grasp tree]
+    PYTHONPATH=/work/main /work/venv/bin/python -m baselines.observer_study --out-dir docs [--grasp tree] [--batch K]
 
 prints the tables and writes docs/observer_study.png; the measured results, the command's wall time
 and the reading are in docs/observer_study.md (`--quick`: a short two_bar check).
@@ -99,6 +100,7 @@ __all__ = [
     "Comparison",
     "StudyResult",
     "record_episode",
+    "record_episodes",
     "prepare",
     "make_observer",
     "replay",
@@ -207,46 +209,81 @@ def _default_model() -> RobotModel:
     return RobotModel(load_vehicle().urdf_path)
 
 
+def record_episodes(scenario: str, noise: str = "none", seeds=(0,), duration: float | None = None,
+                    hold: bool = False, grasp: str = "tree") -> list[Recording]:
+    """Fly the seeded episodes `seeds` at once - team k of a vector env (autoreset disabled) reset
+    with seeds[k], each flown by its own TeamTracker (the mission, or hovering at the start pose with
+    hold=True; `policies.BatchTrackerPolicy`) - for `duration` s (None: the scenario's full episode)
+    with the env's grasp model `grasp`, and record every agent's observations and true grasp f_z.
+    Team k's recording is that of the episode flown alone (`record_episode`). A crash ends a team's
+    recording early (`crashed` names it); an ended team flies on unrecorded until the others end."""
+    from baselines.evaluation.policies import BatchTrackerPolicy
+    from coop_aerial_env.envs.core import CRASH_NAMES
+
+    seeds = [int(x) for x in seeds]
+    k = len(seeds)
+    env = coop_aerial_env.vector_env(scenario, num_envs=k, action_mode="thrust", noise=noise, frames="local",
+                                     grasp=grasp, autoreset_mode="disabled", infos="full")
+    try:
+        obs, infos = env.reset(seed=seeds)
+        tracker = BatchTrackerPolicy(env, hold=hold)
+        everyone = np.ones(k, dtype=bool)
+        tracker.reset(seeds, everyone)
+        sl = env.obs_slices
+        max_steps = int(env.core.max_steps[0])
+        n_steps = max_steps if duration is None else min(max_steps, int(round(duration / env.dt)))
+        gts = infos["ground_truth"]
+        rows = [{"q": [], "qdot": [], "tau": [], "fz": [], "t": [0.0]} for _ in range(k)]
+        masses = [float(g.payload_mass) for g in gts]
+
+        def _store(j, o, gt):
+            r = rows[j]
+            r["q"].append(np.array(o[j][:, sl["q"]], dtype=float))
+            r["qdot"].append(np.array(o[j][:, sl["qdot"]], dtype=float))
+            r["tau"].append(np.array(o[j][:, sl["tau_applied"]], dtype=float))
+            r["fz"].append(np.asarray(gt.grasp_wrench_odom)[:, 2].copy())
+
+        for j in range(k):
+            _store(j, obs, gts[j])
+        crashed = [None] * k
+        live = everyone.copy()
+        for _ in range(n_steps):
+            obs, _, term, trunc, infos = env.step(tracker.act())
+            ended = np.zeros(k, dtype=bool)
+            for j in np.flatnonzero(live):
+                gt = infos["ground_truth"][j]
+                code = int(infos["crash_code"][j])
+                if gt is None:
+                    crashed[j], ended[j] = CRASH_NAMES.get(code) or "unknown", True
+                    continue
+                _store(j, obs, gt)
+                rows[j]["t"].append(float(infos["time"][j]))
+                if term[j].any():
+                    crashed[j], ended[j] = CRASH_NAMES.get(code) or "unknown", True
+                elif trunc[j].any():
+                    ended[j] = True
+            live &= ~ended
+            if not live.any():
+                break
+            done = term.any(axis=1) | trunc.any(axis=1)
+            if done.any():   # the ended teams fly on unrecorded (disabled autoreset)
+                env.reset(seed=seeds, options={"reset_mask": done})
+                tracker.reset(seeds, done)
+        dt = float(env.dt)
+        return [Recording(scenario, noise, seeds[j], hold, dt, np.array(r["t"]), np.array(r["q"]), np.array(r["qdot"]),
+                          np.array(r["tau"]), np.array(r["fz"]), masses[j], crashed[j], grasp)
+                for j, r in enumerate(rows)]
+    finally:
+        env.close()
+
+
 def record_episode(scenario: str, noise: str = "none", seed: int = 0, duration: float | None = None,
                    hold: bool = False, grasp: str = "tree") -> Recording:
     """Fly one episode with TeamTracker (the mission, or hovering at the start pose with hold=True) for
     `duration` s (None: the scenario's full episode) with the env's grasp model `grasp`, and record
-    every agent's observations and true grasp f_z. A crash ends the recording early (`crashed` names it)."""
-    env = coop_aerial_env.parallel_env(scenario, action_mode="thrust", noise=noise, frames="local", grasp=grasp)
-    try:
-        obs, infos = env.reset(seed=seed)
-        tracker = TeamTracker(env, hold=hold)
-        tracker.reset()
-        agents = list(env.possible_agents)
-        sl = env.obs_slices
-        n_steps = env.max_steps if duration is None else min(env.max_steps, int(round(duration / env.dt)))
-        qs, qds, taus, fz, ts = [], [], [], [], [0.0]
-        mass = float(infos[agents[0]]["ground_truth"].payload_mass)
-
-        def _store(obs, infos):
-            qs.append(np.array([obs[a][sl["q"]] for a in agents], dtype=float))
-            qds.append(np.array([obs[a][sl["qdot"]] for a in agents], dtype=float))
-            taus.append(np.array([obs[a][sl["tau_applied"]] for a in agents], dtype=float))
-            fz.append(np.asarray(infos[agents[0]]["ground_truth"].grasp_wrench_odom)[:, 2].copy())
-
-        _store(obs, infos)
-        crashed = None
-        for _ in range(n_steps):
-            obs, _, term, trunc, infos = env.step(tracker.act())
-            if "ground_truth" not in infos[agents[0]]:
-                crashed = infos[agents[0]].get("crash", "unknown")
-                break
-            _store(obs, infos)
-            ts.append(float(infos[agents[0]]["time"]))
-            if any(term.values()):
-                crashed = infos[agents[0]].get("crash", "unknown")
-                break
-            if any(trunc.values()):
-                break
-        return Recording(scenario, noise, seed, hold, float(env.dt), np.array(ts), np.array(qs),
-                         np.array(qds), np.array(taus), np.array(fz), mass, crashed, grasp)
-    finally:
-        env.close()
+    every agent's observations and true grasp f_z. A crash ends the recording early (`crashed` names
+    it). `record_episodes` of one seed."""
+    return record_episodes(scenario, noise, [seed], duration, hold, grasp)[0]
 
 
 def prepare(rec: Recording, model: RobotModel | None = None) -> PreparedRecording:
@@ -462,9 +499,23 @@ def _gains(settings: StudySettings):
     return (("fo", settings.fo_gains), ("st", settings.st_scales))
 
 
-def run_study(settings: StudySettings | None = None, out_dir=None, verbose: bool = False) -> StudyResult:
+def _missions(scenario: str, noise: str, seeds, s: StudySettings, batch: int):
+    """The recorded missions of `seeds`, in seed order, flown `batch` at once (`record_episodes`)."""
+    from baselines.evaluation.runner import chunks
+
+    for chunk in chunks(list(seeds), batch, 1):
+        yield from record_episodes(scenario, noise, chunk, s.mission_duration, grasp=s.grasp)
+
+
+def run_study(settings: StudySettings | None = None, out_dir=None, verbose: bool = False,
+              batch: int | None = None) -> StudyResult:
     """Run the study (see the module docstring). With out_dir, write the plot there as
-    `observer_study.png` (`format_table(result)` gives the table)."""
+    `observer_study.png` (`format_table(result)` gives the table). batch: noisy missions recorded at
+    once (teams of a vector env, `record_episodes`; default `runner.DEFAULT_BATCH`; the recordings
+    are those of the missions flown one at a time)."""
+    from baselines.evaluation.runner import check_batch
+
+    batch = check_batch(batch)
     s = StudySettings() if settings is None else settings
     model = _default_model()
     t0 = time.perf_counter()
@@ -503,8 +554,8 @@ def run_study(settings: StudySettings | None = None, out_dir=None, verbose: bool
                     convergence_time(tw, est, true_w, band_agent, s.min_hold))
         # errors: the missions
         for nz in s.noises:
-            for seed in (s.seeds[:1] if nz == "none" else s.seeds):
-                rec = record_episode(sc, nz, seed, s.mission_duration, grasp=s.grasp)
+            for rec in _missions(sc, nz, s.seeds[:1] if nz == "none" else s.seeds, s, batch):
+                seed = rec.seed
                 log(f"{sc}: mission noise={nz} seed={seed} recorded ({len(rec.t) - 1} steps"
                     f"{', crash ' + str(rec.crashed) if rec.crashed else ''})")
                 if rec.crashed:
@@ -699,6 +750,9 @@ def plot(result: StudyResult, path) -> None:
 
 
 def main(argv=None) -> int:
+    from baselines.evaluation.cli import positive_int
+    from baselines.evaluation.runner import DEFAULT_BATCH
+
     ap = ArgumentParser(prog="coop-aerial observer-study", description=__doc__.split("\n")[0])
     ap.add_argument("--out-dir", default=None, help="write the plot here as observer_study.png (the table goes to stdout)")
     ap.add_argument("--seeds", nargs="+", type=int, default=None, help="seeds of the noisy missions (default 0 1 2)")
@@ -709,6 +763,9 @@ def main(argv=None) -> int:
     ap.add_argument("--fo-gains", nargs="+", type=float, default=None, help="K_o values, 1/s")
     ap.add_argument("--st-scales", nargs="+", type=float, default=None, help="scales of DEFAULT_DERIVATIVE_BOUND")
     add_grasp_option(ap)
+    ap.add_argument("--batch", type=positive_int, default=None, metavar="K",
+                    help=f"noisy missions recorded at once on a vector env (default {DEFAULT_BATCH}; the same "
+                         "recordings as one at a time)")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     base = (StudySettings(scenarios=("two_bar",), seeds=(0,), fo_gains=QUICK_FO_GAINS, st_scales=QUICK_ST_SCALES,
@@ -723,7 +780,7 @@ def main(argv=None) -> int:
 
         check_writable_dir(a.out_dir, "--out-dir")
         require_extra("plot", ("matplotlib",), "the study's plot (--out-dir)")
-    result = run_study(settings, a.out_dir, verbose=not a.quiet)
+    result = run_study(settings, a.out_dir, verbose=not a.quiet, batch=a.batch)
     print(format_table(result))
     print(f"elapsed {result.elapsed_s:.1f} s")
     return 0

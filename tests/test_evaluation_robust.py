@@ -121,9 +121,11 @@ def _copy(src: Path, dst: Path) -> Path:
 
 
 def _rerun(out: Path, **kw):
+    """Rerun in this process; (results, the indices flown, sorted: a batch saves its episodes in the
+    order they end)."""
     flown = []
     res = run_evaluation(_config(**kw), out, workers=1, progress=False, on_episode=lambda rec: flown.append(rec.index))
-    return res, flown
+    return res, sorted(flown)
 
 
 def test_truncated_or_missing_npz_is_flown_again(finished_run, tmp_path, capsys):

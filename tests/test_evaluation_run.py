@@ -148,36 +148,38 @@ def test_callable_policy_spec_and_estimator_names(tmp_path):
 
 @pytest.mark.slow
 def test_baseline_sharing_the_side_by_side_pipeline_changes_no_number():
-    """The scripted baseline adopts the evaluation's pipeline when its own estimator is that
-    pipeline's main configuration: one update per step instead of two, and every figure of the
-    episode (return, flight, every method's errors) identical to two separate pipelines."""
+    """The scripted baseline acts on the evaluation's side-by-side pipeline when its own estimator is
+    that pipeline's main configuration: one update per step instead of two, and every figure of the
+    episodes (return, flight, every method's errors) identical to two separate pipelines."""
     import coop_aerial_env
-    from baselines.evaluation.episode import run_episode
-    from baselines.evaluation.runner import pipeline_config
-    from baselines.policy import make_policy
-    from coop_aerial_env.estimation.pipeline import EstimationPipeline
+    from baselines.evaluation.episode import run_episodes
+    from baselines.evaluation.policies import make_batch_policy
+    from baselines.evaluation.runner import _Rig, make_batch_pipeline, pipeline_config
 
     methods = ("mass_first_order", "rho_lsq", "com_full_wrench")
     quantities = {m: registry.get(m).quantity for m in methods}
     records = []
     for share in (False, True):
-        env = coop_aerial_env.parallel_env(str(DATA / "eval_two_bar.toml"), noise="paper")
+        venv = coop_aerial_env.vector_env(str(DATA / "eval_two_bar.toml"), num_envs=2, noise="paper",
+                                          autoreset_mode="disabled", infos="full")
         try:
-            policy = make_policy("paper", env)
-            pipeline = EstimationPipeline(env, pipeline_config("paper", methods))
-            shared = policy.adopt_pipeline(pipeline) if share else False
-            assert shared == share
-            records.append(run_episode(env, policy, pipeline, methods, quantities, 0, 3, shared=shared))
+            policy = make_batch_policy("paper", venv)
+            pipeline = make_batch_pipeline(venv, 2, pipeline_config("paper", methods))
+            own = None if share else make_batch_pipeline(venv, 2, policy.own_config)
+            records.append(sorted(run_episodes(venv, policy, pipeline, methods, quantities, [0, 1], [3, 4],
+                                               shared=share, policy_pipeline=own), key=lambda r: r.index))
         finally:
-            env.close()
-    separate, together = records
-    assert together.steps == separate.steps > 100
-    assert together.return_ == separate.return_
-    assert together.errors == separate.errors
-    np.testing.assert_array_equal(together.series["payload"], separate.series["payload"])
-    # a pipeline of another main configuration is not adopted
-    env = coop_aerial_env.parallel_env(str(DATA / "eval_two_bar.toml"), noise="paper")
-    try:
-        assert not make_policy("paper", env).adopt_pipeline(EstimationPipeline(env, pipeline_config("improved", methods)))
-    finally:
-        env.close()
+            venv.close()
+    for separate, together in zip(*records):
+        assert together.steps == separate.steps > 100
+        assert together.return_ == separate.return_
+        assert together.errors == separate.errors
+        np.testing.assert_array_equal(together.series["payload"], separate.series["payload"])
+    # the evaluation shares only a pipeline of the policy's own main configuration
+    cfg = EvalConfig(scenario=str(DATA / "eval_two_bar.toml"), policy="paper", estimators=methods, episodes=1)
+    for preset, shared in (("paper", True), ("improved", False)):
+        rig = _Rig(dataclasses.replace(cfg, pipeline=preset), 1, methods)
+        try:
+            assert rig.shared == shared and (rig.own is None) == shared
+        finally:
+            rig.close()

@@ -3,9 +3,13 @@
     coop-aerial evaluate --scenario NAME|FILE.toml --policy NAME|module:callable|sb3:PATH.zip
                          [--estimators all|a,b,c|none] [--episodes 30] [--noise paper]
                          [--action-mode thrust] [--frames local] [--grasp tree] [--seed 0] [--t-eval 10]
-                         [--pipeline P] [--workers N] [--out DIR] [--no-progress]
-    coop-aerial table2 [--episodes 30] [--grasp tree] [--workers N] [--out out/table2]
-    coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--out-dir .]
+                         [--pipeline P] [--workers N] [--batch K] [--out DIR] [--no-progress]
+    coop-aerial table2 [--episodes 30] [--grasp tree] [--workers N] [--batch K] [--out out/table2]
+    coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--batch K] [--out-dir .]
+
+--batch K: a policy with a batched form (random, the scripted baseline's variants) flies up to K
+episodes at once per worker process, on a vector env of K team slots (the same records as one at a
+time; `runner.DEFAULT_BATCH` by default); the other policies fly one episode at a time.
 
 Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line
 naming the bad value or the extra to install; nothing is written), 1 a worker process died (the lost
@@ -19,7 +23,7 @@ import sys
 
 from coop_aerial_env.cli import ArgumentParser, MissingExtra, add_grasp_option, has_modules, one_line
 
-__all__ = ["evaluate_main", "table2_main", "leaderboard_main"]
+__all__ = ["evaluate_main", "table2_main", "leaderboard_main", "positive_int", "add_batch_option"]
 
 
 def _noise(text: str):
@@ -35,7 +39,8 @@ def _interrupted(out) -> int:
     return 130
 
 
-def _positive_workers(text: str) -> int:
+def positive_int(text: str) -> int:
+    """argparse type of --workers and --batch: an integer >= 1 (the error names the value)."""
     import argparse
 
     try:
@@ -45,6 +50,15 @@ def _positive_workers(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
     return value
+
+
+def add_batch_option(parser) -> None:
+    """The `--batch K` option of evaluate, table2 and leaderboard (default None: runner.DEFAULT_BATCH)."""
+    from baselines.evaluation.runner import DEFAULT_BATCH
+
+    parser.add_argument("--batch", type=positive_int, default=None, metavar="K",
+                        help=f"episodes flown at once per worker process by a policy with a batched form (random, "
+                             f"the scripted baseline's variants; default {DEFAULT_BATCH}); the others fly one at a time")
 
 
 def _failed(command: str, exc: BaseException, status: int) -> int:
@@ -73,7 +87,8 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
                    help="main configuration of the side-by-side pipeline (which observer feeds the main "
                         "mass/com/shares methods); default: the policy's own for a baseline variant, else paper")
-    p.add_argument("--workers", type=_positive_workers, default=None, help="worker processes >= 1 (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="worker processes >= 1 (default: all cores)")
+    add_batch_option(p)
     p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
@@ -90,7 +105,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         if not figures:
             print("coop-aerial evaluate: matplotlib is not installed: no figures will be drawn "
                   "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)
-        res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress)
+        res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress, batch=args.batch)
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (ValueError, MissingExtra) as exc:

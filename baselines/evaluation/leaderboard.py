@@ -212,11 +212,12 @@ def _existing_entries(board_path: Path, wanted: dict, all_names: bool) -> dict:
 
 
 def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir: Path = REPO_ROOT,
-                    runs_dir: Path = RUNS_DIR, fresh: bool = False, progress: bool = True) -> dict:
+                    runs_dir: Path = RUNS_DIR, fresh: bool = False, progress: bool = True, batch=None) -> dict:
     """Evaluate the entries `names` (default all) on the task set; merge into out_dir/leaderboard.json
     and rewrite out_dir/LEADERBOARD.md. Returns the leaderboard dict. A leaderboard.json of another
     task set (another version, grasp model or episode count) is refused when only some entries are
-    run, replaced when all are (`_existing_entries`)."""
+    run, replaced when all are (`_existing_entries`). batch: episodes at once per process for the
+    entries with a batched policy (`runner.run_evaluation`; the records do not depend on it)."""
     from baselines.evaluation.results import machine, versions
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, default_pipeline, run_evaluation
 
@@ -243,7 +244,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
             cfg = EvalConfig(scenario=scen, policy=e.policy, estimators=e.estimators, episodes=episodes, noise=noise,
                              action_mode=ACTION_MODE, seed=SEED, frames=FRAMES, pipeline=default_pipeline(e.policy),
                              grasp=GRASP)
-            res = run_evaluation(cfg, run, workers=workers, progress=progress)
+            res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch)
             row["privileged"] = row["privileged"] or res["privileged"]
             row["tasks"][task_id(scen, noise)] = _task_row(res)
         # the episodes' own wall times (so that a resumed entry reports its whole cost)
@@ -311,12 +312,15 @@ def format_leaderboard(board: dict) -> str:
 
 
 def main(argv=None) -> int:
+    from baselines.evaluation.cli import add_batch_option, positive_int
+
     ap = ArgumentParser(prog="coop-aerial leaderboard",
                         description=f"Run the fixed task set {TASK_SET_VERSION} for the registered entries")
     ap.add_argument("--entries", default="", help="comma-separated entry names (default: all registered)")
     ap.add_argument("--list", action="store_true", help="list the registered entries and exit")
     ap.add_argument("--episodes", type=int, default=EPISODES)
-    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--workers", type=positive_int, default=None, help="worker processes >= 1 (default: all cores)")
+    add_batch_option(ap)
     ap.add_argument("--out-dir", default=str(REPO_ROOT), help="where LEADERBOARD.md and leaderboard.json go")
     ap.add_argument("--runs-dir", default=str(RUNS_DIR),
                     help=f"the entries' evaluation folders (default {RUNS_DIR}: one folder per task set version)")
@@ -329,6 +333,6 @@ def main(argv=None) -> int:
         return 0
     names = [s.strip() for s in args.entries.split(",") if s.strip()] or None
     board = run_leaderboard(names, args.episodes, args.workers, Path(args.out_dir), Path(args.runs_dir), args.fresh,
-                            args.progress)
+                            args.progress, batch=args.batch)
     print(format_leaderboard(board))
     return 0

@@ -22,6 +22,14 @@ the leaderboard). A policy is built from a spec string by `make_policy(spec, env
 
 `check_policy_spec(spec)` resolves a spec without an env (so that a bad name fails before anything
 is written); `make_policy(spec, env)` builds it. Unknown names raise ValueError listing the valid ones.
+
+Batched forms (`has_batch_form`, `make_batch_policy(spec, venv)`): `random` (`BatchRandomPolicy`),
+`hover` and `tracker` (`BatchTrackerPolicy`: one `TeamTracker` per team of the vector env, on its
+world) and the scripted baseline's variants (`BatchBaselinePolicy` of `baselines.batch_policy`) also fly
+K teams of a vector env at once (`episode.BatchPolicy`: `reset(seeds, teams)`, `act(obs (K, N, D),
+estimates) -> (K, N, A)`), each team exactly as the per-team policy with its seed; the evaluation
+flies them in batches (`--batch`). The others (`module:callable`, `sb3:`) act on one team's
+observation dict of the single env: they fly one episode at a time on it.
 """
 
 from __future__ import annotations
@@ -33,7 +41,8 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = ["Policy", "PolicySpec", "BUILTIN_POLICIES", "check_policy_spec", "make_policy",
-           "RandomPolicy", "TrackerPolicy", "SB3Policy", "baseline_variants"]
+           "RandomPolicy", "TrackerPolicy", "SB3Policy", "baseline_variants", "BatchRandomPolicy",
+           "BatchTrackerPolicy", "TeamView", "has_batch_form", "make_batch_policy"]
 
 BUILTIN_POLICIES = ("random", "hover", "tracker")
 
@@ -71,6 +80,135 @@ class RandomPolicy:
 
     def act(self, observations: dict) -> dict:
         return {a: self.rng.uniform(-1.0, 1.0, self.shape[a]).astype(np.float32) for a in self.agents}
+
+
+class BatchRandomPolicy:
+    """`RandomPolicy` for K teams of a vector env: team k's actions are those of a `RandomPolicy`
+    reset with the seed of team k's episode (`reset(seeds, teams)`; one generator per team, the same
+    draws in the same order)."""
+
+    privileged = False
+    own_config = None   # acts without estimates
+
+    def __init__(self, venv):
+        self.k, self.n = int(venv.num_envs), int(venv.n_agents)
+        self.a = int(venv.single_action_space.shape[-1])
+        self.rngs = [np.random.default_rng(0) for _ in range(self.k)]
+
+    def reset(self, seeds, teams) -> None:
+        for k in np.flatnonzero(teams):
+            self.rngs[k] = np.random.default_rng(int(seeds[k]))
+
+    def act(self, obs, estimates=None) -> np.ndarray:
+        return np.stack([rng.uniform(-1.0, 1.0, (self.n, self.a)) for rng in self.rngs]).astype(np.float32)
+
+
+class _BatchBaseline:
+    """`BatchBaselinePolicy` as an `episode.BatchPolicy` (its seed is unused: it is deterministic).
+    own_config: the `PipelineConfig` whose estimates it acts on (None: `nominal`, no estimation);
+    `stats` (saturated, tilt (K, N)) of the last step."""
+
+    privileged = False
+
+    def __init__(self, policy, own_config):
+        self.policy, self.own_config = policy, own_config
+
+    @property
+    def stats(self) -> dict:
+        return self.policy.stats
+
+    def reset(self, seeds, teams) -> None:
+        self.policy.reset(np.asarray(teams, dtype=bool))
+
+    def act(self, obs, estimates=None) -> np.ndarray:
+        return self.policy.act(obs, estimates)
+
+
+class TeamView:
+    """Team k of a vector env with the attributes `TeamTracker` reads of a single env: world (the
+    team's `World`, slot-relative), vehicle, scenario, mission, grasp_points, model, action_mode,
+    possible_agents, offsets (its odometry frames)."""
+
+    def __init__(self, venv, k: int, mission=None):
+        from coop_aerial_env.sim.mission import Mission
+
+        self._core, self._k = venv.core, int(k)
+        self.world = venv.core.batch.worlds[self._k]
+        self.vehicle, self.scenario, self.model = venv.vehicle, venv.scenario, venv.model
+        self.grasp_points, self.action_mode = venv.grasp_points, venv.action_mode
+        self.possible_agents = list(venv.possible_agents)
+        self.mission = mission if mission is not None else Mission(venv.scenario)
+
+    @property
+    def offsets(self):
+        return self._core.offsets(self._k)
+
+
+class BatchTrackerPolicy:
+    """`TrackerPolicy` (`hover` with hold=True, `tracker`) for K teams of a vector env: one
+    `TeamTracker` per team on its `TeamView` (privileged: it reads the true state); team k's
+    actions are those of the single env's tracker on the same state."""
+
+    privileged = True
+    own_config = None
+
+    def __init__(self, venv, hold: bool = False):
+        from coop_aerial_env.control.tracking import TeamTracker
+        from coop_aerial_env.sim.mission import Mission
+
+        mission = Mission(venv.scenario)
+        self.trackers = [TeamTracker(TeamView(venv, k, mission), hold=hold) for k in range(venv.num_envs)]
+        self.agents = list(venv.possible_agents)
+
+    def reset(self, seeds, teams) -> None:
+        for k in np.flatnonzero(teams):
+            self.trackers[k].reset()
+
+    def act(self, obs=None, estimates=None) -> np.ndarray:
+        return np.array([[a[name] for name in self.agents] for a in (t.act() for t in self.trackers)],
+                        dtype=np.float32)
+
+
+def batch_baseline_class():
+    """`BatchBaselinePolicy` (baselines.batch_policy, or baselines.policy), or None if not installed."""
+    for module in ("baselines.batch_policy", "baselines.policy"):
+        try:
+            cls = getattr(importlib.import_module(module), "BatchBaselinePolicy", None)
+        except ImportError:
+            cls = None
+        if cls is not None:
+            return cls
+    return None
+
+
+def has_batch_form(spec: "str | PolicySpec") -> bool:
+    """True for the policies that fly K teams of a vector env at once (the built-ins `random`,
+    `hover`, `tracker` and the baseline's variants); the others (`module:callable`, `sb3:`) fly one
+    episode at a time on the single env."""
+    ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
+    return ps.kind in ("builtin", "baseline")
+
+
+def make_batch_policy(spec: "str | PolicySpec", venv, **kwargs):
+    """The batched form of `spec` for the K teams of `venv` (an `episode.BatchPolicy` with
+    `own_config`: the `PipelineConfig` of the estimates it acts on - the caller runs that pipeline
+    and passes its estimates to `act` - None for none); ValueError for a spec without one
+    (`has_batch_form`). kwargs: the baseline's options (`BatchBaselinePolicy`'s: kinematics, gains, ...)."""
+    ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
+    if not has_batch_form(ps):
+        raise ValueError(f"policy {ps.text!r} has no batched form; it flies on the single env")
+    if ps.kind == "builtin":
+        if kwargs:
+            raise ValueError(f"policy {ps.text!r} takes no options, got {sorted(kwargs)}")
+        return BatchRandomPolicy(venv) if ps.text == "random" else BatchTrackerPolicy(venv, hold=ps.text == "hover")
+    from baselines.policy import VARIANTS
+
+    make_cfg = VARIANTS[ps.text]
+    own = make_cfg() if make_cfg is not None else None
+    cls = batch_baseline_class()
+    if cls is None:
+        raise ValueError(f"policy {ps.text!r} needs the batched scripted baseline (baselines.batch_policy)")
+    return _BatchBaseline(cls(venv, ps.text, n_teams=venv.num_envs, **kwargs), own)
 
 
 class TrackerPolicy:

@@ -48,14 +48,16 @@ from typing import Callable, Sequence
 import numpy as np
 
 from baselines.evaluation import metrics
-from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode
+from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode, run_episodes
 from coop_aerial_env.cli import GRASP_MODELS, check_writable_dir, import_pybullet_quietly
 from coop_aerial_env.processes import describe_exit
 
 __all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "scan_episodes", "load_series",
-           "atomic_write_text", "check_writable_dir", "check_workers", "WorkerDied"]
+           "atomic_write_text", "check_writable_dir", "check_workers", "check_batch", "chunks", "DEFAULT_BATCH",
+           "WorkerDied"]
 
 ALL = "all"
+DEFAULT_BATCH = 16   # episodes at once per process (`--batch`), chosen by measurement: docs/evaluation.md
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,53 +142,150 @@ def default_pipeline(policy: str) -> str:
 
 
 # ------------------------------------------------------------------ one process's episode machinery
-class _Evaluator:
-    """env + policy + pipeline, built once per process and reused for its episodes."""
+def make_batch_pipeline(env, n_teams: int, config):
+    """The batched estimation pipeline of `config` for `n_teams` teams of `env`'s configuration (a
+    vector env or a single env: only its static facts are read)."""
+    from baselines.evaluation import _interim
 
-    def __init__(self, config: EvalConfig):
+    if _interim.active():   # interim (issue 16): one per-agent pipeline per team
+        return _interim.PerTeamPipeline(env, n_teams, config)
+    from coop_aerial_env.estimation.pipeline import BatchEstimationPipeline
+
+    return BatchEstimationPipeline.for_env(env, n_teams, config)
+
+
+def _same_main(a, b) -> bool:
+    """Two PipelineConfigs of the same main configuration (their extra methods aside)."""
+    return a is not None and b is not None and dataclasses.replace(a, extra=()) == dataclasses.replace(b, extra=())
+
+
+class _Rig:
+    """The batched route for K slots: a vector env (autoreset disabled, full infos), the batched
+    policy, the side-by-side pipeline (None without methods) and the policy's own pipeline when it
+    is not that one (`shared`: the policy acts on the side-by-side pipeline's estimates)."""
+
+    def __init__(self, config: "EvalConfig", k: int, methods: tuple):
         import coop_aerial_env
-        from baselines.evaluation.policies import make_policy
+        from baselines.evaluation.policies import make_batch_policy
+
+        self.k = k
+        self.venv = coop_aerial_env.vector_env(config.scenario, num_envs=k, autoreset_mode="disabled", infos="full",
+                                               action_mode=config.action_mode, noise=config.noise,
+                                               frames=config.frames, grasp=config.grasp)
+        try:
+            cfg = pipeline_config(config.pipeline, methods) if methods else None
+            self.policy = make_batch_policy(config.policy, self.venv)
+            own = self.policy.own_config
+            self.shared = _same_main(cfg, own)
+            self.pipeline = make_batch_pipeline(self.venv, k, cfg) if cfg is not None else None
+            self.own = make_batch_pipeline(self.venv, k, own) if own is not None and not self.shared else None
+        except BaseException:
+            self.venv.close()
+            raise
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class _Evaluator:
+    """The episode machinery of one process, built once and reused for its episodes: for a policy
+    with a batched form (`policies.has_batch_form`), a `_Rig` of `batch` slots (rebuilt for a
+    smaller last chunk); for the others, the single env, the policy and a one-team pipeline."""
+
+    def __init__(self, config: EvalConfig, batch: int = 1):
+        from baselines.evaluation.policies import check_policy_spec, has_batch_form
         from coop_aerial_env.estimation import registry
 
         self.config = config
-        self.env = coop_aerial_env.parallel_env(scenario=config.scenario, action_mode=config.action_mode,
-                                                noise=config.noise, frames=config.frames, grasp=config.grasp)
-        self.policy = make_policy(config.policy, self.env)
         self.methods = tuple(config.estimators)
         self.quantities = {m: registry.get(m).quantity for m in self.methods}
-        self.pipeline = None
-        if self.methods:
-            from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
-
-            self.pipeline = EstimationPipeline(self.env, pipeline_config(config.pipeline, self.methods))
-        # a scripted baseline whose own estimator is the side-by-side pipeline's main configuration
-        # shares it (one pipeline update per step instead of two; same numbers)
-        adopt = getattr(self.policy, "adopt_pipeline", None)
-        self.shared = bool(self.pipeline is not None and adopt is not None and adopt(self.pipeline))
         self.settings = EpisodeSettings(t_eval=config.t_eval, record_hz=config.record_hz)
+        self.batched = has_batch_form(check_policy_spec(config.policy))
+        self.batch = int(batch) if self.batched else 1
+        self.env = self.policy = self.pipeline = None
+        self.rig: _Rig | None = None
+        if not self.batched:
+            import coop_aerial_env
+            from baselines.evaluation.policies import make_policy
 
-    def run(self, index: int) -> EpisodeRecord:
-        return run_episode(self.env, self.policy, self.pipeline, self.methods, self.quantities, index,
-                           self.config.seed + index, self.settings, shared=self.shared)
+            self.env = coop_aerial_env.parallel_env(scenario=config.scenario, action_mode=config.action_mode,
+                                                    noise=config.noise, frames=config.frames, grasp=config.grasp)
+            try:
+                self.policy = make_policy(config.policy, self.env)
+                if self.methods:
+                    self.pipeline = make_batch_pipeline(self.env, 1, pipeline_config(config.pipeline, self.methods))
+            except BaseException:
+                self.close()
+                raise
+
+    @property
+    def privileged(self) -> bool:
+        from baselines.evaluation.policies import is_privileged
+
+        return is_privileged(self.rig.policy if self.rig is not None else self.policy)
+
+    def _rig(self, k: int) -> _Rig:
+        if self.rig is None or self.rig.k != k:
+            if self.rig is not None:
+                self.rig.close()
+                self.rig = None
+            self.rig = _Rig(self.config, k, self.methods)
+        return self.rig
+
+    def run(self, indices: Sequence[int], on_record: Callable[[EpisodeRecord], None] | None = None) -> list:
+        """Fly the episodes `indices` (seeds config.seed + index); `on_record(record)` as each ends.
+        Batched: at most `batch` at once (the slots refilled as episodes end)."""
+        seeds = [self.config.seed + int(i) for i in indices]
+        if self.batched:
+            rig = self._rig(max(1, min(self.batch, len(indices))))
+            return run_episodes(rig.venv, rig.policy, rig.pipeline, self.methods, self.quantities, indices, seeds,
+                                self.settings, shared=rig.shared, policy_pipeline=rig.own, on_record=on_record)
+        out = []
+        for index, seed in zip(indices, seeds):
+            rec = run_episode(self.env, self.policy, self.pipeline, self.methods, self.quantities, index, seed,
+                              self.settings)
+            out.append(rec)
+            if on_record is not None:
+                on_record(rec)
+        return out
 
     def preflight(self) -> None:
         """One step of the whole chain, so that a broken policy fails before any file is written."""
-        obs, _ = self.env.reset(seed=self.config.seed)
-        self.policy.reset(self.config.seed)
+        seed = self.config.seed
+        if self.batched:
+            rig = self._rig(self.batch)
+            seeds = np.arange(rig.k) + seed
+            obs, _ = rig.venv.reset(seed=seeds.tolist())
+            rig.policy.reset(seeds, np.ones(rig.k, dtype=bool))
+            for p in (rig.pipeline, rig.own):
+                if p is not None:
+                    p.reset(obs)
+            actions = rig.policy.act(obs, None)
+            obs, *_ = rig.venv.step(actions)
+            for p in (rig.pipeline, rig.own):
+                if p is not None:
+                    p.update(obs)
+            return
+        obs, _ = self.env.reset(seed=seed)
+        self.policy.reset(seed)
+        stacked = np.stack([obs[a] for a in self.env.possible_agents])[None]
         if self.pipeline is not None:
-            self.pipeline.reset(obs)
+            self.pipeline.reset(stacked)
         actions = self.policy.act(obs)
         missing = [a for a in self.env.possible_agents if a not in actions]
         if missing:
             raise ValueError(f"policy {self.config.policy!r} returned no action for {missing}")
         obs, *_ = self.env.step(actions)
         if self.pipeline is not None:
-            self.pipeline.update(obs)
+            self.pipeline.update(np.stack([obs[a] for a in self.env.possible_agents])[None])
 
     def close(self) -> None:
         if self.env is not None:
             self.env.close()
             self.env = None
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None
 
 
 # ------------------------------------------------------------------ worker processes
@@ -200,71 +299,86 @@ class WorkerDied(RuntimeError):
         self.lost, self.exitcode = tuple(lost), exitcode
 
 
-def _worker_main(conn, config: EvalConfig) -> None:
-    """A worker process: build the evaluator, then fly the episode indices received on `conn` until
-    None, answering ("ok", index, record), or ("error", index, exception, traceback text) once."""
+def _worker_main(conn, config: EvalConfig, batch: int = 1) -> None:
+    """A worker process: build the evaluator, then fly the chunks of episode indices received on
+    `conn` until None (a chunk at once, `batch` slots), answering ("ok", index, record) per
+    finished episode, or ("error", chunk, exception, traceback text) once."""
     import traceback
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and ends the workers
-    index = None
+    chunk = None
     try:
         import_pybullet_quietly()
-        evaluator = _Evaluator(config)
+        evaluator = _Evaluator(config, batch)
         while True:
-            index = conn.recv()
-            if index is None:
+            chunk = conn.recv()
+            if chunk is None:
                 break
-            conn.send(("ok", index, evaluator.run(index)))
+            evaluator.run(chunk, lambda rec: conn.send(("ok", rec.index, rec)))
         evaluator.close()
     except (EOFError, BrokenPipeError):   # the parent went away
         pass
     except BaseException as exc:   # reported to the parent, which raises it
         tb = traceback.format_exc()
         try:
-            conn.send(("error", index, exc, tb))
+            conn.send(("error", chunk, exc, tb))
         except Exception:   # an exception that does not pickle: its type and text
-            conn.send(("error", index, RuntimeError(f"{type(exc).__name__}: {exc}"), tb))
+            conn.send(("error", chunk, RuntimeError(f"{type(exc).__name__}: {exc}"), tb))
     finally:
         conn.close()
 
 
 class _Worker:
-    """One spawned worker process, its pipe, and the episode it is flying (None: idle)."""
+    """One spawned worker process, its pipe, and the episodes of its chunk not finished yet
+    (empty: idle)."""
 
-    def __init__(self, ctx, config: EvalConfig):
+    def __init__(self, ctx, config: EvalConfig, batch: int = 1):
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child, config), daemon=True,
+        self.process = ctx.Process(target=_worker_main, args=(child, config, batch), daemon=True,
                                    name="coop-aerial-evaluate-worker")
         self.process.start()
         child.close()
-        self.task: int | None = None
+        self.task: list[int] = []
         self.stopped = False   # told to stop, or reported an error: it ends by itself, with status 0
 
-    def give(self, index: "int | None") -> None:
-        self.conn.send(index)
-        self.task = index
-        self.stopped = index is None
+    def give(self, chunk: "list[int] | None") -> None:
+        self.conn.send(chunk)
+        self.task = list(chunk or ())
+        self.stopped = chunk is None
 
 
-def _run_workers(config: EvalConfig, missing: Sequence[int], workers: int, on_record: Callable) -> None:
-    """Fly the episodes `missing` in `workers` spawned processes, one episode at a time each (so that
-    the episode of a process that dies is known); `on_record(record)` runs here per finished episode.
+def chunks(missing: Sequence[int], batch: int, workers: int) -> list[list[int]]:
+    """The missing episodes in chunks of at most `batch` (a worker flies a chunk at once), no larger
+    than an even share of the workers' (so that every worker gets work): size
+    min(batch, ceil(len(missing) / workers))."""
+    missing = list(missing)
+    if not missing:
+        return []
+    size = max(1, min(int(batch), -(-len(missing) // max(1, int(workers)))))
+    return [missing[i:i + size] for i in range(0, len(missing), size)]
 
-    A worker that dies (a signal, or an exit without its result) stops the run: no new episode is
-    handed out, the other workers' episodes in flight are finished and passed to on_record, then
+
+def _run_workers(config: EvalConfig, work: Sequence[Sequence[int]], workers: int, on_record: Callable,
+                 batch: int = 1) -> None:
+    """Fly the chunks of episodes `work` in `workers` spawned processes, a chunk at a time each (so
+    that the episodes of a process that dies are known); `on_record(record)` runs here per finished
+    episode.
+
+    A worker that dies (a signal, or an exit without its results) stops the run: no new chunk is
+    handed out, the other workers' chunks in flight are finished and passed to on_record, then
     WorkerDied is raised naming the lost episode(s) and how the process ended. An exception raised
-    in a worker (a bad policy, say) is raised here the same way, after the episodes in flight."""
+    in a worker (a bad policy, say) is raised here the same way, after the chunks in flight."""
     from multiprocessing.connection import wait
 
     ctx = mp.get_context("spawn")
-    queue = list(missing)
+    queue = [list(c) for c in work]
     pool: list[_Worker] = []
     failure: "BaseException | None" = None
     lost: list[int] = []
     exits: list[str] = []
     try:
         for _ in range(workers):
-            pool.append(_Worker(ctx, config))
+            pool.append(_Worker(ctx, config, batch))
         for w in pool:
             w.give(queue.pop(0) if queue else None)
         live = list(pool)
@@ -279,26 +393,28 @@ def _run_workers(config: EvalConfig, missing: Sequence[int], workers: int, on_re
                     msg = None
                 if msg is not None:
                     if msg[0] == "ok":
+                        if msg[1] in w.task:
+                            w.task.remove(msg[1])
                         on_record(msg[2])
-                        w.give(queue.pop(0) if queue and failure is None else None)
+                        if not w.task:
+                            w.give(queue.pop(0) if queue and failure is None else None)
                     else:
                         if failure is None:
                             failure = msg[2]
                             failure.__cause__ = RuntimeError(f"raised in a worker process:\n{msg[3]}")
                         queue.clear()
-                        w.task, w.stopped = None, True
+                        w.task, w.stopped = [], True
                     continue
                 # no message: the process has ended, or is ending (its end of the pipe is closed)
                 w.process.join()
                 live.remove(w)
-                if w.task is not None or not w.stopped or w.process.exitcode != 0:
-                    if w.task is not None:
-                        lost.append(w.task)
+                if w.task or not w.stopped or w.process.exitcode != 0:
+                    lost.extend(w.task)
                     exits.append(f"pid {w.process.pid} {describe_exit(w.process.exitcode)}")
                     queue.clear()
                     if failure is None:
                         failure = WorkerDied("worker died", exitcode=w.process.exitcode)
-                w.task = None
+                w.task = []
     except BaseException:
         for w in pool:
             if w.process.is_alive():
@@ -492,19 +608,35 @@ def check_workers(workers) -> "int | None":
     return int(workers)
 
 
+def check_batch(batch) -> int:
+    """None (the default, `DEFAULT_BATCH`) or an integer >= 1; ValueError naming the value otherwise."""
+    if batch is None:
+        return DEFAULT_BATCH
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
+    return int(batch)
+
+
 def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | None = None, progress: bool = True,
-                   on_episode: Callable[[EpisodeRecord], None] | None = None, finalize: bool = True) -> dict:
+                   on_episode: Callable[[EpisodeRecord], None] | None = None, finalize: bool = True,
+                   batch: int | None = None) -> dict:
     """Run (or resume) the evaluation into `out_dir`; return the results dict (results.py).
 
-    workers: processes (default None: all cores, at most the missing episodes); 1 runs in this
-    process. on_episode(record): called here after each episode is saved (an exception it raises -
-    e.g. KeyboardInterrupt - stops the run; the saved episodes stay). finalize: write results.json,
-    results.md and the figures at the end. A damaged episode record (see `scan_episodes`) is
-    reported on stderr and flown again. A worker process that dies raises WorkerDied (the episodes
-    finished until then are saved).
+    workers: processes (default None: all cores, at most the chunks of missing episodes); 1 runs in
+    this process. batch: episodes flown at once per process (default `DEFAULT_BATCH`) by a policy
+    with a batched form (`policies.has_batch_form`: `random`, the baseline's variants), on a vector
+    env of that many team slots; each process gets chunks of at most `batch` missing episodes, no
+    larger than an even share of the workers' (`chunks`); the other policies fly one episode at a
+    time. The records are the same whatever the batch (each episode is seeded on its own).
+    on_episode(record): called here after each episode is saved (an exception it raises - e.g.
+    KeyboardInterrupt - stops the run; the saved episodes stay: a batch's episodes are saved one by
+    one as they end). finalize: write results.json, results.md and the figures at the end. A
+    damaged episode record (see `scan_episodes`) is reported on stderr and flown again. A worker
+    process that dies raises WorkerDied (the episodes finished until then are saved).
     """
     validate_config(config)
     workers = check_workers(workers)
+    batch = check_batch(batch)
     out = Path(out_dir)
     check_writable_dir(out)
     if (out / "episodes").exists():
@@ -512,33 +644,37 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     run_json = out / "run.json"
     if run_json.exists():
         _check_identity(out, config)   # refuse a mismatch before flying anything
-    evaluator = _Evaluator(config)
-    from baselines.evaluation.policies import is_privileged
+    records, damaged = scan_episodes(out, config.episodes, config.seed)
+    done = {r["index"] for r in records}
+    missing = [k for k in range(config.episodes) if k not in done]
+    from baselines.evaluation.policies import check_policy_spec, has_batch_form
 
-    privileged = is_privileged(evaluator.policy)
+    batched = has_batch_form(check_policy_spec(config.policy))
+    wanted = workers or os.cpu_count() or 1
+    work = chunks(missing, batch if batched else 1, wanted)
+    workers = max(1, min(wanted, len(work)))
+    evaluator = _Evaluator(config, batch)
     try:
+        # the preflight flies on the machinery this process will use (a rig of the chunk size)
+        evaluator.batch = len(work[0]) if workers == 1 and work and batched else 1
         evaluator.preflight()
+        privileged = evaluator.privileged
     except BaseException:
         evaluator.close()
         raise
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     _check_identity(out, config)
-    records, damaged = scan_episodes(out, config.episodes, config.seed)
     for index, why in damaged:
         print(f"episode {index}: damaged record ({why}): flying it again", file=sys.stderr)
-    done = {r["index"] for r in records}
-    missing = [k for k in range(config.episodes) if k not in done]
-    workers = max(1, min(workers or os.cpu_count() or 1, max(1, len(missing))))
     bar = _progress(progress, config.episodes, len(done), f"{Path(str(config.scenario)).stem}/{config.policy}")
     t0 = time.perf_counter()
     try:
         if missing and workers == 1:
-            for k in missing:
-                rec = evaluator.run(k)
-                _finish(out, rec, bar, on_episode)
+            # one process: every missing episode through its slots, each slot refilled as it frees
+            evaluator.run(missing, lambda rec: _finish(out, rec, bar, on_episode))
         elif missing:
             evaluator.close()
-            _run_workers(config, missing, workers, lambda rec: _finish(out, rec, bar, on_episode))
+            _run_workers(config, work, workers, lambda rec: _finish(out, rec, bar, on_episode), len(work[0]))
     finally:
         evaluator.close()
         if bar is not None:

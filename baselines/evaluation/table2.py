@@ -3,7 +3,7 @@
 Our numbers come from `evaluate` runs (one per scenario, the same episodes for every method):
 
     coop-aerial table2 [--policy improved] [--episodes 30] [--noise paper] [--pipeline improved] [--grasp tree]
-                       [--workers N] [--out out/table2]
+                       [--workers N] [--batch K] [--out out/table2]
 
 which is `coop-aerial evaluate --scenario S --policy improved --estimators <TABLE2_METHODS> --episodes 30
 --noise paper --action-mode thrust --seed 0 --pipeline improved --grasp tree --out out/table2/S` for S in two_bar,
@@ -128,7 +128,8 @@ def format_table(rows: list[dict], meta: dict) -> str:
                          + (f"{_f(p['E_ae'])} ({_f(p['E_ae_std'])}) | {_f(p['E_me'])} | {_f(q['E_ae'], 2)} | "
                             f"{_f(q['E_me'], 2)} |" if p else "- | - | - | - |"))
         lines.append("")
-    lines.append(f"Wall time of this invocation: {meta['wall_time_s']:.0f} s ({meta['workers']} workers; machine: "
+    batch = f", batch {meta['batch']}" if meta.get("batch") else ""
+    lines.append(f"Wall time of this invocation: {meta['wall_time_s']:.0f} s ({meta['workers']} workers{batch}; machine: "
                  f"{meta['machine']['processor']}, {meta['machine']['cpus']} cpus; a rerun reuses finished episodes). "
                  f"Sum of the episodes' own wall times: {meta.get('episode_wall_time_s') or 0:.0f} s.")
     return "\n".join(lines) + "\n"
@@ -137,8 +138,9 @@ def format_table(rows: list[dict], meta: dict) -> str:
 def main(argv=None) -> int:
     import time
 
+    from baselines.evaluation.cli import add_batch_option, positive_int
     from baselines.evaluation.results import machine
-    from baselines.evaluation.runner import EvalConfig, atomic_write_text, run_evaluation
+    from baselines.evaluation.runner import EvalConfig, atomic_write_text, check_batch, run_evaluation
 
     ap = ArgumentParser(prog="coop-aerial table2", description="The paper's Table 2, redone side by side")
     ap.add_argument("--policy", default="improved",
@@ -151,7 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--t-eval", type=float, default=metrics.DEFAULT_T_EVAL)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
-    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--workers", type=positive_int, default=None, help="worker processes >= 1 (default: all cores)")
+    add_batch_option(ap)
     ap.add_argument("--pipeline", default="improved",
                     help="preset of the side-by-side pipeline; its main rho gives every COM method its payload "
                          "axes (default improved: the known-configuration rho, so the COM rows compare the "
@@ -171,13 +174,15 @@ def main(argv=None) -> int:
         cfg = EvalConfig(scenario=scen, policy=args.policy, estimators=TABLE2_METHODS, episodes=args.episodes,
                          noise=noise, action_mode="thrust", seed=args.seed, frames=args.frames, t_eval=args.t_eval,
                          pipeline=args.pipeline, grasp=args.grasp)
-        results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress)
+        results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress,
+                                       batch=args.batch)
         workers = results[scen].get("workers")
     wall = time.perf_counter() - t0
     rows = build_table(results)
     meta = {"episodes": args.episodes, "noise": noise, "action_mode": "thrust", "policy": args.policy,
             "pipeline": args.pipeline, "grasp": args.grasp,
             "frames": args.frames, "t_eval": args.t_eval, "wall_time_s": wall, "workers": workers,
+            "batch": check_batch(args.batch),
             "machine": machine(), "seed": args.seed,
             "episode_wall_time_s": sum(r.get("episode_wall_time_s") or 0.0 for r in results.values())}
     text = format_table(rows, meta)
