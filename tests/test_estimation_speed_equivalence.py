@@ -1,15 +1,15 @@
-"""The estimation pipeline's shared-work paths give exactly (bit for bit) what the methods' public
-`update`s give on the same inputs.
+"""A row of the batched estimation pipeline gives what the methods' public `update`s give alone on
+the same inputs.
 
-The pipeline forms some terms once per agent step instead of once per method: one `rho.RhoStep`
-for every rho method (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias, the PE sample),
-one PE monitor shared by the rho methods whose monitors see the same samples, one evaluation of
-the model terms (p = M v, C^T v - g) for both momentum observers, and the heading methods'
-unchecked `_step`. Here agent 1 of a three-agent team (paper noise, so the covariance terms are
-in play; agent 1 so that rho_paper's consensus reads rho_others) is run by the pipeline on a
-TeamTracker flight while a second set of the same registry methods and observers, built alone
-(own PE monitors, own model terms), is fed through the public `update`s with the inputs the
-pipeline had: every estimate, validity, PE eigenvalue and observer output must be equal.
+The pipeline runs every agent as a row of one `AgentBatch` (estimation/pipeline.py): one batched
+model pass (`BatchRobotModel`) for both momentum observers, one batched call of each method for
+all rows, the rows of a method fed under masks. Here agent 1 of a three-agent team (paper noise, so
+the covariance terms are in play; agent 1 so that rho_paper's consensus reads rho_others) is run
+by the pipeline on a TeamTracker flight while a second set of the same registry methods, built
+alone and unbatched, is fed through the public `update`s with agent 1's inputs of that step (the
+pipeline's measurement row): every estimate, validity and PE eigenvalue must be equal bit for bit.
+The observers alone are fed from Pinocchio (`RobotModel`) instead of the batched model: their
+outputs agree to the models' rounding (1e-9 relative).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def run():
         pipe = EstimationPipeline(env, PipelineConfig.improved(extra=HEADINGS + RHOS + ("mass_first_order",),
                                                                options=opts))
         pipe.reset(obs)
-        ag = pipe.agents[AGENT]
+        ag = pipe.batch.agents  # rows = agents 0..N-1
         ctx = registry.EstimatorContext(n_agents=env.n, agent_index=AGENT, layout=env.grasp_points,
                                         attitude_noise=ag.methods["heading_lsq"].attitude_noise)
         ref = {name: registry.create(name, ctx, **opts.get(name, {})) for name in HEADINGS + RHOS}
@@ -68,25 +68,27 @@ def run():
             m = ag._meas
             q, v, tau = state(obs[name])
             for kind, ob in ref_obs.items():
-                if not np.array_equal(ob.update(q, v, tau, env.dt), ag._observers[kind].tau_ext_hat):
+                mine, theirs = ob.update(q, v, tau, env.dt), ag._observers[kind].tau_ext_hat[AGENT]
+                if not np.allclose(mine, theirs, rtol=1e-9, atol=1e-9):
                     mismatches.append((k, kind))
+            R_e, tilts = m.R_e[AGENT], m.tilts[AGENT]
             for h in HEADINGS:
-                ref[h].update(m.R_e, m.tilts, env.dt)
+                ref[h].update(R_e, tilts, env.dt)
             psi = ref[pipe.config.heading].estimate
             for r in RHOS:
                 ro = np.array([msg.rho[r][AGENT] if j != AGENT else np.full(3, np.nan)
                                for j, msg in enumerate(pipe.messages)])
-                kw = {"omega_vel_cov": m.omega_vel_cov} if r in ("rho_lsq", "rho_lsq_plain", "rho_lsq_filtered") else {}
-                ref[r].update(m.v_e, m.w_e, m.v_others, m.w_others, psi, env.dt, rho_others=ro,
-                              omega_cov=m.omega_cov, **kw)
+                kw = {"omega_vel_cov": m.omega_vel_cov[AGENT]} if r in ("rho_lsq", "rho_lsq_plain", "rho_lsq_filtered") else {}
+                ref[r].update(m.v_e[AGENT], m.w_e[AGENT], m.v_others[AGENT], m.w_others[AGENT], psi, env.dt,
+                              rho_others=ro, omega_cov=m.omega_cov[AGENT], **kw)
             for n in HEADINGS + RHOS:
                 a, b = ref[n], ag.methods[n]
-                if not (np.array_equal(a.estimate, b.estimate) and a.valid == b.valid):
+                if not (np.array_equal(a.estimate, b.estimate[AGENT]) and a.valid == b.valid[AGENT]):
                     mismatches.append((k, n))
             for r in RHOS:
-                if ref[r].pe.eigenvalues.tolist() != ag.methods[r].pe.eigenvalues.tolist():
+                if ref[r].pe.eigenvalues.tolist() != ag.methods[r].pe.eigenvalues[AGENT].tolist():
                     mismatches.append((k, r + ".pe"))
-            pe_reached = pe_reached or ag.methods["rho_paper"].pe.reached
+            pe_reached = pe_reached or ag.methods["rho_paper"].pe.reached[AGENT]
             checked += 1
         yield {"mismatches": mismatches, "checked": checked, "ag": ag, "ref": ref, "pe_reached": pe_reached}
     finally:
@@ -103,18 +105,10 @@ def test_the_comparison_is_not_vacuous(run):
     above compares real numbers, not zeros."""
     ag = run["ag"]
     for r in ("rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_filtered"):
-        assert np.any(ag.methods[r].estimate != 0.0), r
+        assert np.any(ag.methods[r].estimate[AGENT] != 0.0), r
     assert not np.array_equal(ag.methods["rho_lsq"].estimate, ag.methods["rho_lsq_plain"].estimate)
-    assert ag.methods["rho_paper"].steps > 0
+    assert np.all(ag.methods["rho_paper"].steps > 0)
     assert np.any(ag._observers["sosm"].tau_ext_hat != ag._observers["first_order"].tau_ext_hat)
-
-
-def test_pipeline_shares_the_identical_pe_monitors(run):
-    ag, ref = run["ag"], run["ref"]
-    shared = {id(ag.methods[r].pe) for r in ("rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_plain")}
-    assert len(shared) == 1
-    assert ag.methods["rho_layout"].pe is not ag.methods["rho_paper"].pe
-    assert len({id(ref[r].pe) for r in RHOS}) == len(RHOS)  # the stand-alone ones are separate
 
 
 def test_fits_in_the_same_state_hold_equal_prefilters(run):

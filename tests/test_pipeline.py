@@ -113,7 +113,7 @@ def test_messages_are_the_only_coupling(flight):
     the env."""
     env = flight["env"]
     assert all(flight["same"]), flight["same"].index(False)
-    for agent in (flight["alone"], *flight["pipe"].agents):
+    for agent in (flight["alone"], flight["alone"]._batch, flight["pipe"].batch, flight["pipe"].batch.agents):
         assert not any(v is env or v is env.world for v in vars(agent).values())
 
 

@@ -121,17 +121,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from coop_aerial_env.dynamics.robot_model import RobotModel
-from coop_aerial_env.estimation import payload_params as pp
+from coop_aerial_env.dynamics.batch_model import BatchRobotModel
 from coop_aerial_env.estimation import registry
-from coop_aerial_env.estimation import rho as _rho
-from coop_aerial_env.estimation.rho.base import _Step
-from coop_aerial_env.estimation.rho.rate_noise import _as_cov
 from coop_aerial_env.estimation.observers import DEFAULT_FIRST_ORDER_GAIN, MomentumObserver, SuperTwistingObserver
-from coop_aerial_env.sim.rotations import euler_rate_matrix, euler_to_matrix
+from coop_aerial_env.sim.rotations import roll_pitch_batch
 
-__all__ = ["AgentEstimates", "AgentEstimator", "AgentMessage", "EstimationPipeline", "MethodEstimates",
-           "OBSERVERS", "PipelineConfig", "TeamEstimates"]
+__all__ = ["AgentBatch", "AgentEstimates", "AgentEstimator", "AgentMessage", "BatchEstimates",
+           "BatchEstimationPipeline", "EstimationPipeline", "Messages", "MethodEstimates", "OBSERVERS",
+           "PipelineConfig", "TeamEstimates"]
 
 OBSERVERS = ("sosm", "first_order")
 _MAIN = ("heading", "rho", "mass", "com", "shares")
@@ -253,6 +250,45 @@ class AgentMessage:
 
 
 @dataclasses.dataclass
+class Messages:
+    """The messages of B senders (rows), arrays with a leading axis B; the fields of
+    `AgentMessage` (f_z[obs] (B,), force_payload[obs], moment_payload[obs] (B, 3), vel_z (B,),
+    rho[name] (B, N, 3), axes_valid (B,) bool). `team(n)` regroups rows b = k N + i as (K, N, ...)."""
+
+    f_z: dict
+    force_payload: dict
+    moment_payload: dict
+    vel_z: np.ndarray
+    rho: dict
+    axes_valid: np.ndarray
+
+    def team(self, n: int) -> "Messages":
+        def g(a):
+            return a.reshape((-1, n) + a.shape[1:])
+        return Messages({k: g(v) for k, v in self.f_z.items()}, {k: g(v) for k, v in self.force_payload.items()},
+                        {k: g(v) for k, v in self.moment_payload.items()}, g(self.vel_z),
+                        {k: g(v) for k, v in self.rho.items()}, g(self.axes_valid))
+
+    def row(self, b: int) -> AgentMessage:
+        """Row b (a sender of index `b % N` in its team) as an `AgentMessage` with sender b."""
+        return AgentMessage(b, {k: float(v[b]) for k, v in self.f_z.items()},
+                            {k: v[b].copy() for k, v in self.force_payload.items()},
+                            {k: v[b].copy() for k, v in self.moment_payload.items()}, float(self.vel_z[b]),
+                            {k: v[b].copy() for k, v in self.rho.items()}, bool(self.axes_valid[b]))
+
+    @classmethod
+    def of(cls, messages) -> "Messages":
+        """A list of `AgentMessage`s (one team, sender order) as a Messages of N rows."""
+        m0 = messages[0]
+        return cls({k: np.array([m.f_z[k] for m in messages]) for k in m0.f_z},
+                   {k: np.array([m.force_payload[k] for m in messages]) for k in m0.force_payload},
+                   {k: np.array([m.moment_payload[k] for m in messages]) for k in m0.moment_payload},
+                   np.array([m.vel_z for m in messages], dtype=float),
+                   {k: np.array([m.rho[k] for m in messages]) for k in m0.rho},
+                   np.array([m.axes_valid for m in messages], dtype=bool))
+
+
+@dataclasses.dataclass
 class AgentEstimates:
     """One agent's estimates (main methods). SI units; frames as stated.
 
@@ -296,37 +332,148 @@ class TeamEstimates:
     time: float
 
 
+_FIELDS = ("mass", "com", "rho", "heading", "shares", "centroid", "grasp_force", "grasp_moment")
+
+
+@dataclasses.dataclass
+class BatchEstimates:
+    """The main estimates of K teams x N agents (arrays (K, N, ...); fields as `AgentEstimates`):
+    mass (K, N) kg; com (K, N, 2) m payload frame; rho (K, N, N, 3) m, [k, i, j] = rho^i_j in agent
+    i's gripper frame; heading (K, N, N) rad psi^i_j; shares (K, N, N) c_j as agent i estimates
+    them; centroid (K, N, 3) m own gripper frame; grasp_force, grasp_moment (K, N, 3) N, N m, own
+    odometry axes; valid {quantity: (K, N) bool}; methods {name: (values (K, N, ...), valid (K, N))}
+    of every method run; time (K,) s since each team's reset."""
+
+    mass: np.ndarray
+    com: np.ndarray
+    rho: np.ndarray
+    heading: np.ndarray
+    shares: np.ndarray
+    centroid: np.ndarray
+    grasp_force: np.ndarray
+    grasp_moment: np.ndarray
+    valid: dict
+    methods: dict
+    time: np.ndarray
+
+    def team(self, k: int, quantities: Mapping[str, str]) -> TeamEstimates:
+        """Team k as `TeamEstimates` (today's per-agent form; `quantities` name -> quantity)."""
+        n = self.mass.shape[1]
+        agents = []
+        for i in range(n):
+            f = {name: getattr(self, name)[k, i] for name in _FIELDS}
+            f["mass"] = float(f["mass"])
+            agents.append(AgentEstimates(**f, valid={q: bool(v[k, i]) for q, v in self.valid.items()}))
+        methods = {}
+        for name, (values, valid) in self.methods.items():
+            q = quantities[name]
+            vals = [float(values[k, i]) for i in range(n)] if q == "mass" else [values[k, i] for i in range(n)]
+            methods[name] = MethodEstimates(name, q, vals, valid[k].copy())
+        return TeamEstimates(agents, methods, float(self.time[k]))
+
+
+def _rows_mask(rows, b: int, name: str = "rows") -> np.ndarray:
+    if rows is None:
+        return np.ones(b, dtype=bool)
+    rows = np.asarray(rows)
+    if rows.shape != (b,) or rows.dtype != bool:
+        raise ValueError(f"{name} must be None or a ({b},) bool mask, currently {rows.dtype} of shape {rows.shape}")
+    return rows
+
+
+def _state_arrays(obj, b: int, depth: int = 0, seen=None) -> list:
+    """(holder, attribute name) of every (b, ...) ndarray reachable from obj's attributes (nested
+    helper objects of this package to depth 3): the per-row state of a batched estimator."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen or depth > 3 or not hasattr(obj, "__dict__"):
+        return []
+    seen.add(id(obj))
+    out = []
+    for name, val in vars(obj).items():
+        if isinstance(val, np.ndarray):
+            if val.ndim and val.shape[0] == b and val.flags.writeable:
+                out.append((obj, name))
+        elif type(val).__module__.startswith("coop_aerial_env"):
+            out += _state_arrays(val, b, depth + 1, seen)
+    return out
+
+
+def _masked(est, rows: np.ndarray, call) -> None:
+    """Run `call()` (a batched update of `est`) so that only the rows where `rows` is True change.
+
+    Every row updated: the call. None: nothing. Some: the per-row state arrays of `est` (see
+    `_state_arrays`) are saved, the call runs on every row, and the other rows are put back."""
+    if rows.all():
+        call()
+        return
+    if not rows.any():
+        return
+    keep = ~rows
+    saved = [(h, n, getattr(h, n)[keep].copy()) for h, n in _state_arrays(est, len(rows))]
+    call()
+    for h, n, old in saved:
+        arr = getattr(h, n)
+        if not (isinstance(arr, np.ndarray) and arr.shape[0] == len(rows)):
+            raise TypeError(f"{type(est).__name__}.{n}: its per-row state changed shape in a masked update")
+        if not arr.flags.writeable:
+            arr = arr.copy()
+            setattr(h, n, arr)
+        arr[keep] = old
+
+
+def _euler_R_E(rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 3, 3) R = Rz(psi) Ry(theta) Rx(phi) and the Euler-rate matrix E (body rates = E rpy_dot)
+    of (B, 3) ZYX angles (`sim.rotations.euler_to_matrix`, `euler_rate_matrix`)."""
+    c, s = np.cos(rpy), np.sin(rpy)
+    cf, ct, cp = c[:, 0], c[:, 1], c[:, 2]
+    sf, st, sp = s[:, 0], s[:, 1], s[:, 2]
+    b = len(rpy)
+    R = np.empty((b, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -st, ct * sf, ct * cf
+    E = np.zeros((b, 3, 3))
+    E[:, 0, 0], E[:, 0, 2] = 1.0, -st
+    E[:, 1, 1], E[:, 1, 2] = cf, sf * ct
+    E[:, 2, 1], E[:, 2, 2] = -sf, cf * ct
+    return R, E
+
+
 @dataclasses.dataclass
 class _Measurement:
-    """Agent-local data of one step (never sent)."""
+    """Agent-local data of one step of B agents (never sent)."""
 
-    R_e: np.ndarray        # (3, 3) odometry <- gripper
-    v_e: np.ndarray        # (3,) m/s gripper axes
-    w_e: np.ndarray        # (3,) rad/s gripper axes
-    tilt: np.ndarray       # (2,) own gripper roll, pitch, rad
-    transport: bool        # the observation's phase slice says transport
-    force: dict            # observer -> (3,) N odometry axes
-    moment: dict           # observer -> (3,) N m odometry axes
-    omega_cov: Any         # (3, 3) or None
-    omega_vel_cov: Any     # (3, 3) or None
-    v_others: np.ndarray   # (N, 3) row j: agent j's gripper linear velocity (own row: own)
-    w_others: np.ndarray   # (N, 3)
-    tilts: np.ndarray      # (N, 2)
+    R_e: np.ndarray        # (B, 3, 3) odometry <- gripper
+    v_e: np.ndarray        # (B, 3) m/s gripper axes
+    w_e: np.ndarray        # (B, 3) rad/s gripper axes
+    transport: np.ndarray  # (B,) bool: the observation's phase slice says transport
+    force: dict            # observer -> (B, 3) N odometry axes
+    moment: dict           # observer -> (B, 3) N m odometry axes
+    omega_cov: Any         # (B, 3, 3) or None
+    omega_vel_cov: Any     # (B, 3, 3) or None
+    v_others: np.ndarray   # (B, N, 3) row j: agent j's gripper linear velocity (own row: own)
+    w_others: np.ndarray   # (B, N, 3)
+    tilts: np.ndarray      # (B, N, 2)
 
 
-class AgentEstimator:
-    """Agent i's estimators; sees only its own observation vector and the messages.
+class AgentBatch:
+    """B agents' estimators (rows; each sees only its own observation vector and its team's
+    messages). Row b is agent `agent_index[b]` of an N-agent team with grasp layout `layout`.
 
     Args:
-        agent_index: i (0 = leader). n_agents: N. layout: (N, 3) grasp points, payload frame, m.
-        dt: control period, s. obs_slices: name -> slice of the observation vector.
+        agent_index: (B,) ints i (0 = leader). n_agents: N. layout: (N, 3) grasp points, payload
+        frame, m. dt: control period, s. obs_slices: name -> slice of the observation vector.
         q_std, qdot_std: (8,) measurement-noise stds (paper form; `env.noise`).
-        config: `PipelineConfig`. model: a `RobotModel` (one per agent: not thread-safe).
+        config: `PipelineConfig`. urdf_path: the vehicle URDF (None: the package's).
     """
 
-    def __init__(self, agent_index: int, n_agents: int, layout, dt: float, obs_slices: Mapping[str, slice],
-                 q_std, qdot_std, config: PipelineConfig, model: RobotModel | None = None):
-        self.i, self.n = int(agent_index), int(n_agents)
+    def __init__(self, agent_index, n_agents: int, layout, dt: float, obs_slices: Mapping[str, slice],
+                 q_std, qdot_std, config: PipelineConfig, urdf_path=None):
+        self.n = int(n_agents)
+        self.index = np.asarray(agent_index, dtype=np.intp).reshape(-1)
+        self.b = len(self.index)
+        if self.b < 1 or np.any((self.index < 0) | (self.index >= self.n)):
+            raise ValueError(f"agent_index must be (B,) ints in [0, {self.n}), got {agent_index!r}")
         self.layout = np.array(layout, dtype=float)
         if self.layout.shape != (self.n, 3):
             raise ValueError(f"layout must be shape ({self.n}, 3), currently {self.layout.shape}")
@@ -334,257 +481,294 @@ class AgentEstimator:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         self.dt, self.config = float(dt), config
         self.slices = dict(obs_slices)
-        self.model = model or RobotModel()
+        self.model = BatchRobotModel(urdf_path)
         self.q_std, self.qdot_std = np.asarray(q_std, float), np.asarray(qdot_std, float)
         self._noisy = bool(np.any(self.qdot_std > 0))
         self._qd_var = self.qdot_std ** 2
         att_noise = max(float(np.max(self.q_std[3:5])), MIN_ATTITUDE_NOISE)
-        ctx = registry.EstimatorContext(n_agents=self.n, agent_index=self.i, layout=self.layout,
-                                        attitude_noise=att_noise)
+        ctx = registry.EstimatorContext(n_agents=self.n, agent_index=self.index, layout=self.layout,
+                                        attitude_noise=att_noise, batch=self.b)
         self.methods = {name: registry.create(name, ctx, **dict(config.options.get(name, {})))
                         for name in config.method_names}
         self.quantity = {name: registry.get(name).quantity for name in self.methods}
         self.feed = {name: config.observer_of(name) for name in self.methods}
-        # method names by role, in configuration order (estimate's loops)
-        self._by_quantity = {
-            "heading": [n for n, q in self.quantity.items() if q == "heading"],
-            "rho": [n for n, q in self.quantity.items() if q == "rho"],
-            "static": [n for n, q in self.quantity.items() if q in ("mass", "shares", "com")],
-            "com": [n for n, q in self.quantity.items() if q == "com"]}
-        self._takes_vel_cov = {n: hasattr(self.methods[n], "omega_vel_cov") for n in self._by_quantity["rho"]}
-        self._nan_row = np.full(3, np.nan)
-        self._nan_row.setflags(write=False)
+        by_q = {q: [n for n, qq in self.quantity.items() if qq == q] for q in registry.QUANTITIES}
+        self._heading_names = by_q["heading"]
+        self._rho_list = [(n, self.methods[n], hasattr(self.methods[n], "omega_vel_cov"),
+                           bool(getattr(self.methods[n], "uses_rho_others", True))) for n in by_q["rho"]]
+        self._static_list = [(n, self.methods[n], self.quantity[n], self.feed[n], SETTLE_TIME[self.feed[n]])
+                             for n in self.methods if self.quantity[n] in ("mass", "shares", "com")]
         self._observers = {}
         for kind in config.observers_needed:
             kw = dict(config.observer_options.get(kind, {}))
             cls = SuperTwistingObserver if kind == "sosm" else MomentumObserver
-            self._observers[kind] = cls(self.model, **kw)
-        self._others_idx = [j for j in range(self.n) if j != self.i]
-        # per-step constants and method lists of `measure` / `estimate` (configuration order)
+            self._observers[kind] = cls(self.model, batch=self.b, **kw)
+        # row b's others, in index order: the env's `others` slice lists agents j != i ascending
+        others = np.array([[j for j in range(self.n) if j != i] for i in range(self.n)], dtype=np.intp)
+        self._others = others[self.index]                             # (B, N-1)
+        self._rows = np.arange(self.b)
+        self._d = self.layout[None, :, :] - self.layout[self.index][:, None, :]  # (B, N, 3) l_j - l_i
         self._sl = tuple(self.slices[k] for k in ("q", "qdot", "tau_applied", "others", "phase"))
-        self._d = self.layout - self.layout[self.i]  # l_j - l_i (grasp_yaw), payload frame
-        self._cov_v = np.zeros((8, 8))  # Cov[v] buffer (_twist_cov; its off-block zeros stay)
-        self._qd_var_parts = (self._qd_var[:3], self._qd_var[3:6], self._qd_var[6], self._qd_var[7])
-        self._oth_rows = np.array(self._others_idx, dtype=np.intp)  # rows of the others
-        self._rho_names = list(self._by_quantity["rho"])
-        self._heading_list = [(n, self.methods[n], not getattr(self.methods[n], "printed", False))
-                              for n in self._by_quantity["heading"]]
-        self._rho_list = [(n, self.methods[n], self._takes_vel_cov[n], hasattr(self.methods[n], "_step"),
-                           bool(getattr(self.methods[n], "uses_rho_others", True)))
-                          for n in self._by_quantity["rho"]]
-        self._static_list = [(n, self.methods[n], self.quantity[n], self.feed[n], SETTLE_TIME[self.feed[n]])
-                             for n in self._by_quantity["static"]]
-        self._com_list = [(n, self.methods[n], SETTLE_TIME[self.feed[n]]) for n in self._by_quantity["com"]]
-        self._share_pe_monitors()
-        self.time = 0.0
+        self._nan = np.full((self.b, 3), np.nan)
+        self.time = np.zeros(self.b)
         self._meas: _Measurement | None = None
-        self._rho_ok = False
+        self._rho_ok = np.zeros(self.b, dtype=bool)
 
     # ------------------------------------------------------------------ helpers
-    def _share_pe_monitors(self) -> None:
-        """One `PEMonitor` for the rho methods whose monitors see the same samples.
-
-        RhoGradient, RhoRef10 and RhoLSQ each feed their monitor dt (S(omega)^T S(omega) - B)
-        of the same omega and covariance (B from the step's omega_cov, or from the constructor's
-        when the step has none - so only methods without a constructor covariance qualify); with
-        equal window and threshold their monitors hold equal sums, eigenvalues and latches. They
-        share the first one's monitor, which takes each step's sample once (`_push_once`)."""
-        kinds = (_rho.RhoGradient, _rho.RhoRef10, _rho.RhoLSQ)
-        shared: dict = {}
-        for name in self._by_quantity["rho"]:
-            est = self.methods[name]
-            if type(est) not in kinds or est._bias_const is not None or est.pe._bias is not None:
-                continue
-            key = (est.pe.window, est.pe.threshold)
-            if key in shared:
-                est.pe = shared[key]
-            else:
-                shared[key] = est.pe
-    def _state(self, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _obs(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=float)
-        return (obs[self._sl[0]], obs[self._sl[1]], obs[self._sl[2]])
+        if obs.ndim != 2 or obs.shape[0] != self.b:
+            raise ValueError(f"obs must be shape ({self.b}, D), currently {obs.shape}")
+        return obs
 
-    def reset(self, obs) -> None:
-        """Start an episode from this agent's first observation (observers at tau_ext = 0)."""
-        qp, qdp, _ = self._state(obs)
-        q, v = self.model.from_paper(qp, qdp)
+    def reset(self, obs, rows=None) -> None:
+        """Start an episode for the rows (None: all; else a (B,) bool mask) from their first
+        observations (observers at tau_ext = 0); the other rows go on."""
+        obs = self._obs(obs)
+        mask = _rows_mask(rows, self.b)
+        sl_q, sl_qd = self._sl[0], self._sl[1]
+        q, v = self.model.from_paper(obs[:, sl_q], obs[:, sl_qd])
         for ob in self._observers.values():
-            ob.reset(q, v)
+            ob.reset(q, v, rows=mask)
         for est in self.methods.values():
-            est.reset()
-        self.time = 0.0
-        self._meas = None
-        self._rho_ok = False
+            est.reset(rows=mask)
+        self.time[mask] = 0.0
+        self._rho_ok[mask] = False
 
-    def _twist_cov(self, qp, R, J_local):
-        """(omega_cov, omega_vel_cov) of the gripper twist noise (module docstring)."""
+    def _twist_cov(self, rpy, J_local):
+        """(omega_cov, omega_vel_cov) (B, 3, 3) of the gripper twist noise (module docstring)."""
         if not self._noisy:
             return None, None
-        rpy = qp[3:6]
-        E = euler_rate_matrix(rpy)
-        cov_v = self._cov_v  # only the blocks below are written; the rest stays 0
-        var_lin, var_ang, var_6, var_7 = self._qd_var_parts
-        cov_v[:3, :3] = (R.T * var_lin) @ R
-        cov_v[3:6, 3:6] = (E * var_ang) @ E.T
-        cov_v[6, 6], cov_v[7, 7] = var_6, var_7
-        c = J_local @ cov_v @ J_local.T
-        return c[3:, 3:], c[3:, :3]
+        R, E = _euler_R_E(rpy)
+        var = self._qd_var
+        cov_v = np.zeros((self.b, 8, 8))
+        cov_v[:, :3, :3] = (R.transpose(0, 2, 1) * var[:3]) @ R
+        cov_v[:, 3:6, 3:6] = (E * var[3:6]) @ E.transpose(0, 2, 1)
+        cov_v[:, 6, 6], cov_v[:, 7, 7] = var[6], var[7]
+        c = J_local @ cov_v @ J_local.transpose(0, 2, 1)
+        return c[:, 3:, 3:], c[:, 3:, :3]
 
     # ------------------------------------------------------------------ phase 1: local
-    def measure(self, obs) -> AgentMessage:
-        """Process this agent's observation of the step just taken; return its message."""
-        obs = np.asarray(obs, dtype=float)
+    def measure(self, obs) -> Messages:
+        """Process every row's observation of the step just taken; return the rows' messages."""
+        obs = self._obs(obs)
         sl_q, sl_qd, sl_tau, sl_oth, sl_phase = self._sl
-        qp, qdp, tau = obs[sl_q], obs[sl_qd], obs[sl_tau]
+        qp, qdp, tau = obs[:, sl_q], obs[:, sl_qd], obs[:, sl_tau]
         q, v = self.model.from_paper(qp, qdp)
+        kin = self.model.kinematics(q, v)
+        J, R_e = kin.jacobian, kin.rotation
+        terms = self.model.observer_terms(q, v) if self._observers else None  # once for every observer
         forces, moments = {}, {}
-        J = self.model.gripper_jacobian(q, "world_aligned")
-        JJt = J @ J.T
-        terms = None  # the model terms p = M v, C^T v - g: one evaluation for every observer
+        JJt = J @ J.transpose(0, 2, 1)
         for kind, ob in self._observers.items():
-            if terms is None:
-                terms = ob._terms(q, v)
-            tau_ext = ob._update(q, v, tau, self.dt, terms)
-            lam = -np.linalg.solve(JJt, J @ tau_ext)  # grasp_wrench.grasp_wrench's formula
-            forces[kind], moments[kind] = lam[:3], lam[3:]
-        _, R_e = self.model.gripper_pose(q)
-        J_local = np.empty_like(J)
-        J_local[:3], J_local[3:] = R_e.T @ J[:3], R_e.T @ J[3:]
-        twist = J_local @ v
-        v_e, w_e = twist[:3], twist[3:]
-        omega_cov, omega_vel_cov = self._twist_cov(qp, euler_to_matrix(qp[3:6]), J_local)
+            tau_ext = ob.update(q, v, tau, self.dt, terms=terms)
+            lam = -np.linalg.solve(JJt, (J @ tau_ext[:, :, None]))[:, :, 0]  # grasp_wrench's formula
+            forces[kind], moments[kind] = lam[:, :3], lam[:, 3:]
+        twist = kin.twist_local
+        v_e, w_e = twist[:, :3], twist[:, 3:]
+        omega_cov, omega_vel_cov = self._twist_cov(qp[:, 3:6], kin.jacobian_local)
         # the others' communicated twists and tilts (env's `others` slice, same step)
-        oth = obs[sl_oth].reshape(self.n - 1, 8)
-        v_o, w_o, tilts = np.empty((self.n, 3)), np.empty((self.n, 3)), np.empty((self.n, 2))
-        rows = self._oth_rows
-        v_o[rows], w_o[rows], tilts[rows] = oth[:, :3], oth[:, 3:6], oth[:, 6:8]
-        # = matrix_to_euler(R_e)[:2] (its roll and pitch formulas; np.clip as minimum/maximum)
-        own_tilt = np.array([np.arctan2(R_e[2, 1], R_e[2, 2]),
-                             -np.arcsin(np.minimum(np.maximum(R_e[2, 0], -1.0), 1.0))])
-        v_o[self.i], w_o[self.i], tilts[self.i] = v_e, w_e, own_tilt
-        transport = bool(obs[sl_phase][1] > 0.5)
-        self._meas = _Measurement(R_e, v_e, w_e, own_tilt, transport, forces, moments, omega_cov,
+        oth = obs[:, sl_oth].reshape(self.b, self.n - 1, 8)
+        n, rows, dest = self.n, self._rows[:, None], self._others
+        v_o, w_o, tilts = np.empty((self.b, n, 3)), np.empty((self.b, n, 3)), np.empty((self.b, n, 2))
+        v_o[rows, dest], w_o[rows, dest], tilts[rows, dest] = oth[:, :, :3], oth[:, :, 3:6], oth[:, :, 6:8]
+        own = self._rows, self.index
+        v_o[own], w_o[own] = v_e, w_e
+        tilts[own] = roll_pitch_batch(R_e)  # = matrix_to_euler(R_e)[:2]
+        transport = obs[:, sl_phase][:, 1] > 0.5
+        self._meas = _Measurement(R_e, v_e, w_e, transport, forces, moments, omega_cov,
                                   omega_vel_cov, v_o, w_o, tilts)
-        # pp.grasp_yaw and pp.to_payload_axes, their checks (of data built here) left out and the
-        # rotation Rz(gamma) R_e^T formed once for the four vectors
-        gamma = pp._grasp_yaw(self.methods[self.config.rho].estimate, self._d)
-        to_pay = pp._payload_axes_matrix(R_e, gamma).T
-        fp = {k: f @ to_pay for k, f in forces.items()}
-        mp = {k: m @ to_pay for k, m in moments.items()}
-        methods = self.methods
-        rho_msg = {name: methods[name].estimate for name in self._rho_names}
-        return AgentMessage(self.i, {k: float(f[2]) for k, f in forces.items()}, fp, mp,
-                            float(R_e[2] @ v_e), rho_msg, self._rho_ok)
+        # payload axes: w_P = Rz(gamma_i) R_e^T w (pp.grasp_yaw, pp.to_payload_axes), gamma_i from
+        # this row's latest main rho estimate
+        r = self.methods[self.config.rho].estimate
+        d = self._d
+        gamma = np.arctan2((r[:, :, 0] * d[:, :, 1] - r[:, :, 1] * d[:, :, 0]).sum(axis=1),
+                           (r[:, :, 0] * d[:, :, 0] + r[:, :, 1] * d[:, :, 1]).sum(axis=1))
+        c, s = np.cos(gamma), np.sin(gamma)
+        Rz = np.zeros((self.b, 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+        to_pay = Rz @ R_e.transpose(0, 2, 1)  # payload axes <- odometry axes
+        fp = {k: (to_pay @ f[:, :, None])[:, :, 0] for k, f in forces.items()}
+        mp = {k: (to_pay @ m[:, :, None])[:, :, 0] for k, m in moments.items()}
+        vel_z = (R_e[:, 2, :] * v_e).sum(axis=1)  # (R_e v_e)_z, world vertical
+        rho_msg = {name: est.estimate for name, est, _, _ in self._rho_list}
+        return Messages({k: f[:, 2].copy() for k, f in forces.items()}, fp, mp, vel_z, rho_msg,
+                        self._rho_ok.copy())
 
     # ------------------------------------------------------------------ phase 2: estimators
-    def estimate(self, messages) -> tuple[AgentEstimates, dict]:
-        """Run every method with this step's messages (list by sender, own included).
-
-        Returns (AgentEstimates of the main methods, {name: (value, valid)} of every method)."""
-        if self._meas is None:
-            raise RuntimeError("AgentEstimator.estimate called before measure()")
-        if len(messages) != self.n or any(msg.sender != j for j, msg in enumerate(messages)):
-            raise ValueError(f"messages must be the list of the {self.n} agents' messages in index order")
-        return self._estimate(messages)
-
-    def _estimate(self, messages) -> tuple[AgentEstimates, dict]:
-        """`estimate` on messages the pipeline built (their order is not re-checked)."""
+    def estimate(self, team: Messages) -> dict:
+        """Run every method with this step's messages: `team` holds, for each row b, the N
+        messages of row b's team in sender order (arrays (B, N, ...)). Returns {name: (value (B,
+        ...), valid (B,) bool)} of every method and the main quantities' validity under
+        "_valid" (quantity -> (B,) bool)."""
         m = self._meas
         if m is None:
-            raise RuntimeError("AgentEstimator.estimate called before measure()")
-        dt = self.dt
+            raise RuntimeError("AgentBatch.estimate called before measure()")
+        dt, cfg, methods = self.dt, self.config, self.methods
         self.time += dt
         time = self.time
-        cfg = self.config
-        methods, i = self.methods, self.i
         out: dict[str, tuple] = {}
         # heading first (rho uses it)
-        pe_reached = methods[cfg.rho].pe.reached  # as of the previous step
-        for name, est, fast in self._heading_list:
-            if fast:
-                est._step(m.R_e, m.tilts)
-            else:
-                est.update(m.R_e, m.tilts, dt)
-            out[name] = (est.estimate, bool(est.valid) and pe_reached)
-        psi = methods[cfg.heading].estimate  # its own copy (the rho methods may keep it)
+        pe_reached = methods[cfg.rho].pe.reached  # (B,) as of the previous step
+        for name in self._heading_names:
+            est = methods[name]
+            est.update(m.R_e, m.tilts, dt)
+            out[name] = (est.estimate, est.valid & pe_reached)
+        psi = methods[cfg.heading].estimate
         heading_ok = out[cfg.heading][1]
-        nan_row = self._nan_row
-        # one `rho.base._Step` for every rho method: S(omega), S^T S, c, the rate-noise bias and the PE
-        # sample formed once; the covariances checked once here as each method's update checks them
-        omega_cov, vel_cov = m.omega_cov, m.omega_vel_cov
-        if omega_cov is not None:
-            omega_cov = _as_cov(omega_cov, "omega_cov")
-        if vel_cov is not None:
-            vel_cov = _rho.RhoLSQ._cross_cov(vel_cov)
-        step = _Step(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, omega_cov, None, _rho.rate_noise_bias)
-        for name, est, takes_vel_cov, fast, uses_ro in self._rho_list:
-            if uses_ro:
-                ro = np.array([msg.rho[name][i] if j != i else nan_row for j, msg in enumerate(messages)])
-            else:
-                ro = None  # the method does not read it
-            if fast:
-                step.omega_vel_cov = vel_cov if takes_vel_cov else None
-                est._step(step, ro)
-            else:
-                kw = {}
-                if m.omega_vel_cov is not None and takes_vel_cov:
-                    kw["omega_vel_cov"] = m.omega_vel_cov
-                est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro,
-                           omega_cov=m.omega_cov, **kw)
-            out[name] = (est.estimate, bool(est.valid) and heading_ok)
-        # the force-fed methods: one array of the messages' inputs per observer, shared
-        f_z, f_pay, m_pay = {}, {}, {}
-        vel_z = None
-        axes_ok = None
-        static_any = m.transport or not cfg.statics_in_transport
-        for name, est, q, obs_kind, settle in self._static_list:
+        for name, est, takes_vel_cov, uses_ro in self._rho_list:
+            ro = None
+            if uses_ro:  # row j: rho^j_i, sender j's estimate of its distance to this row's agent
+                ro = team.rho[name][self._rows, :, self.index].copy()
+                ro[self._rows, self.index] = np.nan
+            kw = {"omega_vel_cov": m.omega_vel_cov} if (takes_vel_cov and m.omega_vel_cov is not None) else {}
+            est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro, omega_cov=m.omega_cov, **kw)
+            out[name] = (est.estimate, est.valid & heading_ok)
+        static_any = m.transport | (not cfg.statics_in_transport)
+        axes_ok = team.axes_valid.all(axis=1)
+        for name, est, q, kind, settle in self._static_list:
             settled = time >= settle
-            if not settled or not (static_any or q == "shares"):
-                # the observer's start-up transient would bias every running sum
-                out[name] = (est.estimate, False)
-                continue
+            fed = settled & (static_any | (q == "shares"))
             if q == "com":
-                if axes_ok is None:
-                    axes_ok = all(msg.axes_valid for msg in messages)
-                if not axes_ok:  # payload axes (from rho) mean nothing before rho is valid
-                    out[name] = (est.estimate, False)
-                    continue
-                if obs_kind not in f_pay:
-                    f_pay[obs_kind] = np.array([msg.force_payload[obs_kind] for msg in messages])
-                    m_pay[obs_kind] = np.array([msg.moment_payload[obs_kind] for msg in messages])
-                est.update(f_pay[obs_kind], m_pay[obs_kind], dt)
-                out[name] = (est.estimate, None)  # validity below (needs rho's)
-                continue
-            if obs_kind not in f_z:
-                f_z[obs_kind] = np.array([msg.f_z[obs_kind] for msg in messages])
-            if q == "mass":
-                if vel_z is None:
-                    vel_z = np.array([msg.vel_z for msg in messages])
-                est.update(f_z[obs_kind], dt, vel_z=vel_z)
-                out[name] = (float(est.estimate), bool(est.valid) and settled)
+                fed = fed & axes_ok  # payload axes (from rho) mean nothing before rho is valid
+                _masked(est, fed, lambda: est.update(team.force_payload[kind], team.moment_payload[kind], dt))
+                out[name] = (est.estimate, fed)  # validity below (needs rho's)
+            elif q == "mass":
+                _masked(est, fed, lambda: est.update(team.f_z[kind], dt, vel_z=team.vel_z))
+                out[name] = (est.estimate, est.valid & settled & fed)
             else:
-                est.update(f_z[obs_kind], dt)
-                out[name] = (est.estimate, bool(est.valid) and settled)
+                _masked(est, fed, lambda: est.update(team.f_z[kind], dt))
+                out[name] = (est.estimate, est.valid & settled & fed)
         rho_ok = out[cfg.rho][1]
-        self._rho_ok = rho_ok  # this step's payload axes came from the previous rho estimate
-        for name, est, settle in self._com_list:
-            out[name] = (out[name][0], bool(est.valid) and time >= settle and rho_ok)
+        self._rho_ok = rho_ok.copy()  # this step's payload axes came from the previous rho estimate
+        for name, est, q, kind, settle in self._static_list:
+            if q == "com":
+                out[name] = (out[name][0], est.valid & (time >= settle) & rho_ok & out[name][1])
+        out["_valid"] = {"heading": heading_ok, "rho": rho_ok, "centroid": rho_ok, "mass": out[cfg.mass][1],
+                         "com": out[cfg.com][1], "shares": out[cfg.shares][1],
+                         "grasp_wrench": time >= SETTLE_TIME[cfg.observer]}
+        return out
+
+    def main(self, out: dict) -> dict:
+        """The `AgentEstimates` fields of `estimate`'s result, arrays (B, ...)."""
+        cfg, m, kind = self.config, self._meas, self.config.observer
         rho = out[cfg.rho][0]
-        kind = cfg.observer
-        settled = time >= SETTLE_TIME[kind]
-        valid = {"heading": heading_ok, "rho": rho_ok, "centroid": rho_ok,
-                 "mass": out[cfg.mass][1], "com": out[cfg.com][1], "shares": out[cfg.shares][1],
-                 "grasp_wrench": settled}
-        agent = AgentEstimates(mass=out[cfg.mass][0], com=np.asarray(out[cfg.com][0]), rho=rho,
-                               heading=np.asarray(out[cfg.heading][0]), shares=np.asarray(out[cfg.shares][0]),
-                               centroid=rho.mean(axis=0),  # pp.geometric_centroid without its checks
-                               grasp_force=m.force[kind].copy(),
-                               grasp_moment=m.moment[kind].copy(), valid=valid)
-        return agent, out
+        return {"mass": out[cfg.mass][0], "com": out[cfg.com][0], "rho": rho, "heading": out[cfg.heading][0],
+                "shares": out[cfg.shares][0], "centroid": rho.mean(axis=1),
+                "grasp_force": m.force[kind].copy(), "grasp_moment": m.moment[kind].copy()}
+
+
+class AgentEstimator:
+    """Agent i's estimators alone (an `AgentBatch` of one row): sees only its own observation
+    vector and the messages of its team (`AgentMessage`s). Same args as before (model unused:
+    the batched model of the vehicle URDF is built)."""
+
+    def __init__(self, agent_index: int, n_agents: int, layout, dt: float, obs_slices: Mapping[str, slice],
+                 q_std, qdot_std, config: PipelineConfig, model=None, urdf_path=None):
+        self.i = int(agent_index)
+        self._batch = AgentBatch([self.i], n_agents, layout, dt, obs_slices, q_std, qdot_std, config,
+                                 urdf_path if urdf_path is not None else getattr(model, "urdf_path", None))
+        self.n = self._batch.n
+
+    @property
+    def methods(self) -> dict:
+        return self._batch.methods
+
+    @property
+    def time(self) -> float:
+        return float(self._batch.time[0])
+
+    def reset(self, obs) -> None:
+        self._batch.reset(np.asarray(obs, dtype=float)[None])
+
+    def measure(self, obs) -> AgentMessage:
+        msg = self._batch.measure(np.asarray(obs, dtype=float)[None]).row(0)
+        msg.sender = self.i
+        return msg
+
+    def estimate(self, messages) -> tuple[AgentEstimates, dict]:
+        """(AgentEstimates of the main methods, {name: (value, valid)} of every method)."""
+        if len(messages) != self.n or any(msg.sender != j for j, msg in enumerate(messages)):
+            raise ValueError(f"messages must be the list of the {self.n} agents' messages in index order")
+        team = Messages.of(messages)
+        team = Messages(*(
+            {k: v[None] for k, v in f.items()} if isinstance(f, dict) else f[None]
+            for f in (team.f_z, team.force_payload, team.moment_payload, team.vel_z, team.rho, team.axes_valid)))
+        out = self._batch.estimate(team)
+        valid = out.pop("_valid")
+        fields = {k: v[0] for k, v in self._batch.main(out).items()}
+        fields["mass"] = float(fields["mass"])
+        agent = AgentEstimates(**fields, valid={q: bool(v[0]) for q, v in valid.items()})
+        return agent, {name: (float(v[0]) if self._batch.quantity[name] == "mass" else v[0], bool(ok[0]))
+                       for name, (v, ok) in out.items()}
+
+
+class BatchEstimationPipeline:
+    """K teams of N agents, every agent's estimators run as one `AgentBatch` of K N rows (row b =
+    k N + i), messages exchanged within each team.
+
+    Args: n_teams K, n_agents N, layout (N, 3) grasp points (payload frame, m), dt (s), obs_slices,
+    q_std, qdot_std (the noise spec), config (`PipelineConfig`), urdf_path (None: the package's).
+    `reset(obs (K, N, D), teams=None)`; `update(obs (K, N, D)) -> BatchEstimates`.
+    """
+
+    def __init__(self, n_teams: int, n_agents: int, layout, dt: float, obs_slices, q_std, qdot_std,
+                 config: PipelineConfig | None = None, urdf_path=None):
+        if int(n_teams) != n_teams or n_teams < 1:
+            raise ValueError(f"n_teams must be an integer >= 1, got {n_teams!r}")
+        self.k, self.n = int(n_teams), int(n_agents)
+        self.config = config or PipelineConfig.paper()
+        self.agents = AgentBatch(np.tile(np.arange(self.n), self.k), self.n, layout, dt, obs_slices, q_std,
+                                 qdot_std, self.config, urdf_path)
+        self.quantity = dict(self.agents.quantity)
+        self.messages: Messages | None = None
+
+    @classmethod
+    def for_env(cls, env, n_teams: int = 1, config: PipelineConfig | None = None) -> "BatchEstimationPipeline":
+        """For K teams of `env`'s configuration (N, grasp points, dt, obs_slices, noise stds, URDF)."""
+        return cls(n_teams, len(env.possible_agents), env.grasp_points, env.dt, env.obs_slices, env.noise.q_std,
+                   env.noise.qdot_std, config, env.model.urdf_path)
+
+    def _flat(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim != 3 or obs.shape[:2] != (self.k, self.n):
+            raise ValueError(f"obs must be shape ({self.k}, {self.n}, D), currently {obs.shape}")
+        return obs.reshape(self.k * self.n, -1)
+
+    def reset(self, obs, teams=None) -> None:
+        """Start an episode for the teams (None: all; else a (K,) bool mask) from obs (K, N, D)."""
+        mask = _rows_mask(teams, self.k, "teams")
+        self.agents.reset(self._flat(obs), rows=np.repeat(mask, self.n))
+        self.messages = None
+
+    def update(self, obs) -> BatchEstimates:
+        """One control step of every team: every agent measures, messages exchanged within each
+        team, every agent estimates."""
+        flat = self._flat(obs)
+        self.messages = self.agents.measure(flat)
+        team = self.messages.team(self.n)  # (K, N, ...)
+
+        def rep(a):
+            return np.repeat(a, self.n, axis=0)  # row b = k N + i gets team k's messages
+        per_row = Messages({k: rep(v) for k, v in team.f_z.items()},
+                           {k: rep(v) for k, v in team.force_payload.items()},
+                           {k: rep(v) for k, v in team.moment_payload.items()}, rep(team.vel_z),
+                           {k: rep(v) for k, v in team.rho.items()}, rep(team.axes_valid))
+        out = self.agents.estimate(per_row)
+        valid = out.pop("_valid")
+        kn = (self.k, self.n)
+
+        def g(a):
+            return np.asarray(a).reshape(kn + np.shape(a)[1:])
+        fields = {k: g(v) for k, v in self.agents.main(out).items()}
+        return BatchEstimates(**fields, valid={q: g(v) for q, v in valid.items()},
+                              methods={name: (g(v), g(ok)) for name, (v, ok) in out.items()},
+                              time=self.agents.time[::self.n].copy())
 
 
 class EstimationPipeline:
-    """Every agent's `AgentEstimator`, run on the env's observations, messages passed between them.
+    """Every agent's estimators on one env's observations, messages passed between them: the K = 1
+    view of `BatchEstimationPipeline` with today's dict-in, `TeamEstimates`-out API.
 
     Args: env (a `CoopAerialParallelEnv`; only its known configuration is read: N, grasp_points,
     dt, obs_slices, noise stds, the vehicle URDF), config (`PipelineConfig`, default `paper()`).
@@ -594,26 +778,23 @@ class EstimationPipeline:
         self.config = config or PipelineConfig.paper()
         self.agent_names = list(env.possible_agents)
         self.n = len(self.agent_names)
-        urdf = env.model.urdf_path
-        self.agents = [AgentEstimator(i, self.n, env.grasp_points, env.dt, env.obs_slices, env.noise.q_std,
-                                      env.noise.qdot_std, self.config, RobotModel(urdf))
-                       for i in range(self.n)]
-        self._quantity = {name: registry.get(name).quantity for name in self.config.method_names}
-        self.messages: list[AgentMessage] = []
+        self.batch = BatchEstimationPipeline.for_env(env, 1, self.config)
+        self._quantity = dict(self.batch.quantity)
+
+    @property
+    def messages(self) -> list[AgentMessage]:
+        """This step's messages, one `AgentMessage` per agent (sender order)."""
+        if self.batch.messages is None:
+            return []
+        return [self.batch.messages.row(i) for i in range(self.n)]
+
+    def _stack(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.stack([np.asarray(obs[name], dtype=float) for name in self.agent_names])[None]
 
     def reset(self, obs: Mapping[str, np.ndarray]) -> None:
         """Start an episode from the env's reset observations {agent: obs}."""
-        for a, name in zip(self.agents, self.agent_names):
-            a.reset(obs[name])
-        self.messages = []
+        self.batch.reset(self._stack(obs))
 
     def update(self, obs: Mapping[str, np.ndarray]) -> TeamEstimates:
         """One control step: every agent measures, the messages are exchanged, every agent estimates."""
-        self.messages = [a.measure(obs[name]) for a, name in zip(self.agents, self.agent_names)]
-        results = [a._estimate(self.messages) for a in self.agents]  # messages in index order
-        methods = {}
-        outs = [r[1] for r in results]
-        valid = np.array([[o[name][1] for o in outs] for name in self._quantity], dtype=bool)  # (methods, N)
-        for k, (name, q) in enumerate(self._quantity.items()):
-            methods[name] = MethodEstimates(name, q, [o[name][0] for o in outs], valid[k])
-        return TeamEstimates([r[0] for r in results], methods, self.agents[0].time)
+        return self.batch.update(self._stack(obs)).team(0, self._quantity)
