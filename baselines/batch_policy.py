@@ -20,6 +20,7 @@ stage over the B rows with no Python loop over them:
 
 | stage | module | per row |
 |---|---|---|
+| the variant's estimators (`estimate`) | `estimation.pipeline.BatchEstimationPipeline` | own obs., team messages |
 | Kalman filter of q, qdot (the known sensor stds) | `state_filter` | own observation |
 | Pinocchio terms: from_paper, gripper pose, J, dJ/dt, M, C, g | `dynamics.batch_model.BatchRobotModel` | own state |
 | frame relation (followers) | `planner.FrameEstimator` | the leader's message (its row of the team) |
@@ -33,15 +34,15 @@ stage over the B rows with no Python loop over them:
 The only couplings between rows are those messages: the leader's gripper position and yaw (row
 k N of team k), the mission reference (one per team), the team's rolls.
 
-Estimates (`control(obs, estimates)`): an object with the fields of the batched pipeline's output
-(`coop_aerial_env.estimation.pipeline`, design note issue 16): mass (K, N) kg, com (K, N, 2) m
-payload frame, shares (K, N, N), rho (K, N, N, 3) m own gripper frame, heading (K, N, N) rad, valid
-{quantity: (K, N) bool}; a quantity missing from `valid` counts as not valid, and None uses the
-prior (`PayloadPrior`, the layout's kinematics) everywhere. A team's estimates are ignored on its
-first step after `reset` (as `BaselinePolicy` has none before the first pipeline update). Before
-use they are bounded per row as in the single-agent policy: mass to [0, what the team can lift],
-shares to [0, 1] renormalised (if they sum above 1e-6), the COM to the payload's circumradius;
-non-finite values keep the prior.
+Estimates (`control(obs, estimates)`; by default this policy's own, from `estimate`): an object with
+the fields of the batched pipeline's `BatchEstimates` (`coop_aerial_env.estimation.pipeline`):
+mass (K, N) kg, com (K, N, 2) m payload frame, shares (K, N, N), rho (K, N, N, 3) m own gripper
+frame, heading (K, N, N) rad, valid {quantity: (K, N) bool}; a quantity missing from `valid` counts
+as not valid, and None uses the prior (`PayloadPrior`, the layout's kinematics) everywhere. A
+team's estimates are ignored on its first step after `reset` (as `BaselinePolicy` has none before
+the first pipeline update). Before use they are bounded per row as in the single-agent policy:
+mass to [0, what the team can lift], shares to [0, 1] renormalised (if they sum above 1e-6), the
+COM to the payload's circumradius; non-finite values keep the prior.
 
 `reset(teams)` ((K,) bool, None = all) restarts those teams: filter, frame relation, smoother,
 the planner's finite difference, and each team's time is its own (the observation's phase slice).
@@ -55,7 +56,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
+from coop_aerial_env.estimation.pipeline import BatchEstimates, BatchEstimationPipeline, PipelineConfig
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 from baselines.inverse_kinematics import ArmInverseKinematics
@@ -101,7 +102,8 @@ def check_options(variant: str, nominal_mass: float, kinematics: str | None) -> 
 
 @dataclasses.dataclass
 class TeamArrays:
-    """Estimates of K teams in the batched pipeline's form (the fields `control` reads): mass
+    """Estimates of K teams in the form of the batched pipeline's `BatchEstimates` (the fields
+    `control` reads; `BaselinePolicy` converts its `TeamEstimates` with `stack`): mass
     (K, N) kg, com (K, N, 2) m payload frame, shares (K, N, N), rho (K, N, N, 3) m own gripper
     frame, heading (K, N, N) rad, valid {quantity: (K, N) bool}."""
 
@@ -129,27 +131,6 @@ class TeamArrays:
         return cls(valid=valid, **fields)
 
 
-class _TeamPipelines:
-    """K `EstimationPipeline`s, one per team, in the form `BatchBaselinePolicy.estimate` drives:
-    `reset(obs, teams)`, `update(obs, teams) -> [TeamEstimates | None]` ((K, N, D) observations,
-    (K,) bool masks). (Stands in for the batched pipeline.)"""
-
-    def __init__(self, env, config: PipelineConfig, n_teams: int):
-        self.config = config
-        self.agent_names = list(env.possible_agents)
-        self.pipelines = [EstimationPipeline(env, config) for _ in range(n_teams)]
-
-    def _obs(self, obs, k: int) -> dict:
-        return dict(zip(self.agent_names, obs[k]))
-
-    def reset(self, obs: np.ndarray, teams: np.ndarray) -> None:
-        for k in np.flatnonzero(teams):
-            self.pipelines[k].reset(self._obs(obs, k))
-
-    def update(self, obs: np.ndarray, teams: np.ndarray) -> list:
-        return [p.update(self._obs(obs, k)) if on else None for k, (p, on) in enumerate(zip(self.pipelines, teams))]
-
-
 def _rot_z(psi: np.ndarray) -> np.ndarray:
     """(B, 3, 3) rotations by psi (B,) rad about z."""
     c, s = np.cos(psi), np.sin(psi)
@@ -172,7 +153,7 @@ class BatchBaselinePolicy:
     `act(obs (K, N, D), estimates=None) -> (K, N, A) float32` in [-1, 1]: with estimates None,
     `estimate(obs)` then `control(obs)`; with estimates given, `control(obs, estimates)` alone.
     `estimate(obs)` updates every team's estimators (a team's first step after `reset` restarts
-    them: no estimates that step) and returns the `estimates` (`TeamArrays`, or None); `stats`
+    them: no estimates that step) and returns the `estimates` (`BatchEstimates`, or None); `stats`
     after each step: saturated (K, N) bool, tilt (K, N) rad; `state` the filtered `FilteredState`
     of the B rows.
     """
@@ -233,8 +214,8 @@ class BatchBaselinePolicy:
         use_roll = consistent_roll and self.mode == "thrust"
         self.roll_projection = roll_projection(self.yaws) if use_roll else None
         make_cfg = VARIANTS[variant] if own_pipeline else None
-        self.pipeline = _TeamPipelines(env, make_cfg(), K) if make_cfg is not None else None
-        self.estimates: TeamArrays | None = None
+        self.pipeline = BatchEstimationPipeline.for_env(env, K, make_cfg()) if make_cfg is not None else None
+        self.estimates: BatchEstimates | TeamArrays | None = None
         self._estimating = np.zeros(K, dtype=bool)  # the team's estimators have started since reset
         self.state: FilteredState | None = None
         self.stats: dict = {}
@@ -264,20 +245,22 @@ class BatchBaselinePolicy:
             estimates = self.estimates
         return self.control(observations, estimates)
 
-    def estimate(self, observations) -> TeamArrays | None:
-        """The estimation half of `act`: every team's estimators (restarted on the team's first
-        step after `reset`), their estimates kept in `estimates` and returned (None without
-        estimators or before any team has an update)."""
+    def estimate(self, observations) -> BatchEstimates | None:
+        """The estimation half of `act`: every team's estimators (`BatchEstimationPipeline`; a
+        team's restart on its first step after `reset`, and that step's estimates of the team are
+        not used), kept in `estimates` and returned (None without estimators, or when every team
+        has just restarted)."""
         obs = self._observations(observations)
-        if self.pipeline is None:
+        fresh = ~self._estimating
+        self._estimating[:] = True
+        if self.pipeline is None or fresh.all():
+            if self.pipeline is not None:
+                self.pipeline.reset(obs)
             self.estimates = None
             return None
-        fresh = ~self._estimating
+        self.estimates = self.pipeline.update(obs)  # every team steps; the restarting ones are reset below
         if fresh.any():
-            self.pipeline.reset(obs, fresh)
-        teams = self.pipeline.update(obs, ~fresh) if not fresh.all() else []
-        self._estimating[:] = True
-        self.estimates = TeamArrays.stack(teams, self.n) if any(t is not None for t in teams) else None
+            self.pipeline.reset(obs, teams=fresh)
         return self.estimates
 
     def control(self, observations, estimates=None) -> np.ndarray:

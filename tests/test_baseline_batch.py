@@ -379,7 +379,7 @@ def test_baseline_policy_acts_as_before_issue_16(action_mode, variant, kinematic
 
 
 def test_own_estimators_per_team_act_as_baseline_policy(data_dir):
-    """BatchBaselinePolicy("paper") runs each team's estimators (restarted with the team) and acts
+    """BatchBaselinePolicy("paper") runs its BatchEstimationPipeline (a team restarted with it) and acts
     per team as BaselinePolicy("paper") on the single env with that team's seed; the estimates
     (shares valid from step ~121) reach the controller."""
     scenario, k, steps, reset_at = str(data_dir / "baseline_three_triangle_short.toml"), 2, 140, 30
