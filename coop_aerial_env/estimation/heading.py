@@ -134,8 +134,6 @@ class _HeadingBase(_Batched):
 
     def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
         """`update` on checked inputs (float arrays (B, 3, 3) and (B, N, 2)); the pipeline's path."""
-        if R_e.ndim == 2:  # COMPATIBILITY: the per-agent pipeline's unbatched call (remove with it)
-            R_e, tilts = R_e[None], tilts[None]
         B = self._B
         z_i = np.empty(B, dtype=complex)  # gravity direction in Sigma_{e,i}, horizontal part
         z_i.real, z_i.imag = R_e[:, 2, 0], R_e[:, 2, 1]
@@ -221,8 +219,6 @@ class HeadingPaper(_HeadingBase):
         return u_i * np.conj(z_j) / np.abs(z_j)
 
     def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
-        if R_e.ndim == 2:  # COMPATIBILITY: the per-agent pipeline's unbatched call (remove with it)
-            R_e, tilts = R_e[None], tilts[None]
         super()._step(R_e, tilts)
         if not self.printed:
             return

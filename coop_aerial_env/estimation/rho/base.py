@@ -116,36 +116,6 @@ class RhoStep:
         return hit[0]
 
 
-class _Step(RhoStep):
-    """COMPATIBILITY ONLY, for the per-agent pipeline until its batched rewrite lands (then delete
-    this class and the `ndim == 2` branches of the `_step`s): the old unbatched
-    `_Step(v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of)` ((3,),
-    (N, 3), (N,), (3, 3) arrays) as a batch-1 `RhoStep`; `omega_vel_cov` may be reassigned as a
-    (3, 3) or None between methods, as that pipeline does. bias_of is ignored."""
-
-    __slots__ = ("_vel",)
-
-    def __init__(self, v, omega, v_others, omega_others, psi, dt, omega_cov, omega_vel_cov, bias_of=None) -> None:
-        super().__init__(v[None], omega[None], v_others[None], None if omega_others is None else omega_others[None],
-                         psi[None], dt, None if omega_cov is None else np.asarray(omega_cov, dtype=float)[None],
-                         omega_vel_cov)
-
-    @property
-    def omega_vel_cov(self):
-        return self._vel
-
-    @omega_vel_cov.setter
-    def omega_vel_cov(self, c) -> None:
-        self._vel = None if c is None else np.asarray(c, dtype=float).reshape(1, 3, 3)
-
-
-def _rows_of(rho_others):
-    """rho_others with the leading axis (the compatibility `_Step` path passes (N, 3))."""
-    if rho_others is not None and rho_others.ndim == 2:
-        return rho_others[None]
-    return rho_others
-
-
 def _check_gate(gate: str) -> str:
     if gate not in _GATES:
         raise ValueError(f"gate must be one of {_GATES}, got {gate!r}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, _rows_of, RhoStep
+from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.linalg3 import _dot3
 
 
@@ -99,7 +99,6 @@ class RhoGradient(_RhoBase):
 
     def _step(self, x: RhoStep, rho_others) -> None:
         """`update` on checked inputs: x a `RhoStep` of the B rows, rho_others (B, N, 3) or None."""
-        rho_others = _rows_of(rho_others)
         # PE monitor (eq. 18) on dt (S^T S - B), B from this sample's omega_cov, else the constructor's
         self.pe._push_once(x.pe_term(self._bias_const), x.dt)
         gate = self._gate_open()

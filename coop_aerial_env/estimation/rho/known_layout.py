@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, _rows_of, RhoStep
+from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.batching import _per_row, _sum_n
 from coop_aerial_env.estimation.rho.filtered_lsq import RhoFilteredLSQ
 from coop_aerial_env.estimation.rho.linalg3 import _swap
@@ -127,7 +127,6 @@ class RhoLayout(_RhoBase):
 
     def _step(self, x: RhoStep, rho_others) -> None:
         """`update` on checked inputs (`RhoStep` of the B rows, rho_others (B, N, 3) or None)."""
-        rho_others = _rows_of(rho_others)
         self.fit._step(x, None)
         self._after_fit(x.psi, rho_others)
 
