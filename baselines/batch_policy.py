@@ -245,22 +245,25 @@ class BatchBaselinePolicy:
             estimates = self.estimates
         return self.control(observations, estimates)
 
-    def estimate(self, observations) -> BatchEstimates | None:
+    def estimate(self, observations, reset_obs=None) -> BatchEstimates | None:
         """The estimation half of `act`: every team's estimators (`BatchEstimationPipeline`; a
         team's restart on its first step after `reset`, and that step's estimates of the team are
         not used), kept in `estimates` and returned (None without estimators, or when every team
-        has just restarted)."""
+        has just restarted). reset_obs: (K, N, D) the observations the restarting teams restart
+        from, when they differ from `observations` (a same-step autoreset: `observations` holds
+        the ending step's last observation of those teams, whose estimates the update returns)."""
         obs = self._observations(observations)
+        first = obs if reset_obs is None else self._observations(reset_obs)
         fresh = ~self._estimating
         self._estimating[:] = True
-        if self.pipeline is None or fresh.all():
+        if self.pipeline is None or (fresh.all() and reset_obs is None):
             if self.pipeline is not None:
-                self.pipeline.reset(obs)
+                self.pipeline.reset(first)
             self.estimates = None
             return None
         self.estimates = self.pipeline.update(obs)  # every team steps; the restarting ones are reset below
         if fresh.any():
-            self.pipeline.reset(obs, teams=fresh)
+            self.pipeline.reset(first, teams=fresh)
         return self.estimates
 
     def control(self, observations, estimates=None) -> np.ndarray:

@@ -51,7 +51,8 @@ def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render
                                  render_mode=render_mode, **options)
 
 
-def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, **options):
+def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, wrapper=None, residual=None,
+               residual_scale: float = 0.2, pipeline="paper", agent_index: bool = False, **options):
     """K = `num_envs` teams of the task stepped as arrays (`coop_aerial_env.envs.vector.CoopAerialVectorEnv`;
     its docstring holds the shapes, the autoreset modes and the infos): observations (K, N, D),
     actions (K, N, A), rewards, terminations and truncations (K, N).
@@ -67,7 +68,38 @@ def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, **o
     (`coop_aerial_env.envs.vector_workers.WorkerVectorEnv`: the same API and the same results, bit
     for bit; `start_method` "forkserver" (default) or "spawn", `worker_timeout` s); W = 1 (the
     default) is the in-process env (those two options then unused).
+
+    The research configuration in the same call (`coop_aerial_env/wrappers/vector.py`; the same
+    slices as the ParallelEnv wrappers): `wrapper` None, "estimates" (each agent's own estimates of
+    the `pipeline` preset, "paper" / "first_order" / "improved", appended as `est_*`),
+    "privileged" (the ground truth as `true_*`; sets `infos="full"`) or "estimates+privileged";
+    `residual` None or a baseline variant ("paper", "first_order", "improved", "nominal"): actions
+    become residuals, clip(base + residual_scale * a, -1, 1), over the batched scripted baseline;
+    `agent_index` appends the agent one-hot. The wrappers run in this process (on the workers'
+    shared observations when num_workers > 1).
+
+        venv = coop_aerial_env.vector_env("two_bar", num_envs=64, wrapper="estimates", residual="paper")
     """
+    from coop_aerial_env.wrappers.vector import WRAPPERS
+
+    if wrapper not in WRAPPERS:
+        raise ValueError(f"wrapper must be one of {WRAPPERS}, currently {wrapper!r}")
+    if wrapper is not None and "privileged" in wrapper:
+        options.setdefault("infos", "full")
+    env = _vector_env(scenario, num_envs, num_workers, **options)
+    if wrapper is None and residual is None and not agent_index:
+        return env
+    from coop_aerial_env.wrappers.vector import wrap_vector_env
+
+    try:
+        return wrap_vector_env(env, wrapper=wrapper, residual=residual, residual_scale=residual_scale,
+                               pipeline=pipeline, agent_index=agent_index)
+    except Exception:
+        env.close()
+        raise
+
+
+def _vector_env(scenario, num_envs, num_workers, **options):
     from coop_aerial_env.envs.vector_workers import DEFAULT_WORKER_TIMEOUT, check_worker_options
 
     num_workers, start_method, worker_timeout = check_worker_options(

@@ -72,6 +72,17 @@ which a machine shared with other jobs inflates less):
   in-process env's, the speedup the workers allow with a free core each; their CPU seconds over
   the wall time, `workers_concurrency`, say how many cores they got).
 
+- `research`: the research loop (issue 16's targets) - the research configuration
+  (`vector_env(K, wrapper="estimates", residual="paper")`: each agent's estimates of the batched
+  paper pipeline appended, actions residuals over the batched paper baseline; K =
+  `research_num_envs`, 64; `two_bar`, thrust, noise paper, the tree grasp; uniform random residual
+  actions, next-step autoreset inside the timed steps) against the same chain on the single env
+  (`EnvSpec(observation="estimates", residual=True, agent_index=False).make()`, its resets
+  timed), and the scripted paper baseline with its estimators (`BatchBaselinePolicy("paper")`) at
+  K teams against `BaselinePolicy("paper")` on the single env: team-steps/s (wall and per CPU s)
+  and the real-time factor per core (simulated s per CPU s); the four interleaved as the vector
+  section's, `figures` holding the targets (`RESEARCH_TARGETS`), met by the CPU-time ratio.
+
 `machine` records the CPU model (`lscpu`), core count, load average before and after, and the
 versions of Python, numpy and PyBullet; `date` the start (local time, ISO 8601); `code` the tree's
 git commit and its modified tracked files (uncommitted work is measured too).
@@ -99,7 +110,7 @@ from coop_aerial_env.cli import ArgumentParser
 
 __all__ = ["BenchSettings", "polygon_scenario", "run_bench", "main"]
 
-SECTIONS = ("env", "reset", "pipeline", "scaling", "vector", "rates")
+SECTIONS = ("env", "reset", "pipeline", "scaling", "vector", "rates", "research")
 SCALING_N = (2, 3, 4, 6, 8)
 POLYGON_RADIUS = 0.5  # m, circumradius of the scaling payloads
 
@@ -144,12 +155,15 @@ class BenchSettings:
     vector_gpd_steps: int = 200
     vector_memory_envs: int = 256
     previous: str | None = None
+    research_num_envs: int = 64
+    research_steps: int = 20
+    research_single_steps: int = 150
     seed: int = 0
 
     def __post_init__(self):
         for name in ("steps", "fly_steps", "physics_batch", "repeats", "pipeline_steps", "reset_count",
                      "vector_num_envs", "vector_steps", "vector_single_steps", "vector_gpd_steps",
-                     "vector_memory_envs"):
+                     "vector_memory_envs", "research_num_envs", "research_steps", "research_single_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, currently {getattr(self, name)!r}")
         if int(self.warmup_steps) < 0:
@@ -1159,6 +1173,199 @@ def _rates_rows(settings: BenchSettings, scenario: str = "two_bar") -> list:
 
 
 # ---------------------------------------------------------------------------------------- API
+
+# ------------------------------------------------------------------------------ research (issue 16)
+RESEARCH_TARGETS = (
+    ("research_over_single", "team-steps/s of the research configuration (estimates + residual over paper), "
+     "vector_env(K) over the single env's same chain", ">=", 15.0),
+    ("baseline_real_time_per_core", "the scripted paper baseline with its estimators at K teams: simulated s per "
+     "CPU s (real-time factor per core)", ">=", 30.0),
+)
+
+
+class _ResearchVector:
+    """vector_env(K, wrapper="estimates", residual="paper") stepped with uniform random residual
+    actions (next-step autoreset inside the timed steps)."""
+
+    def __init__(self, k: int, seed: int):
+        import coop_aerial_env
+
+        self.venv = coop_aerial_env.vector_env(VECTOR_SCENARIO, num_envs=int(k), wrapper="estimates", residual="paper",
+                                               action_mode="thrust", noise="paper", grasp=VECTOR_GRASP,
+                                               infos=VECTOR_INFOS)
+        self.k = int(k)
+        self.rng = np.random.default_rng(seed)
+        self.venv.reset(seed=seed)
+
+    def run(self, steps: int) -> dict:
+        acts = self.rng.uniform(-1.0, 1.0, (steps,) + tuple(self.venv.action_space.shape)).astype(np.float32)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for a in acts:
+            self.venv.step(a)
+        return {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "team_steps": self.k * steps,
+                "sim_s": self.k * steps * self.venv.dt}
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class _ResearchSingle:
+    """The same configuration on the ParallelEnv chain (EnvSpec: estimates over residual over
+    paper, no agent index), random residual actions; its resets timed too."""
+
+    def __init__(self, seed: int):
+        from coop_aerial_env.wrappers.factory import EnvSpec
+
+        self.env = EnvSpec(scenario=VECTOR_SCENARIO, observation="estimates", residual=True, agent_index=False,
+                           grasp=VECTOR_GRASP).make()
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.env.reset(seed=seed)
+
+    def run(self, steps: int) -> dict:
+        env = self.env
+        names = list(env.possible_agents)
+        acts = self.rng.uniform(-1.0, 1.0, (steps, len(names), 6)).astype(np.float32)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for a in acts:
+            env.step({n: a[i] for i, n in enumerate(names)})
+            if not env.agents:
+                self.seed += 1
+                env.reset(seed=self.seed)
+        return {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "team_steps": steps,
+                "sim_s": steps * env.unwrapped.dt if hasattr(env, "unwrapped") else steps * env.dt}
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class _BaselineVector:
+    """The scripted paper baseline (`BatchBaselinePolicy`, with its own batched estimators) flying
+    K teams of vector_env(K); a team that ends restarts (next-step autoreset) and its policy rows
+    with it."""
+
+    def __init__(self, k: int, seed: int):
+        import coop_aerial_env
+        from baselines.batch_policy import BatchBaselinePolicy
+
+        self.venv = coop_aerial_env.vector_env(VECTOR_SCENARIO, num_envs=int(k), action_mode="thrust", noise="paper",
+                                               grasp=VECTOR_GRASP, infos=VECTOR_INFOS)
+        self.k = int(k)
+        self.policy = BatchBaselinePolicy(self.venv, variant="paper", n_teams=self.k)
+        self.obs, _ = self.venv.reset(seed=seed)
+        self.policy.reset()
+        self._restart = np.zeros(self.k, dtype=bool)
+        self.ended = 0
+
+    def run(self, steps: int) -> dict:
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            if self._restart.any():
+                self.policy.reset(self._restart)
+            actions = self.policy.act(self.obs)
+            self.obs, _, term, trunc, _ = self.venv.step(actions)
+            self._restart = term.any(axis=1) | trunc.any(axis=1)
+            self.ended += int(self._restart.sum())
+        return {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "team_steps": self.k * steps,
+                "sim_s": self.k * steps * self.venv.dt}
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class _BaselineSingle:
+    """The same baseline (`BaselinePolicy("paper")`) on the single env."""
+
+    def __init__(self, seed: int):
+        import coop_aerial_env
+        from baselines.policy import BaselinePolicy
+
+        self.env = coop_aerial_env.parallel_env(VECTOR_SCENARIO, action_mode="thrust", noise="paper", grasp=VECTOR_GRASP,
+                                                infos=VECTOR_INFOS)
+        self.policy = BaselinePolicy(self.env, "paper")
+        self.seed = seed
+        self.obs, _ = self.env.reset(seed=seed)
+        self.policy.reset(seed)
+
+    def run(self, steps: int) -> dict:
+        env = self.env
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            self.obs, *_ = env.step(self.policy.act(self.obs))
+            if not env.agents:
+                self.seed += 1
+                self.obs, _ = env.reset(seed=self.seed)
+                self.policy.reset(self.seed)
+        return {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "team_steps": steps,
+                "sim_s": steps * env.dt}
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _research_section(settings: BenchSettings) -> dict:
+    """The `research` section (module docstring)."""
+    k = int(settings.research_num_envs)
+    out = {"scenario": VECTOR_SCENARIO, "action_mode": "thrust", "noise": "paper", "grasp": VECTOR_GRASP,
+           "infos": VECTOR_INFOS, "num_envs": k, "rounds": settings.repeats,
+           "research_configuration": "estimates (paper preset) + residual over the paper baseline; uniform random "
+                                     "residual actions; resets inside the timed steps"}
+    owned = []
+    try:
+        rv, rs = _ResearchVector(k, settings.seed), _ResearchSingle(settings.seed)
+        bv, bs = _BaselineVector(k, settings.seed), _BaselineSingle(settings.seed)
+        owned += [rv, rs, bv, bs]
+        res = _interleaved([("research_vector", rv, settings.research_steps),
+                            ("research_single", rs, settings.research_single_steps),
+                            ("baseline_vector", bv, settings.research_steps),
+                            ("baseline_single", bs, settings.research_single_steps)], settings.repeats)
+        out["baseline_episodes_ended"] = bv.ended
+    finally:
+        for o in owned:
+            o.close()
+    subjects = {}
+    for name, blocks in res.items():
+        subjects[name] = {"team_steps_per_s": _stats([b["team_steps"] / b["s"] for b in blocks]),
+                          "team_steps_per_cpu_s": _stats([b["team_steps"] / b["cpu_s"] for b in blocks]),
+                          "real_time_factor_per_core": _stats([b["sim_s"] / b["cpu_s"] for b in blocks]),
+                          "us_per_team_step_cpu": _stats([b["cpu_s"] * 1e6 / b["team_steps"] for b in blocks])}
+    out["subjects"] = subjects
+
+    def ratio(a, b, key):
+        return _stats([(x["team_steps"] / x[key]) / (y["team_steps"] / y[key]) for x, y in zip(res[a], res[b])])
+
+    measured = {"research_over_single": (ratio("research_vector", "research_single", "s"),
+                                         ratio("research_vector", "research_single", "cpu_s")),
+                "baseline_real_time_per_core": (subjects["baseline_vector"]["real_time_factor_per_core"], None)}
+    figures = []
+    for key, what, op, target in RESEARCH_TARGETS:
+        stats, cpu = measured[key]
+        med = stats["median"] if key != "research_over_single" else cpu["median"]
+        figures.append({"key": key, "figure": what.replace("(K)", f"(K={k})").replace("K teams", f"K = {k} teams"),
+                        "target": f"{op} {target:g}", "measured": stats, "measured_cpu": cpu,
+                        "met": bool(med >= target if op == ">=" else med <= target)})
+    out["figures"] = figures
+    out["baseline_vector_over_single_real_time"] = _stats(
+        [(x["sim_s"] / x["cpu_s"]) / (y["sim_s"] / y["cpu_s"]) for x, y in zip(res["baseline_vector"],
+                                                                            res["baseline_single"])])
+    return out
+
+
+def _research_tables(r: dict) -> list:
+    lines = ["", f"Research loop (issue 16): {r['scenario']}, {r['action_mode']}, noise {r['noise']}, grasp {r['grasp']}, "
+             f"K = {r['num_envs']}; {r['research_configuration']}; {r['rounds']} interleaved rounds, median [min, max]",
+             "| figure | target | measured (wall) | from CPU times | met (CPU) |", "|---|---|---|---|---|"]
+    for f in r["figures"]:
+        cpu = _fmt(f["measured_cpu"], 2) if f.get("measured_cpu") else "-"
+        lines.append(f"| {f['figure']} | {f['target']} | {_fmt(f['measured'], 2)} | {cpu} | {'yes' if f['met'] else 'NO'} |")
+    lines += ["", "| run | team-steps/s | team-steps per CPU s | CPU us per team-step | real-time factor per core |",
+              "|---|---|---|---|---|"]
+    for name, s in r["subjects"].items():
+        lines.append(f"| {name} | {_fmt(s['team_steps_per_s'])} | {_fmt(s['team_steps_per_cpu_s'])} | "
+                     f"{_fmt(s['us_per_team_step_cpu'])} | {_fmt(s['real_time_factor_per_core'], 1)} |")
+    return lines
+
+
 def run_bench(settings: BenchSettings | None = None, sections: Sequence[str] = SECTIONS) -> dict:
     """Run the benchmark sections (`SECTIONS`) and return the JSON-ready results dict:
     {"settings", "machine", "load_average_before", "load_average_after", "wall_s", and one key per
@@ -1171,7 +1378,7 @@ def run_bench(settings: BenchSettings | None = None, sections: Sequence[str] = S
            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": _code_state()}
     t0 = time.perf_counter()
     runners = {"env": _env_rows, "reset": _reset_rows, "pipeline": _pipeline_rows, "scaling": _scaling_rows,
-               "vector": _vector_section, "rates": _rates_rows}
+               "vector": _vector_section, "rates": _rates_rows, "research": _research_section}
     for name in SECTIONS:
         if name in sections:
             out[name] = runners[name](settings)
@@ -1282,6 +1489,8 @@ def format_tables(res: dict) -> str:
                          f"{_fmt(r['overhead_us_per_agent'])} | {r['env_step_relative']:.2f} ({r['agents_relative']:.1f}) |")
     if "vector" in res:
         lines += _vector_tables(res["vector"])
+    if "research" in res:
+        lines += _research_tables(res["research"])
     if "rates" in res:
         lines += ["", "Random actions (two_bar, thrust, noise paper) at other control rates",
                   "| grasp | physics / control Hz | env step us | real-time factor |", "|---|---|---|---|"]
@@ -1336,17 +1545,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--previous", default=None, metavar="PATH",
                     help="vector section: a work tree of the previous release (its single env step compared; "
                          "skipped without)")
+    ap.add_argument("--research-envs", type=int, default=BenchSettings.research_num_envs,
+                    help="research section: K, the teams of the batched research loop")
     ap.add_argument("--quick", action="store_true", help="a short run (smoke check; figures are noisy)")
     args = ap.parse_args(argv)
     kw = dict(steps=args.steps, repeats=args.repeats, scenarios=tuple(s for s in args.scenarios.split(",") if s),
               action_modes=tuple(s for s in args.action_modes.split(",") if s),
               grasps=tuple(s for s in args.grasps.split(",") if s), vector_num_envs=args.vector_envs,
-              vector_memory_envs=args.memory_envs, previous=args.previous)
+              vector_memory_envs=args.memory_envs, previous=args.previous, research_num_envs=args.research_envs)
     if args.quick:
         kw.update(steps=min(args.steps, 200), repeats=min(args.repeats, 3), fly_steps=60, warmup_steps=30,
                   pipeline_steps=20, reset_count=3, vector_num_envs=min(args.vector_envs, 4),
                   vector_memory_envs=min(args.memory_envs, 8), vector_steps=4, vector_single_steps=40,
-                  vector_gpd_steps=10)
+                  vector_gpd_steps=10, research_num_envs=min(args.research_envs, 4), research_steps=4,
+                  research_single_steps=20)
     sections = tuple(s for s in args.sections.split(",") if s)
     _check_args(kw, sections, args.out)   # before timing anything: one-line errors (coop_aerial_env.cli)
     res = run_bench(BenchSettings(**kw), sections=sections)

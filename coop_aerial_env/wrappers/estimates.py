@@ -10,7 +10,9 @@ c_i, centroid r_g (own gripper frame, m), rho^i_j to every other agent (own grip
 padded to M - 1), relative headings psi^i_j (rad, padded), validity flags (mass, com, share, rho,
 heading). Invalid quantities read 0 with flag 0. After reset (nothing measured yet) every `est_*`
 slice is 0. With the random family the pipeline is rebuilt whenever the family rebuilds its inner
-env (a new payload layout).
+env (a new payload layout). Over a `ResidualActionWrapper` whose base policy runs the same main
+pipeline configuration (e.g. both "paper"), the wrapper reads that policy's estimates of the step
+instead of running a second pipeline on the same observations (the same numbers, computed once).
 
 `info[agent]["estimates"]` holds the raw `AgentEstimates` of that step as a dict (NaN kept).
 
@@ -51,16 +53,34 @@ class EstimatesWrapper(AppendingWrapper):
     def extra_sizes(self):
         return _layout.layout("est", self._m)
 
+    def _shared_policy(self):
+        """The base policy of a `ResidualActionWrapper` beneath this wrapper whose own pipeline runs
+        this wrapper's main configuration: it has already estimated from the same observations, so
+        its estimates are this wrapper's (the same numbers, computed once). None otherwise."""
+        from coop_aerial_env.wrappers.residual import ResidualActionWrapper
+
+        inner = self.env
+        while inner is not None and not isinstance(inner, ResidualActionWrapper):
+            inner = inner.__dict__.get("env") if hasattr(inner, "__dict__") else None
+        pipe = getattr(getattr(inner, "base_policy", None), "pipeline", None)
+        if pipe is None or not hasattr(inner.base_policy, "estimates") or \
+                dataclasses.replace(pipe.config, extra=()) != dataclasses.replace(self.config, extra=()):
+            return None
+        return inner.base_policy
+
     def on_reset(self, core_obs, infos):
+        self._estimates = None
+        if self._shared_policy() is not None:
+            return
         core = core_env(self.env)
         if self.pipeline is None or self._pipeline_core is not core:
             self.pipeline = EstimationPipeline(core, self.config)
             self._pipeline_core = core
         self.pipeline.reset(core_obs)
-        self._estimates = None
 
     def on_step(self, core_obs, infos):
-        self._estimates = self.pipeline.update(core_obs)
+        shared = self._shared_policy()
+        self._estimates = shared.estimates if shared is not None else self.pipeline.update(core_obs)
         if getattr(self._base, "infos_mode", "full") == "minimal":  # numeric arrays only (transport.py)
             return
         for a, info in infos.items():

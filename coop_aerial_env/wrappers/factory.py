@@ -19,6 +19,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 | residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy, named (`base_policies.py` resolves the name) |
 | agent_index | True | append the agent one-hot (parameter sharing) |
 | random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
+| num_envs | None | None: `make()` builds the ParallelEnv chain above; K: the batched env of K teams with the same configuration (`coop_aerial_env.vector_env(..., wrapper=, residual=, agent_index=)`, `wrappers/vector.py`) |
 """
 
 from __future__ import annotations
@@ -42,10 +43,14 @@ class EnvSpec:
     agent_index: bool = True
     random_config: tuple = ()  # ((field, value), ...): hashable form of the overrides
     grasp: str = "tree"
+    num_envs: "int | None" = None
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, currently {self.observation!r}")
+        if self.num_envs is not None and (isinstance(self.num_envs, bool) or int(self.num_envs) != self.num_envs
+                                          or self.num_envs < 1):
+            raise ValueError(f"num_envs must be None or an integer >= 1, currently {self.num_envs!r}")
         if isinstance(self.random_config, dict):
             object.__setattr__(self, "random_config", tuple(sorted(self.random_config.items())))
 
@@ -66,7 +71,29 @@ class EnvSpec:
 
         return CoopAerialParallelEnv(scenario=self.scenario, **kw)
 
+    def make_vector(self, render_mode=None, **options):
+        """The batched env of `num_envs` teams (K) with this configuration; `options` go to
+        `coop_aerial_env.vector_env` (e.g. autoreset_mode, num_workers)."""
+        import coop_aerial_env
+
+        if self.num_envs is None:
+            raise ValueError("make_vector() needs num_envs (the number of teams K)")
+        if self.scenario == "random" and (self.residual or "estimates" in self.observation):
+            raise ValueError("the batched estimates and residual wrappers need a fixed team, not scenario='random'")
+        wrapper = None if self.observation == "plain" else self.observation
+        kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, grasp=self.grasp,
+                  render_mode=render_mode)
+        if self.scenario == "random":
+            kw["random_config"] = self.random()
+        return coop_aerial_env.vector_env(self.scenario, int(self.num_envs), wrapper=wrapper,
+                                          residual=self.residual_base if self.residual else None,
+                                          residual_scale=self.residual_scale, pipeline=self.pipeline,
+                                          agent_index=self.agent_index, **kw, **options)
+
     def make(self, render_mode=None):
+        """The ParallelEnv chain (num_envs None), else `make_vector()`."""
+        if self.num_envs is not None:
+            return self.make_vector(render_mode)
         from coop_aerial_env.wrappers import (AgentIndexWrapper, EstimatesWrapper, PrivilegedTruthWrapper,
                                               ResidualActionWrapper)
 
