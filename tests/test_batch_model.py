@@ -3,7 +3,8 @@
 Random states: positions within +-3 m, attitudes over the whole rotation group (random unit
 quaternions, either sign of w; paper-form Euler angles with |theta| up to 1.5 rad), joint angles
 within +-2 rad, velocities within +-3 m/s, rad/s. Every output equals Pinocchio's to 1e-10 relative
-to max(1, |value|); one row evaluated alone equals the same row of a batch of 128 bit for bit.
+to max(1, |value|) (reached: ~1e-13); one row evaluated alone equals the same row of a batch of 128
+bit for bit; `terms` equals the single-purpose methods; a NaN row stays in its row.
 """
 
 from __future__ import annotations
@@ -144,12 +145,15 @@ def test_kinematics_match_pinocchio(models, states, reference):
     _close(kin.twist_local, reference["twist"], "twist_local")
 
 
+_KIN_FIELDS = ("position", "rotation", "base_rotation", "jacobian", "jacobian_local", "twist_local", "jacobian_dot")
+
+
 def _outputs(batch, qp, qdp, q, v):
-    kin = batch.kinematics(q, v)
+    kin, t = batch.kinematics(q, v), batch.terms(q, v)
     return [*batch.from_paper(qp, qdp), batch.communicated(qp, qdp), *batch.dynamics(q, v),
-            batch.mass_matrix(q), batch.gravity(q), batch.nonlinear(q, v), *batch.observer_terms(q, v),
-            kin.position, kin.rotation, kin.base_rotation, kin.jacobian, kin.jacobian_local,
-            kin.twist_local, kin.jacobian_dot]
+            batch.mass_matrix(q), batch.gravity(q), batch.coriolis_matrix(q, v), batch.nonlinear(q, v),
+            *batch.observer_terms(q, v), *(getattr(kin, f) for f in _KIN_FIELDS),
+            t.mass_matrix, t.coriolis, t.gravity, t.momentum, t.beta, *(getattr(t.kinematics, f) for f in _KIN_FIELDS)]
 
 
 def test_batch_one_equals_row_of_batch_bitwise(models, states):
@@ -161,6 +165,39 @@ def test_batch_one_equals_row_of_batch_bitwise(models, states):
         for k, (one, many) in enumerate(zip(rows, full)):
             assert one.shape == (1,) + many.shape[1:]
             assert np.array_equal(one[0], many[b]), f"output {k}, row {b}"
+
+
+def test_terms_equal_single_methods(models, states):
+    """One pass (`terms`) gives what the single-purpose methods give, to rounding."""
+    batch, _ = models
+    qp, qdp, q, v = states
+    t, kin = batch.terms(q, v), batch.kinematics(q, v)
+    M, C, g = batch.dynamics(q, v)
+    p, beta = batch.observer_terms(q, v)
+    for name, one, other in [("M", t.mass_matrix, M), ("C", t.coriolis, C), ("g", t.gravity, g), ("p", t.momentum, p),
+                             ("beta", t.beta, beta)] + [(f, getattr(t.kinematics, f), getattr(kin, f)) for f in _KIN_FIELDS]:
+        np.testing.assert_allclose(one, other, rtol=0, atol=1e-14, err_msg=name)
+    # communicated = the twist and the gripper's roll and pitch of kinematics(from_paper(...))
+    kin_p = batch.kinematics(*batch.from_paper(qp, qdp))
+    comm = batch.communicated(qp, qdp)
+    np.testing.assert_allclose(comm[:, :6], kin_p.twist_local, rtol=0, atol=1e-14)
+    R = kin_p.rotation
+    np.testing.assert_allclose(comm[:, 6], np.arctan2(R[:, 2, 1], R[:, 2, 2]), rtol=0, atol=1e-14)
+
+
+def test_nan_row_stays_in_its_row(models, states):
+    """A NaN in one row's input leaves the other rows' outputs bit for bit unchanged."""
+    batch, _ = models
+    qp, qdp, q, v = (x[:40].copy() for x in states)
+    clean = _outputs(batch, qp, qdp, q, v)
+    qp[7, 4], qdp[7, 0], q[7, 8], v[7, 2] = np.nan, np.nan, np.nan, np.nan
+    with np.errstate(all="raise"):  # no floating-point warnings from the other rows either
+        dirty = _outputs(batch, qp, qdp, q, v)
+    others = np.arange(40) != 7
+    for k, (a, b) in enumerate(zip(clean, dirty)):
+        assert np.array_equal(a[others], b[others]), f"output {k}"
+    finite = [bool(np.all(np.isfinite(b[7]))) for b in dirty]
+    assert finite.index(True) == 14 and finite.count(True) == 2  # only base_rotation (twice) misses the NaN
 
 
 def test_bad_shapes_raise(models):
