@@ -209,3 +209,38 @@ def _child_run(spec):
         obs, *_ = env.step({a: np.zeros(6, np.float32) for a in env.agents})
     env.close()
     return obs["drone_0"].shape, bool(np.all(np.isfinite(obs["drone_0"])))
+
+
+def test_estimates_over_residual_share_the_policy_pipeline():
+    """EstimatesWrapper over a ResidualActionWrapper whose baseline runs the same main pipeline reads
+    the policy's estimates (no second pipeline) and sees exactly what a second pipeline would."""
+    import coop_aerial_env as ca
+    from coop_aerial_env.wrappers import EstimatesWrapper, ResidualActionWrapper
+
+    def chain(share):
+        env = EstimatesWrapper(ResidualActionWrapper(ca.parallel_env("two_bar", noise="paper"), base="paper"),
+                               "paper")
+        if not share:
+            env._shared_policy = lambda: None
+        return env
+
+    a, b = chain(True), chain(False)
+    try:
+        oa, _ = a.reset(seed=3)
+        ob, _ = b.reset(seed=3)
+        assert a._shared_policy() is not None and a.pipeline is None and b.pipeline is not None
+        rng = np.random.default_rng(0)
+        valid_seen = False
+        for _ in range(150):
+            act = {n: rng.uniform(-1, 1, 6).astype(np.float32) for n in a.possible_agents}
+            oa, *_ = a.step(act)
+            ob, *_ = b.step(act)
+            for n in oa:
+                assert np.array_equal(oa[n], ob[n])
+            valid_seen |= bool(oa["drone_0"][a.obs_slices["est_valid"]].any())
+            if not a.agents:
+                break
+        assert valid_seen
+    finally:
+        a.close()
+        b.close()
