@@ -1,8 +1,16 @@
 """Seeded Monte Carlo evaluation in worker processes, resumable.
 
-`run_evaluation(config, out_dir, workers)` flies `config.episodes` episodes; episode k uses seed
-`config.seed + k` for the env (noise, odometry frames) and for the policy, so that its outcome does
-not depend on which worker runs it or on the order - and an interrupted run resumes exactly.
+`run_evaluation(config, out_dir, workers, batch=K)` flies `config.episodes` episodes; episode k uses
+seed `config.seed + k` for the env (noise, odometry frames) and for the policy, so that its outcome
+does not depend on which worker runs it, on the order or on the batch - and an interrupted run
+resumes exactly.
+
+Batches: a policy with a batched form (`policies.has_batch_form`: `random`, `hover`, `tracker`, the
+baseline's variants) flies up to K episodes at once per process, as the K team slots of a vector env
+(`episode.run_episodes`; team k reset with seed s flies bit for bit as the single env reset with s,
+so the records are those of the episodes flown one at a time); a slot whose episode ends takes the
+next missing one. A `module:callable` or `sb3:` policy flies one episode at a time on the single env.
+The missing episodes are dealt to the workers in chunks of min(K, ceil(missing / workers)).
 
 Output folder (every file written to a temporary name and renamed, so nothing is half-written):
 
@@ -22,12 +30,14 @@ ones (a larger `episodes` extends a run). A damaged record - its JSON unreadable
 seed not those of its file name, its `.npz` missing or unreadable - is reported and flown again;
 only files named exactly `ep_<5-digit index>.json` with an index below `episodes` count. A different identity in an existing folder is refused,
 naming the keys that differ. Everything that can be checked before flying (scenario file, policy
-spec, estimator names, noise, mode, frames, grasp, workers, a writable --out) is checked before the folder is
-created, and one step of the whole chain (env, policy, pipeline) is flown in the parent as a preflight.
+spec, estimator names, noise, mode, frames, grasp, workers, batch, a writable --out) is checked before the
+folder is created, and one step of the whole chain (env, policy, pipeline) is flown in the parent as a
+preflight. A batch's episodes are saved one by one as they end.
 
-Workers: spawned processes, each flying one episode at a time (`_run_workers`). One that dies (a
-segfault, an out-of-memory kill) stops the run with `WorkerDied`, naming the lost episode(s) and the
-signal; the episodes finished by then are saved, so the same command resumes.
+Workers: spawned processes, each flying one chunk at a time (`_run_workers`). One that dies (a
+segfault, an out-of-memory kill) stops the run with `WorkerDied`, naming the lost episode(s) (those of
+its chunk not finished) and the signal; the episodes finished by then are saved, so the same command
+resumes.
 """
 
 from __future__ import annotations
@@ -145,10 +155,6 @@ def default_pipeline(policy: str) -> str:
 def make_batch_pipeline(env, n_teams: int, config):
     """The batched estimation pipeline of `config` for `n_teams` teams of `env`'s configuration (a
     vector env or a single env: only its static facts are read)."""
-    from baselines.evaluation import _interim
-
-    if _interim.active():   # interim (issue 16): one per-agent pipeline per team
-        return _interim.PerTeamPipeline(env, n_teams, config)
     from coop_aerial_env.estimation.pipeline import BatchEstimationPipeline
 
     return BatchEstimationPipeline.for_env(env, n_teams, config)
