@@ -114,6 +114,18 @@ def _skew(a: np.ndarray) -> np.ndarray:
     return S
 
 
+_DIAG3 = np.arange(3)
+
+
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) inverses of (B, 3, 3) non-singular matrices (here I + a positive semi-definite
+    sum): the adjugate over the determinant, its columns the cross products of A's rows."""
+    r0, r1, r2 = A[:, 0], A[:, 1], A[:, 2]
+    c0, c1, c2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
+    det = np.sum(r0 * c0, axis=1)
+    return np.stack([c0, c1, c2], axis=2) / det[:, None, None]
+
+
 def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Stacked matrix-vector products: (..., m, n) @ (..., n) -> (..., m)."""
     return np.matmul(A, x[..., None])[..., 0]
@@ -313,10 +325,11 @@ class SlidingModeController:
         rows = np.arange(B)
         c = shares[rows, payload.index]                       # (B,) own share c_i
         S_i = _skew(r[rows, payload.index])                   # (B, 3, 3) S(r_i)
-        # Pi = I + sum_k c_k S(r_k) S(r_k)^T, with S(r) S(r)^T = |r|^2 I - r r^T (eq. 6)
-        SS = np.sum(r * r, axis=2)[:, :, None, None] * _EYE3 - r[:, :, :, None] * r[:, :, None, :]
-        Pi = _EYE3 + np.sum(shares[:, :, None, None] * SS, axis=1)
-        Pi_inv = np.linalg.inv(Pi)
+        # Pi = I + sum_k c_k S(r_k) S(r_k)^T (eq. 6), with S(r) S(r)^T = |r|^2 I - r r^T
+        cr = shares[:, :, None] * r
+        Pi = -(cr.transpose(0, 2, 1) @ r)
+        Pi[:, _DIAG3, _DIAG3] += (1.0 + np.sum(cr * r, axis=(1, 2)))[:, None]
+        Pi_inv = _inv3(Pi)
         cc = c[:, None, None]
         cEp = np.zeros((B, 6, 6))                             # c E^+ of eq. 6
         cEp[:, :3, :3] = cc * _EYE3
@@ -329,22 +342,21 @@ class SlidingModeController:
         H[:, :3, :3] = mass[:, None, None] * _EYE3
         H[:, 3:, 3:] = inertia
         J, dJ = kin.jacobian, kin.jacobian_dot               # LOCAL_WORLD_ALIGNED (B, 6, 8)
-        w = _mv(J[:, 3:], v)                                  # payload angular velocity = gripper's (rigid grasp)
+        Ja = J[:, 3:]
+        w = _mv(Ja, v)                                        # payload angular velocity = gripper's (rigid grasp)
         Sw = _skew(w)
         SwJ = Sw @ inertia
-        mu = np.zeros((B, 6, 6))                              # mu_o = diag(0, S(w) J_o)
-        mu[:, 3:, 3:] = SwJ
-        Hdot = np.zeros((B, 6, 6))                            # dH_o/dt = diag(0, S(w) J_o - J_o S(w))
-        Hdot[:, 3:, 3:] = SwJ - inertia @ Sw
-        Go = np.zeros((B, 6))                                 # G_o = [0, 0, m g, 0, 0, 0]
-        Go[:, 2] = mass * GRAVITY
+        # mu_o = diag(0, S(w) J_o), dH_o/dt = diag(0, S(w) J_o - J_o S(w)), G_o = [0, 0, m g, 0, 0, 0]:
+        # only their lower-right blocks (and G_o's z entry) enter the products below, and the
+        # lower rows of E^-T J are J's angular rows
         JEm = EmT @ J
         JTc = J.transpose(0, 2, 1) @ cEp                      # J^T (c E^+), shared by the four terms
+        JTc_ang = JTc[:, :, 3:]                               # its columns that meet mu_o, dH_o/dt
         JTcH = JTc @ H
         D = M + JTcH @ JEm                                    # eq. 9
-        Cc = C + JTc @ mu @ JEm + JTcH @ EmT @ dJ             # eq. 8
-        Gg = G + _mv(JTc, Go)                                 # eq. 10
-        delta = 0.5 * JTc @ (Hdot - 2.0 * mu) @ JEm           # eq. 35
+        Cc = C + (JTc_ang @ SwJ) @ Ja + JTcH @ EmT @ dJ       # eq. 8: J^T cE+ mu_o E^-T J + J^T cE+ H_o E^-T dJ
+        Gg = G + JTc[:, :, 2] * (mass * GRAVITY)[:, None]     # eq. 10: J^T cE+ G_o
+        delta = 0.5 * (JTc_ang @ ((SwJ - inertia @ Sw) - 2.0 * SwJ)) @ Ja  # eq. 35
         active = mass > 0.0
         if not active.all():                                  # rows without a payload: the robot alone
             a3 = active[:, None, None]
