@@ -4,7 +4,7 @@ issue 5's speed rewrite, kept literally: numpy operations in the same order and 
 Issue 5 made the rewrite bit-identical to these formulas; issue 16 replaced that rewrite (Python
 floats, the LAPACK gufunc) by the batched form over a leading axis of B rows, which reorders some
 sums and products: the baseline's results must now equal the formulas within 1e-12 relative
-(`_close`; measured: at most a few 1e-16 of the largest entry). The state filter's Kalman gains
+(`_close`; measured: at most 2e-15 of the largest entry). The state filter's Kalman gains
 are still replayed bit for bit (`_same`)."""
 
 from __future__ import annotations
