@@ -35,29 +35,13 @@ placements, the two joints' rotations about y) evaluated for all rows at once.
 from __future__ import annotations
 
 import dataclasses
-import numbers
 
 import numpy as np
+
+from coop_aerial_env.batching import check_batch as _check_batch
 import pinocchio as pin
 
 __all__ = ["ReachError", "StateTarget", "ArmInverseKinematics"]
-
-
-def _check_batch(batch) -> int | None:
-    """`batch` as None or an int >= 1, or a ValueError quoting it."""
-    if batch is None:
-        return None
-    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
-        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
-    return int(batch)
-
-
-_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
-    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
 
 
 def _euler_to_matrix(rpy: np.ndarray) -> np.ndarray:

@@ -42,24 +42,15 @@ phases as masks).
 from __future__ import annotations
 
 import dataclasses
-import numbers
 
 import numpy as np
 
+from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross
 from coop_aerial_env.sim.mission import PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference
 from coop_aerial_env.sim.scenario import initial_base_layout
 
 __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_centroid", "grasp_yaws",
            "nominal_rho", "nominal_heading", "plan_gripper", "PayloadPlanner", "ReferenceSmoother"]
-
-
-def _check_batch(batch) -> int | None:
-    """`batch` as None or an int >= 1, or a ValueError quoting it."""
-    if batch is None:
-        return None
-    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
-        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
-    return int(batch)
 
 
 def _rows_mask(rows, n: int) -> np.ndarray:
@@ -70,14 +61,6 @@ def _rows_mask(rows, n: int) -> np.ndarray:
     if mask.shape != (n,) or mask.dtype != bool:
         raise ValueError(f"rows must be None or a bool array of shape ({n},), currently {rows!r}"[:300])
     return mask
-
-
-_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
-    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
 
 
 def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -555,9 +555,12 @@ class AgentBatch:
         sl_q, sl_qd, sl_tau, sl_oth, sl_phase = self._sl
         qp, qdp, tau = obs[:, sl_q], obs[:, sl_qd], obs[:, sl_tau]
         q, v = self.model.from_paper(qp, qdp)
-        kin = self.model.kinematics(q, v)
+        if self._observers:  # one model pass: the kinematics and the observers' terms (once for both)
+            all_terms = self.model.terms(q, v)
+            kin, terms = all_terms.kinematics, (all_terms.momentum, all_terms.beta)
+        else:
+            kin, terms = self.model.kinematics(q, v), None
         J, R_e = kin.jacobian, kin.rotation
-        terms = self.model.observer_terms(q, v) if self._observers else None  # once for every observer
         forces, moments = {}, {}
         JJt = J @ J.transpose(0, 2, 1)
         for kind, ob in self._observers.items():

@@ -1,0 +1,26 @@
+"""Small helpers of the batch axis (issue 16) shared by the batched controller's modules:
+the `batch` argument's check and the cross product over the last axis."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+__all__ = ["check_batch", "cross"]
+
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
+
+
+def check_batch(batch) -> int | None:
+    """`batch` as None or an int >= 1, or a ValueError quoting it."""
+    if batch is None:
+        return None
+    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
+        raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
+    return int(batch)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
