@@ -1260,10 +1260,12 @@ class _BaselineVector:
     def run(self, steps: int) -> dict:
         t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
-            if self._restart.any():
-                self.policy.reset(self._restart)
             actions = self.policy.act(self.obs)
             self.obs, _, term, trunc, _ = self.venv.step(actions)
+            # next-step autoreset: the teams that ended on the previous step were reset by this one,
+            # which returned their first observation - their policy rows restart from it
+            if self._restart.any():
+                self.policy.reset(self._restart)
             self._restart = term.any(axis=1) | trunc.any(axis=1)
             self.ended += int(self._restart.sum())
         return {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "team_steps": self.k * steps,
