@@ -1,8 +1,12 @@
-"""The per-agent estimation pipeline: what each agent estimates from what a real agent has.
+"""The estimation pipeline: what each agent estimates from what a real agent has, for K teams.
 
-`EstimationPipeline(env, config)` runs one `AgentEstimator` per agent (decentralised) and passes
-the messages between them; `reset(obs)` once per episode, then `update(obs) -> TeamEstimates`
-after every env step.
+`BatchEstimationPipeline(K, N, layout, dt, obs_slices, q_std, qdot_std, config)` runs the K x N
+agents of K teams as the rows b = k N + i of one `AgentBatch` (every estimator and observer over a
+leading batch axis, `batch=B`; decentralised: a row reads only its own observation vector and its
+team's messages) and passes the messages within each team; `reset(obs (K, N, D), teams=None)`,
+then `update(obs) -> BatchEstimates` (arrays (K, N, ...)) after every env step. A team reset while
+the others go on restarts its rows only. `EstimationPipeline(env, config)` is the K = 1 view with
+dicts in and `TeamEstimates` out; `AgentEstimator` one agent alone (a one-row `AgentBatch`).
 
     >>> env = coop_aerial_env.parallel_env("two_bar", noise="paper")        # doctest: +SKIP
     >>> pipe = EstimationPipeline(env, PipelineConfig.improved())           # doctest: +SKIP
@@ -21,7 +25,7 @@ What an agent sees (and nothing else)
   control period, the vehicle model (URDF) and the measurement-noise standard deviations.
   Never the payload's mass or COM, the odometry offsets, or any ground truth.
 
-Per step, per agent (`AgentEstimator`)
+Per step, per agent (a row of `AgentBatch`)
 --------------------------------------
 1. `measure(obs_i) -> AgentMessage` (local): q, qdot -> `RobotModel.from_paper` -> (q, v), own
    odometry frame; the momentum observer(s) (`sosm` = SuperTwistingObserver, `first_order` =
@@ -89,12 +93,12 @@ Outputs
 shape as the quantity's field of `AgentEstimates`), `valid` (N,) bool.
 
 Shared work (same values as every method run alone through its public `update`; tests/
-test_estimation_speed_equivalence.py checks it bit for bit): the rho methods of an agent get one
-`rho.base._Step` per step (S(omega), S^T S, c = R_ij v_j - v_i, the rate-noise bias and the PE sample
-formed once, the covariances checked once); RhoGradient, RhoRef10 and RhoLSQ without a
-constructor covariance and with equal PE window and threshold share one `PEMonitor` (theirs see the
-same samples); prefiltered fits in the same state (rho_lsq_filtered and rho_layout's inner fit)
-share their prefilter's arrays; rho_others is formed only for the methods that read it.
+test_estimation_speed_equivalence.py checks a row bit for bit, tests/test_pipeline_batch.py K
+teams against K single teams): one `BatchRobotModel.terms` pass per step gives the kinematics and
+both observers' model terms for every row; each method is called once per step for all rows;
+rho_others is formed only for the methods that read it. The mass, COM and shares methods are fed
+under per-row masks (settled, transport, payload axes valid): where only some rows are fed, their
+per-row state arrays are saved and the other rows put back (`_masked`).
 
 Validity (`AgentEstimates.valid`, quantity -> bool; "settled" = `SETTLE_TIME[observer]` s since
 reset, before which the force-fed methods are not fed at all, so that the observer's start-up
