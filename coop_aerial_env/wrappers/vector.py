@@ -276,18 +276,22 @@ class VectorAgentIndexWrapper(_Appending):
 class VectorResidualWrapper(_Tracking):
     """Residual actions over the batched scripted baseline (module docstring).
 
-    base: a baseline variant name ("paper", "first_order", "improved", "nominal"); scale: > 0,
+    base: a baseline variant name ("paper", "first_order", "improved", "nominal"), resolved through
+    the entry-point group `coop_aerial_env.batch_base_policies`, or a factory(env, n_teams); scale: > 0,
     normalised action units per unit of the agent's action."""
 
     def __init__(self, env, base="paper", scale: float = 0.2):
-        from baselines.batch_policy import BatchBaselinePolicy
-
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be > 0, currently {scale!r}")
         _check_fixed_team(env, "VectorResidualWrapper")
         super().__init__(env)
         self.base, self.scale = base, float(scale)
-        self.policy = BatchBaselinePolicy(env, variant=base, n_teams=env.num_envs)
+        # the batched baseline is injected (entry-point group `coop_aerial_env.batch_base_policies`,
+        # registered by the baselines package): this library imports no policy package
+        if callable(base):  # a factory(env, n_teams) -> a policy with reset/estimate/control
+            self.policy = base(env, env.num_envs)
+        else:
+            self.policy = _batch_policy_factory()(env, variant=base, n_teams=env.num_envs)
         self.estimates = None
         self._base_actions = None
 
@@ -337,6 +341,22 @@ class VectorResidualWrapper(_Tracking):
 
     def core_final_observations(self, infos) -> np.ndarray:
         return self._final_core
+
+
+BATCH_ENTRY_POINT_GROUP = "coop_aerial_env.batch_base_policies"
+
+
+def _batch_policy_factory():
+    """The batched base policy's factory(env, variant=, n_teams=) of the entry-point group (the
+    baselines package registers `BatchBaselinePolicy`)."""
+    from importlib import metadata
+
+    for dist in metadata.distributions():
+        for ep in dist.entry_points:
+            if ep.group == BATCH_ENTRY_POINT_GROUP:
+                return ep.load()
+    raise ValueError(f"no batched base policy is installed (entry-point group {BATCH_ENTRY_POINT_GROUP!r}); "
+                     "install the project with its baselines (pip install -e .)")
 
 
 def wrap_vector_env(env, wrapper=None, residual=None, residual_scale: float = 0.2, pipeline="paper",
