@@ -21,8 +21,10 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.dynamics.robot_model import RobotModel
+from coop_aerial_env.envs.fault_model import FaultModel
 from coop_aerial_env.envs.layout import family_slices, transport_slices
 from coop_aerial_env.sim.batch import BatchState, TeamBatch, matvec, tmatvec
+from coop_aerial_env.sim.faults import check_for_env, parse_disturbances, parse_faults
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.scenario import Scenario
@@ -91,12 +93,14 @@ class TransportCore:
         layout: "transport" (the observation of `envs/transport.py`, M = N) or "family" (the
             randomised family's padded layout with `others_mask` and `grasp_layout`, M slots).
         pad_to: M (default the largest team).
+        disturbances, faults: as the env's (`sim/faults.py`); None: the scenario's (the first
+            team's), if any.
     """
 
     def __init__(self, scenarios: list[Scenario], action_mode: str = "thrust", noise="paper", frames: str = "local",
                  frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0, control_hz: float = 120.0,
                  grasp: str = "tree", max_cycles: int | None = None, teams_per_client: int = 16, gui: bool = False,
-                 layout: str = "transport", pad_to: int | None = None):
+                 layout: str = "transport", pad_to: int | None = None, disturbances=None, faults=None):
         self.batch = TeamBatch(scenarios, grasp=grasp, physics_hz=physics_hz, control_hz=control_hz,
                                teams_per_client=teams_per_client, gui=gui, pad_to=pad_to)
         b = self.batch
@@ -126,9 +130,21 @@ class TransportCore:
         self.steps = np.zeros(self.k, dtype=np.int64)
         self._missions: dict[int, Mission] = {}
         self._reference: dict[tuple, tuple] = {}
+        self.rotor_thrust = np.zeros((self.k, self.m, 4))  # N, what the rotors gave last step (thrust mode)
+        self.faults = self._fault_model(disturbances, faults, scenarios, b)
         self._refresh_teams()
         self.state: BatchState | None = None
         self.paper: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _fault_model(self, disturbances, faults, scenarios, b) -> FaultModel | None:
+        """The `FaultModel` of the constructor's (else the scenario's) faults and disturbances; None
+        when there are none (the step then never calls it)."""
+        dist = parse_disturbances(disturbances) if disturbances is not None else scenarios[0].disturbances
+        flts = (parse_faults(faults) if faults is not None else tuple(scenarios[0].faults))
+        check_for_env(flts, int(b.n_agents.min()), float(min(s.payload.mass for s in scenarios)), self.action_mode)
+        if not flts and (dist is None or dist.is_empty):
+            return None
+        return FaultModel(flts, dist, self.k, self.m, b.n_agents, self.dt, scenarios)
 
     # ------------------------------------------------------------ teams
     def _refresh_teams(self) -> None:
@@ -136,6 +152,9 @@ class TransportCore:
         b = self.batch
         self.mask, self.n_agents = b.mask, b.n_agents
         self.scenarios = [w.scenario for w in b.worlds]
+        if self.faults is not None:
+            self.faults.set_scenarios(self.scenarios)
+            self.faults.n_agents = np.asarray(self.n_agents)
         self.grasp_points = np.zeros((self.k, self.m, 3))
         for k, s in enumerate(self.scenarios):
             self.grasp_points[k, :s.n_agents] = s.payload.grasp_points
@@ -173,6 +192,10 @@ class TransportCore:
         the caller has `TeamBatch.step` do it after its substeps)."""
         for k in teams:
             n = int(self.n_agents[k])
+            if self.faults is not None:
+                self.faults.reseed(k, self.rngs[k])
+                self.faults.reset(k, self.batch.worlds[k])
+            self.rotor_thrust[k] = 0.0
             if self.frames == "local":
                 f = OdometryFrames.sample(self.rngs[k], n, self.frame_ranges)
             else:
@@ -206,7 +229,12 @@ class TransportCore:
         force, torque, joints, in_world, tau = self._actuation(actions)
         reset_idx = np.flatnonzero(resetting) if resetting is not None else np.zeros(0, dtype=int)
         self.tau_applied = tau
-        self.batch.step(force, torque, joints, in_world, reset=resetting)
+        payload_wrench = None
+        if self.faults is not None:  # wind drag, a mass step: from the state at the step's start
+            drag, payload_wrench = self.faults.external(self.state, self.steps, self.batch.worlds.__getitem__)
+            if drag is not None:
+                force = force + (drag if in_world else tmatvec(self.state.rotation, drag))
+        self.batch.step(force, torque, joints, in_world, reset=resetting, payload_wrench=payload_wrench)
         self.steps += 1
         if len(reset_idx):
             self.reset_teams(reset_idx, physical=False)
@@ -223,7 +251,7 @@ class TransportCore:
         partial = actions is None and not fresh.all()  # reset() of some teams: the others stand still
         crash[fresh & (crash != CRASH_CODES["non_finite"])] = 0  # a reset state is not a crash
         desired, phase, ref_pos, ref_rot = self._references()
-        obs = self._observe(q, qd, crash, desired, phase, draw=fresh if partial else None)
+        obs = self._observe(q, qd, crash, desired, phase, draw=fresh if partial else None, fresh=fresh)
         if partial:
             last = self.last
             keep = ~fresh
@@ -263,6 +291,14 @@ class TransportCore:
             rotors = (a[..., 0:4] + 1.0) * (0.5 * veh.max_thrust)  # N, per rotor
             tau[..., 2:6] = (rotors[..., None, :] * self._alloc).sum(axis=-1)  # [Fz, Mx, My, Mz] = A @ rotors
             tau[..., 6:8] = a[..., 4:6] * veh.max_joint_torque
+            self.rotor_thrust = rotors
+            if self.faults is not None:  # rotor and actuator faults: the rotors give other thrusts
+                given = self.faults.rotor_thrusts(rotors, self.steps, veh.max_thrust)
+                if given is not rotors:  # tau_applied (observed) stays the command
+                    self.rotor_thrust = given
+                    real = tau.copy()
+                    real[..., 2:6] = (given[..., None, :] * self._alloc).sum(axis=-1)
+                    return real[..., 0:3], real[..., 3:6], real[..., 6:8], False, tau
             return tau[..., 0:3], tau[..., 3:6], tau[..., 6:8], False, tau
         f_world = matvec(self.odom_rot, a[..., 0:3] * veh.wrench_max_force)
         tau[..., 0:3] = tmatvec(self.state.rotation, f_world)  # base axes, the attitude before the step
@@ -309,9 +345,11 @@ class TransportCore:
                     z[t, :, :self.n_agents[t]] = self.rngs[t].standard_normal((2, int(self.n_agents[t]), 8))
         return z * self._stds
 
-    def _observe(self, q, qd, crash, desired, phase, draw: np.ndarray | None = None) -> np.ndarray:
+    def _observe(self, q, qd, crash, desired, phase, draw: np.ndarray | None = None,
+                 fresh: np.ndarray | None = None) -> np.ndarray:
         """(K, M, D) observations (the table in `envs/transport.py`), float64; the noise drawn for
-        the teams of `draw` (K,) bool only (default all)."""
+        the teams of `draw` (K,) bool only (default all); `fresh` (K,) the teams starting an
+        episode (for the faults' state)."""
         k, m = self.k, self.m
         broken = crash == CRASH_CODES["non_finite"]
         z = self._noise(broken, draw)
@@ -330,6 +368,10 @@ class TransportCore:
             qm[..., 0:3] = pos + z[:, 0, :, 0:3]
             qm[..., 5] = wrap_angle(yaw + z[:, 0, :, 5])
             qdm[..., 0:3] = vel + z[:, 1, :, 0:3]
+        faults = self.faults
+        if faults is not None:
+            updated = ~broken if draw is None else draw & ~broken
+            faults.measure(qm, qdm, self.steps, updated)
         comm = np.zeros((k, m, 8))  # what each agent sends: from its own measurements
         live = self.mask & ~broken[:, None]
         if live.all():
@@ -337,7 +379,12 @@ class TransportCore:
         elif live.any():
             comm[live] = self.model.communicated(qm[live], qdm[live])
         obs[..., s["tau_applied"]] = self.tau_applied
-        obs[..., s["others"]] = comm[:, self._others].reshape(k, m, 8 * (m - 1))
+        if faults is not None and faults.by_kind["comm"]:  # each receiver's last message from each sender
+            fresh = np.ones(k, dtype=bool) if fresh is None else fresh
+            held = faults.deliver(comm, self.steps, fresh, updated)
+            obs[..., s["others"]] = held[:, np.arange(m)[:, None], self._others].reshape(k, m, 8 * (m - 1))
+        else:
+            obs[..., s["others"]] = comm[:, self._others].reshape(k, m, 8 * (m - 1))
         obs[..., s["payload_desired"]] = desired[:, None, :]
         obs[..., s["phase"]] = phase[:, None, :]
         if self.layout == "family":
@@ -402,9 +449,21 @@ class TransportCore:
         `offsets`: `self.offsets(k)` if the caller has it."""
         n = int(self.n_agents[k])
         q, qd = self.paper
+        extra = {"rotor_thrust": (self.rotor_thrust[k, :n].copy() if self.action_mode == "thrust"
+                                  else np.full((n, 4), np.nan))}
+        if self.faults is not None:
+            extra.update(self.faults.truth(k, int(self.steps[k]), n))
         return ground_truth(self.batch.worlds[k], self.state.team(k, n), self.state.payload(k),
                             offsets if offsets is not None else self.offsets(k),
-                            paper=(q[k, :n].copy(), qd[k, :n].copy()))
+                            paper=(q[k, :n].copy(), qd[k, :n].copy()), extra=extra)
+
+    def active_faults(self, k: int) -> list:
+        """Per agent of team k, the faults and disturbances active at its last step (a list of dicts:
+        kind, since (s) and the fault's keys; `sim/faults.py`)."""
+        n = int(self.n_agents[k])
+        if self.faults is None:
+            return [[] for _ in range(n)]
+        return self.faults.active(k, int(self.steps[k]), n)
 
     def global_state(self) -> np.ndarray:
         """(K, 16 M + 13): every agent's true paper-form q and qdot (world), then the payload's

@@ -147,11 +147,13 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
     def __init__(self, scenario="two_bar", action_mode: str = "thrust", noise="paper", render_mode=None,
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
                  control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480), grasp: str = "tree",
-                 infos: str = "full", obs_dtype: str = "float64", max_cycles: int | None = None):
+                 infos: str = "full", obs_dtype: str = "float64", max_cycles: int | None = None,
+                 disturbances: dict | None = None, faults: list | None = None):
         self._remember_init(dict(scenario=scenario, action_mode=action_mode, noise=noise, render_mode=render_mode,
                                  frames=frames, frame_ranges=frame_ranges, physics_hz=physics_hz,
                                  control_hz=control_hz, render_size=render_size, grasp=grasp, infos=infos,
-                                 obs_dtype=obs_dtype, max_cycles=max_cycles))
+                                 obs_dtype=obs_dtype, max_cycles=max_cycles, disturbances=disturbances,
+                                 faults=faults))
         check_env_arguments(action_mode, frames, render_mode, infos, obs_dtype, frame_ranges, grasp, max_cycles)
         self.render_size = _render_size(render_size)
         self.scenario: Scenario = load_scenario(scenario)
@@ -161,7 +163,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         self._core = TransportCore([self.scenario], action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz,
                                   grasp=grasp, max_cycles=max_cycles, teams_per_client=1,
-                                  gui=(render_mode == "human"))
+                                  gui=(render_mode == "human"), disturbances=disturbances, faults=faults)
         self._core.batch.record_grasp_wrench(infos == "full")
         self.noise, self.frame_ranges = self._core.noise, self._core.frame_ranges
         self.world = self._core.batch.worlds[0]
@@ -292,10 +294,12 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
                         "reward_terms": terms[i].copy()} for i, a in enumerate(self.possible_agents)}
         offsets = self._core.offsets(0)
         truth = None if code == CRASH_CODES["non_finite"] else self._core.ground_truth(0, offsets)
+        active = self._core.active_faults(0)
         infos = {}
         for i, a in enumerate(self.possible_agents):
             info = {"obs_slices": dict(self.obs_slices), "time": time,
-                    "frame_offset": {"translation": offsets.translation[i].copy(), "yaw": float(offsets.yaw[i])}}
+                    "frame_offset": {"translation": offsets.translation[i].copy(), "yaw": float(offsets.yaw[i])},
+                    "faults": active[i]}
             if truth is not None:
                 info["ground_truth"] = truth
                 info["state_true"] = {"q": truth.q[i], "qdot": truth.qdot[i]}

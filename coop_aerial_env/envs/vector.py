@@ -42,6 +42,8 @@ A team's later episodes continue its own generator, as the single env's `reset()
 With `infos="full"` also `ground_truth` (K,) object array of each team's `GroundTruth`
 (`sim/truth.py`; its gripper-derived fields and grasp wrenches computed when first read);
 `infos="minimal"` (the default here) skips the grasp-wrench bookkeeping that the truth needs.
+With `infos="full"` also `faults` (K,) object array: per team, per agent, the active faults and
+disturbances (as the single env's `infos[agent]["faults"]`, `sim/faults.py`).
 
 ## Arguments
 `vector_env(scenario, num_envs, autoreset_mode="next_step", teams_per_client=16, infos="minimal",
@@ -117,7 +119,8 @@ class CoopAerialVectorEnv:
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
                  control_hz: float = 120.0, grasp: str = "tree", infos: str = "minimal", obs_dtype: str = "float64",
                  max_cycles: int | None = None, autoreset_mode: str = "next_step", teams_per_client: int = 16,
-                 render_mode=None, render_size: tuple[int, int] = (640, 480), random_config=None):
+                 render_mode=None, render_size: tuple[int, int] = (640, 480), random_config=None,
+                 disturbances: dict | None = None, faults: list | None = None):
         self._closed = True  # until built
         if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, currently {num_envs!r}")
@@ -151,7 +154,7 @@ class CoopAerialVectorEnv:
         self.core = TransportCore(scenarios, action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz, grasp=grasp,
                                   max_cycles=max_cycles, teams_per_client=teams_per_client, layout=layout,
-                                  pad_to=pad_to)
+                                  pad_to=pad_to, disturbances=disturbances, faults=faults)
         self._closed = False
         self.core.batch.record_grasp_wrench(infos == "full")
         if render_mode is not None:
@@ -319,6 +322,10 @@ class CoopAerialVectorEnv:
                     truth[k] = self.core.ground_truth(k)
             infos["ground_truth"] = truth
             infos["_ground_truth"] = np.array([t is not None for t in truth])
+            faults = np.empty(self.num_envs, dtype=object)
+            for k in range(self.num_envs):
+                faults[k] = self.core.active_faults(k)
+            infos["faults"] = faults
         return infos
 
     def _results(self, out: CoreStep, infos: dict):

@@ -168,6 +168,7 @@ class TeamBatch:
         self.n_max = int(pad_to if pad_to is not None else max(s.n_agents for s in scenarios))
         self.clients: list[PhysicsClient] = []
         self.worlds: list[World] = []
+        self._wrenched = False  # some world holds a payload_wrench
         try:
             for k, scenario in enumerate(scenarios):
                 slot = k % self.teams_per_client
@@ -207,14 +208,20 @@ class TeamBatch:
 
     # ------------------------------------------------------------------ run
     def step(self, force: np.ndarray, torque: np.ndarray, joint_torque: np.ndarray, force_in_world: bool,
-             reset: np.ndarray | None = None) -> None:
+             reset: np.ndarray | None = None, payload_wrench: np.ndarray | None = None) -> None:
         """One control period of every team: force, torque (K, M, 3) and joint_torque (K, M, 2) as
         `Actuation`'s, held over the substeps. Teams with `reset[k]` take no actuation and are put
         back to their initial configuration after the substeps (the physics steps them with the
-        others meanwhile; the reset overwrites all of it)."""
+        others meanwhile; the reset overwrites all of it). payload_wrench (K, 6): an external force
+        and torque on each payload's COM, world axes (`World.payload_wrench`), or None."""
         live = [k for k in range(self.num_teams) if reset is None or not reset[k]]
         worlds = [self.worlds[k] for k in live]
         fl, tl, jl = force.tolist(), torque.tolist(), joint_torque.tolist()  # Python floats, once
+        if payload_wrench is not None or self._wrenched:
+            rows, on = (payload_wrench.tolist(), set(live)) if payload_wrench is not None else (None, ())
+            for k, w in enumerate(self.worlds):
+                w.payload_wrench = rows[k] if k in on else None
+            self._wrenched = payload_wrench is not None
         for k, w in zip(live, worlds):
             n = w.n_agents
             w.begin_lists(Actuation(force[k, :n], torque[k, :n], joint_torque[k, :n], force_in_world),

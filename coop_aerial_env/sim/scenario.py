@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coop_aerial_env.sim.faults import Disturbances, FaultError, parse_disturbances, parse_faults
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams, load_vehicle
 
 if sys.version_info >= (3, 11):
@@ -121,9 +122,15 @@ class MissionSpec:
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
+    """A payload and its mission; `disturbances` and `faults` (`sim/faults.py`: a `Disturbances` or
+    None, a tuple of `Fault`s) from the file's `[disturbances]` and `[[faults]]` tables, off by
+    default."""
+
     name: str
     payload: PayloadSpec
     mission: MissionSpec
+    disturbances: "Disturbances | None" = None
+    faults: tuple = ()
 
     @property
     def n_agents(self) -> int:
@@ -371,9 +378,10 @@ def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a scenario from the TOML layout above; ScenarioError names the bad key."""
     if not isinstance(raw, dict):
         raise ScenarioError(f"{source}: a scenario must be a table (dict), currently {type(raw).__name__}")
-    unknown = set(raw) - {"name", "payload", "mission"}
+    unknown = set(raw) - {"name", "payload", "mission", "disturbances", "faults"}
     if unknown:
-        raise ScenarioError(f"{source}: unknown key(s) {sorted(unknown)}; expected name, [payload], [mission]")
+        raise ScenarioError(f"{source}: unknown key(s) {sorted(unknown)}; expected name, [payload], [mission], "
+                            "[disturbances], [[faults]]")
     for section, keys, required in (
         ("payload", _PAYLOAD_KEYS, _REQUIRED_PAYLOAD),
         ("mission", _MISSION_KEYS, _REQUIRED_MISSION),
@@ -403,7 +411,15 @@ def scenario_from_dict(raw: dict, source: str = "<dict>") -> Scenario:
             goal=_vec(mt, "goal", "mission"),
             **{k: _num(mt, k, "mission") for k in _MISSION_KEYS - {"start", "goal"} if k in mt},
         )
-        return validate(Scenario(name=name, payload=payload, mission=mission))
+        scenario = validate(Scenario(name=name, payload=payload, mission=mission))
+        try:
+            disturbances = parse_disturbances(raw.get("disturbances"))
+            faults = parse_faults(raw.get("faults"), n_agents=scenario.n_agents, payload_mass=scenario.payload.mass)
+        except FaultError as exc:
+            raise ScenarioError(str(exc)) from None
+        if disturbances is not None or faults:
+            scenario = dataclasses.replace(scenario, disturbances=disturbances, faults=faults)
+        return scenario
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
 

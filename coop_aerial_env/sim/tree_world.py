@@ -440,6 +440,8 @@ class TreeWorld(World):
                 p.applyExternalTorque(team, link, torque, p.LINK_FRAME, c)
         p.setJointMotorControlArray(team, self._all_arm_joints, p.TORQUE_CONTROL, forces=self._joint_cmd,
                                     physicsClientId=c)
+        if self.payload_wrench is not None:
+            self._apply_payload_wrench()
 
     def end_substep(self) -> None:
         if self._states is not None:

@@ -61,6 +61,11 @@ class GroundTruth:
     over the step's substeps; grasp_wrench_odom (N, 6): the same in each agent's odometry axes.
     force_share (N,): c_i = f_iz / sum f_z. internal_force: N, largest deviation of a grasp force
     from the mean grasp force. q, qdot (N, 8): true paper-form state, world frame.
+    Faults and disturbances (`sim/faults.py`; nominal values without): rotor_thrust (N, 4) N, the
+    thrust each rotor gave last step (NaN in `wrench` mode); rotor_efficiency (N, 4); wind (3,)
+    m/s, the wind velocity of the step, world; wind_force (N, 3) and payload_wind_force (3,) N, its
+    drag on the vehicles and the payload, world axes. After a payload-mass fault, payload_mass and
+    payload_com_offset are the changed payload's.
     """
 
     payload_mass: float
@@ -79,6 +84,11 @@ class GroundTruth:
     internal_force: float
     q: np.ndarray
     qdot: np.ndarray
+    rotor_thrust: np.ndarray
+    rotor_efficiency: np.ndarray
+    wind: np.ndarray
+    wind_force: np.ndarray
+    payload_wind_force: np.ndarray
 
     def __eq__(self, other) -> bool:
         """Field-by-field exact equality (NaN equal to NaN), so that determinism checks can compare."""
@@ -139,10 +149,11 @@ def _derived_fields(gp: np.ndarray, gr: np.ndarray, wrench, odom_rot: np.ndarray
 
 
 def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames,
-                 paper: tuple[np.ndarray, np.ndarray] | None = None) -> GroundTruth:
+                 paper: tuple[np.ndarray, np.ndarray] | None = None, extra: dict | None = None) -> GroundTruth:
     """The `GroundTruth` of the world's current step. `paper`: `paper_state(team)` if the caller has
     it already (it is not recomputed; the arrays are taken over, not copied). The fields derived
-    from the gripper poses and grasp wrenches are computed when first read (see `GroundTruth`)."""
+    from the gripper poses and grasp wrenches are computed when first read (see `GroundTruth`).
+    `extra`: the faults' fields (`envs/core.py`), replacing the nominal ones."""
     q, qd = paper_state(team) if paper is None else paper
     spec = world.scenario.payload
     truth = GroundTruth.__new__(GroundTruth)
@@ -155,4 +166,9 @@ def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: O
         frame_translation=frames.translation.copy(), frame_yaw=frames.yaw.copy(), q=q, qdot=qd,
         _pending=(team.gripper_position, team.gripper_rotation, wrench, frames.rotations()),
     )
+    n = len(q)
+    truth.__dict__.update(rotor_thrust=np.full((n, 4), np.nan), rotor_efficiency=np.ones((n, 4)), wind=np.zeros(3),
+                          wind_force=np.zeros((n, 3)), payload_wind_force=np.zeros(3))
+    if extra:
+        truth.__dict__.update(extra)
     return truth

@@ -151,6 +151,11 @@ class World:
     slot origin `origin` (PyBullet's own coordinates are that plus `origin`).
     """
 
+    # an external force and torque (6,) on the payload COM, world axes, N and N m, applied every
+    # substep of the coming step (the wind's drag, a shifted COM's gravity moment: `envs/fault_model.py`);
+    # None: nothing (set by `TeamBatch.step` before each step)
+    payload_wrench: "list | None" = None
+
     def __init__(self, scenario: Scenario, physics_hz: float = 240.0, control_hz: float = 48.0,
                  gui: bool = False, vehicle: VehicleParams | None = None, client: PhysicsClient | None = None,
                  slot: int = 0):
@@ -356,6 +361,23 @@ class World:
                                  else (0.0, 0.0, 0.0), frame, c)
             p.applyExternalTorque(uid, -1, torque, p.LINK_FRAME, c)
             p.setJointMotorControlArray(uid, joints, p.TORQUE_CONTROL, forces=jt, physicsClientId=c)
+        if self.payload_wrench is not None:
+            self._apply_payload_wrench()
+
+    def _apply_payload_wrench(self) -> None:
+        """`payload_wrench` on the payload body's base (its COM), world axes, for the next substep."""
+        c, body, w = self.client, self.payload, self.payload_wrench
+        com = p.getBasePositionAndOrientation(body, c)[0]
+        p.applyExternalForce(body, -1, w[0:3], com, p.WORLD_FRAME, c)
+        p.applyExternalTorque(body, -1, w[3:6], p.WORLD_FRAME, c)
+
+    def set_payload_mass(self, mass: "float | None") -> None:
+        """The payload's mass in PyBullet, kg (its inertia scaled with it, its COM where it was
+        built); None: the scenario's mass (a payload-mass fault, `sim/faults.py`)."""
+        body = self.payload_body
+        m = float(body.mass) if mass is None else float(mass)
+        p.changeDynamics(self.payload, -1, mass=m, localInertiaDiagonal=list(body.principal_moments * (m / body.mass)),
+                         physicsClientId=self.client)
 
     def end_substep(self) -> None:
         """After the client's `stepSimulation`: the grasp constraints' wrenches of the substep."""
