@@ -45,22 +45,12 @@ import dataclasses
 
 import numpy as np
 
-from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross
+from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross, row_mask
 from coop_aerial_env.sim.mission import PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference
 from coop_aerial_env.sim.scenario import initial_base_layout
 
 __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_centroid", "grasp_yaws",
            "nominal_rho", "nominal_heading", "plan_gripper", "PayloadPlanner", "ReferenceSmoother"]
-
-
-def _rows_mask(rows, n: int) -> np.ndarray:
-    """A `reset(rows)` argument as a (n,) bool mask (None: every row), or a ValueError."""
-    if rows is None:
-        return np.ones(n, dtype=bool)
-    mask = np.asarray(rows)
-    if mask.shape != (n,) or mask.dtype != bool:
-        raise ValueError(f"rows must be None or a bool array of shape ({n},), currently {rows!r}"[:300])
-    return mask
 
 
 def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -216,7 +206,7 @@ class PayloadPlanner:
 
     def reset(self, rows=None) -> None:
         """Forget the previous calls of the teams in `rows` ((K,) bool; None: all)."""
-        mask = _rows_mask(rows, len(self._last_t))
+        mask = row_mask(rows, len(self._last_t))
         self._last_t[mask] = np.nan
         self._prev_t[mask] = np.nan
         self._prev_phase[mask] = -1
@@ -328,7 +318,7 @@ class FrameEstimator:
         return OdometryFrame(self._t.copy(), self._yaw.copy())
 
     def reset(self, rows=None) -> None:
-        mask = _rows_mask(rows, len(self._n))
+        mask = row_mask(rows, len(self._n))
         self._t[mask], self._yaw[mask], self._n[mask] = 0.0, 0.0, 0
 
     @staticmethod
@@ -403,7 +393,7 @@ class ReferenceSmoother:
         self._started = np.zeros(n, dtype=bool)
 
     def reset(self, rows=None) -> None:
-        self._started[_rows_mask(rows, len(self._started))] = False
+        self._started[row_mask(rows, len(self._started))] = False
 
     def __call__(self, traj: GripperTrajectory) -> GripperTrajectory:
         if self.omega == 0.0:

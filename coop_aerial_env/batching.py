@@ -1,5 +1,6 @@
 """Small helpers of the batch axis (issue 16) shared by the batched controller's modules:
-the `batch` argument's check and the cross product over the last axis."""
+the `batch` argument's check, the row mask of a partial reset, and the cross product over the last
+axis."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_batch", "cross"]
+__all__ = ["check_batch", "cross", "row_mask"]
 
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
 
@@ -19,6 +20,17 @@ def check_batch(batch) -> int | None:
     if isinstance(batch, bool) or not isinstance(batch, numbers.Integral) or batch < 1:
         raise ValueError(f"batch must be None or an integer >= 1, currently {batch!r}")
     return int(batch)
+
+
+def row_mask(rows, n: int, name: str = "rows") -> np.ndarray:
+    """A partial reset's `rows` argument as a (n,) bool mask (None: every row), or a ValueError
+    naming it: a mask of another shape or dtype (an index list is not a mask) is refused."""
+    if rows is None:
+        return np.ones(n, dtype=bool)
+    mask = np.asarray(rows)
+    if mask.shape != (n,) or mask.dtype != bool:
+        raise ValueError(f"{name} must be None or a ({n},) bool mask, currently {mask.dtype} of shape {mask.shape}")
+    return mask
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -293,7 +293,7 @@ def test_batch_arguments_and_errors():
         est.update(np.ones(N), DT)
     with pytest.raises(ValueError, match=r"f_z must be shape \(3,\), currently \(6, 3\)"):
         pp.MassEq29(N).update(np.ones((B, N)), DT)
-    with pytest.raises(ValueError, match="rows must be a"):
+    with pytest.raises(ValueError, match="rows must be None or a"):
         est.reset(rows=np.ones(B - 1, dtype=bool))
     with pytest.raises(ValueError, match="rows is for a batched"):
         pp.MassEq29(N).reset(rows=np.ones(1, dtype=bool))

@@ -47,6 +47,7 @@ import dataclasses
 
 import numpy as np
 
+from coop_aerial_env.batching import row_mask
 from coop_aerial_env.dynamics.robot_model import RobotModel
 
 __all__ = [
@@ -146,14 +147,9 @@ class _MomentumBalance:
 
     def _mask(self, rows) -> np.ndarray:
         """(B,) bool of `reset(..., rows)`: None = every row."""
-        if rows is None:
-            return np.ones(self._nb, dtype=bool)
-        if self.batch is None:
+        if rows is not None and self.batch is None:
             raise ValueError("rows is for a batched observer (batch=B); reset(q, v) restarts this one")
-        mask = np.asarray(rows, dtype=bool)
-        if mask.shape != (self._nb,):
-            raise ValueError(f"rows must be a ({self._nb},) bool mask, currently shape {mask.shape}")
-        return mask
+        return row_mask(rows, self._nb)
 
     def _rows_of(self, x, n: int, name: str) -> np.ndarray:
         """x as (B, n) floats: unbatched (n,) gets the axis of one row."""

@@ -74,6 +74,7 @@ import math
 
 import numpy as np
 
+from coop_aerial_env.batching import row_mask
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 __all__ = [
@@ -329,15 +330,10 @@ class _Rows:
         self._nb = 1 if self.batch is None else self.batch
 
     def _mask(self, rows) -> np.ndarray:
-        """(B,) bool of `reset(rows)`: None = every row."""
-        if rows is None:
-            return np.ones(self._nb, dtype=bool)
-        if self.batch is None:
+        """(B,) bool of `reset(..., rows)`: None = every row."""
+        if rows is not None and self.batch is None:
             raise ValueError("rows is for a batched estimator (batch=B); reset() restarts this one")
-        mask = np.asarray(rows, dtype=bool)
-        if mask.shape != (self._nb,):
-            raise ValueError(f"rows must be a ({self._nb},) bool mask, currently shape {mask.shape}")
-        return mask
+        return row_mask(rows, self._nb)
 
     def _in(self, x, tail: tuple, name: str) -> np.ndarray:
         """x as a float (B,) + tail array; unbatched x has the shape tail and gets the axis of one row."""

@@ -125,6 +125,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from coop_aerial_env.batching import row_mask
 from coop_aerial_env.dynamics.batch_model import BatchRobotModel
 from coop_aerial_env.estimation import registry
 from coop_aerial_env.estimation.observers import DEFAULT_FIRST_ORDER_GAIN, MomentumObserver, SuperTwistingObserver
@@ -376,15 +377,6 @@ class BatchEstimates:
         return TeamEstimates(agents, methods, float(self.time[k]))
 
 
-def _rows_mask(rows, b: int, name: str = "rows") -> np.ndarray:
-    if rows is None:
-        return np.ones(b, dtype=bool)
-    rows = np.asarray(rows)
-    if rows.shape != (b,) or rows.dtype != bool:
-        raise ValueError(f"{name} must be None or a ({b},) bool mask, currently {rows.dtype} of shape {rows.shape}")
-    return rows
-
-
 def _state_arrays(obj, b: int, depth: int = 0, seen=None) -> list:
     """(holder, attribute name) of every (b, ...) ndarray reachable from obj's attributes (nested
     helper objects of this package to depth 3): the per-row state of a batched estimator."""
@@ -529,7 +521,7 @@ class AgentBatch:
         """Start an episode for the rows (None: all; else a (B,) bool mask) from their first
         observations (observers at tau_ext = 0); the other rows go on."""
         obs = self._obs(obs)
-        mask = _rows_mask(rows, self.b)
+        mask = row_mask(rows, self.b)
         sl_q, sl_qd = self._sl[0], self._sl[1]
         q, v = self.model.from_paper(obs[:, sl_q], obs[:, sl_qd])
         for ob in self._observers.values():
@@ -744,7 +736,7 @@ class BatchEstimationPipeline:
 
     def reset(self, obs, teams=None) -> None:
         """Start an episode for the teams (None: all; else a (K,) bool mask) from obs (K, N, D)."""
-        mask = _rows_mask(teams, self.k, "teams")
+        mask = row_mask(teams, self.k, "teams")
         self.agents.reset(self._flat(obs), rows=np.repeat(mask, self.n))
         self.messages = None
 

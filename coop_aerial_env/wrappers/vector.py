@@ -94,7 +94,8 @@ class _Tracking(VectorWrapper):
 
 class _Appending(_Tracking):
     """Appends named slices to every agent's observation (subclasses: `extra_sizes()`,
-    `on_reset(core, teams)`, `on_step(core, restart, final_core, infos)`, `extra(infos) -> (K, M, E)`)."""
+    `extra(infos) -> (K, M, E)`; `on_reset(core, teams, infos)` and `on_step(core, restart, infos)` for
+    a wrapper with state)."""
 
     def __init__(self, env):
         super().__init__(env)
@@ -111,6 +112,12 @@ class _Appending(_Tracking):
 
     def extra_sizes(self) -> list:
         raise NotImplementedError
+
+    def on_reset(self, core, teams, infos) -> None:
+        """The teams `teams` (K,) bool started (their first observations `core`); default: nothing."""
+
+    def on_step(self, core, restart, infos) -> None:
+        """A step's observations `core`, the teams `restart` (K,) bool restarting; default: nothing."""
 
     def _augment(self, obs, extra):
         return np.concatenate([obs, extra.astype(obs.dtype, copy=False)], axis=-1)
@@ -231,12 +238,6 @@ class VectorPrivilegedWrapper(_Appending):
     def extra_sizes(self):
         return _layout.layout("true", self.env.n_agents)
 
-    def on_reset(self, core, teams, infos):
-        pass
-
-    def on_step(self, core, restart, infos):
-        pass
-
     def extra(self, infos):
         m = self.env.n_agents
         out = np.zeros((self.env.num_envs, m, sum(s for _, s in self._extra)))
@@ -261,12 +262,6 @@ class VectorAgentIndexWrapper(_Appending):
 
     def extra_sizes(self):
         return [("agent_index", self.env.n_agents)]
-
-    def on_reset(self, core, teams, infos):
-        pass
-
-    def on_step(self, core, restart, infos):
-        pass
 
     def extra(self, infos):
         m = self.env.n_agents

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from coop_aerial_env.batching import row_mask
+
 
 def _batch_size(batch) -> int:
     """B of a `batch` argument (None -> 1); ValueError unless None or an integer >= 1."""
@@ -77,12 +79,7 @@ class _Batched:
 
     def _rows_mask(self, rows) -> np.ndarray | None:
         """None (every row) or a (B,) bool mask."""
-        if rows is None:
-            return None
-        m = np.asarray(rows)
-        if m.shape != (self._B,) or m.dtype != bool:
-            raise ValueError(f"rows must be None or a ({self._B},) bool mask, currently {m.dtype} {m.shape}")
-        return m
+        return None if rows is None else row_mask(rows, self._B)
 
     def _reset_state(self, rows) -> np.ndarray | None:
         """Set `_fresh_state()` on the rows (None: all); returns the mask (None: all)."""
