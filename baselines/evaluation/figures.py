@@ -123,7 +123,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
         ax.plot(*s["payload"].T, color="tab:blue", lw=0.6, alpha=0.5, label="payload (each run)" if k == 0 else None)
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_zlabel("z [m]")
     set_equal_3d(ax, series[longest]["desired"], *(s["payload"] for s in series))
-    ax.set_title(f"3-D flight (equal axes): {title}", fontsize=9)
+    ax.set_title(f"3-D flight (equal axes)\n{title}", fontsize=9)  # two lines: a long title is not clipped
     ax.legend(fontsize=8)
     written.append(_save(fig, fig_dir / "flight.png", plt))
 
