@@ -2,6 +2,7 @@
 
     coop-aerial mission-check --scenarios two_bar three_triangle --episodes 30 [--grasp tree] [--batch K]
     coop-aerial mission-check --bench 600      # controller cost per agent per step
+    coop-aerial mission-check ... --backend ray [--address ADDR]   # the jobs as Ray tasks (docs/ray.md)
 
 The env's grasp model is `--grasp` (default "tree", the env's; "constraint": the SPEC's reference
 model); every episode record and table row names it (a log line without one was flown with
@@ -33,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing as mp
 import sys
 import time
 
@@ -224,14 +224,18 @@ def check_args(scenarios, episodes, noise, action_mode, variants, workers, frame
 
 def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise="paper", action_mode: str = "thrust",
               variants=("paper", "nominal"), workers: int = 2, frames: str = "local", seed0: int = 0,
-              policy_kwargs: dict | None = None, log_path=None, grasp: str = "tree", batch: int | None = None) -> list[dict]:
+              policy_kwargs: dict | None = None, log_path=None, grasp: str = "tree", batch: int | None = None,
+              backend=None) -> list[dict]:
     """Run `episodes` seeded episodes (seeds seed0 .. seed0 + episodes - 1) of every variant on
     every scenario, with the env's grasp model `grasp`; return the summary rows (`summarise`).
     Jobs of up to `batch` seeds (default `runner.DEFAULT_BATCH`; no larger than an even share of the
     workers') fly at once on a vector env (`run_batch`: the same results as one at a time); workers > 1
     uses a process pool. Jobs run seed chunk by seed chunk (every scenario and variant of one chunk
     before the next); with `log_path`, each finished job's episodes are appended to that file as one
-    JSON line each (`load_log` reads it back)."""
+    JSON line each (`load_log` reads it back). backend: an entered backend of
+    `baselines/evaluation/backends.py` (Ray: each job a task; `workers` then the jobs wanted at
+    once), default the local pool of `workers` processes."""
+    from baselines.evaluation.backends import LocalPool
     from baselines.evaluation.runner import check_batch, chunks
 
     check_args(scenarios, episodes, noise, action_mode, variants, workers, frames, seed0, log_path, grasp)
@@ -248,36 +252,14 @@ def run_check(scenarios=("two_bar", "three_triangle"), episodes: int = 30, noise
                 for r in rs:
                     f.write(json.dumps(dataclasses.asdict(r)) + "\n")
 
-    if workers == 1:
-        for j in jobs:
-            keep(_run(j))
-    else:
-        # concurrent.futures, not multiprocessing.Pool: a worker that dies (a segfault, an
-        # out-of-memory kill) raises BrokenProcessPool here instead of hanging the run forever
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from concurrent.futures.process import BrokenProcessPool
+    def describe(job) -> str:
+        name = job[0] if isinstance(job[0], str) else getattr(job[0], "name", str(job[0]))
+        return f"{name}/{job[1]} seeds {job[2][0]}..{job[2][-1]}" if len(job[2]) > 1 else f"{name}/{job[1]} seed {job[2][0]}"
 
-        from coop_aerial_env.cli import import_pybullet_quietly
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=import_pybullet_quietly) as pool:
-            futures = [pool.submit(_run, j) for j in jobs]
-            try:
-                for fut in as_completed(futures):
-                    keep(fut.result())
-            except BrokenProcessPool:
-                for fut in futures:
-                    fut.cancel()
-                lost = [f"{j[0]}/{j[1]} seed {seed}" for j, fut in zip(jobs, futures)
-                        if not fut.done() or fut.exception() is not None for seed in j[2]]
-                from baselines.evaluation.runner import WorkerDied
-
-                raise WorkerDied(f"a worker process died (a signal: segfault or out-of-memory kill); "
-                                 f"{len(lost)} episode(s) not finished: {', '.join(lost[:8])}"
-                                 f"{' ...' if len(lost) > 8 else ''}") from None
-            except BaseException:
-                for fut in futures:
-                    fut.cancel()
-                raise
+    # the local pool's processes (concurrent.futures: a worker that dies - a segfault, an out-of-memory
+    # kill - raises WorkerDied here instead of hanging the run), or the backend given (Ray)
+    pool = backend if backend is not None else LocalPool(workers)
+    pool.map(_run, jobs, lambda job, rs: keep(rs), describe)
     order = {(str(s) if isinstance(s, str) else getattr(s, "name", str(s)), v): n
              for n, (s, v) in enumerate((s, v) for s in scenarios for v in variants)}
     results.sort(key=lambda r: (order.get((r.scenario, r.variant), 0), r.seed))
@@ -345,6 +327,9 @@ def benchmark(scenario="two_bar", variant: str = "paper", steps: int = 600, nois
 
 
 def main(argv=None) -> int:
+    import contextlib
+
+    from baselines.evaluation.backends import add_backend_options, backend_from_args
     from baselines.evaluation.cli import positive_int
     from baselines.evaluation.runner import DEFAULT_BATCH
 
@@ -367,7 +352,9 @@ def main(argv=None) -> int:
     p.add_argument("--from-log", default=None, help="print the table of the episodes in this log and exit")
     p.add_argument("--bench", type=int, default=0, metavar="STEPS",
                    help="instead of the check, time the controller per agent per step over STEPS steps")
+    add_backend_options(p)
     a = p.parse_args(argv)
+    backend = backend_from_args(a, a.workers)
     if a.from_log:
         import os
 
@@ -401,8 +388,9 @@ def main(argv=None) -> int:
     from baselines.evaluation.runner import WorkerDied
 
     try:
-        rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames,
-                         a.seed0, kw, a.log, a.grasp, batch=a.batch)
+        with backend or contextlib.nullcontext():
+            rows = run_check(a.scenarios, a.episodes, noise, a.action_mode, tuple(a.variants), a.workers, a.frames,
+                             a.seed0, kw, a.log, a.grasp, batch=a.batch, backend=backend)
     except WorkerDied as exc:
         print(f"coop-aerial mission-check: error: {exc}" + (f"; the finished episodes are in {a.log}" if a.log else ""),
               file=sys.stderr)

@@ -4,8 +4,12 @@
                          [--estimators all|a,b,c|none] [--episodes 30] [--noise paper]
                          [--action-mode thrust] [--frames local] [--grasp tree] [--seed 0] [--t-eval 10]
                          [--pipeline P] [--workers N] [--batch K] [--out DIR] [--no-progress]
-    coop-aerial table2 [--episodes 30] [--grasp tree] [--workers N] [--batch K] [--out out/table2]
-    coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--batch K] [--out-dir .]
+                         [--backend local|ray] [--address ADDR] [--task-timeout S]
+    coop-aerial table2 [--episodes 30] [--grasp tree] [--workers N] [--batch K] [--out out/table2] [--backend ...]
+    coop-aerial leaderboard [--entries a,b] [--episodes 10] [--workers N] [--batch K] [--out-dir .] [--backend ...]
+
+--backend ray [--address ADDR]: the chunks of episodes fly as Ray tasks (`backends.py`, docs/ray.md);
+the same seeds, records, results.json and progress bar as the local worker processes.
 
 --batch K: a policy with a batched form (random, the scripted baseline's variants) flies up to K
 episodes at once per worker process, on a vector env of K team slots (the same records as one at a
@@ -19,8 +23,10 @@ rerun the same command to resume).
 
 from __future__ import annotations
 
+import contextlib
 import sys
 
+from baselines.evaluation.backends import add_backend_options, backend_from_args
 from coop_aerial_env.cli import ArgumentParser, MissingExtra, add_grasp_option, has_modules, one_line
 
 __all__ = ["evaluate_main", "table2_main", "leaderboard_main", "positive_int", "add_batch_option"]
@@ -91,12 +97,17 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     add_batch_option(p)
     p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    add_backend_options(p)
     args = p.parse_args(argv)
     figures = has_modules("matplotlib")
     try:
+        backend = backend_from_args(args, args.workers)
         if args.policy.startswith("sb3:") and not has_modules("stable_baselines3", "torch"):
             raise MissingExtra("an sb3: policy needs stable-baselines3 and torch, which are not installed: "
                                "pip install 'coop-aerial-env[rl]'")
+        if args.policy.startswith("rllib:") and not has_modules("ray.rllib", "torch"):
+            raise MissingExtra("an rllib: policy needs ray[rllib] and torch, which are not installed: "
+                               "pip install 'coop-aerial-env[rllib]' (in a venv of its own: docs/rl_libraries.md)")
         config = EvalConfig(scenario=args.scenario, policy=args.policy,
                             estimators=resolve_estimators(args.estimators), episodes=args.episodes,
                             noise=_noise(args.noise), action_mode=args.action_mode, seed=args.seed,
@@ -105,7 +116,9 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         if not figures:
             print("coop-aerial evaluate: matplotlib is not installed: no figures will be drawn "
                   "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)
-        res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress, batch=args.batch)
+        with backend or contextlib.nullcontext():
+            res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress, batch=args.batch,
+                                 backend=backend)
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (ValueError, MissingExtra) as exc:

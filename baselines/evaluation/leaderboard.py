@@ -212,12 +212,14 @@ def _existing_entries(board_path: Path, wanted: dict, all_names: bool) -> dict:
 
 
 def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir: Path = REPO_ROOT,
-                    runs_dir: Path = RUNS_DIR, fresh: bool = False, progress: bool = True, batch=None) -> dict:
+                    runs_dir: Path = RUNS_DIR, fresh: bool = False, progress: bool = True, batch=None,
+                    backend=None) -> dict:
     """Evaluate the entries `names` (default all) on the task set; merge into out_dir/leaderboard.json
     and rewrite out_dir/LEADERBOARD.md. Returns the leaderboard dict. A leaderboard.json of another
     task set (another version, grasp model or episode count) is refused when only some entries are
     run, replaced when all are (`_existing_entries`). batch: episodes at once per process for the
-    entries with a batched policy (`runner.run_evaluation`; the records do not depend on it)."""
+    entries with a batched policy (`runner.run_evaluation`; the records do not depend on it).
+    backend: None (local worker processes) or an entered backend of `backends.py` (Ray)."""
     from baselines.evaluation.results import machine, versions
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, default_pipeline, run_evaluation
 
@@ -244,7 +246,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
             cfg = EvalConfig(scenario=scen, policy=e.policy, estimators=e.estimators, episodes=episodes, noise=noise,
                              action_mode=ACTION_MODE, seed=SEED, frames=FRAMES, pipeline=default_pipeline(e.policy),
                              grasp=GRASP)
-            res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch)
+            res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch, backend=backend)
             row["privileged"] = row["privileged"] or res["privileged"]
             row["tasks"][task_id(scen, noise)] = _task_row(res)
         # the episodes' own wall times (so that a resumed entry reports its whole cost)
@@ -312,6 +314,9 @@ def format_leaderboard(board: dict) -> str:
 
 
 def main(argv=None) -> int:
+    import contextlib
+
+    from baselines.evaluation.backends import add_backend_options, backend_from_args
     from baselines.evaluation.cli import add_batch_option, positive_int
 
     ap = ArgumentParser(prog="coop-aerial leaderboard",
@@ -326,13 +331,16 @@ def main(argv=None) -> int:
                     help=f"the entries' evaluation folders (default {RUNS_DIR}: one folder per task set version)")
     ap.add_argument("--fresh", action="store_true", help="delete an entry's finished episodes first")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
+    add_backend_options(ap)
     args = ap.parse_args(argv)
+    backend = backend_from_args(args, args.workers)
     if args.list:
         for n, e in all_entries().items():
             print(f"{n:16s} {e.policy:40s} {'(privileged) ' if e.privileged else ''}{e.description}")
         return 0
     names = [s.strip() for s in args.entries.split(",") if s.strip()] or None
-    board = run_leaderboard(names, args.episodes, args.workers, Path(args.out_dir), Path(args.runs_dir), args.fresh,
-                            args.progress, batch=args.batch)
+    with backend or contextlib.nullcontext():
+        board = run_leaderboard(names, args.episodes, args.workers, Path(args.out_dir), Path(args.runs_dir),
+                                args.fresh, args.progress, batch=args.batch, backend=backend)
     print(format_leaderboard(board))
     return 0

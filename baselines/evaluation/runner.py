@@ -34,6 +34,11 @@ spec, estimator names, noise, mode, frames, grasp, workers, batch, a writable --
 folder is created, and one step of the whole chain (env, policy, pipeline) is flown in the parent as a
 preflight. A batch's episodes are saved one by one as they end.
 
+Backends (`backends.py`): `run_evaluation(..., backend=RayBackend(...))` flies each chunk as a Ray
+task (`fly_chunk`: a process's evaluator built once and reused for its next chunks) and saves its
+episodes here as the task returns - the same seeds, records, results.json and progress bar
+(`coop-aerial evaluate --backend ray [--address ADDR]`, docs/ray.md).
+
 Workers: spawned processes, each flying one chunk at a time (`_run_workers`). One that dies (a
 segfault, an out-of-memory kill) stops the run with `WorkerDied`, naming the lost episode(s) (those of
 its chunk not finished) and the signal; the episodes finished by then are saved, so the same command
@@ -43,6 +48,7 @@ resumes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import multiprocessing as mp
@@ -64,7 +70,7 @@ from coop_aerial_env.processes import describe_exit
 
 __all__ = ["EvalConfig", "resolve_estimators", "run_evaluation", "load_episodes", "scan_episodes", "load_series",
            "atomic_write_text", "check_writable_dir", "check_workers", "check_batch", "chunks", "DEFAULT_BATCH",
-           "WorkerDied"]
+           "WorkerDied", "fly_chunk"]
 
 ALL = "all"
 DEFAULT_BATCH = 16   # episodes at once per process (`--batch`), chosen by measurement: docs/evaluation.md
@@ -625,7 +631,7 @@ def check_batch(batch) -> int:
 
 def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | None = None, progress: bool = True,
                    on_episode: Callable[[EpisodeRecord], None] | None = None, finalize: bool = True,
-                   batch: int | None = None) -> dict:
+                   batch: int | None = None, backend=None) -> dict:
     """Run (or resume) the evaluation into `out_dir`; return the results dict (results.py).
 
     workers: processes (default None: all cores, at most the chunks of missing episodes); 1 runs in
@@ -639,6 +645,9 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     one as they end). finalize: write results.json, results.md and the figures at the end. A
     damaged episode record (see `scan_episodes`) is reported on stderr and flown again. A worker
     process that dies raises WorkerDied (the episodes finished until then are saved).
+    backend: None, the worker processes above; or an entered `backends.RayBackend` (or any backend
+    of `backends.py`): each chunk a job of the backend (`fly_chunk`), its episodes saved here as the
+    job returns; workers then defaults to the backend's parallelism (the cluster's CPUs).
     """
     validate_config(config)
     workers = check_workers(workers)
@@ -656,13 +665,14 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     from baselines.evaluation.policies import check_policy_spec, has_batch_form
 
     batched = has_batch_form(check_policy_spec(config.policy))
-    wanted = workers or os.cpu_count() or 1
+    wanted = workers or (backend.parallelism() if backend is not None else os.cpu_count()) or 1
     work = chunks(missing, batch if batched else 1, wanted)
     workers = max(1, min(wanted, len(work)))
+    here = backend is None and workers == 1   # every episode flown in this process
     evaluator = _Evaluator(config, batch)
     try:
         # the preflight flies on the machinery this process will use (a rig of the chunk size)
-        evaluator.batch = len(work[0]) if workers == 1 and work and batched else 1
+        evaluator.batch = len(work[0]) if here and work and batched else 1
         evaluator.preflight()
         privileged = evaluator.privileged
     except BaseException:
@@ -675,7 +685,12 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     bar = _progress(progress, config.episodes, len(done), f"{Path(str(config.scenario)).stem}/{config.policy}")
     t0 = time.perf_counter()
     try:
-        if missing and workers == 1:
+        if missing and backend is not None:
+            evaluator.close()
+            finish = lambda chunk, recs: [_finish(out, rec, bar, on_episode) for rec in recs]  # noqa: E731
+            backend.map(functools.partial(fly_chunk, config, len(work[0])), work, finish,
+                        describe=lambda c: f"episodes {_span(c)} (seeds {_span([config.seed + k for k in c])})")
+        elif missing and workers == 1:
             # one process: every missing episode through its slots, each slot refilled as it frees
             evaluator.run(missing, lambda rec: _finish(out, rec, bar, on_episode))
         elif missing:
@@ -691,6 +706,30 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     from baselines.evaluation import results as res
 
     return res.finalize(out, config, wall_time=wall, workers=workers, privileged=privileged)
+
+
+_PROCESS_EVALUATOR: dict = {}   # fly_chunk's evaluator of this (worker) process: {"key", "evaluator"}
+
+
+def fly_chunk(config: EvalConfig, batch: int, indices: Sequence[int]) -> list:
+    """The records of the episodes `indices` (seeds config.seed + index), flown in this process: a
+    backend's job (`backends.py`). The evaluator is built once per process and configuration and
+    reused by the process's next chunks (a Ray worker process runs many tasks)."""
+    key = (config, int(batch))
+    ev = _PROCESS_EVALUATOR.get("evaluator")
+    if ev is None or _PROCESS_EVALUATOR.get("key") != key:
+        if ev is not None:
+            ev.close()
+        _PROCESS_EVALUATOR.clear()
+        ev = _Evaluator(config, batch)
+        _PROCESS_EVALUATOR.update(key=key, evaluator=ev)
+    return ev.run(list(indices))
+
+
+def _span(values: Sequence[int]) -> str:
+    values = list(values)
+    contiguous = values == list(range(values[0], values[0] + len(values))) if values else False
+    return f"{values[0]}..{values[-1]}" if contiguous and len(values) > 1 else ", ".join(map(str, values))
 
 
 def _finish(out: Path, rec: EpisodeRecord, bar, on_episode) -> None:

@@ -3,7 +3,7 @@
 Our numbers come from `evaluate` runs (one per scenario, the same episodes for every method):
 
     coop-aerial table2 [--policy improved] [--episodes 30] [--noise paper] [--pipeline improved] [--grasp tree]
-                       [--workers N] [--batch K] [--out out/table2]
+                       [--workers N] [--batch K] [--out out/table2] [--backend local|ray [--address ADDR]]
 
 which is `coop-aerial evaluate --scenario S --policy improved --estimators <TABLE2_METHODS> --episodes 30
 --noise paper --action-mode thrust --seed 0 --pipeline improved --grasp tree --out out/table2/S` for S in two_bar,
@@ -136,8 +136,10 @@ def format_table(rows: list[dict], meta: dict) -> str:
 
 
 def main(argv=None) -> int:
+    import contextlib
     import time
 
+    from baselines.evaluation.backends import add_backend_options, backend_from_args
     from baselines.evaluation.cli import add_batch_option, positive_int
     from baselines.evaluation.results import machine
     from baselines.evaluation.runner import EvalConfig, atomic_write_text, check_batch, run_evaluation
@@ -161,7 +163,9 @@ def main(argv=None) -> int:
                          "formulas on equal axes)")
     ap.add_argument("--out", default="out/table2")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
+    add_backend_options(ap)
     args = ap.parse_args(argv)
+    backend = backend_from_args(args, args.workers)
     try:
         noise = float(args.noise)
     except ValueError:
@@ -170,13 +174,14 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results = {}
     workers = None
-    for scen in args.scenarios.split(","):
-        cfg = EvalConfig(scenario=scen, policy=args.policy, estimators=TABLE2_METHODS, episodes=args.episodes,
-                         noise=noise, action_mode="thrust", seed=args.seed, frames=args.frames, t_eval=args.t_eval,
-                         pipeline=args.pipeline, grasp=args.grasp)
-        results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress,
-                                       batch=args.batch)
-        workers = results[scen].get("workers")
+    with backend or contextlib.nullcontext():
+        for scen in args.scenarios.split(","):
+            cfg = EvalConfig(scenario=scen, policy=args.policy, estimators=TABLE2_METHODS, episodes=args.episodes,
+                             noise=noise, action_mode="thrust", seed=args.seed, frames=args.frames,
+                             t_eval=args.t_eval, pipeline=args.pipeline, grasp=args.grasp)
+            results[scen] = run_evaluation(cfg, out / scen, workers=args.workers, progress=args.progress,
+                                           batch=args.batch, backend=backend)
+            workers = results[scen].get("workers")
     wall = time.perf_counter() - t0
     rows = build_table(results)
     meta = {"episodes": args.episodes, "noise": noise, "action_mode": "thrust", "policy": args.policy,
