@@ -369,6 +369,7 @@ DELEGATED = {
     "observer-study": ("baselines.observer_study", "main", "observer gain sweep: error vs convergence time"),
     "mission-check": ("baselines.mission_check", "main", "30-episode success check of the scripted baseline"),
     "soak": ("coop_aerial_env.soak", "main", "soak benchmark: memory and PyBullet clients over create/step/close cycles"),
+    "degradation": ("baselines.degradation", "main", "fault sweeps: how the baseline and its estimators degrade"),
 }
 
 

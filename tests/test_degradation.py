@@ -1,0 +1,82 @@
+"""`coop-aerial degradation` (issue 18) on a 1 s mission: episodes saved one file each, resumed
+(a rerun flies nothing), the table and the figures written; the statistics it reports."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from baselines import degradation as D
+
+SHORT = """
+name = "short"
+[payload]
+grasp_points = [[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]
+mass = 0.5
+com = [0.0, -0.2, 0.0]
+[mission]
+start = [0.0, 0.6, 0.6]
+goal = [0.05, 0.65, 0.6]
+pe_duration = 0.3
+duration = 0.8
+"""
+
+
+def test_sweep_writes_resumes_and_aggregates(tmp_path, monkeypatch):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT)
+    monkeypatch.setattr(D, "FAULT_TIME", 0.4)
+    out = tmp_path / "deg"
+    table = D.run(out, str(scenario), sweeps=["payload_mass"], variants=["nominal", "paper"], seeds=2, batch=2,
+                  t_eval=0.2, progress=False, levels=[0.0, 0.25])
+    files = sorted(p.relative_to(out / "episodes").as_posix() for p in (out / "episodes").rglob("*.json"))
+    assert len(files) == 8 and sum(f.startswith("nominal/") for f in files) == 4
+    rows = table["sweeps"]["payload_mass"]["variants"]["paper"]
+    assert [r["level"] for r in rows] == [0.0, 0.25] and all(r["episodes"] == 2 for r in rows)
+    assert "mass_paper" in rows[1]["errors"] and "settle_time" in rows[1]
+    assert table["sweeps"]["payload_mass"]["variants"]["nominal"][1]["errors"] == {}
+    saved = json.loads((out / "degradation.json").read_text())["sweeps"]
+    # the nominal episodes are every sweep's no-fault level (flown once); gusts' zero is a 2 m/s wind
+    assert "gusts" not in saved and [r["level"] for r in saved["wind"]["variants"]["paper"]] == [0.0]
+    assert (out / "payload_mass.png").stat().st_size > 1000
+    # a rerun flies nothing
+    monkeypatch.setattr(D, "fly_point", lambda *a, **k: pytest.fail("resumed run flew an episode"))
+    again = D.run(out, str(scenario), sweeps=["payload_mass"], variants=["nominal", "paper"], seeds=2, batch=2,
+                  t_eval=0.2, progress=False, levels=[0.0, 0.25])
+    assert json.dumps(again["sweeps"], default=D._plain) == json.dumps(table["sweeps"], default=D._plain)
+    with pytest.raises(ValueError, match="other"):
+        D.run(out, "two_bar", sweeps=["payload_mass"], variants=["nominal"], seeds=1, progress=False)
+
+
+def test_settle_time():
+    t = np.arange(0.0, 10.0, 0.5)
+    true = np.where(t >= 2.0, 1.0, 0.5)
+    est = np.where(t >= 4.0, 0.98, 0.5)[:, None] * np.ones((1, 2))
+    assert D.settle_time(t, est, true, 2.0, 0.5) == pytest.approx(2.0)
+    est[-1, 1] = 0.5  # leaves the band at the end: never settled
+    assert math.isnan(D.settle_time(t, est, true, 2.0, 0.5))
+
+
+def test_wilson_and_conditions_shared():
+    lo, hi = D.wilson(3, 3)
+    assert hi == 1.0 and 0.4 < lo < 0.5
+    assert all(math.isnan(v) for v in D.wilson(0, 0))
+    sw = D.SWEEPS
+    assert D.point_key(sw["wind"], 0.0) == D.point_key(sw["rotor"], 1.0) == "nominal"
+    assert D.point_key(sw["wind"], 2.0) == D.point_key(sw["gusts"], 0.0) != "nominal"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--sweeps", "hail"], "--sweeps: unknown ['hail']"),
+    (["--variants", "best"], "--variants: unknown ['best']"),
+    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--levels", "1,2"], "--levels needs exactly one --sweeps name"),
+])
+def test_cli_errors(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as info:
+        D.main(["--out", str(tmp_path / "x"), *argv])
+    assert info.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
