@@ -127,7 +127,12 @@ class TrainedPolicy:
 
     def __init__(self, env, path, deterministic: bool = True):
         self.model, self.norm, self.spec, self.meta = load_model(path)
-        self.inner = WrappedEnvPolicy(path, deterministic, self.model, self.norm)
+        self._setup(env, path, WrappedEnvPolicy(path, deterministic, self.model, self.norm), self.norm.mean.shape[0])
+
+    def _setup(self, env, path, inner, obs_dim: int) -> None:
+        """Everything but the model: `inner` acts on the wrapped env's observations of `obs_dim`
+        entries (`agents.rllib_policy` gives its own)."""
+        self.inner = inner
         if "privileged" in self.spec.observation:
             raise ValueError(f"{path}: trained on privileged observations; evaluate it on EnvSpec.make() instead")
         self.privileged = self.spec.residual and self.spec.residual_base in ("tracker", "hover")
@@ -144,8 +149,8 @@ class TrainedPolicy:
             base_dim = env.observation_space(env.possible_agents[0]).shape[0]
         want = base_dim + (sum(k for _, k in _layout.layout("est", self.m)) if "estimates" in self.spec.observation
                            else 0) + (self.m if self.spec.agent_index else 0)
-        if want != self.norm.mean.shape[0]:
-            raise ValueError(f"{path}: trained on scenario {self.spec.scenario!r} (observation {self.norm.mean.shape[0]}"
+        if want != obs_dim:
+            raise ValueError(f"{path}: trained on scenario {self.spec.scenario!r} (observation {obs_dim}"
                              f" entries); this env gives {want} (another team size or layout)")
         self._pipe_core, self.pipeline = None, None
         self._base_core, self.base_policy = None, None

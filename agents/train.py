@@ -1,4 +1,4 @@
-"""`coop-aerial train`: Stable-Baselines3 PPO / SAC with parameter sharing across agents.
+"""`coop-aerial train`: Stable-Baselines3 PPO / SAC with parameter sharing across agents (or RLlib PPO).
 
     coop-aerial train --algo ppo --scenario two_bar --wrapper estimates --residual \
         --timesteps 50000 --seed 0 --out runs/ppo_two_bar_est
@@ -26,6 +26,11 @@ boundary past every --eval-freq steps, i.e. of the model after a policy update, 
 saved model), `progress.csv` and `events.out.tfevents.*` (TensorBoard: `tensorboard --logdir DIR`),
 `throughput.json` (steps, wall and CPU seconds: the whole run including the evaluations, the
 evaluations alone, this process and the subprocess teams' CPU after their start-up).
+
+`--framework rllib` trains RLlib's PPO instead, on the same wrapped env, with one shared policy,
+optionally a centralised critic on `state()` (`--central-critic`), env runners on a Ray instance
+or cluster (`--env-runners`, `--address`): `agents/rllib_train.py`; the rllib extra, in a venv of
+its own (docs/rl_libraries.md).
 """
 
 from __future__ import annotations
@@ -46,10 +51,14 @@ from coop_aerial_env.wrappers import EnvSpec
 from coop_aerial_env.wrappers.factory import OBSERVATIONS
 
 ALGOS = ("ppo", "sac")
+FRAMEWORKS = ("sb3", "rllib")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="coop-aerial train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--framework", choices=FRAMEWORKS, default="sb3",
+                   help="sb3 (default: Stable-Baselines3, the rl extra) or rllib (RLlib PPO, the rllib extra in a "
+                        "venv of its own: agents/rllib_train.py)")
     p.add_argument("--algo", choices=ALGOS, default="ppo")
     p.add_argument("--scenario", default="two_bar", help="built-in name, TOML path, or 'random'")
     p.add_argument("--wrapper", choices=OBSERVATIONS + ("none",), default="plain",
@@ -88,6 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--log-std-init", type=float, default=-1.0, help="initial log std of the Gaussian policy")
     p.add_argument("--no-progress", action="store_true")
+    r = p.add_argument_group("--framework rllib only (agents/rllib_train.py)")
+    r.add_argument("--central-critic", action="store_true",
+                   help="the critic reads the team's global state() beside the agent's observation")
+    r.add_argument("--env-runners", type=int, default=0,
+                   help="RLlib env-runner actors sampling on the Ray instance (default 0: sample in this process); "
+                        "--n-envs envs each")
+    r.add_argument("--address", default=None, metavar="ADDR",
+                   help="a running Ray cluster ('auto' or HOST:PORT; default: a Ray started here)")
     return p
 
 
@@ -105,14 +122,15 @@ def spec_from_args(args) -> EnvSpec:
                    grasp=args.grasp)
 
 
-def evaluate(model, norm, spec: EnvSpec, seeds, env=None) -> dict:
+def evaluate(model, norm, spec: EnvSpec, seeds, env=None, policy=None) -> dict:
     """Deterministic episodes on `seeds` with the wrapped env: mean team return, length, crashes,
-    final payload position error (m)."""
+    final payload position error (m). policy: acts on the wrapped env's observations (default: the
+    SB3 `model` with its normalisation `norm`)."""
     from agents.policy import WrappedEnvPolicy
 
     own = env is None
     env = env or spec.make()
-    pol = WrappedEnvPolicy(None, True, model, norm)
+    pol = policy if policy is not None else WrappedEnvPolicy(None, True, model, norm)
     rets, lens, crashes, final_err = [], [], 0, []
     try:
         for s in seeds:
@@ -254,9 +272,16 @@ def check_args(args) -> EnvSpec:
         load_scenario(args.scenario)
     NoiseModel.from_option(float(args.noise) if _is_number(args.noise) else args.noise)
     check_writable_dir(args.out)
-    require_extra("rl", ("torch", "stable_baselines3", "tqdm", "tensorboard"), "coop-aerial train")
+    if args.framework == "rllib":
+        from agents.rllib_train import check_rllib_args
+
+        check_rllib_args(args)
+    else:
+        if args.central_critic or args.env_runners or args.address:
+            raise ValueError("--central-critic, --env-runners and --address belong to --framework rllib")
+        require_extra("rl", ("torch", "stable_baselines3", "tqdm", "tensorboard"), "coop-aerial train")
     spec = spec_from_args(args)
-    if args.batched == "yes":
+    if args.batched == "yes" and args.framework == "sb3":
         from agents.sb3_vector import batched_unsupported
 
         reason = batched_unsupported(spec)
@@ -295,7 +320,11 @@ def choose_route(args, spec: EnvSpec) -> tuple[bool, str]:
 
 def train_main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    check_args(args)   # before building anything: a bad argument or a missing extra is one line
+    spec = check_args(args)   # before building anything: a bad argument or a missing extra is one line
+    if args.framework == "rllib":
+        from agents.rllib_train import train_rllib
+
+        return train_rllib(args, spec, argv)
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.logger import configure

@@ -18,6 +18,7 @@ the leaderboard). A policy is built from a spec string by `make_policy(spec, env
 | `tracker` | `TeamTracker(env)`: flies the mission from the TRUE state (privileged reference) |
 | `paper`, `first_order`, `improved`, `nominal`, ... | the scripted baseline `baselines.policy.make_policy(name, env)` |
 | `module:callable` | `callable(env)` returns an object with `reset(seed)` and `act(observations)` |
+| `rllib:DIR` | the output folder of `coop-aerial train --framework rllib` (`agents.rllib_policy.RLlibTrainedPolicy`: the shared RLlib policy's mean action, on the wrappers it was trained with) |
 | `sb3:PATH.zip` | a Stable-Baselines3 model acting for every agent on its own observation (parameter sharing); if the zip sits in an `agents.train` checkpoint folder (beside `coop_aerial.json`), `agents.policy.TrainedPolicy(env, folder)` - the normalisation and estimate wrappers it was trained with |
 
 `check_policy_spec(spec)` resolves a spec without an env (so that a bad name fails before anything
@@ -28,7 +29,7 @@ Batched forms (`has_batch_form`, `make_batch_policy(spec, venv)`): `random` (`Ba
 world) and the scripted baseline's variants (`BatchBaselinePolicy` of `baselines.batch_policy`) also fly
 K teams of a vector env at once (`episode.BatchPolicy`: `reset(seeds, teams)`, `act(obs (K, N, D),
 estimates) -> (K, N, A)`), each team exactly as the per-team policy with its seed; the evaluation
-flies them in batches (`--batch`). The others (`module:callable`, `sb3:`) act on one team's
+flies them in batches (`--batch`). The others (`module:callable`, `sb3:`, `rllib:`) act on one team's
 observation dict of the single env: they fly one episode at a time on it.
 """
 
@@ -306,6 +307,12 @@ def check_policy_spec(spec: str) -> PolicySpec:
         if not os.path.isfile(path):
             raise ValueError(f"policy {spec!r}: checkpoint {path!r} does not exist")
         return PolicySpec("sb3", spec, path=path)
+    if spec.startswith("rllib:"):
+        path = spec[6:]
+        if not os.path.isfile(os.path.join(path, "coop_aerial.json")):
+            raise ValueError(f"policy {spec!r}: {path!r} is not a `coop-aerial train --framework rllib` output "
+                             "folder (no coop_aerial.json in it)")
+        return PolicySpec("rllib", spec, path=path)
     if ":" in spec:
         module_name, _, attr = spec.partition(":")
         try:
@@ -357,6 +364,13 @@ def make_policy(spec: "str | PolicySpec", env) -> Policy:
                                  f"cannot be imported: {exc}") from None
             return _check_protocol(TrainedPolicy(env, Path(ps.path).parent), ps.text)
         return SB3Policy(env, ps.path)
+    if ps.kind == "rllib":
+        try:
+            from agents.rllib_policy import RLlibTrainedPolicy
+        except ImportError as exc:
+            raise ValueError(f"policy {ps.text!r} needs ray[rllib] and torch: pip install 'coop-aerial-env[rllib]' "
+                             f"({exc})") from None
+        return _check_protocol(RLlibTrainedPolicy(env, ps.path), ps.text)
     if ps.kind == "callable":
         try:
             built = ps.factory(env)
