@@ -1,4 +1,4 @@
-"""Wind and Dryden gusts (issue 18): off by default, identical to the run
+"""Wind, Dryden gusts and domain randomisation (issue 18): off by default, identical to the run
 without before `start` and different after, reproducible under a seed, their truth in infos; the
 Dryden filters' spectra and variances; every bad key or value refused by name."""
 
@@ -9,6 +9,7 @@ import pytest
 
 import coop_aerial_env
 from coop_aerial_env.sim import faults as F
+from coop_aerial_env.control.tracking import TeamTracker
 from test_faults import START, START_STEP, first_difference, fly
 
 WIND = {"wind": [3.0, -1.0, 0.0], "gusts": 1.0, "start": START}
@@ -72,6 +73,53 @@ def test_vector_env_gusts_per_team_seed():
     assert not np.array_equal(w[0], w[1])
 
 
+# ------------------------------------------------------------------ domain randomisation
+RANDOMIZE = {"randomize": {"mass": 0.2, "inertia": 0.2, "thrust": 0.1, "arm_mass": 0.3}}
+
+
+@pytest.mark.parametrize("grasp", ["tree", "constraint"])
+def test_randomisation_per_reset_in_pybullet_and_truth(grasp):
+    import pybullet as p
+
+    env = coop_aerial_env.parallel_env("two_bar", grasp=grasp, disturbances=RANDOMIZE)
+    try:
+        _, infos = env.reset(seed=1)
+        f = infos["drone_0"]["ground_truth"].vehicle_factors
+        r = np.array([0.2, 0.2, 0.1, 0.3])
+        assert f.shape == (2, 4) and np.all(np.abs(f - 1.0) <= r) and not np.array_equal(f[0], f[1])
+        assert infos["drone_1"]["faults"][0]["kind"] == "randomize"
+        assert infos["drone_1"]["faults"][0]["arm_mass"] == f[1, 3]
+        w = env.world
+        for i in range(2):
+            links = w.vehicle_links(i)
+            base = p.getDynamicsInfo(links[0][0], links[0][1], physicsClientId=w.client)[0]
+            assert base == pytest.approx(1.5 * f[i, 0], rel=1e-12)
+            arm = sum(p.getDynamicsInfo(b, k, physicsClientId=w.client)[0] for b, k, is_base in links[1:])
+            assert arm == pytest.approx(0.4 * f[i, 3], rel=1e-12)  # link1, link2, gripper: 0.15 + 0.15 + 0.1 kg
+        tracker = TeamTracker(env, hold=True)
+        for _ in range(5):
+            _, _, _, _, infos = env.step(tracker.act())
+        truth = infos["drone_0"]["ground_truth"]
+        assert np.array_equal(truth.vehicle_factors, f)
+        if grasp == "tree":  # Pinocchio's copy of the tree follows: its momentum balance still closes
+            truth.grasp_wrench  # computed now
+            assert np.abs(w._wrenches.residual).max() < 1e-8
+        _, infos = env.reset()  # the next episode: new vehicles
+        assert not np.array_equal(infos["drone_0"]["ground_truth"].vehicle_factors, f)
+        _, infos = env.reset(seed=1)
+        assert np.array_equal(infos["drone_0"]["ground_truth"].vehicle_factors, f)
+    finally:
+        env.close()
+
+
+def test_randomisation_changes_the_flight_and_thrust_needs_thrust_mode():
+    a, b = fly(n_steps=20), fly(n_steps=20, disturbances=RANDOMIZE)
+    assert first_difference(a, b) == 1
+    assert first_difference(b, fly(n_steps=20, disturbances=RANDOMIZE)) is None
+    with pytest.raises(ValueError, match="randomize.thrust .*action_mode='thrust'"):
+        coop_aerial_env.parallel_env("two_bar", action_mode="wrench", disturbances=RANDOMIZE)
+
+
 # ------------------------------------------------------------------ the Dryden model
 def _dryden_psd(omega, sigma, length, airspeed, second_order):
     t = length / airspeed
@@ -121,7 +169,9 @@ def test_dryden_samples_variance_and_correlation():
     ({"gusts": -1}, "disturbances.gusts must be >= 0"),
     ({"gusts": "strong"}, "disturbances.gusts must be a number, currently 'strong'"),
     ({"start": float("nan")}, "disturbances.start must be finite"),
-    ({"randomize": {"mass": 0.1}}, "disturbances.randomize: domain randomisation of the vehicles is not implemented"),
+    ({"randomize": {"mass": 0.9}}, "disturbances.randomize.mass must be <= 0.5"),
+    ({"randomize": {"colour": 0.1}}, "disturbances.randomize: unknown key(s) ['colour']"),
+    ({"randomize": 0.1}, "disturbances.randomize must be a table"),
     ([1, 2], "disturbances must be a table"),
 ])
 def test_bad_disturbance_named(dist, message):

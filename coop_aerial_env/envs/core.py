@@ -24,7 +24,7 @@ from coop_aerial_env.dynamics.robot_model import RobotModel
 from coop_aerial_env.envs.fault_model import FaultModel
 from coop_aerial_env.envs.layout import family_slices, transport_slices
 from coop_aerial_env.sim.batch import BatchState, TeamBatch, matvec, tmatvec
-from coop_aerial_env.sim.faults import check_for_env, parse_disturbances, parse_faults
+from coop_aerial_env.sim.faults import FaultError, check_for_env, parse_disturbances, parse_faults
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.scenario import Scenario
@@ -142,6 +142,9 @@ class TransportCore:
         dist = parse_disturbances(disturbances) if disturbances is not None else scenarios[0].disturbances
         flts = (parse_faults(faults) if faults is not None else tuple(scenarios[0].faults))
         check_for_env(flts, int(b.n_agents.min()), float(min(s.payload.mass for s in scenarios)), self.action_mode)
+        if dist is not None and dist.randomization.get("thrust") and self.action_mode != "thrust":
+            raise FaultError(f"disturbances.randomize.thrust randomises the rotors, which need action_mode='thrust', "
+                             f"currently {self.action_mode!r}")
         if not flts and (dist is None or dist.is_empty):
             return None
         return FaultModel(flts, dist, self.k, self.m, b.n_agents, self.dt, scenarios)

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.sim.faults import (AIR_DENSITY, CHANNELS, PAYLOAD_DRAG_COEFFICIENT, VEHICLE_DRAG_AREA,
-                                        Disturbances, DrydenGusts)
+from coop_aerial_env.sim.faults import (AIR_DENSITY, CHANNELS, PAYLOAD_DRAG_COEFFICIENT, RANDOMIZE_KEYS,
+                                        VEHICLE_DRAG_AREA, Disturbances, DrydenGusts)
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 _FAULT_TAG = 0x0FA17  # mixed into the faults' seed: a stream apart from the episode's
@@ -63,6 +63,10 @@ class FaultModel:
         self._lag = np.full((n_teams, m, 4), np.nan)  # rotor thrust states (actuator lag), N
         self._lag_on = np.zeros((n_teams, m), dtype=bool)
         self.mass_active = np.zeros(n_teams, dtype=bool)
+        # domain randomisation: per agent (mass, inertia, thrust, arm_mass) factors of this episode
+        r = self.dist.randomization
+        self._half_ranges = np.array([r.get(key, 0.0) for key in RANDOMIZE_KEYS])
+        self.vehicle_factors = np.ones((n_teams, m, 4))
         # comm: the message each receiver holds from each sender, and the recent messages sent
         self._delays = 0
         for f in self.by_kind["comm"]:
@@ -102,12 +106,19 @@ class FaultModel:
         self.efficiency[k] = 1.0
         self.wind[k], self.wind_force[k], self.payload_force[k] = 0.0, 0.0, 0.0
         self._gust_state[k] = None
+        if self._half_ranges.any():  # new vehicles: their factors drawn, PyBullet's links changed
+            n = int(self.n_agents[k])
+            f = 1.0 + self.rngs[k].uniform(-1.0, 1.0, (n, 4)) * self._half_ranges
+            self.vehicle_factors[k] = 1.0
+            self.vehicle_factors[k, :n] = f
+            world.set_vehicle_dynamics(f[:, [0, 1, 3]])
 
     # ------------------------------------------------------------ actuation
     def rotor_thrusts(self, rotors: np.ndarray, steps: np.ndarray, max_thrust: float) -> np.ndarray:
         """(K, M, 4) the thrusts the rotors give (N) for the commanded `rotors`, at the steps' start
         times; `efficiency` keeps each rotor's factor."""
-        if not (self.by_kind["rotor"] or self.by_kind["actuator"]):
+        thrust = self._half_ranges[2] > 0
+        if not (self.by_kind["rotor"] or self.by_kind["actuator"] or thrust):
             return rotors
         t = steps * self.dt
         eff = np.ones((self.k, self.m, 4))
@@ -136,6 +147,8 @@ class FaultModel:
                 out = self._lag * scale[..., None]
         if self.by_kind["rotor"] and (eff != 1.0).any():
             out = out * eff
+        if thrust:
+            out = out * self.vehicle_factors[..., 2:3]
         return out
 
     def external(self, state, steps: np.ndarray, world_of) -> tuple:
@@ -262,6 +275,7 @@ class FaultModel:
         (n, 3) and payload_wind_force (3,) N, world."""
         t = step * self.dt
         out = {"rotor_efficiency": self.efficiency[k, :n].copy(), "wind": self.wind[k].copy(),
+               "vehicle_factors": self.vehicle_factors[k, :n].copy(),
                "wind_force": self.wind_force[k, :n].copy(), "payload_wind_force": self.payload_force[k].copy()}
         if any(f.active(t) for f in self.by_kind["payload_mass"]):
             out["payload_mass"] = self.current_mass(k, t)
@@ -278,6 +292,10 @@ class FaultModel:
                 d = f.describe()
                 for i in (range(n) if f.agent is None else [f.agent] if f.agent < n else []):
                     out[i].append(d)
+        if self._half_ranges.any():
+            for i in range(n):
+                out[i].append({"kind": "randomize", "since": 0.0,
+                               **dict(zip(RANDOMIZE_KEYS, self.vehicle_factors[k, i].tolist()))})
         if self.dist.windy and t >= self.dist.start:
             d = {"kind": "wind", "since": self.dist.start, "wind": list(self.dist.wind), "gusts": self.dist.gusts}
             for i in range(n):

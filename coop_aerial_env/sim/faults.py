@@ -19,6 +19,7 @@ it before `start` (tests/test_faults.py).
 | wind | 3 numbers | none | steady wind, m/s, world frame |
 | gusts | number >= 0 | 0 | turbulence intensity sigma_u = sigma_v (m/s, rms); Dryden model below |
 | start | number >= 0 | 0 | s, when the wind and gusts begin |
+| randomize | table | none | domain randomisation of the vehicles, drawn per agent at every reset: relative half-ranges `mass` (base mass), `inertia` (every link's inertia, on top of its mass factor), `thrust` (the rotors' thrust constant; `thrust` mode), `arm_mass` (the arm links' masses), each in [0, 0.5]: factor uniform in [1 - r, 1 + r] |
 
 Wind acts as quadratic aerodynamic drag on every vehicle and on the payload, F = 1/2 rho |v_rel|
 (C_d A) v_rel with v_rel = wind - body velocity (world), rho = `AIR_DENSITY`; vehicles:
@@ -284,8 +285,6 @@ def parse_disturbances(raw, where: str = "disturbances") -> Disturbances | None:
         v["gusts"] = _number(raw["gusts"], f"{where}.gusts", 0.0, MAX_GUSTS)
     if "start" in raw:
         v["start"] = _number(raw["start"], f"{where}.start", 0.0)
-    if "randomize" in raw:  # domain randomisation: not implemented yet (refused, not ignored)
-        raise FaultError(f"{where}.randomize: domain randomisation of the vehicles is not implemented yet")
     if "randomize" in raw:
         r = raw["randomize"]
         if not isinstance(r, dict):

@@ -272,16 +272,20 @@ class _GraspWrenches:
         # base URDF frame (= its inertial frame) in its joint's frame
         self.base_in_joint = pin.SE3(_inverse(x_of[chain.base_link]))
         self.grasp_points, self.rigid = [], []  # the grasp points (payload axes) and the rigid parts' inertias
+        self._rigid_parts = []  # per agent, each rigid link's inertia (payload frame): domain randomisation
         for grasp, yaw in zip(body.spec.grasp_points, grasp_yaw):
             g = np.eye(4)
             g[:3, :3], g[:3, 3] = rot_z(float(yaw)), np.asarray(grasp, dtype=float)
             inertia, new_frame = pin.Inertia.Zero(), g  # F'_L: the reversed frame of each rigid link
+            parts = []
             for link in rigid:
                 urdf_frame = new_frame @ _inverse(x_of[link])
-                inertia = inertia + chain.inertia(link, urdf_frame)
+                parts.append(chain.inertia(link, urdf_frame))
+                inertia = inertia + parts[-1]
                 new_frame = urdf_frame  # the next link's reversed frame is this link's URDF frame
             self.grasp_points.append(pin.SE3(np.eye(3), g[:3, 3].copy()))
             self.rigid.append(inertia)
+            self._rigid_parts.append(parts)
         self._zero3, self._nj = np.zeros(3), len(self.arm_q)
         # the payload's COM (inertial) frame in the payload frame, and its inverse
         self.com_frame = pin.SE3(body.principal_axes.copy(), np.asarray(body.com, dtype=float).copy())
@@ -291,6 +295,32 @@ class _GraspWrenches:
         self._fext.extend([pin.Force.Zero() for _ in range(model.njoints)])
         self._q, self._v, self._a = np.zeros(model.nq), np.zeros(model.nv), np.zeros(model.nv)
         self._out = np.empty((self.n, 6))
+
+    def set_vehicle_factors(self, factors: np.ndarray) -> None:
+        """Mirror `TreeWorld.set_vehicle_dynamics` (factors (N, 3): base mass, inertia, arm-link
+        mass) in the model: each base's and first arm link's body, the rigid parts (gripper, last
+        arm link) and the root body they are merged into, so that the wrenches stay exact."""
+        model = self.model
+        if not hasattr(self, "_nominal"):
+            copy = lambda x: pin.Inertia(x.mass, x.lever.copy(), x.inertia.copy())  # noqa: E731
+            self._nominal = ({j: copy(model.inertias[j]) for j in [1, *self.base_ids, *self.first]},
+                             [copy(r) for r in self.rigid])
+
+        def scaled(x, fm, fi):
+            return pin.Inertia(x.mass * fm, x.lever.copy(), x.inertia * (fm * fi))
+
+        joints, rigid = self._nominal
+        root = joints[1].toDynamicParameters()
+        for i, (fm, fi, fa) in enumerate(np.asarray(factors, dtype=float).tolist()):
+            model.inertias[self.base_ids[i]] = scaled(joints[self.base_ids[i]], fm, fi)
+            model.inertias[self.first[i]] = scaled(joints[self.first[i]], fa, fi)
+            new = pin.Inertia.Zero()
+            for part in self._rigid_parts[i]:  # each link scaled as PyBullet scales it
+                new = new + scaled(part, fa, fi)
+            self.rigid[i] = new
+            # the rigid parts are merged into the root body (payload frame): swap their share
+            root = root + (new.toDynamicParameters() - rigid[i].toDynamicParameters())
+        model.inertias[1] = pin.Inertia.FromDynamicParameters(root)
 
     def substep(self, start: np.ndarray, end: np.ndarray, dt: float, force: np.ndarray, torque: np.ndarray,
                 force_in_world: bool) -> np.ndarray:
@@ -463,6 +493,21 @@ class TreeWorld(World):
         lin, ang = p.getBaseVelocity(team, c)
         js = p.getJointStates(team, self._all_arm_joints, c)
         return com + quat + lin + ang + tuple(s[0] for s in js) + tuple(s[1] for s in js)
+
+    def vehicle_links(self, i: int) -> list:
+        links = self.__dict__.get("_agent_links")
+        if links is None:
+            c = self.client
+            names = [p.getJointInfo(self.team, j, physicsClientId=c)[1].decode()
+                     for j in range(p.getNumJoints(self.team, physicsClientId=c))]
+            links = self._agent_links = [
+                [(self.team, self.base_links[a], True)] +
+                [(self.team, j, False) for j, nm in enumerate(names) if nm.endswith(f"_{a}") and j != self.base_links[a]]
+                for a in range(self.n_agents)]
+        return links[i]
+
+    def _vehicle_factors_changed(self, factors: np.ndarray) -> None:
+        self._wrenches.set_vehicle_factors(factors)
 
     def _remove_bodies(self) -> None:
         c = self.client

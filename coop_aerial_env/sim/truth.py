@@ -64,7 +64,8 @@ class GroundTruth:
     Faults and disturbances (`sim/faults.py`; nominal values without): rotor_thrust (N, 4) N, the
     thrust each rotor gave last step (NaN in `wrench` mode); rotor_efficiency (N, 4); wind (3,)
     m/s, the wind velocity of the step, world; wind_force (N, 3) and payload_wind_force (3,) N, its
-    drag on the vehicles and the payload, world axes. After a payload-mass fault, payload_mass and
+    drag on the vehicles and the payload, world axes; vehicle_factors (N, 4): the domain
+    randomisation's factors (mass, inertia, thrust, arm_mass) of each vehicle (ones without). After a payload-mass fault, payload_mass and
     payload_com_offset are the changed payload's.
     """
 
@@ -89,6 +90,7 @@ class GroundTruth:
     wind: np.ndarray
     wind_force: np.ndarray
     payload_wind_force: np.ndarray
+    vehicle_factors: np.ndarray
 
     def __eq__(self, other) -> bool:
         """Field-by-field exact equality (NaN equal to NaN), so that determinism checks can compare."""
@@ -168,7 +170,7 @@ def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: O
     )
     n = len(q)
     truth.__dict__.update(rotor_thrust=np.full((n, 4), np.nan), rotor_efficiency=np.ones((n, 4)), wind=np.zeros(3),
-                          wind_force=np.zeros((n, 3)), payload_wind_force=np.zeros(3))
+                          wind_force=np.zeros((n, 3)), payload_wind_force=np.zeros(3), vehicle_factors=np.ones((n, 4)))
     if extra:
         truth.__dict__.update(extra)
     return truth

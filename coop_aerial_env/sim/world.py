@@ -379,6 +379,30 @@ class World:
         p.changeDynamics(self.payload, -1, mass=m, localInertiaDiagonal=list(body.principal_moments * (m / body.mass)),
                          physicsClientId=self.client)
 
+    def vehicle_links(self, i: int) -> list:
+        """(body, link, is_base) of agent i's links in PyBullet, its base first."""
+        uid = self.robots[i]
+        return [(uid, -1, True)] + [(uid, j, False) for j in range(p.getNumJoints(uid, physicsClientId=self.client))]
+
+    def set_vehicle_dynamics(self, factors: np.ndarray) -> None:
+        """Domain randomisation (`sim/faults.py`): factors (N, 3) per agent on its base's mass, on
+        every link's inertia and on its arm links' masses (1: nominal); a link's inertia scales with
+        its mass factor times the inertia factor, its COM stays."""
+        c = self.client
+        nominal = self.__dict__.setdefault("_nominal_links", {})
+        for i, (fm, fi, fa) in enumerate(np.asarray(factors, dtype=float).tolist()):
+            for body, link, is_base in self.vehicle_links(i):
+                if (i, link) not in nominal:
+                    info = p.getDynamicsInfo(body, link, physicsClientId=c)
+                    nominal[(i, link)] = (float(info[0]), np.array(info[2], dtype=float))
+                m, diag = nominal[(i, link)]
+                f = fm if is_base else fa
+                p.changeDynamics(body, link, mass=m * f, localInertiaDiagonal=list(diag * (f * fi)), physicsClientId=c)
+        self._vehicle_factors_changed(np.asarray(factors, dtype=float))
+
+    def _vehicle_factors_changed(self, factors: np.ndarray) -> None:
+        """Hook for the models that mirror PyBullet's inertias (`TreeWorld`'s grasp wrenches)."""
+
     def end_substep(self) -> None:
         """After the client's `stepSimulation`: the grasp constraints' wrenches of the substep."""
         if self._record_wrench:
