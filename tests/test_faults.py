@@ -334,3 +334,28 @@ def test_actuator_lag_is_first_order():
         assert tau[2] == pytest.approx(f2.sum())
     finally:
         env.close()
+
+
+def test_baseline_survives_one_lost_message():
+    """Issue 18: the controller must not crash on a single message dropped (every link, one step,
+    during the PE swing). Measured: the message reaches the estimators (the leader's heading
+    estimates change) but not the flight (the controller plans on the known layout), the payload
+    ends where it ends without the fault."""
+    from baselines.policy import BaselinePolicy
+
+    ends, headings = [], []
+    for faults in (None, [{"kind": "comm", "drop": 1.0, "start": 1.0, "end": 1.0 + 1.0 / 120}]):
+        env = coop_aerial_env.parallel_env("two_bar", faults=faults)
+        try:
+            env.reset(seed=0)
+            policy = BaselinePolicy(env, "paper")
+            policy.reset()
+            for _ in range(150):
+                _, _, terms, _, infos = env.step(policy.act(env.core_observations()))
+                assert not any(terms.values()), infos["drone_0"].get("crash")
+            ends.append(infos["drone_0"]["ground_truth"].payload_position)
+            headings.append(np.asarray(policy.estimates.agents[0].heading, dtype=float))
+        finally:
+            env.close()
+    assert np.linalg.norm(ends[0] - ends[1]) < 5e-3
+    assert not np.array_equal(headings[0], headings[1])
