@@ -359,3 +359,21 @@ def test_baseline_survives_one_lost_message():
             env.close()
     assert np.linalg.norm(ends[0] - ends[1]) < 5e-3
     assert not np.array_equal(headings[0], headings[1])
+
+
+def test_worker_vector_env_equals_the_in_process_one():
+    faults = [dict(FAULTS["comm"], start=0.02), dict(FAULTS["payload_mass"], start=0.02)]
+    kw = dict(num_envs=2, faults=faults, disturbances={"gusts": 1.0}, infos="full")
+    envs = [coop_aerial_env.vector_env("two_bar", **kw), coop_aerial_env.vector_env("two_bar", num_workers=2, **kw)]
+    try:
+        outs = [e.reset(seed=3) for e in envs]
+        a = np.zeros(envs[0].action_space.shape)
+        for _ in range(6):
+            outs = [e.step(a) for e in envs]
+        assert np.array_equal(outs[0][0], outs[1][0])
+        assert [t.payload_mass for t in outs[1][4]["ground_truth"]] == [0.75, 0.75]
+        assert np.array_equal(outs[0][4]["ground_truth"][1].wind, outs[1][4]["ground_truth"][1].wind)
+        assert list(outs[1][4]["faults"][1][0][0]) == list(outs[0][4]["faults"][1][0][0])
+    finally:
+        for e in envs:
+            e.close()
