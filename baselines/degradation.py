@@ -20,7 +20,8 @@ Resumable: every (condition, variant, seed) episode is one JSON file in
 disturbances and faults, so that equal conditions of two sweeps are flown once), written when it
 ends (to a temporary name, then renamed); a rerun flies only the missing ones. `DIR/degradation.json` aggregates them (means
 with 95 % confidence intervals: Wilson for the success rate, a seeded percentile bootstrap of the
-mean for the rest), `DIR/<sweep>.png` plots them (bands: the intervals). docs/degradation.md has a
+mean for the rest), `DIR/degradation.md` tabulates them and `DIR/<sweep>.png` plots them (bands:
+the intervals). docs/degradation.md has a
 measured run.
 """
 
@@ -258,6 +259,38 @@ def aggregate(out: Path, sweeps, variants, seeds) -> dict:
     return table
 
 
+def _fmt(ci: dict, digits: int = 3) -> str:
+    if not ci or ci.get("n", 0) == 0 or not np.isfinite(ci["mean"]):
+        return "-"
+    return f"{ci['mean']:.{digits}f} [{ci['low']:.{digits}f}, {ci['high']:.{digits}f}]"
+
+
+def markdown(table: dict) -> str:
+    """The table as Markdown: per sweep, per variant and level, the success rate (of n), the
+    tracking RMSE and each estimator's E_ae (mean [95 % interval]); mass tracking times."""
+    lines = []
+    for name, sw in table["sweeps"].items():
+        lines += [f"### {name}: {sw['label']} ({sw['unit']})", ""]
+        methods = sorted({m for rows in sw["variants"].values() for r in rows for m in r["errors"]})
+        comps = [(m, c) for m in methods for c in sorted({c for rows in sw["variants"].values() for r in rows
+                                                          for c in r["errors"].get(m, {})})]
+        settle = sorted({m for rows in sw["variants"].values() for r in rows for m in r.get("settle_time", {})})
+        head = ["variant", "level", "success", "tracking RMSE (m)"] + [f"{m} {c} E_ae" for m, c in comps] + \
+            [f"{m} tracking time (s), settled" for m in settle]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for v, rows in sw["variants"].items():
+            for r in sorted(rows, key=lambda r: r["level"]):
+                cells = [v, f"{r['level']:g}", f"{r['success_rate']:.2f} of {r['episodes']}"
+                         + (f" ({', '.join(r['crashes'])})" if r["crashes"] else ""),
+                         _fmt(r["tracking_rmse"])]
+                cells += [_fmt(r["errors"].get(m, {}).get(c)) for m, c in comps]
+                cells += [(_fmt(r["settle_time"][m], 1) + f", {r['settled'][m]} of {r['episodes']}")
+                          if m in r.get("settle_time", {}) else "-" for m in settle]
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 # ------------------------------------------------------------------ figures
 def _component_of(quantity_errors: dict) -> str | None:
     for c in ("mass", "value", "x", "all"):
@@ -400,6 +433,9 @@ def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=
     table["variants"] = [v for v in VARIANTS if any(e["variants"][v] for e in table["sweeps"].values())]
     table.update(ident)
     _atomic_json(out / "degradation.json", table)
+    tmp = out / f"degradation.md.tmp{os.getpid()}"
+    tmp.write_text(markdown(table))
+    os.replace(tmp, out / "degradation.md")
     if figures:
         plot(table, out)
     return table
