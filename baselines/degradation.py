@@ -11,9 +11,10 @@ the episode is flown on the vector env with that fault (`coop_aerial_env.sim.fau
 variant acting on its own estimates. Recorded per episode: success (payload within 0.1 m of the
 goal at the end, no crash), crash, tracking RMSE (m), each of the variant's estimators' window
 errors E_ae (t >= t_eval, against the ground truth - after a mass step, the new mass) and, for
-a mass step, each mass estimator's tracking time: the time from the step until its estimate
-stays within `SETTLE_FRACTION` of |delta| (or 0.05 kg) of the new mass (NaN: never within the
-episode).
+a mass step, each mass estimator's tracking time: the time from the step until every agent's
+estimate stays within `SETTLE_FRACTION` of |delta| (or 0.05 kg) of the new mass to the episode's
+end, for at least `SETTLE_HOLD` s (NaN: not so within the episode), and the estimates' series
+(20 Hz) for re-analysis.
 
 Resumable: every (condition, variant, seed) episode is one JSON file in
 `DIR/episodes/<condition>/<variant>/seed_<s>.json` (condition: `nominal` or a digest of its
@@ -39,6 +40,7 @@ import numpy as np
 
 SETTLE_FRACTION = 0.2   # of |delta|: a mass estimate within it (or SETTLE_FLOOR) has tracked the step
 SETTLE_FLOOR = 0.05     # kg
+SETTLE_HOLD = 1.0       # s: the estimate must stay in the band at least this long before the episode ends
 FAULT_TIME = 12.0       # s: when the mid-mission faults (rotor, mass step) start (transport phase)
 VARIANTS = ("paper", "first_order", "improved", "nominal")
 
@@ -144,8 +146,8 @@ def settle_time(t: np.ndarray, est: np.ndarray, true: np.ndarray, t0: float, del
     bad = np.flatnonzero(~oka)
     if len(bad) == 0:
         return float(ta[0] - t0)
-    if bad[-1] == len(ta) - 1:
-        return math.nan
+    if bad[-1] == len(ta) - 1 or ta[-1] - ta[bad[-1] + 1] < SETTLE_HOLD - 1e-9:
+        return math.nan  # never in the band, or only in the episode's last SETTLE_HOLD s
     return float(ta[bad[-1] + 1] - t0)
 
 
@@ -181,12 +183,14 @@ def fly_point(scenario: str, sweep: Sweep, level: float, variant: str, seeds, ba
             r["errors"] = {m: {c: {"E_ae": v["E_ae"], "E_me": v["E_me"]} for c, v in comp.items()}
                            for m, comp in r["errors"].items()}
             if delta and "t" in rec.series:
-                r["settle_time"] = {}
+                r["settle_time"], r["mass_series"] = {}, {"t": np.asarray(rec.series["t"]).tolist()}
                 for m in methods:
                     q = quantities[m]
                     if q == "mass" and f"est/{m}" in rec.series and f"true/{q}" in rec.series:
                         r["settle_time"][m] = settle_time(rec.series["t"], rec.series[f"est/{m}"],
                                                           rec.series[f"true/{q}"], FAULT_TIME, delta)
+                        r["mass_series"][m] = np.asarray(rec.series[f"est/{m}"]).tolist()
+                        r["mass_series"]["true"] = np.asarray(rec.series[f"true/{q}"]).tolist()
             results.append(r)
             if on_episode is not None:
                 on_episode(rec.seed, r)

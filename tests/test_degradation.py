@@ -58,6 +58,10 @@ def test_settle_time():
     assert D.settle_time(t, est, true, 2.0, 0.5) == pytest.approx(2.0)
     est[-1, 1] = 0.5  # leaves the band at the end: never settled
     assert math.isnan(D.settle_time(t, est, true, 2.0, 0.5))
+    est[:, :] = np.where(t >= 9.0, 0.98, 0.5)[:, None]  # in the band only for the last 0.5 s: not settled
+    assert math.isnan(D.settle_time(t, est, true, 2.0, 0.5))
+    est[:, :] = np.where(t >= 8.5, 0.98, 0.5)[:, None]  # for the last SETTLE_HOLD = 1 s: settled
+    assert D.settle_time(t, est, true, 2.0, 0.5) == pytest.approx(6.5)
 
 
 def test_wilson_and_conditions_shared():
