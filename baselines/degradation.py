@@ -433,8 +433,12 @@ def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=
     # level flown (a merged view of the runs into this folder)
     table = aggregate(out, [dataclasses.replace(sw, levels=tuple(sorted(set(sw.levels) | _flown_levels(out, sw))))
                             for sw in SWEEPS.values()], VARIANTS, seed_list)
+    for sname, entry in table["sweeps"].items():  # a variant flown at the nominal level only: not in that sweep
+        sw = SWEEPS[sname]
+        entry["variants"] = {v: rows for v, rows in entry["variants"].items()
+                             if any(point_key(sw, r["level"]) != "nominal" for r in rows)}
     table["sweeps"] = {k: v for k, v in table["sweeps"].items() if any(v["variants"].values())}
-    table["variants"] = [v for v in VARIANTS if any(e["variants"][v] for e in table["sweeps"].values())]
+    table["variants"] = [v for v in VARIANTS if any(e["variants"].get(v) for e in table["sweeps"].values())]
     table.update(ident)
     _atomic_json(out / "degradation.json", table)
     tmp = out / f"degradation.md.tmp{os.getpid()}"

@@ -40,7 +40,7 @@ def test_sweep_writes_resumes_and_aggregates(tmp_path, monkeypatch):
     assert table["sweeps"]["payload_mass"]["variants"]["nominal"][1]["errors"] == {}
     saved = json.loads((out / "degradation.json").read_text())["sweeps"]
     # the nominal episodes are every sweep's no-fault level (flown once); gusts' zero is a 2 m/s wind
-    assert "gusts" not in saved and [r["level"] for r in saved["wind"]["variants"]["paper"]] == [0.0]
+    assert "gusts" not in saved and "wind" not in saved  # only their nominal level was flown
     assert (out / "payload_mass.png").stat().st_size > 1000
     # a rerun flies nothing
     monkeypatch.setattr(D, "fly_point", lambda *a, **k: pytest.fail("resumed run flew an episode"))
