@@ -151,6 +151,16 @@ def settle_time(t: np.ndarray, est: np.ndarray, true: np.ndarray, t0: float, del
     return float(ta[bad[-1] + 1] - t0)
 
 
+def entry_time(t: np.ndarray, est: np.ndarray, true: np.ndarray, t0: float, delta: float) -> float:
+    """s from t0 until every agent's estimate first enters the band of `settle_time` (NaN: never)."""
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(est, dtype=float).reshape(len(t), -1)
+    err = np.abs(e - np.asarray(true, dtype=float).reshape(len(t), -1))
+    ok = np.all(np.isfinite(err) & (err <= max(SETTLE_FRACTION * abs(delta), SETTLE_FLOOR)), axis=1) & (t >= t0 - 1e-9)
+    hit = np.flatnonzero(ok)
+    return float(t[hit[0]] - t0) if len(hit) else math.nan
+
+
 def fly_point(scenario: str, sweep: Sweep, level: float, variant: str, seeds, batch: int, grasp: str,
               t_eval: float, noise="paper", on_episode=None) -> list[dict]:
     """Fly `seeds` at one (sweep, level, variant) on a vector env of min(batch, len(seeds)) teams;
@@ -255,6 +265,10 @@ def aggregate(out: Path, sweeps, variants, seeds) -> dict:
                 settle = sorted({m for e in eps for m in e.get("settle_time", {})})
                 if settle:
                     row["settle_time"] = {m: mean_ci([e["settle_time"].get(m) for e in eps]) for m in settle}
+                    delta = float(level) if sw.name == "payload_mass" else 0.0
+                    row["entry_time"] = {m: mean_ci([entry_time(e["mass_series"]["t"], e["mass_series"][m],
+                                                                e["mass_series"]["true"], FAULT_TIME, delta)
+                                                     for e in eps if m in e.get("mass_series", {})]) for m in settle}
                     row["settled"] = {m: int(sum(np.isfinite(e["settle_time"].get(m, math.nan)) for e in eps))
                                       for m in settle}
                 rows.append(row)
@@ -280,7 +294,7 @@ def markdown(table: dict) -> str:
                                                           for c in r["errors"].get(m, {})})]
         settle = sorted({m for rows in sw["variants"].values() for r in rows for m in r.get("settle_time", {})})
         head = ["variant", "level", "success", "tracking RMSE (m)"] + [f"{m} {c} E_ae" for m, c in comps] + \
-            [f"{m} tracking time (s), settled" for m in settle]
+            [f"{m} time to the band (s)" for m in settle] + [f"{m} time to stay in it (s), of n" for m in settle]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for v, rows in sw["variants"].items():
             for r in sorted(rows, key=lambda r: r["level"]):
@@ -288,6 +302,8 @@ def markdown(table: dict) -> str:
                          + (f" ({', '.join(r['crashes'])})" if r["crashes"] else ""),
                          _fmt(r["tracking_rmse"])]
                 cells += [_fmt(r["errors"].get(m, {}).get(c)) for m, c in comps]
+                cells += [_fmt(r.get("entry_time", {}).get(m), 1) if m in r.get("entry_time", {}) else "-"
+                          for m in settle]
                 cells += [(_fmt(r["settle_time"][m], 1) + f", {r['settled'][m]} of {r['episodes']}")
                           if m in r.get("settle_time", {}) else "-" for m in settle]
                 lines.append("| " + " | ".join(cells) + " |")

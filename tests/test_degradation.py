@@ -64,6 +64,15 @@ def test_settle_time():
     assert D.settle_time(t, est, true, 2.0, 0.5) == pytest.approx(6.5)
 
 
+def test_entry_time():
+    t = np.arange(0.0, 10.0, 0.5)
+    true = np.where(t >= 2.0, 1.0, 0.5)
+    est = np.where((t >= 3.0) & (t < 4.0), 0.98, 0.5)
+    assert D.entry_time(t, est, true, 2.0, 0.5) == pytest.approx(1.0)  # entered once, left again
+    assert math.isnan(D.settle_time(t, est, true, 2.0, 0.5))
+    assert math.isnan(D.entry_time(t, np.full_like(t, 0.5), true, 2.0, 0.5))
+
+
 def test_wilson_and_conditions_shared():
     lo, hi = D.wilson(3, 3)
     assert hi == 1.0 and 0.4 < lo < 0.5
