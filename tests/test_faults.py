@@ -377,3 +377,26 @@ def test_worker_vector_env_equals_the_in_process_one():
     finally:
         for e in envs:
             e.close()
+
+
+def test_two_mass_steps_add_up():
+    import pybullet as p
+
+    faults = [{"kind": "payload_mass", "delta": 0.2, "start": 0.05}, {"kind": "payload_mass", "delta": -0.1, "start": 0.1,
+                                                                      "end": 0.15}]
+    run = fly(faults=faults, n_steps=24)
+    masses = [info["drone_0"]["ground_truth"].payload_mass for _, info in run]
+    assert masses[5] == 0.5 and masses[6] == pytest.approx(0.7) and masses[12] == pytest.approx(0.6)
+    assert masses[18] == pytest.approx(0.7)
+    env = coop_aerial_env.parallel_env("two_bar", faults=faults)
+    try:
+        env.reset(seed=0)
+        tracker = TeamTracker(env, hold=True)
+        for _ in range(14):
+            env.step(tracker.act())
+        w = env.world
+        assert p.getDynamicsInfo(w.payload, -1, physicsClientId=w.client)[0] == pytest.approx(0.6)
+        env.reset(seed=0)
+        assert p.getDynamicsInfo(w.payload, -1, physicsClientId=w.client)[0] == pytest.approx(0.5)
+    finally:
+        env.close()

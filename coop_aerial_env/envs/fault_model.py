@@ -63,6 +63,7 @@ class FaultModel:
         self._lag = np.full((n_teams, m, 4), np.nan)  # rotor thrust states (actuator lag), N
         self._lag_on = np.zeros((n_teams, m), dtype=bool)
         self.mass_active = np.zeros(n_teams, dtype=bool)
+        self._mass_set: list = [None] * n_teams  # the payload mass PyBullet has (None: the scenario's)
         # domain randomisation: per agent (mass, inertia, thrust, arm_mass) factors of this episode
         r = self.dist.randomization
         self._half_ranges = np.array([r.get(key, 0.0) for key in RANDOMIZE_KEYS])
@@ -98,9 +99,9 @@ class FaultModel:
 
     def reset(self, k: int, world) -> None:
         """Team k starts an episode: every fault's state back to nominal (the payload's mass too)."""
-        if self.mass_active[k]:
+        if self._mass_set[k] is not None:
             world.set_payload_mass(None)
-            self.mass_active[k] = False
+        self.mass_active[k], self._mass_set[k] = False, None
         self._lag_on[k] = False
         self._lag[k] = np.nan
         self.efficiency[k] = 1.0
@@ -157,11 +158,12 @@ class FaultModel:
         a shifted COM's gravity moment; (None, None) when nothing acts."""
         t = steps * self.dt
         vehicle = payload = None
-        for k in range(self.k):  # mass steps: PyBullet's mass changed where a fault starts or ends
+        for k in range(self.k) if self.by_kind["payload_mass"] else ():  # mass steps: where one starts or ends
             want = any(f.active(t[k]) for f in self.by_kind["payload_mass"])
-            if want != self.mass_active[k]:
-                world_of(k).set_payload_mass(self.current_mass(k, t[k]) if want else None)
-                self.mass_active[k] = want
+            mass = self.current_mass(k, t[k]) if want else None
+            if mass != self._mass_set[k]:
+                world_of(k).set_payload_mass(mass)
+                self.mass_active[k], self._mass_set[k] = want, mass
         if self.dist.windy:
             windy = t >= self.dist.start
             wind = np.zeros((self.k, 3))
