@@ -115,7 +115,8 @@ def test_leaderboard_task_set_v2_never_merges_a_v1_file(tmp_path, capsys, monkey
     wanted = leaderboard.task_set()
     assert wanted["grasp"] == "tree" and wanted["version"] == "v2"
     assert leaderboard.RUNS_DIR.name == "v2"                     # v1's evaluation folders are not reused
-    v1 = json.loads((REPO / "leaderboard.json").read_text())
+    # release 0.1's committed v1 file (the repository's leaderboard.json is v2 since issue 16's re-run)
+    v1 = json.loads((REPO / "tests" / "data" / "leaderboard_v1.json").read_text())
     assert v1["task_set"]["version"] == "v1" and "grasp" not in v1["task_set"]
     assert "grasp model `constraint`" in leaderboard.format_leaderboard(v1)
     board = tmp_path / "leaderboard.json"
