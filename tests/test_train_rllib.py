@@ -30,6 +30,23 @@ SHORT = str(Path(__file__).parent / "data" / "short_hover.toml")
 EVAL_SEED = 10_000
 
 
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray (2 CPUs, no dashboard, loopback) for the module's training runs, which join it
+    instead of starting one each (~10 s apiece)."""
+    ray = pytest.importorskip("ray")
+    pytest.importorskip("ray.rllib")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                 _node_ip_address="127.0.0.1")
+    try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def _train(out: Path, *extra: str) -> int:
     return cli_main(["train", "--framework", "rllib", "--scenario", SHORT, "--timesteps", "256", "--n-steps", "128",
                      "--batch-size", "64", "--eval-freq", "1", "--eval-episodes", "1", "--eval-seed", str(EVAL_SEED),
@@ -38,8 +55,7 @@ def _train(out: Path, *extra: str) -> int:
 
 @pytest.mark.parametrize("extra", [(), ("--central-critic", "--wrapper", "estimates", "--residual")],
                          ids=["plain", "central-critic+estimates+residual"])
-def test_an_rllib_checkpoint_flies_in_evaluate(tmp_path, capsys, extra):
-    pytest.importorskip("ray.rllib")
+def test_an_rllib_checkpoint_flies_in_evaluate(local_ray, tmp_path, capsys, extra):
     from agents.rllib_policy import module_path, read_meta
 
     run = tmp_path / "run"
