@@ -365,7 +365,7 @@ DELEGATED = {
     "evaluate": ("baselines.evaluation.cli", "evaluate_main", "seeded Monte Carlo evaluation of a policy and estimators"),
     "table2": ("baselines.evaluation.cli", "table2_main", "the paper's Table 2 redone side by side"),
     "leaderboard": ("baselines.evaluation.cli", "leaderboard_main", "run the versioned leaderboard task set"),
-    "train": ("agents.train", "train_main", "train a Stable-Baselines3 agent"),
+    "train": ("agents.train", "train_main", "train an agent: Stable-Baselines3 (default) or RLlib (--framework rllib)"),
     "observer-study": ("baselines.observer_study", "main", "observer gain sweep: error vs convergence time"),
     "mission-check": ("baselines.mission_check", "main", "30-episode success check of the scripted baseline"),
     "soak": ("coop_aerial_env.soak", "main", "soak benchmark: memory and PyBullet clients over create/step/close cycles"),
