@@ -198,9 +198,11 @@ def test_every_table_names_its_grasp_model(tmp_path):
             "t_eval": 10.0, "wall_time_s": 1.0, "workers": 2, "machine": {"processor": "cpu", "cpus": 2}}
     assert "grasp constraint" in table2.format_table([], meta).splitlines()[0]
     assert "grasp tree" in table2.format_table([], {**meta, "grasp": "tree"}).splitlines()[0]
-    # mission-check: the committed log (release 0.1) reads as constraint; a new row names its model
-    old = mission_check.load_log(REPO / "docs" / "mission_check_30.jsonl")
-    assert {r.grasp for r in old} == {"constraint"}
+    # mission-check: release 0.1's log (no grasp key; its first rows kept in tests/data) reads as
+    # constraint, the committed re-run (issue 16) as tree; a new row names its model
+    old = mission_check.load_log(REPO / "tests" / "data" / "mission_check_v1.jsonl")
+    assert {r.grasp for r in old} == {"constraint"} and len(old) == 4
+    assert {r.grasp for r in mission_check.load_log(REPO / "docs" / "mission_check_30.jsonl")} == {"tree"}
     rows = mission_check.summarise(old[:1] + [dataclasses.replace(old[0], grasp="tree")])
     assert [r["grasp"] for r in rows] == ["constraint", "tree"]         # the models are never pooled
     table = mission_check.markdown(rows)
