@@ -1,7 +1,8 @@
 """Parameter sharing for Stable-Baselines3 over the batched env: K teams x N agents as K N VecEnv slots.
 
 `BatchedSharedPolicyVecEnv` is an SB3 `VecEnv` over one vector env (`coop_aerial_env.vector_env`,
-`envs/vector.py`) that steps K teams as arrays in this process: slot i = k N + j is agent j of team k,
+`envs/vector.py`, with its batched observation and residual wrappers, `wrappers/vector.py`) that steps
+K teams as arrays in this process: slot i = k N + j is agent j of team k,
 all driven by one policy. The same slots and info conventions as `agents/sb3_adaptor.py`'s
 `SharedPolicyVecEnv` (a team per gymnasium env, in this process or in SB3's `SubprocVecEnv`), without a
 Python env per team:
@@ -40,6 +41,7 @@ env's frame (team 0).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -55,12 +57,12 @@ __all__ = ["BatchedSharedPolicyVecEnv", "batched_unsupported"]
 
 def batched_unsupported(spec) -> str | None:
     """Why the batched VecEnv cannot train on `spec` (an `EnvSpec`), or None if it can: the batched
-    core has the raw observation only (the estimates, privileged-truth and residual wrappers are
-    per-team ParallelEnv wrappers)."""
-    if spec.observation != "plain":
-        return f"the {spec.observation!r} observation wrapper is not batched (it wraps one team's ParallelEnv)"
-    if spec.residual:
-        return "the residual-action wrapper is not batched (it wraps one team's ParallelEnv)"
+    estimates and residual wrappers (`coop_aerial_env/wrappers/vector.py`) need a fixed team, so the
+    random family takes the raw or privileged observation only."""
+    if spec.scenario == "random" and spec.residual:
+        return "the batched residual-action wrapper needs a fixed team, not the random family"
+    if spec.scenario == "random" and "estimates" in spec.observation:
+        return "the batched estimates wrapper needs a fixed team, not the random family"
     return None
 
 
@@ -106,15 +108,24 @@ class BatchedSharedPolicyVecEnv(VecEnv):
     @classmethod
     def from_spec(cls, spec, n_teams: int, seed: int | None = None, **kwargs) -> "BatchedSharedPolicyVecEnv":
         """The batched form of `SharedPolicyVecEnv(spec, n_teams, seed=seed)` (`agents/sb3_adaptor.py`):
-        the same observations, rewards and episode ends for the same actions. ValueError if the spec
-        needs a per-team wrapper (`batched_unsupported`). `kwargs` go to the vector env."""
+        the same observations, rewards and episode ends for the same actions, the observation and
+        residual wrappers included (`EnvSpec.make_vector`, the batched wrappers of
+        `coop_aerial_env/wrappers/vector.py`; the agent one-hot appended here). ValueError if the spec
+        has no batched form (`batched_unsupported`). `kwargs` go to the vector env."""
         reason = batched_unsupported(spec)
         if reason is not None:
             raise ValueError(f"the batched VecEnv cannot train this configuration: {reason}")
-        if spec.scenario == "random":
-            kwargs["random_config"] = spec.random()
-        return cls(n_teams=n_teams, agent_index=spec.agent_index, seed=seed, scenario=spec.scenario,
-                   action_mode=spec.action_mode, noise=spec.noise, frames=spec.frames, grasp=spec.grasp, **kwargs)
+        mode = kwargs.pop("autoreset_mode", "same_step")
+        if mode != "same_step":
+            raise ValueError(f"the SB3 VecEnv resets a team in the step that ends it: autoreset_mode must be "
+                             f"'same_step', currently {mode!r}")
+        vector_env = dataclasses.replace(spec, num_envs=int(n_teams), agent_index=False).make_vector(
+            autoreset_mode="same_step", **kwargs)
+        try:
+            return cls(vector_env, agent_index=spec.agent_index, seed=seed)
+        except Exception:
+            vector_env.close()
+            raise
 
     # ------------------------------------------------------------ VecEnv
     def reset(self):

@@ -8,10 +8,9 @@ One network acts for every agent on its own observation (the wrapped env of `Env
 as n_envs x M SB3 environments. Two routes (the same slots and infos; each team's first episode
 bit for bit the same, later episodes seeded differently):
 - batched (`agents/sb3_vector.py`): the n_envs teams stepped as arrays in this process by the
-  batched core (`coop_aerial_env.vector_env`). For the raw observation only (`--wrapper plain`,
-  no `--residual`; `--scenario random` where the vector env takes the random family): the
-  estimates, privileged-truth and residual wrappers wrap one team's ParallelEnv and are not
-  batched yet.
+  batched core (`coop_aerial_env.vector_env`) with the batched observation and residual wrappers
+  (`coop_aerial_env/wrappers/vector.py`; bit for bit the per-team wrappers). Every configuration
+  but the random family's estimates and residual actions (those batched wrappers need a fixed team).
 - per-team (`agents/sb3_adaptor.py`): one wrapped ParallelEnv per team, in subprocesses
   (`--subproc`) or in this process; every configuration.
 `--batched auto` (the default) takes the batched route where it can and `--subproc` is not `yes`,
@@ -82,11 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subproc", choices=("auto", "yes", "no"), default="auto",
                    help="per-team route: teams in subprocesses (auto: when n-envs > 1)")
     p.add_argument("--batched", choices=("auto", "yes", "no"), default="auto",
-                   help="step the n-envs teams as arrays in this process (agents/sb3_vector.py); only for the raw "
-                        "observation (--wrapper plain, no --residual; --scenario random where the vector env takes "
-                        "the random family): the estimates, privileged and residual wrappers are not batched yet "
-                        "and keep the per-team adaptor. auto: batched where the configuration allows it and "
-                        "--subproc is not yes")
+                   help="step the n-envs teams as arrays in this process (agents/sb3_vector.py), the "
+                        "observation and residual wrappers batched too; the random family takes the raw or "
+                        "privileged observation only there (its estimates and residual keep the per-team "
+                        "adaptor). auto: batched where the configuration allows it and --subproc is not yes")
     p.add_argument("--eval-freq", type=int, default=10_000,
                    help="timesteps between evaluations, and one at the end (0: no evaluation at all)")
     p.add_argument("--eval-episodes", type=int, default=2)

@@ -304,7 +304,7 @@ def test_equals_the_per_team_adaptor_first_episodes(closing):
     _compare_until_first_ends(vec, ref, _actions((vec.num_envs, 6), steps=60, scale=0.6))
 
 
-def _compare_until_first_ends(vec, ref, actions):
+def _compare_until_first_ends(vec, ref, actions, require_end=True):
     live = np.ones(vec.n_teams, dtype=bool)
     for a in actions:
         o1, r1, d1, i1 = vec.step(a)
@@ -324,7 +324,23 @@ def _compare_until_first_ends(vec, ref, actions):
         live &= ~d1.reshape(vec.n_teams, vec.m).any(axis=1)
         if not live.any():
             return
-    raise AssertionError("not every team ended its first episode")
+    if require_end:
+        raise AssertionError("not every team ended its first episode")
+
+
+@pytest.mark.parametrize("observation, residual", [("estimates", True), ("privileged", False)])
+def test_research_configurations_equal_the_per_team_adaptor(observation, residual, closing):
+    """The research configurations (the estimates or privileged-truth observation, residual actions
+    over the scripted baseline) through the batched wrappers give what the per-team ParallelEnv
+    wrappers give, bit for bit: the privileged teams until their first episodes end (tilt crashes of
+    random actions), the residual teams (flown by the baseline) over their first 150 steps."""
+    spec = EnvSpec(scenario="two_bar", observation=observation, residual=residual)
+    vec, ref = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=K, seed=2), SharedPolicyVecEnv(spec, n_envs=K, seed=2)
+    closing(vec), closing(ref)
+    assert vec.observation_space == ref.observation_space and vec.action_space == ref.action_space
+    assert np.array_equal(vec.reset(), ref.reset())
+    actions = _actions((vec.num_envs, 6), steps=150 if residual else 400, scale=0.6)
+    _compare_until_first_ends(vec, ref, actions, require_end=not residual)
 
 
 def test_random_family_slots_equal_the_per_team_adaptor(closing):
@@ -403,7 +419,8 @@ def test_vec_env_methods_and_refusals(closing):
     closing(venv)
     with pytest.raises(ValueError, match="same_step"):
         BatchedSharedPolicyVecEnv(venv)
-    for spec, word in ((EnvSpec(observation="estimates"), "estimates"), (EnvSpec(residual=True), "residual")):
+    for spec, word in ((EnvSpec(scenario="random", observation="estimates"), "estimates"),
+                       (EnvSpec(scenario="random", residual=True), "residual")):
         assert word in batched_unsupported(spec)
         with pytest.raises(ValueError, match=word):
             BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=1)
@@ -459,9 +476,11 @@ def test_coop_aerial_train_route_choice(tmp_path):
         return choose_route(args, spec_from_args(args))
 
     assert route()[0] and route("--n-envs", "4")[0]
-    assert not route("--wrapper", "estimates")[0] and "estimates" in route("--wrapper", "estimates")[1]
-    assert not route("--residual")[0] and not route("--batched", "no")[0] and not route("--subproc", "yes")[0]
-    for argv, word in ((["--batched", "yes", "--residual"], "residual"),
+    assert route("--wrapper", "estimates", "--residual")[0] and route("--wrapper", "privileged")[0]
+    assert not route("--scenario", "random", "--wrapper", "estimates")[0]
+    assert "estimates" in route("--scenario", "random", "--wrapper", "estimates")[1]
+    assert not route("--batched", "no")[0] and not route("--subproc", "yes")[0]
+    for argv, word in ((["--batched", "yes", "--residual", "--scenario", "random"], "residual"),
                        (["--batched", "yes", "--subproc", "yes"], "--subproc")):
         with pytest.raises(ValueError, match=word):
             check_args(build_parser().parse_args(["--out", str(tmp_path), *argv]))
