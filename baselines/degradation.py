@@ -3,6 +3,7 @@
     coop-aerial degradation --out out/degradation [--scenario two_bar] [--seeds 3]
         [--sweeps wind,gusts,comm_drop,comm_delay,rotor,sensor_outliers,payload_mass]
         [--variants paper,first_order,improved,nominal] [--batch 8] [--grasp tree]
+        [--workers N] [--backend local|ray] [--address ADDR] [--task-timeout S]
 
 For every sweep (`SWEEPS`: one fault or disturbance at a few levels, the first level the nominal
 condition), every baseline variant (`baselines.policy.VARIANTS`: its own estimators) and N seeds
@@ -24,6 +25,13 @@ with 95 % confidence intervals: Wilson for the success rate, a seeded percentile
 mean for the rest), `DIR/degradation.md` tabulates them and `DIR/<sweep>.png` plots them (bands:
 the intervals). docs/degradation.md has a
 measured run.
+
+Where the episodes fly: by default in this process, one point after the other, each episode saved
+as it ends. `--workers N` (N > 1) or `--backend ray [--address ADDR]` (docs/ray.md) cut the missing
+episodes into jobs (`Job`: one point's seeds, at most `--batch` of them, no more than an even share
+of the workers') flown by the local pool's N processes or as Ray tasks (`fly_job`); a job's episodes
+are saved here when it returns. The records do not depend on where or with which others an episode
+flies (each is seeded on its own, its record's index is its seed): only their `wall_time` differs.
 """
 
 from __future__ import annotations
@@ -99,17 +107,30 @@ SWEEPS = {s.name: s for s in (
 )}
 
 
+def condition_key(disturbances: dict | None, faults: list | None) -> str:
+    """'nominal' (no disturbance, no fault), else a digest of the disturbances and faults."""
+    import hashlib
+
+    if not disturbances and not faults:
+        return "nominal"
+    text = json.dumps([disturbances or {}, faults or []], sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
 def point_key(sweep: Sweep, level: float) -> str:
     """The folder name of a condition: 'nominal', or a digest of its disturbances and faults (so
     that two sweeps' equal conditions - every sweep's no-fault level, the gusts' zero and the wind's
     2 m/s - are flown once)."""
-    import hashlib
+    return condition_key(*sweep.make(level))
 
-    dist, faults = sweep.make(level)
-    if not dist and not faults:
-        return "nominal"
-    text = json.dumps([dist or {}, faults or []], sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+def mass_step(faults: list | None) -> tuple[float, float]:
+    """(delta kg, start s) of the payload mass steps in `faults`: their summed delta, the first's
+    start (0.0, FAULT_TIME without one)."""
+    steps = [f for f in (faults or []) if f["kind"] == "payload_mass"]
+    if not steps:
+        return 0.0, FAULT_TIME
+    return float(sum(f.get("delta", 0.0) for f in steps)), float(min(f.get("start", 0.0) for f in steps))
 
 
 def episode_path(out: Path, sweep: Sweep, level: float, variant: str, seed: int) -> Path:
@@ -162,16 +183,19 @@ def entry_time(t: np.ndarray, est: np.ndarray, true: np.ndarray, t0: float, delt
 
 
 def fly_point(scenario: str, sweep: Sweep, level: float, variant: str, seeds, batch: int, grasp: str,
-              t_eval: float, noise="paper", on_episode=None) -> list[dict]:
+              t_eval: float, noise="paper", on_episode=None, conditions=None) -> list[dict]:
     """Fly `seeds` at one (sweep, level, variant) on a vector env of min(batch, len(seeds)) teams;
-    each episode's result dict to `on_episode(seed, result)` as it ends; all returned."""
+    each episode's result dict to `on_episode(seed, result)` as it ends; all returned.
+    conditions: (disturbances, faults) as `sweep.make(level)` gave them in the caller's process
+    (default: made here); a mass step's tracking time counts from its fault's `start`."""
     import coop_aerial_env
     from baselines.evaluation.episode import EpisodeSettings, run_episodes
     from baselines.evaluation.policies import make_batch_policy
     from baselines.evaluation.runner import make_batch_pipeline
     from coop_aerial_env.estimation import registry
 
-    disturbances, faults = sweep.make(level)
+    disturbances, faults = sweep.make(level) if conditions is None else conditions
+    condition = condition_key(disturbances, faults)
     k = max(1, min(int(batch), len(seeds)))
     venv = coop_aerial_env.vector_env(scenario, num_envs=k, autoreset_mode="disabled", infos="full", noise=noise,
                                       grasp=grasp, disturbances=disturbances, faults=faults)
@@ -183,11 +207,11 @@ def fly_point(scenario: str, sweep: Sweep, level: float, variant: str, seeds, ba
         methods = tuple(m for m in methods if registry.get(m).quantity != "heading")
         quantities = {m: registry.get(m).quantity for m in methods}
         pipeline = make_batch_pipeline(venv, k, own) if own is not None else None
-        delta = sum(f.get("delta", 0.0) for f in (faults or []) if f["kind"] == "payload_mass")
+        delta, t_step = mass_step(faults)
 
         def done(rec):
             r = rec.summary()
-            r["variant"], r["condition"] = variant, point_key(sweep, level)
+            r["variant"], r["condition"] = variant, condition
             r["sweep"], r["level"] = sweep.name, level
             r["disturbances"], r["faults"] = disturbances, faults
             r["errors"] = {m: {c: {"E_ae": v["E_ae"], "E_me": v["E_me"]} for c, v in comp.items()}
@@ -198,19 +222,49 @@ def fly_point(scenario: str, sweep: Sweep, level: float, variant: str, seeds, ba
                     q = quantities[m]
                     if q == "mass" and f"est/{m}" in rec.series and f"true/{q}" in rec.series:
                         r["settle_time"][m] = settle_time(rec.series["t"], rec.series[f"est/{m}"],
-                                                          rec.series[f"true/{q}"], FAULT_TIME, delta)
+                                                          rec.series[f"true/{q}"], t_step, delta)
                         r["mass_series"][m] = np.asarray(rec.series[f"est/{m}"]).tolist()
                         r["mass_series"]["true"] = np.asarray(rec.series[f"true/{q}"]).tolist()
             results.append(r)
             if on_episode is not None:
                 on_episode(rec.seed, r)
 
-        run_episodes(venv, policy, pipeline, methods, quantities, list(range(len(seeds))), list(seeds),
+        # the record's index is its seed: the same record whichever seeds fly beside it
+        run_episodes(venv, policy, pipeline, methods, quantities, [int(s) for s in seeds], [int(s) for s in seeds],
                      EpisodeSettings(t_eval=t_eval, record_hz=20.0), shared=pipeline is not None,
                      on_record=done)
     finally:
         venv.close()
     return results
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One job of a backend (`baselines/evaluation/backends.py`): the episodes `seeds` of one
+    (sweep, level, variant), flown at once on a vector env of len(seeds) teams. `conditions`: the
+    (disturbances, faults) made in the driver, so that the worker flies what the driver names."""
+
+    scenario: str
+    sweep: Sweep
+    level: float
+    variant: str
+    seeds: tuple
+    grasp: str
+    t_eval: float
+    conditions: tuple
+
+    def describe(self) -> str:
+        seeds = f"seeds {self.seeds[0]}..{self.seeds[-1]}" if len(self.seeds) > 1 else f"seed {self.seeds[0]}"
+        return f"{self.sweep.name}={self.level:g} {self.variant} {seeds}"
+
+
+def fly_job(job: Job) -> list[tuple[int, dict]]:
+    """A backend's job, in a worker process: the (seed, result) of each of its episodes, in the
+    order they ended (`fly_point`)."""
+    got: list[tuple[int, dict]] = []
+    fly_point(job.scenario, job.sweep, job.level, job.variant, list(job.seeds), len(job.seeds), job.grasp,
+              job.t_eval, on_episode=lambda s, r: got.append((int(s), r)), conditions=job.conditions)
+    return got
 
 
 # ------------------------------------------------------------------ statistics
@@ -233,6 +287,13 @@ def mean_ci(values) -> dict:
         return {"mean": math.nan, "low": math.nan, "high": math.nan, "n": 0}
     low, high = bootstrap_ci(x, statistic=np.mean, n_resamples=1000)
     return {"mean": float(x.mean()), "low": float(low), "high": float(high), "n": int(x.size)}
+
+
+def _entry_time(episode: dict, method: str) -> float:
+    """`entry_time` of `method` in a saved episode, from its mass step's start."""
+    delta, t_step = mass_step(episode.get("faults"))
+    ms = episode["mass_series"]
+    return entry_time(ms["t"], ms[method], ms["true"], t_step, delta)
 
 
 def aggregate(out: Path, sweeps, variants, seeds) -> dict:
@@ -265,10 +326,8 @@ def aggregate(out: Path, sweeps, variants, seeds) -> dict:
                 settle = sorted({m for e in eps for m in e.get("settle_time", {})})
                 if settle:
                     row["settle_time"] = {m: mean_ci([e["settle_time"].get(m) for e in eps]) for m in settle}
-                    delta = float(level) if sw.name == "payload_mass" else 0.0
-                    row["entry_time"] = {m: mean_ci([entry_time(e["mass_series"]["t"], e["mass_series"][m],
-                                                                e["mass_series"]["true"], FAULT_TIME, delta)
-                                                     for e in eps if m in e.get("mass_series", {})]) for m in settle}
+                    row["entry_time"] = {m: mean_ci([_entry_time(e, m) for e in eps if m in e.get("mass_series", {})])
+                                         for m in settle}
                     row["settled"] = {m: int(sum(np.isfinite(e["settle_time"].get(m, math.nan)) for e in eps))
                                       for m in settle}
                 rows.append(row)
@@ -402,11 +461,17 @@ def _flown_levels(out: Path, sweep: Sweep) -> set:
 
 # ------------------------------------------------------------------ the command
 def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=3, batch=8, grasp="tree",
-        t_eval=None, progress=True, figures=True, levels=None) -> dict:
+        t_eval=None, progress=True, figures=True, levels=None, workers=None, backend=None) -> dict:
     """Fly every missing episode, then write degradation.json (every episode in `out`, also of
     earlier runs with other sweeps, variants or levels) and the figures; returns the table.
-    `levels`: the levels to fly instead of the sweep's (one sweep only)."""
+    `levels`: the levels to fly instead of the sweep's (one sweep only).
+    workers: None or 1 without a backend flies in this process, point after point (each episode
+    saved as it ends); N > 1 in the local pool's N processes. backend: an entered backend of
+    `baselines/evaluation/backends.py` (Ray: each `Job` a task; workers then the jobs wanted at
+    once, default the backend's parallelism). Jobs: each point's missing seeds in chunks of at most
+    `batch`, no larger than an even share of the workers' (`runner.chunks`); saved here as each returns."""
     from baselines.evaluation import metrics
+    from baselines.evaluation.runner import check_workers, chunks
 
     out = Path(out)
     chosen = [SWEEPS[s] for s in sweeps]
@@ -416,6 +481,7 @@ def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=
         chosen = [dataclasses.replace(chosen[0], levels=tuple(float(v) for v in levels))]
     seed_list = list(range(int(seeds)))
     t_eval = metrics.DEFAULT_T_EVAL if t_eval is None else float(t_eval)
+    workers = check_workers(workers)
     out.mkdir(parents=True, exist_ok=True)
     ident = {"scenario": scenario, "grasp": grasp, "t_eval": t_eval}
     ident_path = out / "run.json"
@@ -435,16 +501,40 @@ def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=
                     seen.add((point_key(sw, level), v))
                     todo.append((sw, level, v))
     t0 = time.perf_counter()
-    for i, (sw, level, v) in enumerate(todo):
-        missing = [s for s in seed_list if not episode_path(out, sw, level, v, s).is_file()]
-        if not missing:
-            continue
+    points = [(i, sw, level, v, [s for s in seed_list if not episode_path(out, sw, level, v, s).is_file()])
+              for i, (sw, level, v) in enumerate(todo)]
+    points = [p for p in points if p[4]]
+    if backend is None and (workers or 1) == 1:   # this process, point after point
+        for i, sw, level, v, missing in points:
+            if progress:
+                print(f"[{i + 1}/{len(todo)}] {sw.name}={level:g} {v}: {len(missing)} episode(s) "
+                      f"({time.perf_counter() - t0:.0f} s so far)", file=sys.stderr, flush=True)
+            fly_point(scenario, sw, level, v, missing, batch, grasp, t_eval,
+                      on_episode=lambda s, r, sw=sw, level=level, v=v: _atomic_json(
+                          episode_path(out, sw, level, v, s), r))
+    elif points:
+        from baselines.evaluation.backends import LocalPool
+
+        wanted = workers or backend.parallelism()
+        share = -(-wanted // len(points))   # chunks per point so that every worker gets work
+        jobs = [Job(scenario, sw, level, v, tuple(c), grasp, t_eval, tuple(sw.make(level)))
+                for _, sw, level, v, missing in points for c in chunks(missing, batch, share)]
+        pool = backend if backend is not None else LocalPool(wanted)
+        done = [0, 0]   # jobs, episodes
+
+        def save(job: Job, results) -> None:
+            for s, r in results:
+                _atomic_json(episode_path(out, job.sweep, job.level, job.variant, s), r)
+            done[0] += 1
+            done[1] += len(results)
+            if progress:
+                print(f"[{done[0]}/{len(jobs)} jobs] {job.describe()}: saved ({done[1]} episode(s), "
+                      f"{time.perf_counter() - t0:.0f} s so far)", file=sys.stderr, flush=True)
+
         if progress:
-            print(f"[{i + 1}/{len(todo)}] {sw.name}={level:g} {v}: {len(missing)} episode(s) "
-                  f"({time.perf_counter() - t0:.0f} s so far)", file=sys.stderr, flush=True)
-        fly_point(scenario, sw, level, v, missing, batch, grasp, t_eval,
-                  on_episode=lambda s, r, sw=sw, level=level, v=v: _atomic_json(
-                      episode_path(out, sw, level, v, s), r))
+            print(f"{sum(len(p[4]) for p in points)} episode(s) of {len(points)} point(s) in {len(jobs)} job(s), "
+                  f"{pool.name} backend, {wanted} at once", file=sys.stderr, flush=True)
+        pool.map(fly_job, jobs, save, Job.describe)
     # the table: every sweep and variant with episodes in the folder, at the sweep's levels and any
     # level flown (a merged view of the runs into this folder)
     table = aggregate(out, [dataclasses.replace(sw, levels=tuple(sorted(set(sw.levels) | _flown_levels(out, sw))))
@@ -466,7 +556,12 @@ def run(out, scenario="two_bar", sweeps=tuple(SWEEPS), variants=VARIANTS, seeds=
 
 
 def main(argv=None) -> int:
-    from coop_aerial_env.cli import ArgumentParser, add_grasp_option, check_writable_dir
+    import contextlib
+
+    from baselines.evaluation.backends import add_backend_options, backend_from_args
+    from baselines.evaluation.cli import positive_int
+    from baselines.evaluation.runner import WorkerDied
+    from coop_aerial_env.cli import ArgumentParser, add_grasp_option, check_writable_dir, has_modules
 
     parser = ArgumentParser(prog="coop-aerial degradation", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, help="output folder (resumable)")
@@ -479,6 +574,11 @@ def main(argv=None) -> int:
     parser.add_argument("--levels", default=None, help="comma-separated levels to fly instead of the sweep's "
                         "(with one --sweeps name)")
     add_grasp_option(parser)
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                        help="local: worker processes (default 1: this process, each episode saved as it ends); "
+                             "ray: the local Ray's CPUs (default all cores), on a cluster the jobs wanted at once "
+                             "(default its CPUs)")
+    add_backend_options(parser)
     args = parser.parse_args(argv)
     sweeps = [s.strip() for s in args.sweeps.split(",") if s.strip()]
     bad = [s for s in sweeps if s not in SWEEPS]
@@ -500,11 +600,22 @@ def main(argv=None) -> int:
             levels = [float(v) for v in args.levels.split(",") if v.strip()]
         except ValueError:
             parser.error(f"--levels must be comma-separated numbers, currently {args.levels!r}")
+    backend = backend_from_args(args, args.workers)   # ValueError / MissingExtra naming the value: exit 2
     check_writable_dir(args.out)
-    table = run(args.out, args.scenario, sweeps, variants, args.seeds, args.batch, args.grasp, args.t_eval,
-                levels=levels)
-    print(f"wrote {Path(args.out) / 'degradation.json'} and {len(table['sweeps'])} figure(s)")
+    figures = has_modules("matplotlib")
+    if not figures:
+        print("coop-aerial degradation: matplotlib is not installed: no figures will be drawn "
+              "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)
+    try:
+        with backend or contextlib.nullcontext():
+            table = run(args.out, args.scenario, sweeps, variants, args.seeds, args.batch, args.grasp, args.t_eval,
+                        figures=figures, levels=levels, workers=args.workers, backend=backend)
+    except WorkerDied as exc:
+        print(f"coop-aerial degradation: error: {exc}; the finished episodes are in {args.out}", file=sys.stderr)
+        return 1
+    print(f"wrote {Path(args.out) / 'degradation.json'}, degradation.md and "
+          + (f"{len(table['sweeps'])} figure(s)" if figures else "no figures (matplotlib is not installed)"))
     return 0
 
 
-__all__ = ["SWEEPS", "Sweep", "run", "aggregate", "plot", "settle_time", "wilson", "main"]
+__all__ = ["SWEEPS", "Sweep", "Job", "fly_job", "run", "aggregate", "plot", "settle_time", "wilson", "main"]

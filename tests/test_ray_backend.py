@@ -2,7 +2,8 @@
 
 - `evaluate --backend ray` writes the same per-episode records (bit for bit: JSON and series), the
   same results.json (its timing and worker-count keys aside) and the same progress lines as the
-  local backend, and resumes a folder the same way; `mission-check`'s rows are the same too.
+  local backend, and resumes a folder the same way; `mission-check`'s rows are the same too, and
+  so are `degradation`'s episode files (their wall time aside), degradation.json and degradation.md.
 - A Ray worker process killed mid-job is retried (`max_retries`); one that dies on every try is
   reported (WorkerDied naming the job) while the other jobs' results are kept; a job that hangs is
   given up after `task_timeout` - never waited on forever.
@@ -40,7 +41,9 @@ TIMING_KEYS = ("wall_time_s", "episode_wall_time_s", "workers")
 
 # ------------------------------------------------------------------ bad input (no Ray needed)
 COMMANDS = {"evaluate": ["--scenario", SHORT, "--episodes", "1"], "table2": ["--episodes", "1"],
-            "leaderboard": [], "mission-check": ["--scenarios", SHORT, "--episodes", "1"]}
+            "leaderboard": [], "mission-check": ["--scenarios", SHORT, "--episodes", "1"],
+            "degradation": ["--scenario", SHORT, "--sweeps", "wind", "--seeds", "1"]}
+WITH_OUT = ("evaluate", "table2", "degradation")   # the commands whose output folder is --out
 
 
 def _one_line_error(capsys, argv, *words) -> str:
@@ -55,7 +58,7 @@ def _one_line_error(capsys, argv, *words) -> str:
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_an_unknown_backend_is_named(capsys, tmp_path, command):
     out = tmp_path / "out"
-    where = ["--out", str(out)] if command in ("evaluate", "table2") else []
+    where = ["--out", str(out)] if command in WITH_OUT else []
     _one_line_error(capsys, [command, *COMMANDS[command], *where, "--backend", "foo"], "--backend", "'foo'", "ray")
     _one_line_error(capsys, [command, *COMMANDS[command], *where, "--address", "10.0.0.1:6379"],
                     "--address", "'10.0.0.1:6379'", "--backend ray")
@@ -71,6 +74,8 @@ def test_backend_ray_without_ray_names_the_extra(capsys, tmp_path, monkeypatch):
                     "--backend ray", "pip install 'coop-aerial-env[ray]'")
     _one_line_error(capsys, ["mission-check", *COMMANDS["mission-check"], "--backend", "ray"],
                     "pip install 'coop-aerial-env[ray]'")
+    _one_line_error(capsys, ["degradation", *COMMANDS["degradation"], "--out", str(out), "--backend", "ray"],
+                    "--backend ray", "pip install 'coop-aerial-env[ray]'")
     assert not out.exists()
 
 
@@ -171,6 +176,62 @@ def test_mission_check_on_ray_equals_the_local_pool(local_ray):
         for r in rows:
             r.pop("wall_time_per_episode")
     assert local == on_ray and local[0]["episodes"] == 2
+
+
+# a 0.8 s mission (tests/test_degradation.py's), its mass step at 0.4 s
+DEGRADATION_SCENARIO = """
+name = "short"
+[payload]
+grasp_points = [[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]
+mass = 0.5
+com = [0.0, -0.2, 0.0]
+[mission]
+start = [0.0, 0.6, 0.6]
+goal = [0.05, 0.65, 0.6]
+pe_duration = 0.3
+duration = 0.8
+"""
+
+
+def _degradation_files(out: Path) -> dict:
+    """Every episode file's record (wall time aside) as JSON text (NaN kept, so that equal means equal)."""
+    files = {}
+    for path in sorted((out / "episodes").rglob("seed_*.json")):
+        record = json.loads(path.read_text())
+        record.pop("wall_time")
+        files[path.relative_to(out).as_posix()] = json.dumps(record, sort_keys=True)
+    return files
+
+
+def test_degradation_on_ray_equals_the_local_backend_and_resumes(local_ray, capsys, tmp_path, monkeypatch):
+    from baselines import degradation as D
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(DEGRADATION_SCENARIO)
+    monkeypatch.setattr(D, "FAULT_TIME", 0.4)   # the driver's; the Ray workers get the faults it makes
+    common = ["degradation", "--scenario", str(scenario), "--sweeps", "payload_mass", "--levels", "0,0.25",
+              "--variants", "paper", "--seeds", "2", "--t-eval", "0.2"]
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    ray_args = ["--batch", "1", "--workers", "2", "--backend", "ray", "--out", str(on_ray)]
+    # local: in this process, each point's 2 seeds on one vector env of 2 teams
+    assert cli_main(common + ["--batch", "2", "--out", str(local)]) == 0, capsys.readouterr().err
+    # Ray: 4 jobs of one seed each (--batch 1), on the module's Ray of 2 CPUs
+    assert cli_main(common + ray_args) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "4 episode(s) of 2 point(s) in 4 job(s), ray backend, 2 at once" in err, err
+    files = _degradation_files(local)
+    assert len(files) == 4 and files == _degradation_files(on_ray)
+    assert any('"settle_time": {"mass_paper"' in text for text in files.values())   # the mass step was flown
+    for name in ("degradation.json", "degradation.md"):
+        assert (local / name).read_text() == (on_ray / name).read_text(), name
+    # resume: a lost episode is flown again on Ray, the others are kept
+    lost = next((on_ray / "episodes").rglob("seed_1.json"))
+    kept = {p: p.stat().st_mtime_ns for p in (on_ray / "episodes").rglob("seed_*.json") if p != lost}
+    lost.unlink()
+    assert cli_main(common + ray_args) == 0, capsys.readouterr().err
+    assert "1 episode(s) of 1 point(s) in 1 job(s)" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept
+    assert _degradation_files(on_ray) == files
 
 
 def _kill_once(marker_dir: str, job: int):
