@@ -33,6 +33,9 @@ with s + k, bit for bit; later episodes continue each team's own generator.
     venv = BatchedSharedPolicyVecEnv(n_teams=8, scenario="two_bar", noise="paper")   # 16 slots
     venv = BatchedSharedPolicyVecEnv.from_spec(EnvSpec(scenario="two_bar"), n_teams=8)   # coop-aerial train
 
+`vector_infos` holds the vector env's infos of the last step (a dict of arrays over the K teams:
+the ground truth with `infos="full"`, `final_info` of the teams that ended).
+
 `get_attr(name)` returns the vector env's attribute for every slot (they share it); `set_attr` and
 `env_method` raise NotImplementedError (no per-slot env exists to set or call; use `.vector_env`);
 `env_is_wrapped` is False for every slot (no gymnasium wrappers); `render("rgb_array")` is the vector
@@ -104,6 +107,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self._ret = np.zeros(self.n_teams)
         self._len = np.zeros(self.n_teams, dtype=np.int64)
         self._t0 = np.zeros(self.n_teams)
+        self.vector_infos = None
 
     @classmethod
     def from_spec(cls, spec, n_teams: int, seed: int | None = None, **kwargs) -> "BatchedSharedPolicyVecEnv":
@@ -150,6 +154,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
             raise RuntimeError("step_wait() called without step_async()")
         actions, self._actions = self._actions, None
         obs, rewards, terms, truncs, infos = self.vector_env.step(actions)
+        self.vector_infos = infos
         acted = self._mask  # the agents of the episode this step belongs to
         self._ret += CoopAerialTeamVectorEnv.team_reward(rewards, acted)
         self._len += 1

@@ -1,0 +1,351 @@
+"""The learning study (issue 20): does knowing the payload help a team learn? Train, evaluate, report.
+
+    python -m agents.study run --condition estimates --seed 0 --team-steps 300000 --out runs/study
+    python -m agents.study report --runs runs/study --docs docs/learning_study
+
+| condition | observation (per agent) | actions |
+|---|---|---|
+| `plain` | the env's own observation + agent one-hot | residual over the scripted `paper` baseline, clip(base + 0.2 a, -1, 1) |
+| `estimates` | + the agent's own estimates (`est_*`, the `paper` pipeline) | the same |
+| `privileged` | + the simulator's ground truth (`true_*`: mass, COM, rho, ...), the upper bound | the same |
+
+Every run: shared-parameter PPO (IPPO: one network for every agent on its own observation,
+`coop-aerial train`) on the batched research loop (`agents/sb3_vector.py`: K teams as arrays, the
+batched estimates / privileged / residual wrappers), `--scenario` (default `two_bar`) with the
+paper's noise, SB3's default PPO hyper-parameters but `n_steps` and `batch_size` below.
+Checkpoints every `team_steps / n_curve` team steps are evaluated afterwards on the same fixed
+evaluation seeds (10000 + k, k < `eval_episodes`; deterministic actions; one episode per seed,
+batched over the seeds): team return, success (payload within the success radius of the goal, no
+crash), final payload error (m) and tracking RMSE (m, payload centroid against the mission's
+reference, world), from the simulator's ground truth. The zero residual (the `paper` baseline
+itself) is evaluated on the same seeds as the reference line.
+
+`report` aggregates runs (one per training seed): per condition the IQM over training seeds of each
+run's mean evaluation score with a 95 % stratified-bootstrap interval (rliable's method, written out
+in `baselines/evaluation/metrics.py`), the probability of improvement P(X > Y) between conditions
+(the Mann-Whitney statistic over training seeds, with a bootstrap interval), learning curves (IQM and
+interval per checkpoint) as a PNG, and the marl-eval-style JSON of every run's evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged"}
+EVAL_SEED = 10_000
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False) -> list[dict]:
+    """One deterministic episode per seed of `seeds` (consecutive ints), all teams at once on the
+    batched research loop of `spec` (an `EnvSpec`): per seed {seed, return, success, final_error m,
+    tracking_rmse m, crash, steps}, scored against the simulator's ground truth. `model` an SB3
+    model and `norm` its `ObsNorm` (None both with zero_residual: the residual base alone)."""
+    from agents.sb3_vector import BatchedSharedPolicyVecEnv
+    from baselines.evaluation import metrics
+    from coop_aerial_env.sim.mission import Mission
+
+    seeds = [int(s) for s in seeds]
+    if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"seeds must be consecutive integers, currently {seeds}")
+    vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=len(seeds), seed=seeds[0], infos="full")
+    try:
+        k, m = vec.n_teams, vec.m
+        inner = vec.vector_env
+        mission = Mission(inner.unwrapped.scenario)
+        obs = vec.reset()
+        live = np.ones(k, dtype=bool)
+        ret, steps = np.zeros(k), np.zeros(k, dtype=np.int64)
+        sq_err = np.zeros(k)
+        out: list = [None] * k
+        desired_cache: dict = {}
+        while live.any():
+            if zero_residual:
+                act = np.zeros((vec.num_envs, *vec.action_space.shape), np.float32)
+            else:
+                act, _ = model.predict(norm(obs), deterministic=True)
+            obs, rew, done, infos = vec.step(np.clip(act, -1.0, 1.0))
+            team_rew = rew.reshape(k, m).mean(axis=1)  # two_bar / three_triangle: every agent present
+            ended = done.reshape(k, m)[:, 0]
+            truths, times = _last_step_truth(vec.vector_infos)
+            for j in np.flatnonzero(live):
+                ret[j] += team_rew[j]
+                steps[j] += 1
+                gt = truths[j]
+                t = float(times[j])
+                d = desired_cache.get(t)
+                if d is None:
+                    d = desired_cache[t] = np.asarray(mission.at(t).position, dtype=float)
+                pos = np.asarray(gt.payload_position, dtype=float) if gt is not None else np.full(3, np.nan)
+                sq_err[j] += float(np.sum((pos - d) ** 2))
+                if ended[j]:
+                    crash = infos[j * m].get("crash")
+                    final = pos
+                    out[j] = {"seed": seeds[j], "return": float(ret[j]), "steps": int(steps[j]), "crash": crash,
+                              "success": metrics.is_success(final, mission.goal, crash is not None),
+                              "final_error": float(np.linalg.norm(final - mission.goal)),
+                              "tracking_rmse": float(np.sqrt(sq_err[j] / steps[j]))}
+                    live[j] = False
+        return out
+    finally:
+        vec.close()
+
+
+def _last_step_truth(infos):
+    """(K,) ground truths and (K,) times of the step just taken: for the teams that ended in it (reset
+    in the same step), those of their last step (`final_info`)."""
+    gt = np.array(list(infos["ground_truth"]), dtype=object)
+    t = np.array(infos["time"], dtype=float)
+    if "final_info" in infos:
+        ended = np.asarray(infos["_final_obs"], dtype=bool)
+        gt[ended] = np.array(list(infos["final_info"]["ground_truth"]), dtype=object)[ended]
+        t[ended] = np.asarray(infos["final_info"]["time"], dtype=float)[ended]
+    return gt, t
+
+
+def spec_of(condition: str, scenario: str = "two_bar"):
+    from coop_aerial_env.wrappers import EnvSpec
+
+    if condition not in CONDITIONS:
+        raise ValueError(f"condition must be one of {tuple(CONDITIONS)}, currently {condition!r}")
+    return EnvSpec(scenario=scenario, observation=CONDITIONS[condition], residual=True, residual_base="paper",
+                   noise="paper")
+
+
+def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "two_bar", n_teams: int = 32,
+        n_steps: int = 256, batch_size: int = 2048, n_curve: int = 4, eval_episodes: int = 8) -> Path:
+    """Train one run (IPPO, residual over the baseline) and evaluate its checkpoints; returns the run's
+    folder, `out_root/<scenario>/<condition>/seed_<seed>/` with the training outputs and `study.json`."""
+    from agents.policy import ObsNorm
+    from agents.train import train_main
+    from baselines.evaluation.policies import load_sb3_model
+
+    spec = spec_of(condition, scenario)
+    out = Path(out_root) / scenario / condition / f"seed_{seed}"
+    m = 2 if scenario == "two_bar" else 3
+    timesteps = int(team_steps) * m
+    per_rollout = n_teams * m * n_steps
+    ck_every = max(per_rollout, (timesteps // n_curve) // per_rollout * per_rollout)
+    argv = ["--algo", "ppo", "--scenario", scenario, "--wrapper", CONDITIONS[condition], "--residual",
+            "--residual-base", "paper", "--noise", "paper", "--timesteps", str(timesteps), "--seed", str(seed),
+            "--out", str(out), "--n-envs", str(n_teams), "--batched", "yes", "--n-steps", str(n_steps),
+            "--batch-size", str(batch_size), "--eval-freq", "0", "--checkpoint-freq", str(ck_every),
+            "--no-progress"]
+    t0, c0 = time.time(), _cpu_s()
+    rc = train_main(argv)
+    if rc != 0:
+        raise RuntimeError(f"training {condition} seed {seed} failed (exit {rc})")
+    train = {"wall_s": time.time() - t0, "cpu_s": _cpu_s() - c0}
+    seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
+    points = sorted((int(p.stem.split("_")[1]), p) for p in (out / "checkpoints").glob("step_*.zip"))
+    points.append((timesteps, out / "model.zip"))
+    curve = []
+    t1, c1 = time.time(), _cpu_s()
+    for t, path in points:
+        norm_path = path.with_name(path.stem + "_obs_norm.npz") if path.name != "model.zip" else out / "obs_norm.npz"
+        recs = evaluate_batched(load_sb3_model(str(path)), ObsNorm.load(norm_path), spec, seeds)
+        curve.append({"timesteps": t, "team_steps": t // m, "episodes": recs})
+    result = {"format": "coop_aerial_study/1", "scenario": scenario, "condition": condition, "seed": seed,
+              "team_steps": int(team_steps), "algo": "ppo (IPPO: shared parameters)", "residual_base": "paper",
+              "noise": "paper", "n_teams": n_teams, "n_steps": n_steps, "batch_size": batch_size,
+              "eval_seeds": seeds, "curve": curve, "train": train,
+              "eval": {"wall_s": time.time() - t1, "cpu_s": _cpu_s() - c1}}
+    (out / "study.json").write_text(json.dumps(result, indent=1))
+    return out
+
+
+def baseline_reference(scenario: str, eval_episodes: int, out_root) -> Path:
+    """The zero residual (the `paper` baseline) on the evaluation seeds: `out_root/<scenario>/baseline.json`."""
+    spec = spec_of("plain", scenario)
+    seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
+    recs = evaluate_batched(None, None, spec, seeds, zero_residual=True)
+    path = Path(out_root) / scenario / "baseline.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"scenario": scenario, "eval_seeds": seeds, "episodes": recs}, indent=1))
+    return path
+
+
+# ------------------------------------------------------------------ statistics
+def score(episodes, metric: str) -> float:
+    """A run's score at one checkpoint: the mean over its evaluation episodes."""
+    return float(np.mean([float(e[metric]) for e in episodes]))
+
+
+def probability_of_improvement(x, y) -> float:
+    """P(X > Y) + P(X = Y) / 2 over the runs of two conditions (the Mann-Whitney U / (n m); rliable's
+    probability of improvement for one task)."""
+    x, y = np.asarray(x, dtype=float)[:, None], np.asarray(y, dtype=float)[None, :]
+    return float(np.mean((x > y) + 0.5 * (x == y)))
+
+
+def bootstrap_poi(x, y, n_resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of `probability_of_improvement`, resampling each condition's
+    runs independently (stratified)."""
+    rng = np.random.default_rng(seed)
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    stats = [probability_of_improvement(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)])
+             for _ in range(n_resamples)]
+    return float(np.quantile(stats, 0.025)), float(np.quantile(stats, 0.975))
+
+
+METRICS = (("return", "team return", True), ("success", "success rate", True),
+           ("final_error", "final error (m)", False), ("tracking_rmse", "tracking RMSE (m)", False))
+
+
+def load_runs(runs_root, scenario: str) -> dict:
+    runs: dict = {}
+    for f in sorted(Path(runs_root, scenario).glob("*/seed_*/study.json")):
+        r = json.loads(f.read_text())
+        runs.setdefault(r["condition"], []).append(r)
+    return runs
+
+
+def report(runs_root, docs, scenario: str = "two_bar") -> str:
+    """Aggregate the runs of `runs_root/<scenario>/` into `docs/` (README.md, curves PNG, JSON); returns
+    the Markdown."""
+    from baselines.evaluation.metrics import bootstrap_ci, iqm
+
+    runs = load_runs(runs_root, scenario)
+    if not runs:
+        raise ValueError(f"no runs in {Path(runs_root, scenario)} (no */seed_*/study.json)")
+    docs = Path(docs)
+    docs.mkdir(parents=True, exist_ok=True)
+    base_file = Path(runs_root, scenario, "baseline.json")
+    base = json.loads(base_file.read_text()) if base_file.is_file() else None
+    conds = [c for c in CONDITIONS if c in runs]
+    final = {c: {name: [score(r["curve"][-1]["episodes"], name) for r in runs[c]] for name, _, _ in METRICS}
+             for c in conds}
+    lines = ["| condition | runs (training seeds) | team steps per run | " +
+             " | ".join(f"{label}: IQM [95 % CI]" for _, label, _ in METRICS) + " |",
+             "|---|---|---|" + "---|" * len(METRICS)]
+    for c in conds:
+        cells = []
+        for name, _, _ in METRICS:
+            v = final[c][name]
+            lo, hi = bootstrap_ci(v, iqm)
+            cells.append(f"{iqm(v):.3f} [{lo:.3f}, {hi:.3f}]" if name != "return" else f"{iqm(v):.1f} [{lo:.1f}, {hi:.1f}]")
+        seeds = ", ".join(str(r["seed"]) for r in runs[c])
+        lines.append(f"| {c} | {len(runs[c])} ({seeds}) | {runs[c][0]['team_steps']:,} | " + " | ".join(cells) + " |")
+    if base is not None:
+        cells = []
+        for name, _, _ in METRICS:
+            v = score(base["episodes"], name)
+            cells.append(f"{v:.1f}" if name == "return" else f"{v:.3f}")
+        lines.append("| zero residual (the `paper` baseline) | - | 0 | " + " | ".join(cells) + " |")
+    poi = ["| X vs Y | " + " | ".join(f"P(X better), {label} [95 % CI]" for _, label, _ in METRICS) + " |",
+           "|---|" + "---|" * len(METRICS)]
+    pairs = [(a, b) for i, a in enumerate(conds) for b in conds[i + 1:]]
+    poi_json = {}
+    for a, b in pairs:
+        cells = []
+        for name, _, higher in METRICS:
+            x, y = (final[a][name], final[b][name]) if higher else ([-v for v in final[a][name]],
+                                                                   [-v for v in final[b][name]])
+            p = probability_of_improvement(x, y)
+            lo, hi = bootstrap_poi(x, y)
+            cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
+            poi_json[f"{a}>{b}:{name}"] = [p, lo, hi]
+        poi.append(f"| {a} vs {b} | " + " | ".join(cells) + " |")
+    cpu_h = sum(r["train"]["cpu_s"] + r["eval"]["cpu_s"] for c in conds for r in runs[c]) / 3600
+    png = docs / f"curves_{scenario}.png"
+    _plot_curves(runs, conds, base, png)
+    marl = {scenario: {"coop_aerial_residual": {
+        c: {f"seed_{r['seed']}": {"step_count": [p["team_steps"] for p in r["curve"]],
+                                  "absolute_metrics": {name: [score(r["curve"][-1]["episodes"], name)]
+                                                       for name, _, _ in METRICS},
+                                  **{f"step_{i}": {"step_count": p["team_steps"],
+                                                   **{name: [float(e[name]) for e in p["episodes"]]
+                                                      for name, _, _ in METRICS}}
+                                     for i, p in enumerate(r["curve"])}}
+            for r in runs[c]} for c in conds}}}
+    (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl, indent=1))
+    (docs / f"summary_{scenario}.json").write_text(json.dumps(
+        {"final": final, "probability_of_improvement": poi_json, "cpu_hours": cpu_h,
+         "baseline": base["episodes"] if base else None}, indent=1))
+    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", f"![learning curves]({png.name})", "",
+                    f"CPU hours spent (training + evaluation, all runs of {scenario}): {cpu_h:.2f}.", ""])
+    (docs / f"table_{scenario}.md").write_text(md)
+    return md
+
+
+def _plot_curves(runs, conds, base, png) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from baselines.evaluation.metrics import bootstrap_ci, iqm
+
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.2 * len(METRICS), 3.4))
+    for ax, (name, label, _) in zip(axes, METRICS):
+        for c in conds:
+            n_points = min(len(r["curve"]) for r in runs[c])
+            xs = [runs[c][0]["curve"][i]["team_steps"] for i in range(n_points)]
+            vals = [[score(r["curve"][i]["episodes"], name) for r in runs[c]] for i in range(n_points)]
+            mid = [iqm(v) for v in vals]
+            ci = np.array([bootstrap_ci(v, iqm) for v in vals])
+            ax.plot(xs, mid, marker="o", label=f"{c} ({len(runs[c])} seeds)")
+            ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
+        if base is not None:
+            ax.axhline(score(base["episodes"], name), color="k", ls="--", lw=1, label="zero residual")
+        ax.set_xlabel("team steps")
+        ax.set_title(f"{label}: IQM, 95 % CI")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    p = argparse.ArgumentParser(prog="python -m agents.study", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train and evaluate one run")
+    r.add_argument("--condition", required=True, choices=tuple(CONDITIONS))
+    r.add_argument("--seed", type=int, required=True)
+    r.add_argument("--team-steps", type=int, default=300_000)
+    r.add_argument("--scenario", default="two_bar")
+    r.add_argument("--n-teams", type=int, default=32)
+    r.add_argument("--n-curve", type=int, default=4, help="checkpoints evaluated (and the final model)")
+    r.add_argument("--eval-episodes", type=int, default=8)
+    r.add_argument("--n-steps", type=int, default=256)
+    r.add_argument("--batch-size", type=int, default=2048)
+    r.add_argument("--out", required=True)
+    b = sub.add_parser("baseline", help="the zero residual on the evaluation seeds")
+    b.add_argument("--scenario", default="two_bar")
+    b.add_argument("--eval-episodes", type=int, default=8)
+    b.add_argument("--out", required=True)
+    s = sub.add_parser("report", help="aggregate the runs")
+    s.add_argument("--runs", required=True)
+    s.add_argument("--docs", required=True)
+    s.add_argument("--scenario", default="two_bar")
+    a = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    if a.cmd == "run":
+        print(run(a.condition, a.seed, a.team_steps, a.out, a.scenario, a.n_teams, a.n_steps, a.batch_size,
+                  a.n_curve, a.eval_episodes))
+    elif a.cmd == "baseline":
+        print(baseline_reference(a.scenario, a.eval_episodes, a.out))
+    else:
+        print(report(a.runs, a.docs, a.scenario))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
