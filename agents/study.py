@@ -149,6 +149,7 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     train = {"wall_s": time.time() - t0, "cpu_s": _cpu_s() - c0}
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     points = sorted((int(p.stem.split("_")[1]), p) for p in (out / "checkpoints").glob("step_*.zip"))
+    points = [(t, p) for t, p in points if t < timesteps - per_rollout]  # the final model stands for the last
     points.append((timesteps, out / "model.zip"))
     curve = []
     t1, c1 = time.time(), _cpu_s()
