@@ -51,6 +51,44 @@ def test_sweep_writes_resumes_and_aggregates(tmp_path, monkeypatch):
         D.run(out, "two_bar", sweeps=["payload_mass"], variants=["nominal"], seeds=1, progress=False)
 
 
+def _records(out):
+    """Every episode file's record, its wall time aside, as JSON text (NaN kept: equal means equal)."""
+    recs = {}
+    for path in sorted((out / "episodes").rglob("seed_*.json")):
+        r = json.loads(path.read_text())
+        r.pop("wall_time")
+        recs[path.relative_to(out).as_posix()] = json.dumps(r, sort_keys=True)
+    return recs
+
+
+def test_a_backend_flies_the_same_records_as_this_process(tmp_path, monkeypatch):
+    """The backend path (`Job`s of one seed each, `fly_job`, saved by the driver) on the local pool
+    of one worker (in this process) writes the records of the point-by-point path; the Ray backend's
+    test is in tests/test_ray_backend.py."""
+    from baselines.evaluation.backends import LocalPool
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT)
+    monkeypatch.setattr(D, "FAULT_TIME", 0.4)
+    kw = dict(sweeps=["payload_mass"], variants=["paper"], seeds=2, t_eval=0.2, progress=False, figures=False,
+              levels=[0.25])
+    D.run(tmp_path / "here", str(scenario), batch=2, **kw)
+    jobs, fly_job = [], D.fly_job
+
+    def spy(job):
+        jobs.append(job)
+        return fly_job(job)
+
+    monkeypatch.setattr(D, "fly_job", spy)
+    D.run(tmp_path / "jobs", str(scenario), batch=1, backend=LocalPool(1), **kw)
+    assert [j.seeds for j in jobs] == [(0,), (1,)]
+    here = _records(tmp_path / "here")
+    assert len(here) == 2 and here == _records(tmp_path / "jobs")
+    assert '"settle_time": {"mass_paper"' in next(iter(here.values()))
+    assert (tmp_path / "here" / "degradation.md").read_text() == (tmp_path / "jobs" / "degradation.md").read_text()
+
+
+
 def test_settle_time():
     t = np.arange(0.0, 10.0, 0.5)
     true = np.where(t >= 2.0, 1.0, 0.5)
