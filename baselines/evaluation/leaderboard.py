@@ -43,6 +43,16 @@ see `policies.py`), then run it alone - the other rows of leaderboard.json are k
 
 Rerun one entry the same way; `coop-aerial leaderboard` reruns all (finished episodes are reused
 from `out/leaderboard/<version>/<entry>/<task>/`; `--fresh` deletes them first).
+
+Learned entries (a policy whose checkpoint folder holds a `coop_aerial.json`: `sb3:<dir>/model.zip`,
+or a `module:callable` whose function names its folder as a string literal, as `agents/entries.py`
+does) get `checkpoint`, `training_seeds` and `training_timesteps` from that file
+(`checkpoint_metadata`). Each task row also keeps its episodes' own values (`per_episode`: seed,
+return, success, tracking RMSE) for the marl-eval export. Without flying anything:
+
+    coop-aerial leaderboard --refresh-metadata        # rewrite only those metadata keys of leaderboard.json
+    coop-aerial leaderboard --html site/              # static page (leaderboard_html.py)
+    coop-aerial leaderboard --marl-eval marl_eval.json  # marl-eval's raw-data JSON (`marl_eval_export`)
 """
 
 from __future__ import annotations
@@ -63,7 +73,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["TASK_SET_VERSION", "TASKS", "EPISODES", "GRASP", "Entry", "builtin_entries", "load_entries",
-           "task_set", "run_leaderboard", "format_leaderboard", "main"]
+           "task_set", "run_leaderboard", "format_leaderboard", "load_board", "checkpoint_metadata",
+           "refresh_metadata", "marl_eval_export", "main"]
 
 TASK_SET_VERSION = "v2"
 TASKS = tuple((s, n) for s in ("two_bar", "three_triangle") for n in ("none", "paper"))
@@ -165,12 +176,114 @@ def all_entries() -> dict:
     return entries
 
 
-def _task_row(res: dict) -> dict:
+def _task_row(res: dict, records=None) -> dict:
     est = {m: {c: {"E_ae": row["E_ae"]["mean"], "E_ae_std": row["E_ae"]["std"], "E_me": row["E_me"]["mean"]}
                for c, row in comps.items()} for m, comps in res["estimators"].items()}
-    return {"success_rate": res["success_rate"], "tracking_rmse": res["tracking_rmse"], "return": res["return"],
-            "crash_rate": res.get("crash_rate"), "estimators": est, "wall_time_s": res.get("episode_wall_time_s"),
-            "episodes": res["episodes"]}
+    row = {"success_rate": res["success_rate"], "tracking_rmse": res["tracking_rmse"], "return": res["return"],
+           "crash_rate": res.get("crash_rate"), "estimators": est, "wall_time_s": res.get("episode_wall_time_s"),
+           "episodes": res["episodes"]}
+    if records:
+        # the episodes' own values (episode k flown with seed SEED + k), in index order
+        row["per_episode"] = {"seed": [SEED + r["index"] for r in records],
+                              "return": [float(r["return"]) for r in records],
+                              "success": [bool(r["success"]) for r in records],
+                              "tracking_rmse": [None if r["tracking_rmse"] is None else float(r["tracking_rmse"])
+                                                for r in records]}
+    return row
+
+
+# ------------------------------------------------------------------ learned entries' checkpoint metadata
+METADATA_KEYS = ("checkpoint", "training_seeds", "training_timesteps")
+CHECKPOINT_META = "coop_aerial.json"
+
+
+def _repo_path(p: Path) -> str:
+    p = Path(p).resolve()
+    try:
+        return p.relative_to(REPO_ROOT).as_posix()
+    except ValueError:
+        return str(p)
+
+
+def _callable_checkpoint(module: str, func: str):
+    """The checkpoint folder a `module:func` policy factory names as a string literal (e.g.
+    `CHECKPOINTS / "random_est_s0"` in agents/entries.py): the first literal of its body that is a
+    folder holding coop_aerial.json beside the module, in its `checkpoints/` or under the repo. Read
+    from the source (ast), nothing imported but the module's parent packages. None if there is none."""
+    import ast
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    src = Path(spec.origin)
+    tree = ast.parse(src.read_text(), filename=str(src))
+    fn = next((n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == func), None)
+    if fn is None:
+        return None
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value \
+                and "\n" not in node.value and len(node.value) < 200:
+            for base in (src.parent / "checkpoints", src.parent, REPO_ROOT):
+                d = base / node.value
+                if (d / CHECKPOINT_META).is_file():
+                    return d
+    return None
+
+
+def checkpoint_metadata(policy: str) -> dict:
+    """{checkpoint (folder, repo-relative), training_seeds [int], training_timesteps} of a learned
+    entry's policy spec, from its folder's coop_aerial.json ('seed'); training_timesteps: SB3 timesteps
+    (slot steps) the run took (throughput.json's 'timesteps'), else the requested budget
+    (coop_aerial.json's). {} for an entry with no checkpoint (scripted, random, references).
+    ValueError naming the file if coop_aerial.json is unreadable or has no integer seed."""
+    folder = None
+    if policy.startswith("sb3:"):
+        p = Path(policy[4:])
+        if not p.is_absolute() and not p.is_file():
+            p = REPO_ROOT / p                 # relative to the working directory, else to the repository
+        folder = p.parent
+    elif ":" in policy:
+        module, _, func = policy.partition(":")
+        folder = _callable_checkpoint(module, func)
+    if folder is None or not (Path(folder) / CHECKPOINT_META).is_file():
+        return {}
+    meta_path = Path(folder) / CHECKPOINT_META
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{meta_path}: not a readable checkpoint record ({type(exc).__name__}: {exc})") from None
+    seed = meta.get("seed") if isinstance(meta, dict) else None
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ValueError(f"{meta_path}: 'seed' must be an integer, got {seed!r}")
+    steps = meta.get("timesteps")          # the requested budget
+    try:                                   # the run's own total (whole rollouts), where it was recorded
+        steps = json.loads((Path(folder) / "throughput.json").read_text())["timesteps"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError):
+        pass
+    return {"checkpoint": _repo_path(folder), "training_seeds": [seed],
+            "training_timesteps": steps if isinstance(steps, int) and not isinstance(steps, bool) else None}
+
+
+def _with_metadata(row: dict, meta: dict) -> dict:
+    """`row` with its METADATA_KEYS replaced by `meta`'s, placed after 'scenarios' (before 'tasks')."""
+    out, placed = {}, False
+    for k, v in row.items():
+        if k in METADATA_KEYS:
+            continue
+        if k == "tasks" and not placed:
+            out.update(meta)
+            placed = True
+        out[k] = v
+        if k == "scenarios" and not placed:
+            out.update(meta)
+            placed = True
+    if not placed:
+        out.update(meta)
+    return out
 
 
 def task_set(episodes: int = EPISODES) -> dict:
@@ -221,7 +334,8 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
     entries with a batched policy (`runner.run_evaluation`; the records do not depend on it).
     backend: None (local worker processes) or an entered backend of `backends.py` (Ray)."""
     from baselines.evaluation.results import machine, versions
-    from baselines.evaluation.runner import EvalConfig, atomic_write_text, default_pipeline, run_evaluation
+    from baselines.evaluation.runner import (EvalConfig, atomic_write_text, default_pipeline, load_episodes,
+                                             run_evaluation)
 
     entries = all_entries()
     all_names = not names or set(names) >= set(entries)
@@ -237,7 +351,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
     board = {"task_set": wanted, "entries": _existing_entries(board_path, wanted, all_names)}
     for name in names:
         e = entries[name]
-        row = {**e.as_dict(), "tasks": {}}
+        row = {**e.as_dict(), **checkpoint_metadata(e.policy), "tasks": {}}
         t_entry = time.perf_counter()
         for scen, noise in e.tasks:
             run = Path(runs_dir) / name / f"{scen}-{noise}"
@@ -248,7 +362,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
                              grasp=GRASP)
             res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch, backend=backend)
             row["privileged"] = row["privileged"] or res["privileged"]
-            row["tasks"][task_id(scen, noise)] = _task_row(res)
+            row["tasks"][task_id(scen, noise)] = _task_row(res, load_episodes(run, episodes, SEED))
         # the episodes' own wall times (so that a resumed entry reports its whole cost)
         row["wall_time_s"] = sum(t["wall_time_s"] or 0.0 for t in row["tasks"].values())
         row["invocation_wall_time_s"] = time.perf_counter() - t_entry
@@ -312,6 +426,133 @@ def format_leaderboard(board: dict) -> str:
                      f"{m.get('processor', '')}, {m.get('cpus', '')} cpus |")
     return "\n".join(lines) + "\n"
 
+# ------------------------------------------------------------------ reading the committed file, without flying
+def load_board(path: Path) -> dict:
+    """The leaderboard dict of `path` (a leaderboard.json), checked enough for the page and the exports:
+    ValueError naming the path and what is wrong if it is missing, unreadable or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such leaderboard file (written by `coop-aerial leaderboard`; "
+                         "pass another with --board)")
+    try:
+        board = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not a readable leaderboard ({type(exc).__name__}: {exc})") from None
+
+    def bad(what: str):
+        raise ValueError(f"{path} is not a leaderboard: {what}")
+
+    if not isinstance(board, dict):
+        bad(f"the top level is a {type(board).__name__}, not an object")
+    ts, entries = board.get("task_set"), board.get("entries")
+    if not isinstance(ts, dict) or not isinstance(ts.get("tasks"), list) \
+            or not all(isinstance(t, str) for t in ts["tasks"]):
+        bad(f"'task_set' must be an object with a list of task names 'tasks', got {ts!r}")
+    if not isinstance(entries, dict):
+        bad(f"'entries' must be an object, got {type(entries).__name__}")
+    for name, e in entries.items():
+        if not isinstance(e, dict) or not isinstance(e.get("tasks"), dict):
+            bad(f"entry {name!r} has no 'tasks' object")
+        for task, row in e["tasks"].items():
+            if task not in ts["tasks"]:
+                bad(f"entry {name!r} has task {task!r}, not one of the task set's {ts['tasks']}")
+            ret = row.get("return") if isinstance(row, dict) else None
+            if not isinstance(row.get("success_rate") if isinstance(row, dict) else None, (int, float)) \
+                    or not isinstance(ret, dict) or not isinstance(row.get("tracking_rmse"), dict):
+                bad(f"entry {name!r}, task {task!r}: a row needs 'success_rate' (number), 'return' and "
+                    f"'tracking_rmse' (objects), got {row!r:.200}")
+    return board
+
+
+def refresh_metadata(path: Path, entries: dict | None = None) -> tuple[dict, list[str]]:
+    """Rewrite only the learned entries' METADATA_KEYS of the leaderboard file `path` from their
+    checkpoints (`checkpoint_metadata` of the registered entry's policy, else of the row's own
+    'policy'); nothing is flown and no other key changes (same JSON layout: `indent=1`). Returns
+    (board, names of the rows whose metadata changed). Deterministic: a second call changes nothing."""
+    from baselines.evaluation.runner import atomic_write_text
+
+    board = load_board(path)
+    entries = all_entries() if entries is None else entries
+    changed = []
+    for name, row in list(board["entries"].items()):
+        policy = entries[name].policy if name in entries else row.get("policy")
+        meta = checkpoint_metadata(policy) if isinstance(policy, str) else {}
+        new = _with_metadata(row, meta)
+        if json.dumps(new) != json.dumps(row):
+            changed.append(name)
+        board["entries"][name] = new
+    if changed:
+        atomic_write_text(Path(path), json.dumps(board, indent=1))
+    return board, changed
+
+
+MARL_EVAL_ENV = "coop_aerial"
+MARL_EVAL_METRICS = ("return", "success_rate", "tracking_rmse", "crash_rate")
+
+
+def marl_eval_task(task: str) -> str:
+    """marl-eval's task name of a leaderboard task: 'two_bar/noise=paper' -> 'two_bar_noise_paper'
+    (marl-eval lower-cases names and uses them in file names)."""
+    return task.replace("/noise=", "_noise_").replace("/", "_").replace("=", "_").lower()
+
+
+def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, list[str]]:
+    """The leaderboard as marl-eval's raw-data JSON (github.com/instadeepai/marl-eval, README "Data
+    Structure for Raw Experiment data"): {env_name: {task: {entry: {run: {"step_0": {"step_count": n,
+    metric: [values]}, "absolute_metrics": {metric: [values]}}}}}}. Returns (data, notes).
+
+    Metrics `MARL_EVAL_METRICS`, the same for every entry (marl-eval requires it): return and
+    tracking_rmse [m] list the episodes' values where the row has `per_episode`, else the one mean
+    over the task's episodes; success_rate and crash_rate one value each (a rate over the episodes,
+    as marl-eval's win rate). The estimator errors are left out (only some entries have them).
+    Runs: a learned entry's run is named `seed_<training seed>`, another entry's `run_0` (one
+    evaluation each). The leaderboard evaluates the final checkpoint only, so each run has one
+    logging step `step_0` (step_count: its training timesteps, 0 if untrained; marl-eval's pipeline
+    needs at least one) holding the same values as `absolute_metrics`. notes: what a marl-eval user
+    should know (entries missing from some tasks: marl-eval's aggregation needs all on all)."""
+    entries, tasks = board["entries"], board["task_set"]["tasks"]
+    data, notes = {env_name: {}}, []
+    for task in tasks:
+        algos = {}
+        for name, e in entries.items():
+            r = e["tasks"].get(task)
+            if r is None:
+                continue
+            if "," in name:
+                raise ValueError(f"entry name {name!r} has a comma, which marl-eval refuses in algorithm names")
+            per = r.get("per_episode") or {}
+
+            def values(key):
+                """The episodes' values of `key` where the row keeps them (a None left out), else its one
+                aggregate (a rate, or the mean over the task's episodes)."""
+                if per.get(key):
+                    vals = [float(v) for v in per[key] if v is not None]
+                else:
+                    agg = r[key]["mean"] if isinstance(r.get(key), dict) else r.get(key)
+                    vals = [] if agg is None else [float(agg)]
+                if not vals:
+                    raise ValueError(f"entry {name!r}, task {task!r}: no {key} value to export")
+                return vals
+
+            metrics = {"return": values("return"), "success_rate": [float(r["success_rate"])],
+                       "tracking_rmse": values("tracking_rmse"), "crash_rate": values("crash_rate")}
+            seeds = e.get("training_seeds") or []
+            run = "seed_" + "_".join(str(s) for s in seeds) if seeds else "run_0"
+            steps = e.get("training_timesteps") if seeds else 0
+            algos[name] = {run: {"step_0": {"step_count": int(steps or 0), **metrics},
+                                 "absolute_metrics": {k: list(v) for k, v in metrics.items()}}}
+        data[env_name][marl_eval_task(task)] = algos
+    for name, e in entries.items():
+        missing = [t for t in tasks if t not in e["tasks"]]
+        if missing:
+            notes.append(f"entry {name!r} has no row for {', '.join(missing)}: marl-eval's aggregation "
+                         "needs every algorithm on every task of an environment")
+    if not any(r.get("per_episode") for e in entries.values() for r in e["tasks"].values()):
+        notes.append("no row has per-episode values (a leaderboard.json written before they were kept): "
+                     "return and tracking_rmse are one mean per run")
+    return data, notes
+
+
 
 def main(argv=None) -> int:
     import contextlib
@@ -332,7 +573,19 @@ def main(argv=None) -> int:
     ap.add_argument("--fresh", action="store_true", help="delete an entry's finished episodes first")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     add_backend_options(ap)
+    g = ap.add_argument_group("from the committed file, flying nothing")
+    g.add_argument("--board", default=None,
+                   help="the leaderboard.json to read (default: <--out-dir>/leaderboard.json)")
+    g.add_argument("--refresh-metadata", action="store_true",
+                   help="rewrite only the learned entries' checkpoint, training_seeds and training_timesteps "
+                        "in --board from their checkpoints' coop_aerial.json")
+    g.add_argument("--html", metavar="DIR", default=None,
+                   help="write a static page DIR/index.html (sortable tables, the figures copied beside it)")
+    g.add_argument("--marl-eval", metavar="FILE", default=None,
+                   help="write the leaderboard as marl-eval's raw-data JSON to FILE")
     args = ap.parse_args(argv)
+    if args.refresh_metadata or args.html or args.marl_eval:
+        return _from_board(args)
     backend = backend_from_args(args, args.workers)
     if args.list:
         for n, e in all_entries().items():
@@ -343,4 +596,35 @@ def main(argv=None) -> int:
         board = run_leaderboard(names, args.episodes, args.workers, Path(args.out_dir), Path(args.runs_dir),
                                 args.fresh, args.progress, batch=args.batch, backend=backend)
     print(format_leaderboard(board))
+    return 0
+
+
+def _from_board(args) -> int:
+    """--refresh-metadata, --html, --marl-eval: read --board, fly nothing."""
+    from baselines.evaluation.runner import atomic_write_text
+
+    if args.entries or args.fresh:
+        raise ValueError("--refresh-metadata, --html and --marl-eval read the leaderboard file and fly nothing; "
+                         f"they take no --entries/--fresh (got --entries {args.entries!r}, --fresh {args.fresh})")
+    board_path = Path(args.board) if args.board else Path(args.out_dir) / "leaderboard.json"
+    if args.refresh_metadata:
+        board, changed = refresh_metadata(board_path)
+        print(f"{board_path}: metadata of {', '.join(changed) if changed else 'no entry'} "
+              f"{'rewritten' if changed else 'changed (already up to date)'}")
+    board = load_board(board_path)
+    if args.html:
+        from baselines.evaluation.leaderboard_html import write_html
+
+        page = write_html(board, Path(args.html), source=board_path)
+        print(f"wrote {page}")
+    if args.marl_eval:
+        data, notes = marl_eval_export(board)
+        out = Path(args.marl_eval)
+        if out.is_dir():
+            raise ValueError(f"--marl-eval {out} is a folder; give a file name")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, json.dumps(data, indent=1))
+        for n in notes:
+            print(f"coop-aerial leaderboard: marl-eval export: {n}", file=sys.stderr)
+        print(f"wrote {out}")
     return 0
