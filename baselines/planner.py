@@ -46,7 +46,8 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross, row_mask
-from coop_aerial_env.sim.mission import PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference
+from coop_aerial_env.sim.mission import (PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference, _modulate,
+                                          swing_envelope)
 from coop_aerial_env.sim.scenario import initial_base_layout
 
 __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_centroid", "grasp_yaws",
@@ -197,6 +198,7 @@ class PayloadPlanner:
         k_tilt = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
         self._rodrigues = ((k_yaw, k_yaw @ k_yaw), (k_tilt, k_tilt @ k_tilt))
         self._eye = np.eye(3)
+        self._ramp = float(self.mission.pe_ramp)  # SmoothSwingSpec's ramp time (s); 0: the plain swings
         n = 1 if self.batch is None else self.batch
         self._last_t = np.full(n, np.nan)   # the last call's time per team (memo)
         self._last = None                    # its (reference, alpha) (K-row arrays)
@@ -268,6 +270,10 @@ class PayloadPlanner:
             wt, wt2 = w * tp, 2 * w * tp
             yaw, yaw_d, yaw_dd = A * np.sin(wt), A * w * np.cos(wt), -A * w * w * np.sin(wt)
             tilt, tilt_d, tilt_dd = B * np.sin(wt2), 2 * w * B * np.cos(wt2), -4 * w * w * B * np.sin(wt2)
+            if self._ramp > 0.0:  # SmoothSwingSpec: both swings ramped in and out (sim/mission.py)
+                env = swing_envelope(tp, self._pe_duration, self._ramp)
+                yaw, yaw_d, yaw_dd = _modulate(yaw, yaw_d, yaw_dd, *env)
+                tilt, tilt_d, tilt_dd = _modulate(tilt, tilt_d, tilt_dd, *env)
             (K1, K11), (K2, K22) = self._rodrigues  # rotation about u by a: I + sin a S(u) + (1 - cos a) S(u)^2
             r_yaw = self._eye + np.sin(yaw)[:, None, None] * K1 + (1 - np.cos(yaw))[:, None, None] * K11
             r_tilt = self._eye + np.sin(tilt)[:, None, None] * K2 + (1 - np.cos(tilt))[:, None, None] * K22

@@ -9,6 +9,12 @@ horizontal axis through the leader's grasp point perpendicular to the leader-to-
 a second rotation axis, so that S(omega)^T S(omega) summed over the window has full rank and
 rho_z becomes observable (the seed's yaw-only manoeuvre cannot excite it; eq. 18 errata).
 Both swings return to zero at t = pe_duration when f * pe_duration is an integer (1 by default).
+The swings start at their peak rate (yaw rate A 2 pi f at t = 0, from rest) and stop with a jump
+of the rate back to 0; a `SmoothSwingSpec` mission (`pe_ramp` T_r > 0 s, `with_excitation(...,
+"smooth")`) multiplies both by the envelope e(t) = s(t / T_r) rising and s((pe_duration - t) / T_r)
+falling, s(x) = 10 x^3 - 15 x^4 + 6 x^5 (zero rate and acceleration at both ends): the rates and
+accelerations start and end at 0. The default (no ramp) is unchanged bit for bit; the published
+tables were flown without the ramp.
 
 Phase 2, transport (t >= pe_duration): eq. 39 - the payload frame's origin moves from `start` at
 `speed` m/s along each axis, each axis stopping at the goal; attitude level with yaw 0.
@@ -19,13 +25,77 @@ Phase 2, transport (t >= pe_duration): eq. 39 - the payload frame's origin moves
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from coop_aerial_env.sim.rotations import skew
-from coop_aerial_env.sim.scenario import Scenario
+from coop_aerial_env.sim.scenario import MissionSpec, Scenario, load_scenario
 
 PHASE_PE, PHASE_TRANSPORT = 0, 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SmoothSwingSpec(MissionSpec):
+    """A `MissionSpec` whose PE swings are ramped in and out (module docstring): pe_ramp, s, the
+    envelope's ramp time T_r (0 < T_r <= pe_duration / 2)."""
+
+    pe_ramp: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.pe_ramp) and 0.0 < self.pe_ramp <= self.pe_duration / 2):
+            raise ValueError(f"pe_ramp must be in (0, pe_duration / 2 = {self.pe_duration / 2:g}] s, "
+                             f"currently {self.pe_ramp!r}")
+
+
+# Named excitation manoeuvres (`with_excitation`; docs/generalisation.md measures them): the
+# mission fields each one changes. "default" is the scenario's own mission, unchanged.
+# "tilt" adds the horizontal-axis swing (15 deg at 2 f) to the yaw swing: the thrust flies it (the
+# yaw swing rides on the rotors' drag torques alone), and it adds angular-rate excitation the yaw
+# swing cannot give (baselines/generalisation.py's Cramer-Rao floors).
+EXCITATIONS = {
+    "default": {},
+    "smooth": {"pe_ramp": 1.0},
+    "tilt": {"pe_tilt_amplitude": math.radians(15.0)},
+}
+
+
+def with_excitation(scenario, name: str) -> Scenario:
+    """`scenario` (a name, a TOML path or a Scenario) with the excitation manoeuvre `name` (one of
+    `EXCITATIONS`); "default" returns the loaded scenario unchanged. A manoeuvre with `pe_ramp`
+    flies as a `SmoothSwingSpec`."""
+    if name not in EXCITATIONS:
+        raise ValueError(f"excitation must be one of {tuple(EXCITATIONS)}, got {name!r}")
+    scen = load_scenario(scenario)
+    changes = dict(EXCITATIONS[name])
+    if not changes:
+        return scen
+    ramp = changes.pop("pe_ramp", None)
+    mission = dataclasses.replace(scen.mission, **changes)
+    if ramp is not None:
+        fields = {f.name: getattr(mission, f.name) for f in dataclasses.fields(MissionSpec)}
+        mission = SmoothSwingSpec(**fields, pe_ramp=float(ramp))
+    return load_scenario(dataclasses.replace(scen, mission=mission))
+
+
+def swing_envelope(t, duration: float, ramp: float):
+    """(e, de/dt, d2e/dt2) of the PE swings' envelope at times t (s, array or float) for a phase of
+    `duration` s and ramp time `ramp` s (module docstring); 1, 0, 0 between the ramps."""
+    t = np.asarray(t, dtype=float)
+    up, down = t < ramp, t > duration - ramp
+    x = np.where(up, t / ramp, np.where(down, (duration - t) / ramp, 1.0))
+    x = np.clip(x, 0.0, 1.0)
+    sign = np.where(down & ~up, -1.0, 1.0)   # d/dt of s((T - t)/T_r) = -s'/T_r
+    ramping = up | down
+    e = np.where(ramping, x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x), 1.0)
+    de = np.where(ramping, sign * 30.0 * x * x * (1.0 - x) ** 2 / ramp, 0.0)
+    dde = np.where(ramping, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (ramp * ramp), 0.0)
+    return e, de, dde
+
+
+def _modulate(y, yd, ydd, e, de, dde):
+    """The swing y(t) (with its rates) times the envelope e(t): (e y, e' y + e y', ...)."""
+    return e * y, de * y + e * yd, dde * y + 2.0 * de * yd + e * ydd
 
 
 @dataclasses.dataclass
@@ -71,6 +141,7 @@ class Mission:
         delta = self.goal - self.start
         self._direction = np.sign(delta)
         self._axis_time = np.abs(delta) / m.speed  # s after the PE phase at which each axis arrives
+        self.pe_ramp = float(getattr(m, "pe_ramp", 0.0))  # SmoothSwingSpec: the swings' ramp time, s
 
     def at(self, t: float) -> PayloadReference:
         m = self.scenario.mission
@@ -81,6 +152,10 @@ class Mission:
             tilt, tilt_d, tilt_dd = (m.pe_tilt_amplitude * np.sin(2 * w * t),
                                      2 * w * m.pe_tilt_amplitude * np.cos(2 * w * t),
                                      -4 * w * w * m.pe_tilt_amplitude * np.sin(2 * w * t))
+            if self.pe_ramp > 0.0:  # SmoothSwingSpec: both swings ramped in and out
+                env = swing_envelope(t, m.pe_duration, self.pe_ramp)
+                yaw, yaw_d, yaw_dd = (float(v) for v in _modulate(yaw, yaw_d, yaw_dd, *env))
+                tilt, tilt_d, tilt_dd = (float(v) for v in _modulate(tilt, tilt_d, tilt_dd, *env))
             ez = np.array([0.0, 0.0, 1.0])
             r_yaw = _axis_rotation(ez, yaw)
             rot = r_yaw @ _axis_rotation(self.tilt_axis, tilt)
