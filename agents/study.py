@@ -130,10 +130,11 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     from agents.policy import ObsNorm
     from agents.train import train_main
     from baselines.evaluation.policies import load_sb3_model
+    from coop_aerial_env.sim.scenario import load_scenario
 
     spec = spec_of(condition, scenario)
-    out = Path(out_root) / scenario / condition / f"seed_{seed}"
-    m = 2 if scenario == "two_bar" else 3
+    out = Path(out_root) / Path(scenario).stem / condition / f"seed_{seed}"
+    m = len(load_scenario(scenario).payload.grasp_points)  # agents per team
     timesteps = int(team_steps) * m
     per_rollout = n_teams * m * n_steps
     ck_every = max(per_rollout, (timesteps // n_curve) // per_rollout * per_rollout)
@@ -171,7 +172,7 @@ def baseline_reference(scenario: str, eval_episodes: int, out_root) -> Path:
     spec = spec_of("plain", scenario)
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     recs = evaluate_batched(None, None, spec, seeds, zero_residual=True)
-    path = Path(out_root) / scenario / "baseline.json"
+    path = Path(out_root) / Path(scenario).stem / "baseline.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"scenario": scenario, "eval_seeds": seeds, "episodes": recs}, indent=1))
     return path
@@ -217,6 +218,7 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     the Markdown."""
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
+    scenario = Path(scenario).stem
     runs = load_runs(runs_root, scenario)
     if not runs:
         raise ValueError(f"no runs in {Path(runs_root, scenario)} (no */seed_*/study.json)")

@@ -1,0 +1,60 @@
+"""The learning study's pieces (agents/study.py): its statistics, its batched evaluation against the
+ground truth (checked against the evaluation's own episode records), and a tiny run + report."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import study  # noqa: E402
+
+SHORT = str(Path(__file__).parent / "data" / "short_hover.toml")  # the two_bar payload, 2 s episodes
+
+
+def test_probability_of_improvement():
+    assert study.probability_of_improvement([3, 4], [1, 2]) == 1.0
+    assert study.probability_of_improvement([1, 2], [3, 4]) == 0.0
+    assert study.probability_of_improvement([1, 3], [2, 2]) == 0.5  # one win, one loss per pair
+    assert study.probability_of_improvement([2], [2]) == 0.5  # a tie counts half
+    lo, hi = study.bootstrap_poi([1.0, 2.0, 3.0, 4.0], [1.5, 2.5, 3.5, 0.5])
+    p = study.probability_of_improvement([1.0, 2.0, 3.0, 4.0], [1.5, 2.5, 3.5, 0.5])
+    assert 0.0 <= lo <= p <= hi <= 1.0 and hi > lo
+
+
+def test_zero_residual_equals_the_evaluations_baseline_records():
+    """The zero residual on the batched research loop is the `paper` baseline: its per-seed return,
+    final error and tracking RMSE (from the simulator's ground truth) equal the evaluation's records
+    of the baseline flown by `run_episode` on the single env with the same seeds."""
+    from baselines.evaluation.runner import EvalConfig, fly_chunk
+
+    recs = study.evaluate_batched(None, None, study.spec_of("plain", SHORT), [3, 4], zero_residual=True)
+    ref = fly_chunk(EvalConfig(scenario=SHORT, policy="paper", episodes=2, seed=3), 1, [0, 1])
+    assert [r["seed"] for r in recs] == [3, 4] and all(r["steps"] == 240 for r in recs)
+    for r, e in zip(recs, ref):
+        assert r["crash"] is None and r["success"] == e.success
+        assert r["final_error"] == pytest.approx(e.final_error, rel=1e-9, abs=1e-12)
+        assert r["tracking_rmse"] == pytest.approx(e.tracking_rmse, rel=1e-9, abs=1e-12)
+        assert r["return"] == pytest.approx(e.return_, rel=1e-7)  # the VecEnv's rewards are float32 (SB3)
+
+
+def test_a_tiny_run_and_its_report(tmp_path):
+    """One run of a few hundred team steps: checkpoints evaluated, study.json written; the report
+    aggregates it into the table, the curves PNG and the marl-eval JSON."""
+    out = study.run("estimates", 0, 768, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64,
+                    batch_size=128, n_curve=2, eval_episodes=2)
+    r = json.loads((out / "study.json").read_text())
+    assert r["condition"] == "estimates" and r["eval_seeds"] == [study.EVAL_SEED, study.EVAL_SEED + 1]
+    assert [p["team_steps"] for p in r["curve"]] == [384, 768]  # a checkpoint every 3 rollouts of 2 x 2 x 64 slot steps
+    assert all(len(p["episodes"]) == 2 and all(np.isfinite(e["final_error"]) for e in p["episodes"])
+               for p in r["curve"])
+    md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
+    assert "| estimates | 1 (0) | 768 |" in md
+    assert (tmp_path / "docs" / "curves_short_hover.png").stat().st_size > 1000
+    marl = json.loads((tmp_path / "docs" / "marl_eval_short_hover.json").read_text())
+    run0 = marl["short_hover"]["coop_aerial_residual"]["estimates"]["seed_0"]
+    assert run0["step_count"] == [384, 768] and len(run0["step_1"]["return"]) == 2
+    with pytest.raises(ValueError, match="no runs"):
+        study.report(tmp_path / "nothing", tmp_path / "docs2", scenario=SHORT)
