@@ -167,8 +167,7 @@ def test_marl_eval_export_follows_its_raw_data_format(board, tmp_path):
         assert list(algos) == [n for n, e in board["entries"].items() if src in e["tasks"]]
         for algo, runs in algos.items():
             e = board["entries"][algo]
-            seeds = e.get("training_seeds")
-            assert list(runs) == ([f"seed_{seeds[0]}"] if seeds else ["run_0"]), algo
+            assert list(runs) == ["run_0"], algo                   # one evaluation of one checkpoint
             run_counts.add(len(runs))
             for steps in runs.values():
                 assert list(steps)[-1] == "absolute_metrics"             # marl-eval reads the last step as it
@@ -189,6 +188,28 @@ def test_marl_eval_export_follows_its_raw_data_format(board, tmp_path):
     # what marl-eval's DiagnoseData checks: the same metrics, runs and steps everywhere
     assert metric_sets == {tuple(sorted(leaderboard.MARL_EVAL_METRICS))}
     assert len(run_counts) == 1 and len(step_counts) == 1
+
+
+def test_marl_eval_export_reads_in_marl_eval(board):
+    """marl-eval's own checks and processing, where it is importable (not a project dependency:
+    `pip install --no-deps --target DIR id-marl-eval colorama`, then PYTHONPATH=DIR)."""
+    pytest.importorskip("marl_eval", reason="marl-eval (id-marl-eval) is not installed")
+    from marl_eval.utils import data_processing_utils as dpu
+    from marl_eval.utils.diagnose_data_errors import DiagnoseData
+
+    raw, _ = leaderboard.marl_eval_export(board)
+    checks = DiagnoseData(json.loads(json.dumps(raw))).check_data()["coop_aerial"]
+    assert all(checks.values()), checks
+    proc = dpu.data_process_pipeline(raw_data=json.loads(json.dumps(raw)), metrics_to_normalize=["return"])
+    assert "extra" in proc, "marl-eval's pipeline refused the export"
+    by_metric, _ = dpu.create_matrices_for_rliable(data_dictionary=proc, environment_name="coop_aerial",
+                                                   metrics_to_normalize=["return"])
+    tasks = board["task_set"]["tasks"]
+    success = by_metric["mean_success_rate"]
+    assert set(success) == set(board["entries"])
+    for n, m in success.items():
+        assert m.shape == (1, len(tasks))
+        assert m[0].tolist() == [board["entries"][n]["tasks"][t]["success_rate"] for t in tasks], n
 
 
 def test_marl_eval_export_lists_the_episodes_where_the_row_has_them(board):

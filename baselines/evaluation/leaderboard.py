@@ -505,8 +505,11 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
     tracking_rmse [m] list the episodes' values where the row has `per_episode`, else the one mean
     over the task's episodes; success_rate and crash_rate one value each (a rate over the episodes,
     as marl-eval's win rate). The estimator errors are left out (only some entries have them).
-    Runs: a learned entry's run is named `seed_<training seed>`, another entry's `run_0` (one
-    evaluation each). The leaderboard evaluates the final checkpoint only, so each run has one
+    Runs: `run_<k>`, k the index in the entry's `training_seeds` (marl-eval's
+    create_matrices_for_rliable reads every algorithm under the first one's run names, so they
+    cannot carry the seed); a leaderboard row is one evaluation of one checkpoint, so every entry
+    has one run, `run_0` (its training seed: `training_seeds[0]` in leaderboard.json). The
+    leaderboard evaluates the final checkpoint only, so each run has one
     logging step `step_0` (step_count: its training timesteps, 0 if untrained; marl-eval's pipeline
     needs at least one) holding the same values as `absolute_metrics`. notes: what a marl-eval user
     should know (entries missing from some tasks: marl-eval's aggregation needs all on all)."""
@@ -536,11 +539,9 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
 
             metrics = {"return": values("return"), "success_rate": [float(r["success_rate"])],
                        "tracking_rmse": values("tracking_rmse"), "crash_rate": values("crash_rate")}
-            seeds = e.get("training_seeds") or []
-            run = "seed_" + "_".join(str(s) for s in seeds) if seeds else "run_0"
-            steps = e.get("training_timesteps") if seeds else 0
-            algos[name] = {run: {"step_0": {"step_count": int(steps or 0), **metrics},
-                                 "absolute_metrics": {k: list(v) for k, v in metrics.items()}}}
+            steps = e.get("training_timesteps") if e.get("training_seeds") else 0
+            algos[name] = {"run_0": {"step_0": {"step_count": int(steps or 0), **metrics},
+                                     "absolute_metrics": {k: list(v) for k, v in metrics.items()}}}
         data[env_name][marl_eval_task(task)] = algos
     for name, e in entries.items():
         missing = [t for t in tasks if t not in e["tasks"]]
