@@ -262,7 +262,10 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
         poi.append(f"| {a} vs {b} | " + " | ".join(cells) + " |")
     cpu_h = sum(r["train"]["cpu_s"] + r["eval"]["cpu_s"] for c in conds for r in runs[c]) / 3600
     png = docs / f"curves_{scenario}.png"
-    _plot_curves(runs, conds, base, png)
+    curves = {c: [training_curve(Path(runs_root, scenario, c, f"seed_{r['seed']}"),
+                                 r["curve"][-1]["timesteps"] // r["curve"][-1]["team_steps"]) for r in runs[c]]
+              for c in conds}
+    _plot_curves(runs, conds, base, png, curves)
     marl = {scenario: {"coop_aerial_residual": {
         c: {f"seed_{r['seed']}": {"step_count": [p["team_steps"] for p in r["curve"]],
                                   "absolute_metrics": {name: [score(r["curve"][-1]["episodes"], name)]
@@ -274,7 +277,7 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
             for r in runs[c]} for c in conds}}}
     (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl, indent=1))
     (docs / f"summary_{scenario}.json").write_text(json.dumps(
-        {"final": final, "probability_of_improvement": poi_json, "cpu_hours": cpu_h,
+        {"final": final, "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
          "baseline": base["episodes"] if base else None}, indent=1))
     md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", f"![learning curves]({png.name})", "",
                     f"CPU hours spent (training + evaluation, all runs of {scenario}): {cpu_h:.2f}.", ""])
@@ -282,7 +285,25 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     return md
 
 
-def _plot_curves(runs, conds, base, png) -> None:
+def training_curve(run_dir, m: int) -> list:
+    """[(team steps, mean team return of the last 100 training episodes)] from SB3's progress.csv of a
+    run (stochastic actions, the episodes that ended by then; rows before the first ended episode
+    have none)."""
+    import csv
+
+    path = Path(run_dir) / "progress.csv"
+    if not path.is_file():
+        return []
+    out = []
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            r = row.get("rollout/ep_rew_mean")
+            if r not in (None, ""):
+                out.append((int(float(row["time/total_timesteps"])) // m, float(r)))
+    return out
+
+
+def _plot_curves(runs, conds, base, png, curves) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -290,22 +311,35 @@ def _plot_curves(runs, conds, base, png) -> None:
 
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.2 * len(METRICS), 3.4))
-    for ax, (name, label, _) in zip(axes, METRICS):
-        for c in conds:
-            n_points = min(len(r["curve"]) for r in runs[c])
-            xs = [runs[c][0]["curve"][i]["team_steps"] for i in range(n_points)]
-            vals = [[score(r["curve"][i]["episodes"], name) for r in runs[c]] for i in range(n_points)]
-            mid = [iqm(v) for v in vals]
-            ci = np.array([bootstrap_ci(v, iqm) for v in vals])
-            ax.plot(xs, mid, marker="o", label=f"{c} ({len(runs[c])} seeds)")
-            ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
+    fig, axes = plt.subplots(1, 1 + len(METRICS), figsize=(4.0 * (1 + len(METRICS)), 3.4))
+    ax = axes[0]
+    for c in conds:
+        runs_c = [np.asarray(cv) for cv in curves[c] if len(cv)]
+        if not runs_c:
+            continue
+        n = min(len(cv) for cv in runs_c)
+        xs = runs_c[0][:n, 0]
+        vals = np.array([cv[:n, 1] for cv in runs_c])
+        mid = [iqm(v) for v in vals.T]
+        ci = np.array([bootstrap_ci(v, iqm, n_resamples=500) for v in vals.T])
+        ax.plot(xs, mid, label=f"{c} ({len(runs_c)} seeds)")
+        ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
+    ax.set_xlabel("team steps")
+    ax.set_title("training return (last 100 episodes)\nIQM over seeds, 95 % CI", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    for ax, (name, label, _) in zip(axes[1:], METRICS):
+        for i, c in enumerate(conds):
+            v = [score(r["curve"][-1]["episodes"], name) for r in runs[c]]
+            lo, hi = bootstrap_ci(v, iqm)
+            ax.scatter(np.full(len(v), i) + np.linspace(-0.12, 0.12, len(v)), v, s=14, alpha=0.7)
+            ax.errorbar([i + 0.3], [iqm(v)], yerr=[[iqm(v) - lo], [hi - iqm(v)]], fmt="s", color="k", ms=4, capsize=3)
         if base is not None:
             ax.axhline(score(base["episodes"], name), color="k", ls="--", lw=1, label="zero residual")
-        ax.set_xlabel("team steps")
-        ax.set_title(f"{label}: IQM, 95 % CI")
+            ax.legend(fontsize=7)
+        ax.set_xticks(range(len(conds)), conds, fontsize=8)
+        ax.set_title(f"final {label}\nper training seed; IQM, 95 % CI", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)

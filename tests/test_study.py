@@ -56,5 +56,8 @@ def test_a_tiny_run_and_its_report(tmp_path):
     marl = json.loads((tmp_path / "docs" / "marl_eval_short_hover.json").read_text())
     run0 = marl["short_hover"]["coop_aerial_residual"]["estimates"]["seed_0"]
     assert run0["step_count"] == [384, 768] and len(run0["step_1"]["return"]) == 2
+    summary = json.loads((tmp_path / "docs" / "summary_short_hover.json").read_text())
+    curve = summary["training_curves"]["estimates"][0]  # 240-step episodes end within the run
+    assert curve and all(0 < t <= 768 and np.isfinite(r) for t, r in curve)
     with pytest.raises(ValueError, match="no runs"):
         study.report(tmp_path / "nothing", tmp_path / "docs2", scenario=SHORT)
