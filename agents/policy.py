@@ -67,14 +67,19 @@ def model_dir_of(path) -> Path:
     return p.parent if p.suffix == ".zip" else p
 
 
-def read_meta(path) -> dict:
-    d = model_dir_of(path)
-    f = d / SPEC_FILE
+def read_meta(path, fmt: str = FORMAT, what: str = "a coop-aerial SB3 checkpoint directory",
+              zip_form: bool = True) -> dict:
+    """The `coop_aerial.json` of a checkpoint folder, checked to be of format `fmt`. path: the
+    folder, or with `zip_form` also `DIR/<name>.zip` (`model_dir_of`). ValueError naming the folder
+    and `what` it is not (no such file), or the file and its format. `agents.rllib_policy.read_meta`
+    is this with the RLlib route's format, for its output folder itself (no zip form)."""
+    d = model_dir_of(path) if zip_form else path
+    f = Path(d) / SPEC_FILE
     if not f.is_file():
-        raise ValueError(f"{d}: no {SPEC_FILE} (not a coop-aerial SB3 checkpoint directory)")
+        raise ValueError(f"{d}: no {SPEC_FILE} (not {what})")
     meta = json.loads(f.read_text())
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{f}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("format") != fmt:
+        raise ValueError(f"{f}: format {meta.get('format')!r}, expected {fmt!r}")
     return meta
 
 

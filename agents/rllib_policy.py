@@ -21,12 +21,12 @@ observation (no connector), so there is no normaliser to load.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from agents.policy import TrainedPolicy, SPEC_FILE
+from agents.policy import TrainedPolicy
+from agents.policy import read_meta as _read_meta
 from coop_aerial_env.wrappers import EnvSpec
 
 FORMAT = "coop_aerial_rllib/1"
@@ -38,13 +38,8 @@ __all__ = ["FORMAT", "POLICY_ID", "CHECKPOINT_DIR", "ModuleActor", "RLlibTrained
 
 
 def read_meta(path) -> dict:
-    f = Path(path) / SPEC_FILE
-    if not f.is_file():
-        raise ValueError(f"{path}: no {SPEC_FILE} (not a `coop-aerial train --framework rllib` output folder)")
-    meta = json.loads(f.read_text())
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{f}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    return meta
+    """The output folder's `coop_aerial.json`, of this route's format (`agents.policy.read_meta`)."""
+    return _read_meta(path, FORMAT, "a `coop-aerial train --framework rllib` output folder", zip_form=False)
 
 
 def module_path(checkpoint, policy_id: str = POLICY_ID) -> Path:
