@@ -33,6 +33,12 @@ with s + k, bit for bit; later episodes continue each team's own generator.
     venv = BatchedSharedPolicyVecEnv(n_teams=8, scenario="two_bar", noise="paper")   # 16 slots
     venv = BatchedSharedPolicyVecEnv.from_spec(EnvSpec(scenario="two_bar"), n_teams=8)   # coop-aerial train
 
+`central_state=True` (MAPPO's centralised critic, `agents/mappo.py`) appends the team's global
+noise-free `state()` (16 N + 13, `envs/vector.py`) to every slot after the one-hot: `local_dim`
+entries are the agent's own, the last `state_dim` the team's (at an episode end, the terminal
+observation carries the ending state, `infos["final_state"]`). The actor of `mappo.CentralCriticPolicy`
+masks the state out; only the critic reads it.
+
 `vector_infos` holds the vector env's infos of the last step (a dict of arrays over the K teams:
 the ground truth with `infos="full"`, `final_info` of the teams that ended).
 
@@ -73,7 +79,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
     """K teams x N agent slots of one vector env as an SB3 VecEnv (module docstring)."""
 
     def __init__(self, vector_env=None, *, n_teams: int | None = None, agent_index: bool = True,
-                 seed: int | None = None, **kwargs):
+                 seed: int | None = None, central_state: bool = False, **kwargs):
         if vector_env is None:
             import coop_aerial_env
 
@@ -98,7 +104,10 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         a = vector_env.single_action_space.shape[1]
         self.agent_index = bool(agent_index)
         self._one_hot = np.broadcast_to(np.eye(self.m), (self.n_teams, self.m, self.m))
-        obs_space = spaces.Box(-np.inf, np.inf, (d + (self.m if self.agent_index else 0),), dtype=np.float32)
+        self.central_state = bool(central_state)
+        self.local_dim = d + (self.m if self.agent_index else 0)  # what an actor may see
+        self.state_dim = 16 * int(vector_env.n_agents) + 13 if self.central_state else 0  # envs/vector.py state()
+        obs_space = spaces.Box(-np.inf, np.inf, (self.local_dim + self.state_dim,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (a,), dtype=np.float32)
         super().__init__(self.n_teams * self.m, obs_space, act_space)
         self._team_seed = seed
@@ -110,7 +119,8 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self.vector_infos = None
 
     @classmethod
-    def from_spec(cls, spec, n_teams: int, seed: int | None = None, **kwargs) -> "BatchedSharedPolicyVecEnv":
+    def from_spec(cls, spec, n_teams: int, seed: int | None = None, central_state: bool = False,
+                  **kwargs) -> "BatchedSharedPolicyVecEnv":
         """The batched form of `SharedPolicyVecEnv(spec, n_teams, seed=seed)` (`agents/sb3_adaptor.py`):
         the same observations, rewards and episode ends for the same actions, the observation and
         residual wrappers included (`EnvSpec.make_vector`, the batched wrappers of
@@ -126,7 +136,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         vector_env = dataclasses.replace(spec, num_envs=int(n_teams), agent_index=False).make_vector(
             autoreset_mode="same_step", **kwargs)
         try:
-            return cls(vector_env, agent_index=spec.agent_index, seed=seed)
+            return cls(vector_env, agent_index=spec.agent_index, seed=seed, central_state=central_state)
         except Exception:
             vector_env.close()
             raise
@@ -140,7 +150,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self._mask = np.asarray(infos["agent_mask"], dtype=bool).copy()
         self._ret[:], self._len[:], self._t0[:] = 0.0, 0, time.time()
         self.reset_infos = [{"present": bool(p)} for p in self._mask.ravel()]
-        return self._slots(obs, self._mask)
+        return self._slots(obs, self._mask, self._state())
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
@@ -161,13 +171,19 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         terminated, truncated = terms.any(axis=1), truncs.any(axis=1)
         ended = terminated | truncated
         self._mask = np.asarray(infos["agent_mask"], dtype=bool).copy()  # after the same-step resets
-        slot_obs = self._slots(obs, self._mask)
+        slot_obs = self._slots(obs, self._mask, self._state())
         slot_rew = np.where(acted, rewards, 0.0).astype(np.float32).reshape(self.num_envs)
         time_limit = truncated & ~terminated
         slot_infos = [{"TimeLimit.truncated": bool(time_limit[k]), "present": bool(acted[k, j])}
                       for k in range(self.n_teams) for j in range(self.m)]
         if ended.any():
-            final_obs = self._slots(infos["final_obs"], acted)
+            final_state = None
+            if self.central_state:
+                if "final_state" not in infos:
+                    raise RuntimeError("central_state needs the vector env's infos['final_state'] (the in-process "
+                                       "vector env, num_workers=1)")
+                final_state = infos["final_state"]
+            final_obs = self._slots(infos["final_obs"], acted, final_state)
             codes = infos["final_info"]["crash_code"]
             now = time.time()
             for k in np.flatnonzero(ended):
@@ -218,11 +234,18 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         return 0.0
 
     # ------------------------------------------------------------ internals
-    def _slots(self, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """(K, N, D) observations -> (K N, D') float32 slots (the one-hot appended; absent agents zero)."""
+    def _state(self):
+        return self.vector_env.state() if self.central_state else None
+
+    def _slots(self, obs: np.ndarray, mask: np.ndarray, state=None) -> np.ndarray:
+        """(K, N, D) observations -> (K N, D') float32 slots (the one-hot appended, then with
+        central_state the team's (K, S) state; absent agents zero)."""
         obs = np.asarray(obs)
         if self.agent_index:
             obs = np.concatenate([obs.astype(np.float64, copy=False), self._one_hot], axis=2)
+        if self.central_state:
+            st = np.broadcast_to(np.asarray(state, dtype=np.float64)[:, None, :], (self.n_teams, self.m, self.state_dim))
+            obs = np.concatenate([obs.astype(np.float64, copy=False), st], axis=2)
         out = obs.astype(np.float32)
         if not mask.all():
             out[~mask] = 0.0

@@ -63,7 +63,7 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False) -> l
     try:
         k, m = vec.n_teams, vec.m
         inner = vec.vector_env
-        mission = Mission(inner.unwrapped.scenario)
+        mission = Mission(getattr(inner, "unwrapped", inner).scenario)
         obs = vec.reset()
         live = np.ones(k, dtype=bool)
         ret, steps = np.zeros(k), np.zeros(k, dtype=np.int64)

@@ -95,9 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--log-std-init", type=float, default=-1.0, help="initial log std of the Gaussian policy")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--central-critic", action="store_true",
+                   help="MAPPO: the critic reads the team's global state() beside the agent's observation, the "
+                        "actor only the agent's own (sb3: PPO on the batched route, agents/mappo.py; rllib: "
+                        "agents/rllib_module.py)")
     r = p.add_argument_group("--framework rllib only (agents/rllib_train.py)")
-    r.add_argument("--central-critic", action="store_true",
-                   help="the critic reads the team's global state() beside the agent's observation")
     r.add_argument("--env-runners", type=int, default=0,
                    help="RLlib env-runner actors sampling on the Ray instance (default 0: sample in this process); "
                         "--n-envs envs each")
@@ -215,7 +217,13 @@ def _callbacks(args, spec, out: Path, vec_norm):
             if self.eval_env is None:
                 self.eval_env = spec.make()
             seeds = range(args.eval_seed, args.eval_seed + args.eval_episodes)
-            res = evaluate(self.model, norm_of(), spec, seeds, self.eval_env)
+            policy = None
+            if args.central_critic:  # the actor on the per-team env: the state entries it masks out are zeros
+                from agents.mappo import LocalActorPolicy
+                from agents.policy import WrappedEnvPolicy
+
+                policy = LocalActorPolicy(WrappedEnvPolicy(None, True, self.model, norm_of()), vec_norm.venv.state_dim)
+            res = evaluate(self.model, norm_of(), spec, seeds, self.eval_env, policy=policy)
             self.last, self.last_t = res, t
             for k, v in res.items():
                 self.logger.record(f"eval/{k}", v)
@@ -275,8 +283,13 @@ def check_args(args) -> EnvSpec:
 
         check_rllib_args(args)
     else:
-        if args.central_critic or args.env_runners or args.address:
-            raise ValueError("--central-critic, --env-runners and --address belong to --framework rllib")
+        if args.env_runners or args.address:
+            raise ValueError("--env-runners and --address belong to --framework rllib")
+        if args.central_critic and args.algo != "ppo":
+            raise ValueError(f"--central-critic is MAPPO (PPO with a centralised critic), not --algo {args.algo}")
+        if args.central_critic and (args.batched == "no" or args.subproc == "yes"):
+            raise ValueError("--central-critic reads the batched env's state(): it needs the batched route, "
+                             "not --batched no / --subproc yes")
         require_extra("rl", ("torch", "stable_baselines3", "tqdm", "tensorboard"), "coop-aerial train")
     spec = spec_from_args(args)
     if args.batched == "yes" and args.framework == "sb3":
@@ -341,13 +354,22 @@ def train_main(argv=None) -> int:
         from agents.sb3_vector import BatchedSharedPolicyVecEnv
 
         subproc = False
-        venv = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=args.n_envs, seed=args.seed)
+        venv = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=args.n_envs, seed=args.seed,
+                                                   central_state=args.central_critic)
+    elif args.central_critic:
+        raise ValueError(f"--central-critic needs the batched route; this configuration has none: {route}")
     else:
         subproc = args.n_envs > 1 if args.subproc == "auto" else args.subproc == "yes"
         venv = SharedPolicyVecEnv(spec, n_envs=args.n_envs, subproc=subproc, seed=args.seed)
     vec = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
     policy_kwargs = dict(net_arch=[64, 64], log_std_init=args.log_std_init)
-    if args.algo == "ppo":
+    if args.algo == "ppo" and args.central_critic:
+        from agents.mappo import CentralCriticPolicy, mappo_policy_kwargs
+
+        model = PPO(CentralCriticPolicy, vec, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=5,
+                    learning_rate=args.lr, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+                    policy_kwargs=mappo_policy_kwargs(venv, **policy_kwargs), seed=args.seed, device="cpu", verbose=0)
+    elif args.algo == "ppo":
         model = PPO("MlpPolicy", vec, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=5,
                     learning_rate=args.lr, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
                     policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)
@@ -359,7 +381,8 @@ def train_main(argv=None) -> int:
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     meta = {"format": FORMAT, "algo": args.algo, "env": spec.to_dict(), "seed": args.seed,
             "timesteps": args.timesteps, "n_envs": args.n_envs, "subproc": subproc, "batched": batched,
-            "slots_per_team": venv.m,
+            "slots_per_team": venv.m, "central_critic": bool(args.central_critic),
+            "state_dim": int(getattr(venv, "state_dim", 0)),
             "argv": list(argv) if argv is not None else None}
     (out / SPEC_FILE).write_text(json.dumps(meta, indent=2))
     cb, norm_of = _callbacks(args, spec, out, vec)

@@ -31,7 +31,8 @@ path then drifts from the single env's at the 200-iteration solver's tolerance (
   truncated.
 - `"same_step"`: the ending step resets the team at once and returns its first observation;
   `infos["final_obs"]` (K, N, D) and `infos["final_info"]` hold the last observation and infos,
-  `infos["_final_obs"]` (K,) marks the teams that ended.
+  `infos["_final_obs"]` (K,) marks the teams that ended; `infos["final_state"]` (K, 16 N + 13)
+  their last `state()` (zero rows for the others).
 - `"disabled"`: no reset; reset ended teams with `reset(options={"reset_mask": mask})` (K,) bool.
   Stepping an ended team raises.
 A team's later episodes continue its own generator, as the single env's `reset()` without a seed.
@@ -217,12 +218,15 @@ class CoopAerialVectorEnv:
         if self.autoreset_mode == "same_step" and ended.any():
             final_obs = self._obs(out.observations)
             final_obs[~ended] = 0
+            final_state = core.global_state()  # the ending teams' last state(), for centralised critics
+            final_state[~ended] = 0
             final_info = infos
             self._draw_teams(np.flatnonzero(ended))
             after = core.reset(np.flatnonzero(ended))
             obs, infos = self._obs(after.observations), self._infos(after)
             infos["final_obs"], infos["_final_obs"] = final_obs, ended
             infos["final_info"], infos["_final_info"] = final_info, ended
+            infos["final_state"] = final_state
             return obs, *self._results(out, infos)[1:]
         self._ended = ended
         return self._results(out, infos)
