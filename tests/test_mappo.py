@@ -11,7 +11,6 @@ pytest.importorskip("stable_baselines3")
 
 import coop_aerial_env  # noqa: E402
 from agents.sb3_vector import BatchedSharedPolicyVecEnv  # noqa: E402
-from coop_aerial_env.wrappers import EnvSpec  # noqa: E402
 
 SHORT = str(Path(__file__).parent / "data" / "short_hover.toml")
 
