@@ -132,7 +132,13 @@ class TrainedPolicy:
 
     def __init__(self, env, path, deterministic: bool = True):
         self.model, self.norm, self.spec, self.meta = load_model(path)
-        self._setup(env, path, WrappedEnvPolicy(path, deterministic, self.model, self.norm), self.norm.mean.shape[0])
+        inner = WrappedEnvPolicy(path, deterministic, self.model, self.norm)
+        state_dim = int(self.meta.get("state_dim", 0)) if self.meta.get("central_critic") else 0
+        if state_dim:  # MAPPO (agents/mappo.py): the actor masks the team state out; zeros stand in for it
+            from agents.mappo import LocalActorPolicy
+
+            inner = LocalActorPolicy(inner, state_dim)
+        self._setup(env, path, inner, self.norm.mean.shape[0] - state_dim)
 
     def _setup(self, env, path, inner, obs_dim: int) -> None:
         """Everything but the model: `inner` acts on the wrapped env's observations of `obs_dim`

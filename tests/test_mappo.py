@@ -85,6 +85,21 @@ def test_train_central_critic_end_to_end(tmp_path):
     model = load_sb3_model(str(out / "model.zip"))
     assert isinstance(model.policy, CentralCriticPolicy) and model.policy.local_dim == model.observation_space.shape[0] - 45
     assert (out / "eval.csv").read_text().count("\n") >= 2
+    # the checkpoint on the bare env (evaluate / leaderboard: sb3:DIR), its estimates and residual rebuilt
+    from agents.policy import TrainedPolicy
+    from coop_aerial_env.envs.transport import CoopAerialParallelEnv
+
+    env = CoopAerialParallelEnv(scenario=SHORT)
+    try:
+        obs, _ = env.reset(seed=0)
+        pol = TrainedPolicy(env, out)
+        pol.reset(0)
+        for _ in range(3):
+            act = pol.act(obs)
+            assert set(act) == set(env.agents) and all(np.all(np.abs(a) <= 1) for a in act.values())
+            obs, *_ = env.step(act)
+    finally:
+        env.close()
     with pytest.raises(ValueError, match="batched"):
         train_main(["--algo", "ppo", "--central-critic", "--batched", "no", "--scenario", SHORT,
                     "--out", str(tmp_path / "x")])
