@@ -82,7 +82,10 @@ CTX = registry.EstimatorContext(n_agents=N, agent_index=0, layout=LAYOUT, omega_
 def test_available_lists_every_required_name_and_filters_by_quantity():
     names = registry.available()
     assert set(REQUIRED) <= set(names)
-    assert len(names) == len(set(names))
+    # every spec keeps its own name (a duplicate in the spec list would silently shadow the first;
+    # `available()` lists the keys of a dict, unique by construction)
+    spec_names = [s.name for s in registry._SPECS]
+    assert len(spec_names) == len(set(spec_names)) and spec_names == names
     for q in registry.QUANTITIES:
         sub = registry.available(q)
         assert sub and all(registry.get(n).quantity == q for n in sub)
@@ -124,7 +127,10 @@ def test_every_method_runs_side_by_side_on_the_same_data():
     for name, e in ests.items():
         assert np.all(np.isfinite(np.asarray(e.estimate, dtype=float))), name
         assert isinstance(e.valid, bool), name
-    assert ests["mass_paper"].estimate == ests["mass_first_order"].estimate  # same input, same law
+    # eq. 29 corrected on the last sample (no smoothing): sum_j f_jz / g, no division by N
+    last_fz = data[-1]["f"][:, 2]
+    assert ests["mass_paper"].estimate == pytest.approx(last_fz.sum() / GRAVITY, rel=1e-12)
+    assert abs(ests["mass_paper"].estimate - MASS) < 4 * 0.2 * np.sqrt(N) / GRAVITY  # 4 sigma of the f_z noise
     assert abs(ests["mass_rls"].estimate - MASS) < 0.05
     assert np.all(np.abs(ests["com_full_wrench"].estimate - COM[:2]) < 0.01)  # LS over samples
     assert np.all(np.abs(np.rad2deg(ests["heading_lsq"].estimate - (GAMMAS - GAMMAS[0]))) < 1.0)
