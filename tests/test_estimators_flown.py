@@ -25,6 +25,7 @@ import pytest
 import coop_aerial_env
 from coop_aerial_env.control.tracking import TeamTracker
 from coop_aerial_env.estimation import registry
+from coop_aerial_env.estimation.payload_params import ComFullWrench
 from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConfig
 from coop_aerial_env.sim.rotations import wrap_angle
 from coop_aerial_env.sim.scenario import load_scenario
@@ -68,12 +69,25 @@ def _fly(scenario, noise="none", seed=1, flight_s=FLIGHT_S, extra=()):
         tracker = TeamTracker(env)
         pipe = EstimationPipeline(env, PipelineConfig.improved(extra=extra))
         pipe.reset(obs)
-        steps = []
+        # the full-wrench COM fit fed with the TRUE grasp wrenches (payload axes) on the very steps
+        # the pipeline feeds its own (transport phase, every agent's payload axes valid, observer
+        # settled): it separates the estimator from the observer's wrench error
+        true_fit = ComFullWrench(env.grasp_points)
+        steps, true_com = [], []
         for _ in range(int(round(flight_s / env.dt))):
             obs, _, term, _, infos = env.step(tracker.act())
             assert not any(term.values()), f"crash: {infos['drone_0'].get('crash')!r}"
-            steps.append((pipe.update(obs), infos["drone_0"]["ground_truth"]))
-        return {"steps": steps, "n": env.n, "dt": env.dt, "pe": env.scenario.mission.pe_duration}
+            est = pipe.update(obs)
+            gt = infos["drone_0"]["ground_truth"]
+            fed = (obs["drone_0"][env.obs_slices["phase"]][1] > 0.5 and est.time >= 1.0
+                   and all(m.axes_valid for m in pipe.messages))
+            if fed:
+                R, w = gt.payload_rotation, gt.grasp_wrench  # world axes -> payload axes: w @ R
+                true_fit.update(w[:, :3] @ R, w[:, 3:] @ R, env.dt)
+            true_com.append(true_fit.estimate)
+            steps.append((est, gt))
+        return {"steps": steps, "n": env.n, "dt": env.dt, "pe": env.scenario.mission.pe_duration,
+                "true_com": true_com}
     finally:
         env.close()
 
@@ -89,6 +103,8 @@ def flown(request):
         err[m] = []
         err[m + "/valid"] = []
     err["com_full_wrench"], err["com_full_wrench/valid"] = [], []
+    err["com_full_wrench/true_wrench"] = [np.abs(c - gt.payload_com_offset[:2]).max()
+                                          for c, (_, gt) in zip(rec["true_com"][k0:], rec["steps"][k0:])]
     for est, gt in rec["steps"][k0:]:
         for i in range(rec["n"]):
             cf = est.methods["com_full_wrench"]
@@ -139,19 +155,31 @@ def test_new_rho_methods_within_5_mm(flown, method):
 
 
 def test_full_wrench_com_within_5_mm(flown):
-    """The full-wrench COM fit (payload axes from the improved preset's rho), noise-free. It is a
-    running least squares of a quasi-static balance, fed from the start of transport: on these
-    10 s flights (5 s of transport) it still carries the end-of-swing transient (the payload's
-    angular acceleration, which the balance omits) on three_triangle and four_point (measured
-    5.9 mm, 37.8 mm and over 5 mm at 9-10 s); on the 25 s paper-noise flights that memory washes
-    out (README/report figures). Expected to fail there (xfail; a pass fails the test, so that a
-    fix shows up)."""
+    """The full-wrench COM fit as the pipeline feeds it (the super-twisting observer's grasp wrenches
+    from the start of transport, payload axes from the improved preset's rho), noise-free. On
+    three_triangle and four_point it misses 5 mm (measured on the tree grasp: 5.0 mm three_triangle,
+    5.9 mm three_triangle with the tilt swing, 37.7 mm four_point, last second of 10 s). The cause
+    is the observer, not the fit (docs/fidelity.md, "com_full_wrench"): during the PE swing the
+    grasp forces change at up to 10-50 N/s, beyond the observer's slew rate S1 = 1.1 L = 2.2 N/s
+    (observers.py, DEFAULT_DERIVATIVE_BOUND), so it enters transport 0.5-6.5 N off and needs ~3 s
+    to catch up, and the fit's growing window keeps those first samples; the same fit fed with the
+    true grasp wrenches on the same steps is within 1 mm (next test). Expected to fail there
+    (strict: a pass fails the test, so that a fix shows up)."""
     assert np.all(flown["com_full_wrench/valid"]), f"{flown['episode']}: com_full_wrench not valid"
     worst = flown["com_full_wrench"].max()
     if not flown["episode"].startswith("two_bar"):
         if worst < COM_TOL:
             pytest.fail(f"{flown['episode']}: now within {1e3 * worst:.2f} mm - remove this xfail")
-        pytest.xfail(f"quasi-static running fit keeps the end-of-swing transient: {1e3 * worst:.1f} mm")
+        pytest.xfail(f"the observer's post-swing lag kept by the growing window: {1e3 * worst:.1f} mm")
+    assert worst < COM_TOL, f"{flown['episode']}: {1e3 * worst:.2f} mm"
+
+
+def test_full_wrench_com_fit_within_5_mm_on_the_true_grasp_wrench(flown):
+    """The estimator alone: fed with the simulator's grasp wrenches on the steps the pipeline feeds
+    (quasi-static: the balance omits the payload's angular acceleration), within 5 mm in every
+    episode (measured 0.06 / 0.04 / 0.31 / 0.73 mm on two_bar, three_triangle, three_triangle with
+    the tilt swing, four_point)."""
+    worst = max(flown["com_full_wrench/true_wrench"])
     assert worst < COM_TOL, f"{flown['episode']}: {1e3 * worst:.2f} mm"
 
 

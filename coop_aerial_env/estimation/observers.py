@@ -12,7 +12,7 @@ coordinates (see `coop_aerial_env.dynamics.robot_model`): q (9,), v (8,) with th
 axes; tau, tau_ext (8,) = [base force (N), base torque (N m), both in base axes at the base origin,
 joint torques (N m)]. `grasp_wrench` (in `grasp_wrench.py`) turns tau_ext_hat into the grasp wrench.
 
-Discretisation (both observers run at the control rate, ~48 Hz by default):
+Discretisation (both observers run at the control rate, the env's `control_hz`: 120 Hz by default):
 
 - `tau_applied` passed to `update` is the generalized force that acted over the interval since the
   previous update (a zero-order hold: the command computed at the previous tick; in `thrust` mode
