@@ -47,11 +47,12 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False) -> list[dict]:
+def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_options=None) -> list[dict]:
     """One deterministic episode per seed of `seeds` (consecutive ints), all teams at once on the
     batched research loop of `spec` (an `EnvSpec`): per seed {seed, return, success, final_error m,
     tracking_rmse m, crash, steps}, scored against the simulator's ground truth. `model` an SB3
-    model and `norm` its `ObsNorm` (None both with zero_residual: the residual base alone)."""
+    model and `norm` its `ObsNorm` (None both with zero_residual: the residual base alone).
+    env_options: more arguments of the env (e.g. `faults=[...]`, `sim/faults.py`)."""
     from agents.sb3_vector import BatchedSharedPolicyVecEnv
     from baselines.evaluation import metrics
     from coop_aerial_env.sim.mission import Mission
@@ -59,7 +60,8 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False) -> l
     seeds = [int(s) for s in seeds]
     if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
         raise ValueError(f"seeds must be consecutive integers, currently {seeds}")
-    vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=len(seeds), seed=seeds[0], infos="full")
+    vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=len(seeds), seed=seeds[0], infos="full",
+                                              **(env_options or {}))
     try:
         k, m = vec.n_teams, vec.m
         inner = vec.vector_env
@@ -178,6 +180,40 @@ def baseline_reference(scenario: str, eval_episodes: int, out_root) -> Path:
     return path
 
 
+# the fault the runs are also flown through (issue 18's sweep, docs/degradation.md): the payload loses half
+# its mass mid-transport, where the scripted baseline without estimates (`nominal`) fails every seed
+FAULT = {"kind": "payload_mass", "delta": -0.25, "start": 12.0}
+
+
+def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8, seeds_of_runs=None) -> list:
+    """Each run's final model (and the zero residual) flown through `FAULT` on the evaluation seeds:
+    `study_fault.json` beside each run's `study.json` (runs that have one are skipped),
+    `baseline_fault.json` beside `baseline.json`. seeds_of_runs: the training seeds to do (None: all)."""
+    from agents.policy import ObsNorm
+    from baselines.evaluation.policies import load_sb3_model
+
+    name = Path(scenario).stem
+    seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
+    opts = {"faults": [dict(FAULT)]}
+    done = []
+    base = Path(runs_root, name, "baseline_fault.json")
+    if not base.is_file():
+        recs = evaluate_batched(None, None, spec_of("plain", scenario), seeds, zero_residual=True, env_options=opts)
+        base.write_text(json.dumps({"scenario": scenario, "fault": FAULT, "eval_seeds": seeds, "episodes": recs}))
+    for f in sorted(Path(runs_root, name).glob("*/seed_*/study.json")):
+        r = json.loads(f.read_text())
+        out = f.with_name("study_fault.json")
+        if out.is_file() or (seeds_of_runs is not None and r["seed"] not in seeds_of_runs):
+            continue
+        c0 = _cpu_s()
+        recs = evaluate_batched(load_sb3_model(str(f.parent / "model.zip")), ObsNorm.load(f.parent / "obs_norm.npz"),
+                                spec_of(r["condition"], r["scenario"]), seeds, env_options=opts)
+        out.write_text(json.dumps({"condition": r["condition"], "seed": r["seed"], "fault": FAULT, "eval_seeds": seeds,
+                                   "episodes": recs, "cpu_s": _cpu_s() - c0}, indent=1))
+        done.append(out)
+    return done
+
+
 # ------------------------------------------------------------------ statistics
 def score(episodes, metric: str) -> float:
     """A run's score at one checkpoint: the mean over its evaluation episodes."""
@@ -213,11 +249,70 @@ def load_runs(runs_root, scenario: str) -> dict:
     return runs
 
 
-def report(runs_root, docs, scenario: str = "two_bar") -> str:
-    """Aggregate the runs of `runs_root/<scenario>/` into `docs/` (README.md, curves PNG, JSON); returns
-    the Markdown."""
+def _fmt(name: str, v: float) -> str:
+    return f"{v:.1f}" if name == "return" else f"{v:.3f}"
+
+
+def _final_table(final: dict, runs: dict, base_eps) -> list:
+    """Markdown rows: per condition the IQM over training seeds [95 % bootstrap CI] of each metric."""
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
+    lines = ["| condition | runs (training seeds) | team steps per run | " +
+             " | ".join(f"{label}: IQM [95 % CI]" for _, label, _ in METRICS) + " |",
+             "|---|---|---|" + "---|" * len(METRICS)]
+    for c, per in final.items():
+        cells = []
+        for name, _, _ in METRICS:
+            lo, hi = bootstrap_ci(per[name], iqm)
+            cells.append(f"{_fmt(name, iqm(per[name]))} [{_fmt(name, lo)}, {_fmt(name, hi)}]")
+        seeds = ", ".join(str(r["seed"]) for r in runs[c])
+        lines.append(f"| {c} | {len(runs[c])} ({seeds}) | {runs[c][0]['team_steps']:,} | " + " | ".join(cells) + " |")
+    if base_eps is not None:
+        cells = [_fmt(name, score(base_eps, name)) for name, _, _ in METRICS]
+        lines.append("| zero residual (the `paper` baseline) | - | 0 | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _poi_table(final: dict) -> tuple[list, dict]:
+    """Markdown rows and JSON of the probability of improvement between every pair of conditions."""
+    conds = list(final)
+    lines = ["| X vs Y | " + " | ".join(f"P(X better), {label} [95 % CI]" for _, label, _ in METRICS) + " |",
+             "|---|" + "---|" * len(METRICS)]
+    out = {}
+    for i, a in enumerate(conds):
+        for b in conds[i + 1:]:
+            cells = []
+            for name, _, higher in METRICS:
+                sign = 1.0 if higher else -1.0
+                x, y = [sign * v for v in final[a][name]], [sign * v for v in final[b][name]]
+                p, (lo, hi) = probability_of_improvement(x, y), bootstrap_poi(x, y)
+                cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
+                out[f"{a}>{b}:{name}"] = [p, lo, hi]
+            lines.append(f"| {a} vs {b} | " + " | ".join(cells) + " |")
+    return lines, out
+
+
+def marl_eval_json(runs: dict, scenario: str) -> dict:
+    """marl-eval's raw-data layout {env: {task: {algorithm: {run_i: {step_j: {step_count, metric: [per
+    episode]}, absolute_metrics: {metric: [per episode]}}}}}} - runs named run_0, run_1, ... in
+    training-seed order (marl-eval reads every algorithm under the first one's run names; the seeds
+    are in `summary_*.json`)."""
+    out = {}
+    for c, rs in runs.items():
+        out[c] = {}
+        for i, r in enumerate(sorted(rs, key=lambda r: r["seed"])):
+            steps = {f"step_{j}": {"step_count": p["team_steps"],
+                                   **{name: [float(e[name]) for e in p["episodes"]] for name, _, _ in METRICS}}
+                     for j, p in enumerate(r["curve"])}
+            last = r["curve"][-1]["episodes"]
+            out[c][f"run_{i}"] = {**steps, "absolute_metrics": {name: [float(e[name]) for e in last]
+                                                                for name, _, _ in METRICS}}
+    return {"coop_aerial": {scenario: out}}
+
+
+def report(runs_root, docs, scenario: str = "two_bar") -> str:
+    """Aggregate the runs of `runs_root/<scenario>/` into `docs/` (table_*.md, curves PNG, summary and
+    marl-eval JSON); returns the Markdown."""
     scenario = Path(scenario).stem
     runs = load_runs(runs_root, scenario)
     if not runs:
@@ -227,59 +322,42 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     base_file = Path(runs_root, scenario, "baseline.json")
     base = json.loads(base_file.read_text()) if base_file.is_file() else None
     conds = [c for c in CONDITIONS if c in runs]
+    runs = {c: sorted(runs[c], key=lambda r: r["seed"]) for c in conds}
     final = {c: {name: [score(r["curve"][-1]["episodes"], name) for r in runs[c]] for name, _, _ in METRICS}
              for c in conds}
-    lines = ["| condition | runs (training seeds) | team steps per run | " +
-             " | ".join(f"{label}: IQM [95 % CI]" for _, label, _ in METRICS) + " |",
-             "|---|---|---|" + "---|" * len(METRICS)]
-    for c in conds:
-        cells = []
-        for name, _, _ in METRICS:
-            v = final[c][name]
-            lo, hi = bootstrap_ci(v, iqm)
-            cells.append(f"{iqm(v):.3f} [{lo:.3f}, {hi:.3f}]" if name != "return" else f"{iqm(v):.1f} [{lo:.1f}, {hi:.1f}]")
-        seeds = ", ".join(str(r["seed"]) for r in runs[c])
-        lines.append(f"| {c} | {len(runs[c])} ({seeds}) | {runs[c][0]['team_steps']:,} | " + " | ".join(cells) + " |")
-    if base is not None:
-        cells = []
-        for name, _, _ in METRICS:
-            v = score(base["episodes"], name)
-            cells.append(f"{v:.1f}" if name == "return" else f"{v:.3f}")
-        lines.append("| zero residual (the `paper` baseline) | - | 0 | " + " | ".join(cells) + " |")
-    poi = ["| X vs Y | " + " | ".join(f"P(X better), {label} [95 % CI]" for _, label, _ in METRICS) + " |",
-           "|---|" + "---|" * len(METRICS)]
-    pairs = [(a, b) for i, a in enumerate(conds) for b in conds[i + 1:]]
-    poi_json = {}
-    for a, b in pairs:
-        cells = []
-        for name, _, higher in METRICS:
-            x, y = (final[a][name], final[b][name]) if higher else ([-v for v in final[a][name]],
-                                                                   [-v for v in final[b][name]])
-            p = probability_of_improvement(x, y)
-            lo, hi = bootstrap_poi(x, y)
-            cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
-            poi_json[f"{a}>{b}:{name}"] = [p, lo, hi]
-        poi.append(f"| {a} vs {b} | " + " | ".join(cells) + " |")
+    lines = _final_table(final, runs, base["episodes"] if base else None)
+    poi, poi_json = _poi_table(final)
     cpu_h = sum(r["train"]["cpu_s"] + r["eval"]["cpu_s"] for c in conds for r in runs[c]) / 3600
+    # the fault (evaluate_fault): the runs that have been flown through it
+    fault_md, fault_json = [], None
+    fr = {c: [json.loads(Path(runs_root, scenario, c, f"seed_{r['seed']}", "study_fault.json").read_text())
+              for r in runs[c] if Path(runs_root, scenario, c, f"seed_{r['seed']}", "study_fault.json").is_file()]
+          for c in conds}
+    fr = {c: v for c, v in fr.items() if v}
+    if fr:
+        ffinal = {c: {name: [score(x["episodes"], name) for x in v] for name, _, _ in METRICS} for c, v in fr.items()}
+        bf = Path(runs_root, scenario, "baseline_fault.json")
+        fb = json.loads(bf.read_text())["episodes"] if bf.is_file() else None
+        fpoi, fpoi_json = _poi_table(ffinal)
+        cpu_h += sum(x.get("cpu_s", 0.0) for v in fr.values() for x in v) / 3600
+        fault_md = [f"Through the fault {json.dumps(FAULT)} (the same evaluation seeds):", "",
+                    *_final_table(ffinal, {c: [r for r in runs[c] if r["seed"] in {x["seed"] for x in v}]
+                                           for c, v in fr.items()}, fb), "", *fpoi, ""]
+        fault_json = {"fault": FAULT, "final": ffinal, "probability_of_improvement": fpoi_json,
+                      "baseline": fb}
     png = docs / f"curves_{scenario}.png"
     curves = {c: [training_curve(Path(runs_root, scenario, c, f"seed_{r['seed']}"),
                                  r["curve"][-1]["timesteps"] // r["curve"][-1]["team_steps"]) for r in runs[c]]
               for c in conds}
     _plot_curves(runs, conds, base, png, curves)
-    marl = {scenario: {"coop_aerial_residual": {
-        c: {f"seed_{r['seed']}": {"step_count": [p["team_steps"] for p in r["curve"]],
-                                  "absolute_metrics": {name: [score(r["curve"][-1]["episodes"], name)]
-                                                       for name, _, _ in METRICS},
-                                  **{f"step_{i}": {"step_count": p["team_steps"],
-                                                   **{name: [float(e[name]) for e in p["episodes"]]
-                                                      for name, _, _ in METRICS}}
-                                     for i, p in enumerate(r["curve"])}}
-            for r in runs[c]} for c in conds}}}
-    (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl, indent=1))
+    (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl_eval_json(runs, scenario), indent=1))
     (docs / f"summary_{scenario}.json").write_text(json.dumps(
-        {"final": final, "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
-         "baseline": base["episodes"] if base else None}, indent=1))
-    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", f"![learning curves]({png.name})", "",
+        {"seeds": {c: [r["seed"] for r in runs[c]] for c in conds}, "final": final,
+         "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
+         "baseline": base["episodes"] if base else None, "fault": fault_json,
+         "runs": {c: [{k: r[k] for k in ("seed", "team_steps", "train", "eval", "n_teams", "n_steps", "batch_size")}
+                      for r in runs[c]] for c in conds}}, indent=1))
+    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *fault_md, f"![learning curves]({png.name})", "",
                     f"CPU hours spent (training + evaluation, all runs of {scenario}): {cpu_h:.2f}.", ""])
     (docs / f"table_{scenario}.md").write_text(md)
     return md
@@ -366,6 +444,11 @@ def main(argv=None) -> int:
     b.add_argument("--scenario", default="two_bar")
     b.add_argument("--eval-episodes", type=int, default=8)
     b.add_argument("--out", required=True)
+    fl = sub.add_parser("fault", help="fly the runs' final models through FAULT")
+    fl.add_argument("--runs", required=True)
+    fl.add_argument("--scenario", default="two_bar")
+    fl.add_argument("--eval-episodes", type=int, default=8)
+    fl.add_argument("--seeds", default=None, help="training seeds to do, comma-separated (default: all)")
     s = sub.add_parser("report", help="aggregate the runs")
     s.add_argument("--runs", required=True)
     s.add_argument("--docs", required=True)
@@ -379,6 +462,10 @@ def main(argv=None) -> int:
                   a.n_curve, a.eval_episodes))
     elif a.cmd == "baseline":
         print(baseline_reference(a.scenario, a.eval_episodes, a.out))
+    elif a.cmd == "fault":
+        todo = None if a.seeds is None else [int(x) for x in a.seeds.split(",")]
+        for path in evaluate_fault(a.runs, a.scenario, a.eval_episodes, todo):
+            print(path)
     else:
         print(report(a.runs, a.docs, a.scenario))
     return 0

@@ -50,12 +50,16 @@ def test_a_tiny_run_and_its_report(tmp_path):
     assert [p["team_steps"] for p in r["curve"]] == [384, 768]  # a checkpoint every 3 rollouts of 2 x 2 x 64 slot steps
     assert all(len(p["episodes"]) == 2 and all(np.isfinite(e["final_error"]) for e in p["episodes"])
                for p in r["curve"])
+    faulted = study.evaluate_fault(tmp_path / "runs", SHORT, eval_episodes=2)
+    assert [p.name for p in faulted] == ["study_fault.json"] and study.evaluate_fault(tmp_path / "runs", SHORT) == []
     md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
+    assert "Through the fault" in md
     assert "| estimates | 1 (0) | 768 |" in md
     assert (tmp_path / "docs" / "curves_short_hover.png").stat().st_size > 1000
     marl = json.loads((tmp_path / "docs" / "marl_eval_short_hover.json").read_text())
-    run0 = marl["short_hover"]["coop_aerial_residual"]["estimates"]["seed_0"]
-    assert run0["step_count"] == [384, 768] and len(run0["step_1"]["return"]) == 2
+    run0 = marl["coop_aerial"]["short_hover"]["estimates"]["run_0"]
+    assert [run0[f"step_{j}"]["step_count"] for j in (0, 1)] == [384, 768] and len(run0["step_1"]["return"]) == 2
+    assert run0["absolute_metrics"]["success"] == run0["step_1"]["success"]
     summary = json.loads((tmp_path / "docs" / "summary_short_hover.json").read_text())
     curve = summary["training_curves"]["estimates"][0]  # 240-step episodes end within the run
     assert curve and all(0 < t <= 768 and np.isfinite(r) for t, r in curve)
