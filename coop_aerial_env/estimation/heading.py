@@ -35,7 +35,19 @@ Both skip a sample for pair (i, j) when |g_i| or |g_j| (the sine of the tilt ang
 Interface (both classes): `reset()`; `update(R_e, tilts, dt=None) -> None`; `estimate` -> (N,) array of
 psi^i_j in rad (entry i is 0); `valid` -> True once every pair j != i has at least `min_samples`
 accepted samples; `valid_pairs` -> the same per pair, (N,) bool (entry i True); `counts` -> (N,)
-accepted samples per pair.
+accepted samples per pair; `std` -> (N,) standard error of each psi^i_j, rad (entry i 0; inf
+without samples); `converged` -> `valid` and every pair's std <= `std_threshold` (rad, default
+`HEADING_STD_THRESHOLD` = 0.05 rad).
+
+Uncertainty: both estimates are the angle of a weighted sum of phasors, S = sum_k w_k
+e^{i d_k} (d_k the sample's difference alpha_i - alpha_j; w_k = 1 for `HeadingPaper`, |g_i||g_j|
+for `HeadingLSQ`). The mean resultant length R = |S| / W (W = sum w_k) gives the samples'
+circular spread s = sqrt(-2 ln R) (the wrapped-normal standard deviation, rad), and the standard
+error of the weighted mean direction is s sqrt(W2) / W (W2 = sum w_k^2; sqrt(n) for equal
+weights; with forgetting the sums are the forgetting-weighted ones). It assumes independent
+samples about one true heading: a bias shared by all samples (e.g. tilts that are not common
+to the grippers) is not in it. `printed=True`: the sample standard deviation of the printed
+terms over sqrt(n).
 
 Batch (`batch=B`, the convention of `coop_aerial_env.estimation.rho.batching`): B agents at once
 (rows; `agent_index` an int or (B,) ints): `update(R_e (B, 3, 3), tilts (B, N, 2))`, `estimate`
@@ -50,7 +62,11 @@ import numpy as np
 
 from coop_aerial_env.estimation.rho.batching import _agent_rows, _Batched
 
-__all__ = ["HeadingLSQ", "HeadingPaper", "tilt_direction"]
+__all__ = ["HEADING_STD_THRESHOLD", "HeadingLSQ", "HeadingPaper", "tilt_direction"]
+
+# rad: `converged` needs every pair's standard error at most this (0.05 rad = 2.9 deg turns a
+# 0.8 m grasp vector by 0.04 m, under the rho methods' 0.1 m threshold).
+HEADING_STD_THRESHOLD = 0.05
 
 
 def tilt_direction(phi, theta) -> np.ndarray:
@@ -82,6 +98,7 @@ class _HeadingBase(_Batched):
         min_samples: int = 10,
         forgetting: float = 1.0,
         batch: int | None = None,
+        std_threshold: float = HEADING_STD_THRESHOLD,
     ) -> None:
         if int(n_agents) != n_agents or n_agents < 2:
             raise ValueError(f"n_agents must be an integer >= 2, got {n_agents!r}")
@@ -102,13 +119,18 @@ class _HeadingBase(_Batched):
         self.k_tilt = float(k_tilt)
         self.min_samples = int(min_samples)
         self.forgetting = float(forgetting)
+        if not std_threshold > 0.0:
+            raise ValueError(f"std_threshold must be > 0 rad, got {std_threshold!r}")
+        self.std_threshold = float(std_threshold)
         self._others = np.arange(self.n_agents)[None, :] != idx[:, None]  # (B, N)
         self.reset()
 
     def _fresh_state(self) -> dict:
         B, N = self._B, self.n_agents
         return {"_acc": np.zeros((B, N), dtype=complex), "_counts": np.zeros((B, N), dtype=np.int64),
-                "_psi": np.zeros((B, N)), "_last_ok": np.zeros((B, N), dtype=bool)}
+                "_psi": np.zeros((B, N)), "_last_ok": np.zeros((B, N), dtype=bool),
+                # the uncertainty's weight sums W, W2 (`std`)
+                "_uW1": np.zeros((B, N)), "_uW2": np.zeros((B, N))}
 
     def reset(self, rows=None) -> None:
         """Forget every sample of the rows (None: all; else a (B,) bool mask)."""
@@ -153,6 +175,13 @@ class _HeadingBase(_Batched):
             self._counts = self._counts + ok
             psi = np.where(self._others & (self._counts > 0), np.angle(self._acc), 0.0)
             self._psi = np.where(any_ok[:, None], psi, self._psi)
+        # the uncertainty's weight sums (`std`; never read by the estimate)
+        if self.forgetting < 1.0:
+            self._uW1, self._uW2 = self._uW1 * self.forgetting, self._uW2 * (self.forgetting ** 2)
+        if any_ok.any():
+            w = np.where(ok, np.abs(terms), 0.0)  # the samples' weights (1 for the paper's unit phasors)
+            self._uW1 = np.where(ok, self._uW1 + w, self._uW1)
+            self._uW2 = np.where(ok, self._uW2 + w * w, self._uW2)
 
     @property
     def estimate(self) -> np.ndarray:
@@ -183,7 +212,32 @@ class _HeadingBase(_Batched):
     def valid(self):
         """True once every pair j != i has >= `min_samples` samples with enough tilt; (B,) with
         batch."""
-        return self._out(np.all((self._counts >= self.min_samples) | ~self._others, axis=1))
+        return self._out(self._valid_rows())
+
+    def _valid_rows(self) -> np.ndarray:
+        return np.all((self._counts >= self.min_samples) | ~self._others, axis=1)
+
+    def _std(self) -> np.ndarray:
+        """(B, N) standard error of psi^i_j, rad (module docstring)."""
+        W1, W2 = self._uW1, self._uW2
+        has = self._others & (W1 > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            R = np.minimum(np.abs(self._acc) / np.where(has, W1, 1.0), 1.0)
+            spread = np.sqrt(-2.0 * np.log(R))
+            se = spread * np.sqrt(W2) / np.where(has, W1, 1.0)
+        se = np.where(np.isnan(se), np.inf, se)
+        return np.where(has, se, np.where(self._others, np.inf, 0.0))
+
+    @property
+    def std(self) -> np.ndarray:
+        """(N,) standard error of psi^i_j, rad (module docstring; entry i 0, a pair without
+        samples inf); (B, N) with batch."""
+        return self._out(self._std())
+
+    @property
+    def converged(self):
+        """`valid` and every pair's std <= `std_threshold` (rad); bool, (B,) with batch."""
+        return self._out(self._valid_rows() & np.all(self._std() <= self.std_threshold, axis=1))
 
 
 class HeadingPaper(_HeadingBase):
@@ -204,19 +258,33 @@ class HeadingPaper(_HeadingBase):
 
     def __init__(self, n_agents: int, agent_index=0, attitude_noise: float = 0.01,
                  k_tilt: float = 3.0, min_samples: int = 10, forgetting: float = 1.0,
-                 printed: bool = False, batch: int | None = None) -> None:
+                 printed: bool = False, batch: int | None = None,
+                 std_threshold: float = HEADING_STD_THRESHOLD) -> None:
         self.printed = bool(printed)
-        super().__init__(n_agents, agent_index, attitude_noise, k_tilt, min_samples, forgetting, batch)
+        super().__init__(n_agents, agent_index, attitude_noise, k_tilt, min_samples, forgetting, batch,
+                         std_threshold)
 
     def _fresh_state(self) -> dict:
         state = super()._fresh_state()
         B, N = self._B, self.n_agents
-        state.update(_printed_sum=np.zeros((B, N)), _printed_n=np.zeros((B, N), dtype=np.int64))
+        state.update(_printed_sum=np.zeros((B, N)), _printed_n=np.zeros((B, N), dtype=np.int64),
+                     _printed_sq=np.zeros((B, N)))
         return state
 
     def _terms(self, z_i: np.ndarray, z_j: np.ndarray) -> np.ndarray:
         u_i = z_i / np.abs(z_i)
         return u_i * np.conj(z_j) / np.abs(z_j)
+
+    def _std(self) -> np.ndarray:
+        if not self.printed:
+            return super()._std()
+        n = self._printed_n
+        has = self._others & (n > 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean = self._printed_sum / np.maximum(n, 1)
+            var = np.maximum(self._printed_sq / np.maximum(n, 1) - mean * mean, 0.0) * n / np.maximum(n - 1, 1)
+            se = np.sqrt(var / np.maximum(n, 1))
+        return np.where(has, se, np.where(self._others, np.inf, 0.0))
 
     def _step(self, R_e: np.ndarray, tilts: np.ndarray) -> None:
         super()._step(R_e, tilts)
@@ -229,6 +297,7 @@ class HeadingPaper(_HeadingBase):
             term = np.arctan(theta_j / phi_i) - np.arctan(theta_j / phi_j)
         ok = self._last_ok & np.isfinite(term)  # the same samples as the corrected form
         self._printed_sum = np.where(ok, self._printed_sum + np.where(ok, term, 0.0), self._printed_sum)
+        self._printed_sq = np.where(ok, self._printed_sq + np.where(ok, term * term, 0.0), self._printed_sq)
         self._printed_n = self._printed_n + ok
         self._psi = np.where(self._printed_n > 0, self._printed_sum / np.maximum(self._printed_n, 1), 0.0)
 

@@ -52,6 +52,23 @@ is (o_x, o_y) in m, payload frame, from the geometric centroid:
 Shares: `ForceShares.update(f_z, dt)`, `estimate` (N,) c_i = f_iz / sum f_z (eq. 5: sum c_i = 1).
 Geometry: `geometric_centroid` (eq. 19), `grasp_vectors` (r_i), `grasp_yaw`, `to_payload_axes`.
 
+Uncertainty (issue 17 item 6; docs/uncertainty.md)
+---------------------------------------------------
+Every stateful estimator has `std` (the standard error of `estimate`, same shape, same units;
+inf where its data say nothing yet) and `converged` (`valid` and every component of `std` <=
+`std_threshold`; defaults `MASS_STD_THRESHOLD` 0.05 kg, `COM_STD_THRESHOLD` 0.05 m,
+`SHARE_STD_THRESHOLD` 0.05). `valid` is unchanged (excitation and sample counts only).
+- Least-squares forms (`MassRLS`, `ComFullWrench`): sigma^2 (X^T X)^-1 from the normal equations
+  and the residual variance at the estimate (details in each class).
+- Instantaneous or recursive forms (`MassEq29`, `MassAccel`, `ComEq33`, `ComMoment`,
+  `ForceShares`, `MassRef4`, `MassRef4Agent`): they keep no regression of their own (eq. 29 is
+  one ratio per step), so the measure is the spread of the estimate itself over a sliding
+  exponential window of `std_window` s (default 1 s; `_Spread`): an estimator without memory has
+  an error made of this step's noise, and the spread of its recent values is that noise's
+  standard deviation (not divided by the square root of the samples: the estimate is not their
+  mean). A bias constant over the window (an observer lag during a steady acceleration, a model
+  error) is not in it.
+
 Batch axis (every stateful estimator; docs/ issue 16 contract)
 --------------------------------------------------------------
 `batch=None` (default): the single estimator above. `batch=B`: B independent estimators (rows;
@@ -78,6 +95,9 @@ from coop_aerial_env.batching import row_mask
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 __all__ = [
+    "COM_STD_THRESHOLD",
+    "MASS_STD_THRESHOLD",
+    "SHARE_STD_THRESHOLD",
     "ComEq33",
     "ComFullWrench",
     "ComMoment",
@@ -98,6 +118,13 @@ __all__ = [
     "vertical_velocity",
 ]
 
+
+# standard errors below which `converged` holds (module docstring "Uncertainty"): kg - 10 % of the
+# scenarios' 0.5 kg payloads; m - a quarter of their 0.2 m COM offsets; force share (no unit) -
+# a tenth of a two-agent team's 0.5.
+MASS_STD_THRESHOLD = 0.05
+COM_STD_THRESHOLD = 0.05
+SHARE_STD_THRESHOLD = 0.05
 
 # ---------------------------------------------------------------------------------------------
 # pure kernels
@@ -362,6 +389,30 @@ class _Rows:
             return a[0].item() if a.ndim == 1 else a[0].copy()
         return a.copy()
 
+    # -- uncertainty (module docstring "Uncertainty") --------------------------------------------
+    std_threshold: float
+
+    def _set_std_threshold(self, std_threshold, unit: str) -> None:
+        if not std_threshold > 0.0:
+            raise ValueError(f"std_threshold must be > 0 {unit}, got {std_threshold!r}")
+        self.std_threshold = float(std_threshold)
+
+    def _std_rows(self) -> np.ndarray:  # pragma: no cover - abstract
+        """(B, ...) standard error of the estimate, the estimate's shape and units."""
+        raise NotImplementedError
+
+    @property
+    def std(self):
+        """Standard error of `estimate` (same shape and units; inf while unknown); batched (B, ...)."""
+        return self._out(self._std_rows())
+
+    @property
+    def converged(self):
+        """`valid` and every component of `std` <= `std_threshold`; bool, batched (B,)."""
+        valid = np.reshape(np.asarray(self.valid, dtype=bool), (self._nb,))
+        std = self._std_rows().reshape(self._nb, -1)
+        return self._out(valid & np.all(std <= self.std_threshold, axis=1))
+
 
 # ---------------------------------------------------------------------------------------------
 # helpers for the stateful estimators (arrays (B, ...), one row per estimator)
@@ -391,6 +442,53 @@ class _Lowpass:
             self.value = np.where(take[:, None], new, self.value)
             self.fresh &= ~take
         return self.value
+
+
+def _check_window(window) -> float:
+    if not window > 0.0:
+        raise ValueError(f"std_window must be > 0 s, got {window!r}")
+    return float(window)
+
+
+class _Spread:
+    """The spread of B estimate vectors (B, k) over an exponential window of `window` s: per row,
+    with weights w = lam^age (lam = window / (window + dt)), the weighted mean and variance,
+    corrected for the window's few samples (reliability weights: var / (1 - sum w^2 / (sum w)^2),
+    so that one sample gives inf, not 0). `std` (B, k); `reset(rows)`; `push(x, dt, take)`."""
+
+    def __init__(self, window: float, shape: tuple) -> None:
+        self.window = window
+        self.s0 = np.zeros(shape[0])    # sum w
+        self.t2 = np.zeros(shape[0])    # sum w^2
+        self.s1 = np.zeros(shape)       # sum w x
+        self.s2 = np.zeros(shape)       # sum w x^2
+
+    def reset(self, rows: np.ndarray) -> None:
+        for a in (self.s0, self.t2, self.s1, self.s2):
+            a[rows] = 0.0
+
+    def push(self, x: np.ndarray, dt: float, take: np.ndarray | None = None) -> None:
+        """Add the estimates x (B, k) of the rows `take` ((B,) bool; None: all), held for dt s."""
+        lam = self.window / (self.window + dt)
+        s0, t2 = lam * self.s0 + 1.0, (lam * lam) * self.t2 + 1.0
+        s1, s2 = lam * self.s1 + x, lam * self.s2 + x * x
+        if take is None:
+            self.s0, self.t2, self.s1, self.s2 = s0, t2, s1, s2
+        else:
+            t1 = take[:, None]
+            self.s0, self.t2 = np.where(take, s0, self.s0), np.where(take, t2, self.t2)
+            self.s1, self.s2 = np.where(t1, s1, self.s1), np.where(t1, s2, self.s2)
+
+    @property
+    def std(self) -> np.ndarray:
+        have = self.s0 > 0.0
+        s0 = np.where(have, self.s0, 1.0)
+        corr = 1.0 - self.t2 / (s0 * s0)  # 0 for one sample
+        ok = (have & (corr > 1e-12))[:, None]
+        mean = self.s1 / s0[:, None]
+        var = np.maximum(self.s2 / s0[:, None] - mean * mean, 0.0) / np.where(ok, corr[:, None], 1.0)
+        out = np.where(ok, np.sqrt(var), np.inf)
+        return np.where(np.isnan(out), np.inf, out)
 
 
 class _VerticalAccel:
@@ -481,15 +579,21 @@ class MassEq29(_Rows):
     payload (vel_z unused); accel_z m/s^2 or None. Batched: f_z (B, N), accel_z a number or (B,).
     `estimate`: kg (float; batched (B,)). `valid`: at least `min_samples` updates and the
     (smoothed) sum f_z > 0. `reset(rows=None)`: batched, rows a (B,) bool mask.
+    `std`: kg, the spread of the estimate over the last ~`std_window` s (module docstring
+    "Uncertainty"; inf before two estimates); `converged`: `valid` and std <= std_threshold (kg).
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, smoothing: float = 0.0,
-                 printed: bool = False, min_samples: int = 1, batch: int | None = None) -> None:
+                 printed: bool = False, min_samples: int = 1, batch: int | None = None,
+                 std_window: float = 1.0, std_threshold: float = MASS_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         self.gravity, self.smoothing = _check_gravity(gravity), _check_smoothing(smoothing)
         self.printed, self.min_samples = bool(printed), int(min_samples)
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "kg")
+        self.std_window = _check_window(std_window)
         nb = self._nb
+        self._spread = _Spread(self.std_window, (nb, 1))
         self._lp = _Lowpass(self.smoothing, (nb, 2))
         self._m = np.zeros(nb)        # kg
         self._sum = np.zeros(nb)      # N, smoothed sum f_z
@@ -499,6 +603,7 @@ class MassEq29(_Rows):
     def reset(self, rows=None) -> None:
         r = self._mask(rows)
         self._lp.reset(r)
+        self._spread.reset(r)
         self._m[r] = 0.0
         self._sum[r] = 0.0
         self._samples[r] = 0
@@ -511,6 +616,10 @@ class MassEq29(_Rows):
         self._sum, _, m, ok = _filtered_ratio(self._lp, f.sum(axis=1), G, dt, self.gravity)
         self._m = np.where(ok, m / (self.n_agents if self.printed else 1), self._m)
         self._samples += 1
+        self._spread.push(self._m[:, None], dt, ok)
+
+    def _std_rows(self) -> np.ndarray:
+        return self._spread.std[:, 0]
 
     @property
     def samples(self):
@@ -546,15 +655,21 @@ class MassAccel(_Rows):
     f_z, vel_z (B, N), accel_z a number or (B,); a row whose vel_z has no finite entry is held
     and not valid until its reset (unbatched: a ValueError). `estimate`: kg (sum f_z / g until the first paired
     sample). `valid`: >= min_samples paired samples and g + a_z (smoothed) > 0.1 g (no free fall).
+    `std`: kg, the spread of the estimate over the last ~`std_window` s (module docstring
+    "Uncertainty"; inf before two estimates); `converged`: `valid` and std <= std_threshold (kg).
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, smoothing: float = 0.2,
-                 min_samples: int = 3, batch: int | None = None) -> None:
+                 min_samples: int = 3, batch: int | None = None, std_window: float = 1.0,
+                 std_threshold: float = MASS_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         self.gravity, self.smoothing = _check_gravity(gravity), _check_smoothing(smoothing)
         self.min_samples = int(min_samples)
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "kg")
+        self.std_window = _check_window(std_window)
         nb = self._nb
+        self._spread = _Spread(self.std_window, (nb, 1))
         self._lp = _Lowpass(self.smoothing, (nb, 2))
         self._diff = _VerticalAccel(nb)
         self._m = np.zeros(nb)  # kg
@@ -566,6 +681,7 @@ class MassAccel(_Rows):
         r = self._mask(rows)
         self._lp.reset(r)
         self._diff.reset(r)
+        self._spread.reset(r)
         self._m[r] = 0.0
         self._G[r] = 0.0
         self._samples[r] = 0
@@ -580,6 +696,10 @@ class MassAccel(_Rows):
         self._G = np.where(have, G, self._G)
         self._m = np.where(have & ok, ratio, m)
         self._samples += have
+        self._spread.push(self._m[:, None], dt, have & ok)
+
+    def _std_rows(self) -> np.ndarray:
+        return self._spread.std[:, 0]
 
     @property
     def samples(self):
@@ -617,11 +737,28 @@ class MassRLS(_Rows):
     `update(f_z, dt, vel_z=None, accel_z=None)`: as `MassAccel` (f_z N, vel_z m/s, accel_z
     m/s^2; batched (B, N), (B, N), (B,)). `estimate`: kg; `intercept_value`: c (N s or N).
     `valid`: >= min_samples rows and a well-conditioned normal matrix.
+
+    `std` (kg): the least-squares standard error of m from the normal equations and the residuals
+    at the estimate, RSS = sum w (y - m phi - c)^2 (sums kept beside the fit, w the forgetting
+    weights, W2 = sum w^2):
+    - "instantaneous": sigma^2 [(X^T X)^-1]_mm, sigma^2 = RSS / (W1 - p) * W2 / W1 (p = 1 or 2
+      parameters, W1 = sum w): the textbook form for uncorrelated residuals.
+    - "integrated": the residual of an integrated balance is the integral of the force noise, a
+      random walk from the first sample, Cov(e_k, e_l) = sigma_w^2 min(t_k, t_l), for which the
+      textbook form would be far too small. So Cov(theta) = sigma_w^2 H^-1 D H^-1 with H = X^T W X,
+      D = X^T W min(t_k, t_l) W X (its three entries summed recursively: a new row's pairs with the
+      old rows need only sum w phi t and sum w t) and sigma_w^2 = RSS / (sum w t - tr(H^-1 D)),
+      N^2 s - the force noise's long-run power, correlation included: E[RSS] = sigma_w^2 tr((I - P)
+      min(t_k, t_l)) with P the fit's projection (for w = 1; the same formula with forgetting), and
+      the fit absorbs a large part of a random walk (about 4/5 of it for phi ~ g t), so dividing by
+      sum w t alone would make the std ~2x too small.
+    inf before p + 1 rows. `converged`: `valid` and std <= std_threshold (kg).
     """
 
     def __init__(self, n_agents: int, gravity: float = GRAVITY, forgetting: float = 1.0,
                  intercept: bool = False, regressor: str = "integrated",
-                 min_samples: int = 10, batch: int | None = None) -> None:
+                 min_samples: int = 10, batch: int | None = None,
+                 std_threshold: float = MASS_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         gravity = _check_gravity(gravity)
         if not 0.0 < forgetting <= 1.0:
@@ -647,12 +784,17 @@ class MassRLS(_Rows):
         self._a_prev = np.zeros(nb)                    # m/s^2, the previous accel_z ...
         self._has_a_prev = np.zeros(nb, dtype=bool)    # ... if there was one
         self._diff = _VerticalAccel(nb)
+        self._set_std_threshold(std_threshold, "kg")
+        # the uncertainty's sums (`std`): sum w y^2, sum w^2; integrated: D's entries, sum w phi t, sum w t
+        self._Syy, self._W2 = np.zeros(nb), np.zeros(nb)
+        self._Dpp, self._Dp1, self._D11, self._Pt, self._T1 = (np.zeros(nb) for _ in range(5))
         self.reset()
 
     def reset(self, rows=None) -> None:
         r = self._mask(rows)
         for a in (self._Spp, self._Sp, self._S1, self._Spy, self._Sy, self._m, self._c, self._t, self._y,
-                  self._F_prev, self._v0, self._dv, self._a_prev):
+                  self._F_prev, self._v0, self._dv, self._a_prev, self._Syy, self._W2, self._Dpp, self._Dp1,
+                  self._D11, self._Pt, self._T1):
             a[r] = 0.0
         self._samples[r] = 0
         self._k[r] = 0
@@ -672,6 +814,16 @@ class MassRLS(_Rows):
         self._S1 = acc(self._S1, 1.0)
         self._Spy = acc(self._Spy, phi * y)
         self._Sy = acc(self._Sy, y)
+        self._Syy = acc(self._Syy, y * y)
+        self._W2 = np.where(take, (lam * lam) * self._W2 + 1.0, self._W2)
+        if self.regressor == "integrated":  # the random walk's min(t_k, t_l) sums, this row at t
+            t = self._t
+            lam2 = lam * lam
+            self._Dpp = np.where(take, lam2 * self._Dpp + 2.0 * lam * phi * self._Pt + phi * phi * t, self._Dpp)
+            self._Dp1 = np.where(take, lam2 * self._Dp1 + lam * (phi * self._T1 + self._Pt) + phi * t, self._Dp1)
+            self._D11 = np.where(take, lam2 * self._D11 + 2.0 * lam * self._T1 + t, self._D11)
+            self._Pt = np.where(take, lam * self._Pt + phi * t, self._Pt)
+            self._T1 = np.where(take, lam * self._T1 + t, self._T1)
         self._samples += take
         if self.intercept:
             det = self._Spp * self._S1 - self._Sp * self._Sp
@@ -726,6 +878,34 @@ class MassRLS(_Rows):
     def estimate(self):
         """Payload mass, kg (0 before the first regression row)."""
         return self._out(self._m)
+
+    def _std_rows(self) -> np.ndarray:
+        m, c = self._m, (self._c if self.intercept else np.zeros(self._nb))
+        rss = (self._Syy - 2.0 * (m * self._Spy + c * self._Sy) + m * m * self._Spp + 2.0 * m * c * self._Sp
+               + c * c * self._S1)
+        rss = np.maximum(rss, 0.0)
+        p = 2 if self.intercept else 1
+        W1 = self._S1
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            det = self._Spp * self._S1 - self._Sp * self._Sp if self.intercept else self._Spp
+            if self.regressor == "instantaneous":
+                s2 = rss / (W1 - p) * self._W2 / W1
+                var = s2 * (self._S1 / det if self.intercept else 1.0 / self._Spp)
+            else:
+                if self.intercept:  # tr(H^-1 D), the part of the random walk the fit absorbs
+                    absorbed = (self._S1 * self._Dpp - 2.0 * self._Sp * self._Dp1 + self._Spp * self._D11) / det
+                else:
+                    absorbed = self._Dpp / self._Spp
+                left = self._T1 - absorbed
+                sig2w = np.where(left > 0.0, rss / left, np.inf)  # N^2 s
+                if self.intercept:
+                    h0, h1 = self._S1 / det, -self._Sp / det
+                    var = sig2w * (h0 * h0 * self._Dpp + 2.0 * h0 * h1 * self._Dp1 + h1 * h1 * self._D11)
+                else:
+                    var = sig2w * self._Dpp / (self._Spp * self._Spp)
+            std = np.sqrt(np.maximum(var, 0.0))
+        ok = (self._samples > p) & (det > 0.0) & np.isfinite(std)
+        return np.where(ok, std, np.inf)
 
     @property
     def intercept_value(self):
@@ -796,13 +976,20 @@ class MassRef4Agent(_Rows):
     Batched: f_z_own (B,), theta_others (B, N), accel_z a number or (B,). Euler step clipped to
     dt (gamma Y^2 + k_c (N-1)) <= 1. `estimate`: N theta_i, kg; `theta`: theta_i, kg; `elapsed`:
     s of updates. `valid`: `settle` seconds of updates.
+    `std`: kg, the spread of the estimate N theta_i over the last ~`std_window` s (module
+    docstring "Uncertainty": a recursive law converging from theta0 shows its approach as spread
+    while the approach is fast against the window); `converged`: `valid` and std <= std_threshold.
     """
 
     def __init__(self, n_agents: int, agent_index=0, gravity: float = GRAVITY,
                  gamma: float | None = None, k_c: float = 2.0, theta0: float = 0.0,
-                 settle: float | None = None, batch: int | None = None) -> None:
+                 settle: float | None = None, batch: int | None = None, std_window: float = 1.0,
+                 std_threshold: float = MASS_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "kg")
+        self.std_window = _check_window(std_window)
+        self._spread = _Spread(self.std_window, (self._nb, 1))
         self.agent_index = _check_index(agent_index, self.n_agents, self.batch)
         self.gravity, self.gamma, self.k_c, self.theta0, self.settle = _ref4_params(
             gravity, gamma, k_c, theta0, settle)
@@ -817,6 +1004,7 @@ class MassRef4Agent(_Rows):
         r = self._mask(rows)
         self._theta[r] = self.theta0
         self._elapsed[r] = 0.0
+        self._spread.reset(r)
 
     def update(self, f_z_own, theta_others, dt, accel_z=None) -> None:
         dt = _check_dt(dt)
@@ -825,6 +1013,10 @@ class MassRef4Agent(_Rows):
         Y = self.gravity + (np.zeros(self._nb) if accel_z is None else self._per_row(accel_z, "accel_z"))
         self._theta = _ref4_step(self._theta, f, th, self._others & np.isfinite(th), Y, dt, self.gamma, self.k_c)
         self._elapsed += dt
+        self._spread.push(self.n_agents * self._theta[:, None], dt)
+
+    def _std_rows(self) -> np.ndarray:
+        return self._spread.std[:, 0]
 
     @property
     def theta(self):
@@ -855,16 +1047,21 @@ class MassRef4(_Rows):
     every agent's. `valid`: the agents' `settle` time has elapsed. Batched: B teams, f_z (B, N),
     accel_z a number or (B,), agent_index an int or (B,) (whose estimate each row reports);
     `estimate` (B,), `estimates` (B, N).
-    Args: n_agents, agent_index, gravity, gamma, k_c, theta0, settle (as `MassRef4Agent`), batch.
+    Args: n_agents, agent_index, gravity, gamma, k_c, theta0, settle (as `MassRef4Agent`), batch,
+    std_window, std_threshold. `std`, `converged`: as `MassRef4Agent`'s, of `estimate`.
     """
 
     def __init__(self, n_agents: int, agent_index=0, gravity: float = GRAVITY,
                  gamma: float | None = None, k_c: float = 2.0, theta0: float = 0.0,
-                 settle: float | None = None, batch: int | None = None) -> None:
+                 settle: float | None = None, batch: int | None = None, std_window: float = 1.0,
+                 std_threshold: float = MASS_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         self.gravity, self.gamma, self.k_c, self.theta0, self.settle = _ref4_params(
             gravity, gamma, k_c, theta0, settle)
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "kg")
+        self.std_window = _check_window(std_window)
+        self._spread = _Spread(self.std_window, (self._nb, 1))
         self.agent_index = _check_index(agent_index, self.n_agents, self.batch)
         others = ~np.eye(self.n_agents, dtype=bool)  # [i, j]: agent i counts theta_j
         others.setflags(write=False)
@@ -879,6 +1076,7 @@ class MassRef4(_Rows):
         r = self._mask(rows)
         self._theta[r] = self.theta0
         self._elapsed[r] = 0.0
+        self._spread.reset(r)
 
     def update(self, f_z, dt, vel_z=None, accel_z=None) -> None:
         f = self._in(f_z, (self.n_agents,), "f_z")
@@ -888,6 +1086,10 @@ class MassRef4(_Rows):
         ok = self._others & np.isfinite(th)[:, None, :]  # (B, N, N)
         self._theta = _ref4_step(th, f, th[:, None, :], ok, Y[:, None], dt, self.gamma, self.k_c)
         self._elapsed += dt
+        self._spread.push(self.n_agents * self._theta[self._rows, self.agent_index][:, None], dt)
+
+    def _std_rows(self) -> np.ndarray:
+        return self._spread.std[:, 0]
 
     @property
     def estimate(self):
@@ -912,13 +1114,20 @@ class ForceShares(_Rows):
     `update(f_z, dt)`: f_z (N,) N world-vertical (batched (B, N)); `estimate` (N,) shares (sum 1;
     the last valid value is held while sum f_z <= min_force; 1/N before any; batched (B, N));
     `valid`: the last smoothed sum f_z > min_force.
+    `std` (N,): each share's spread over the last ~`std_window` s (module docstring
+    "Uncertainty"); `converged`: `valid` and every std <= std_threshold (default
+    `SHARE_STD_THRESHOLD`).
     """
 
     def __init__(self, n_agents: int, smoothing: float = 0.0, min_force: float = 1e-3,
-                 batch: int | None = None) -> None:
+                 batch: int | None = None, std_window: float = 1.0,
+                 std_threshold: float = SHARE_STD_THRESHOLD) -> None:
         self.n_agents = _check_n(n_agents)
         self.smoothing, self.min_force = _check_smoothing(smoothing), float(min_force)
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "(share)")
+        self.std_window = _check_window(std_window)
+        self._spread = _Spread(self.std_window, (self._nb, self.n_agents))
         self._lp = _Lowpass(self.smoothing, (self._nb, self.n_agents))
         self._c = np.zeros((self._nb, self.n_agents))
         self._ok = np.zeros(self._nb, dtype=bool)
@@ -927,6 +1136,7 @@ class ForceShares(_Rows):
     def reset(self, rows=None) -> None:
         r = self._mask(rows)
         self._lp.reset(r)
+        self._spread.reset(r)
         self._c[r] = 1.0 / self.n_agents
         self._ok[r] = False
 
@@ -936,6 +1146,10 @@ class ForceShares(_Rows):
         ok = tot > self.min_force  # eq. 5: c_i = f_iz / sum_j f_jz
         self._ok = ok[:, 0]
         self._c = _ratio(f, tot, ok, self._c)
+        self._spread.push(self._c, dt, self._ok)
+
+    def _std_rows(self) -> np.ndarray:
+        return self._spread.std
 
     @property
     def estimate(self):
@@ -961,8 +1175,12 @@ class _ComStatic(_Rows):
     """Shared part of the closed-form COM estimators: low-passed statistics, one ratio."""
 
     def __init__(self, layout, smoothing: float = 0.0, min_force: float = 1e-3,
-                 batch: int | None = None) -> None:
+                 batch: int | None = None, std_window: float = 1.0,
+                 std_threshold: float = COM_STD_THRESHOLD) -> None:
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "m")
+        self.std_window = _check_window(std_window)
+        self._spread = _Spread(self.std_window, (self._nb, 2))
         self.layout = _check_layouts(layout, self.batch)
         self.n_agents = self.layout.shape[-2]
         self._r = _layout_arms(self.layout)
@@ -975,6 +1193,7 @@ class _ComStatic(_Rows):
     def reset(self, rows=None) -> None:
         r = self._mask(rows)
         self._lp.reset(r)
+        self._spread.reset(r)
         self._o[r] = 0.0
         self._ok[r] = False
 
@@ -989,6 +1208,11 @@ class _ComStatic(_Rows):
         ok = s[:, 2:] > self.min_force
         self._ok = ok[:, 0]
         self._o = _ratio(s[:, :2], s[:, 2:], ok, self._o)
+        self._spread.push(self._o, _check_dt(dt), self._ok)
+
+    def _std_rows(self) -> np.ndarray:
+        """(B, 2) m: the spread of (o_x, o_y) over the last ~`std_window` s (module docstring)."""
+        return self._spread.std
 
     @property
     def estimate(self):
@@ -1006,7 +1230,9 @@ class ComEq33(_ComStatic):
 
     Correct for vertical forces without grasp moments. With a rigid grasp the moments carry part
     of the balance: for two agents on a bar with the COM off the bar's line, it returns 0 across
-    the line. Args: layout (N, 3) m (batched also (B, N, 3)), smoothing (s), min_force (N), batch.
+    the line. Args: layout (N, 3) m (batched also (B, N, 3)), smoothing (s), min_force (N), batch,
+    std_window (s), std_threshold (m, default `COM_STD_THRESHOLD`). `std` (2,) m: the spread of
+    the estimate over the last ~std_window s (module docstring "Uncertainty"); `converged`.
     `update(forces, moments, dt)`: forces (N, 3) N in payload axes (only z used; moments may
     be None); batched (B, N, 3). `estimate` (2,) m, payload frame (batched (B, 2)).
     """
@@ -1055,12 +1281,22 @@ class ComFullWrench(_Rows):
     `estimate`: (o_x, o_y) m; `offset`: (3,) o with o_z (payload frame, from the centroid).
     `valid`: >= min_samples and the solved block well conditioned (a row whose sums are not
     finite is not valid).
+    `std` (2,) m: the least-squares standard error, sigma^2 [A_s^-1]_aa on the solved block A_s
+    (2 x 2, or 3 x 3 with estimate_z) with sigma^2 = RSS / (3 W1 - p) * W2 / W1, RSS = sum w dt
+    |S(F) o + M|^2 at the estimate (the three moment rows of each sample; p solved components;
+    W1, W2 the sums of the forgetting weights and of their squares); inf while not valid. One
+    sigma^2 is pooled over the three moment rows: where their noise differs (two agents on a bar:
+    the moment about the bar's axis carries the long arms' force noise, the other row hardly any)
+    the std is too large for the component the quiet row fixes (measured 3.9x on
+    tests/test_uncertainty.py's bar) and somewhat small for the other (0.86x there).
+    `converged`: `valid` and every std <= std_threshold (m, default `COM_STD_THRESHOLD`).
     """
 
     def __init__(self, layout, forgetting: float = 1.0, estimate_z: bool = False,
                  com_z: float = 0.0, min_samples: int = 1, rel_floor: float = 1e-6,
-                 batch: int | None = None) -> None:
+                 batch: int | None = None, std_threshold: float = COM_STD_THRESHOLD) -> None:
         self._set_batch(batch)
+        self._set_std_threshold(std_threshold, "m")
         self.layout = _check_layouts(layout, self.batch)
         self.n_agents = self.layout.shape[-2]
         self._r = _layout_arms(self.layout)
@@ -1074,12 +1310,15 @@ class ComFullWrench(_Rows):
         self._o = np.zeros((nb, 3))     # m
         self._ok = np.zeros(nb, dtype=bool)
         self._samples = np.zeros(nb, dtype=np.int64)
+        # the uncertainty's sums (`std`): sum w dt |M|^2 (N^2 m^2 s), sum w, sum w^2
+        self._QM, self._W1, self._W2 = np.zeros(nb), np.zeros(nb), np.zeros(nb)
         self.reset()
 
     def reset(self, rows=None) -> None:
         r = self._mask(rows)
         self._A[r] = 0.0
         self._b[r] = 0.0
+        self._QM[r], self._W1[r], self._W2[r] = 0.0, 0.0, 0.0
         self._o[r] = (0.0, 0.0, self.com_z)
         self._ok[r] = False
         self._samples[r] = 0
@@ -1104,8 +1343,31 @@ class ComFullWrench(_Rows):
         self._A = self._A + dt * (FF[:, None, None] * _I3 - F[:, :, None] * F[:, None, :])
         self._b = self._b - dt * np.stack([M[:, 1] * F[:, 2] - M[:, 2] * F[:, 1], M[:, 2] * F[:, 0] - M[:, 0] * F[:, 2],
                                            M[:, 0] * F[:, 1] - M[:, 1] * F[:, 0]], axis=1)
+        f = self.forgetting
+        self._QM = f * self._QM + dt * (M[:, 0] * M[:, 0] + M[:, 1] * M[:, 1] + M[:, 2] * M[:, 2])
+        self._W1, self._W2 = f * self._W1 + 1.0, (f * f) * self._W2 + 1.0
         self._samples += 1
         self._solve()
+
+    def _std_rows(self) -> np.ndarray:
+        A, b, o = self._A, self._b, self._o
+        Ao = (A @ o[:, :, None])[:, :, 0]
+        rss = np.maximum(self._QM - 2.0 * (o[:, 0] * b[:, 0] + o[:, 1] * b[:, 1] + o[:, 2] * b[:, 2])
+                         + (o[:, 0] * Ao[:, 0] + o[:, 1] * Ao[:, 1] + o[:, 2] * Ao[:, 2]), 0.0)
+        p = 3 if self.estimate_z else 2
+        dof = 3.0 * self._W1 - p
+        ok = self._ok & (dof >= 1.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            s2 = rss / dof * self._W2 / self._W1
+            if self.estimate_z:
+                d = np.stack([np.linalg.inv(A[k]).diagonal() if ok[k] else np.full(3, np.inf)
+                              for k in range(self._nb)])[:, :2]
+            else:
+                B = A[:, :2, :2]
+                det = B[:, 0, 0] * B[:, 1, 1] - B[:, 0, 1] * B[:, 1, 0]
+                d = np.stack([B[:, 1, 1] / det, B[:, 0, 0] / det], axis=1)
+            std = np.sqrt(np.maximum(s2[:, None] * d, 0.0))
+        return np.where(ok[:, None] & np.isfinite(std), std, np.inf)
 
     def _solve(self) -> None:
         A, b = self._A, self._b

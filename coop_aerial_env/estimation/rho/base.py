@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from coop_aerial_env.estimation.rho.batching import _agent_rows, _Batched, _per_row
-from coop_aerial_env.estimation.rho.linalg3 import _dot3, _rotate_z, _skew, _sts
+from coop_aerial_env.estimation.rho.linalg3 import _dot3, _rotate_z, _skew, _sts, _swap
 from coop_aerial_env.estimation.rho.pe_monitor import PEMonitor
 from coop_aerial_env.estimation.rho.rate_noise import _as_cov, _cov_rows, _cross_cov_rows, rate_noise_bias
+from coop_aerial_env.estimation.rho.uncertainty import RHO_STD_THRESHOLD, kept_gain, residual_sum, sandwich_std
 
 _GATES = ("full", "partial", "none")
 
@@ -212,3 +213,95 @@ class _RhoBase(_Batched):
         """Eq. 18 has held (the PE monitor's windowed lambda_min >= pe_threshold; latched):
         bool, (B,) with batch."""
         return self.pe.reached
+
+    # -- uncertainty (issue 17 item 6; `uncertainty.py`) -------------------------------------------
+    def _set_std_threshold(self, std_threshold) -> None:
+        if not std_threshold > 0.0:
+            raise ValueError(f"std_threshold must be > 0 m, got {std_threshold!r}")
+        self.std_threshold = float(std_threshold)
+
+    def _std(self) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def std(self) -> np.ndarray:
+        """(N, 3) standard error of each component of rho^i_j, m, Sigma_{e,i} (row i is 0; inf
+        where the data say nothing, e.g. a direction the excitation never reached); (B, N, 3)
+        with batch. How each method gets it: its class docstring."""
+        self._fresh()
+        return self._out(self._std())
+
+    @property
+    def converged(self):
+        """`valid` and every component of every rho^i_j (j != i) with a standard error <=
+        `std_threshold` (m; default `RHO_STD_THRESHOLD` = 0.1 m): bool, (B,) with batch."""
+        valid = np.reshape(np.asarray(self.valid, dtype=bool), (self._B,))
+        std = self._std_rows()
+        return self._out(valid & (np.max(std, axis=(1, 2)) <= self.std_threshold))
+
+    def _std_rows(self) -> np.ndarray:
+        self._fresh()
+        return self._std()
+
+
+class _ReferenceLSQ:
+    """The data-driven uncertainty of the gradient laws (`RhoGradient`, `RhoRef10`): the
+    compensated least-squares problem of the same samples, kept beside the law.
+
+    The paper's law is a stochastic-gradient iteration on the cost sum_k |c_k - S_k rho|^2 (plus
+    consensus); its iterate rho_g differs from the truth by (rho_g - rho_LS), how far the iteration
+    still is from the data's best fit, and (rho_LS - rho), the fit's own error. The first is known
+    exactly from the data, the second has the least-squares standard error (`uncertainty.py`:
+    sandwich form, errors-in-variables compensated with the known omega_cov through the PE
+    monitor's term dt (S^T S - B)). So the reported per-component standard error is
+
+        std_g = sqrt(std_LS^2 + (rho_g - rho_LS)^2),
+
+    a root-mean-square error, large while the law lags its data (a slow gain, a gate closed, a
+    shrinkage the compensation removes) and as small as the fit's only once the law has caught up.
+    A variance of the iterate over a window would not do: a law that creeps slowly towards a wrong
+    value has a small variance while far off. The reference solve keeps only the directions whose
+    eigenvalue reaches `pe_threshold` (the others: inf). The angular-velocity / linear-velocity
+    cross-covariance term is not compensated in the reference (these laws do not take it).
+    Per-row state: `_uA` (B, 3, 3) compensated and `_uM` raw normal matrices (rad^2/s), `_ub`
+    (B, N, 3) raw right-hand sides (rad m / s^2), `_uQ` (B, N) sums of dt |c_j|^2 (m^2/s), `_uW` (B,)
+    samples.
+    """
+
+    def _ref_state(self) -> dict:
+        B, N = self._B, self.n_agents
+        return {"_uA": np.zeros((B, 3, 3)), "_uM": np.zeros((B, 3, 3)), "_ub": np.zeros((B, N, 3)),
+                "_uQ": np.zeros((B, N)), "_uW": np.zeros(B)}
+
+    def _ref_push(self, x: RhoStep) -> None:
+        dt = x.dt
+        c = x.c
+        self._uA = self._uA + x.pe_term(self._bias_const)
+        self._uM = self._uM + x.M * dt
+        self._ub = self._ub + ((c @ x.S) * self._mask) * dt  # row j: dt S^T c_j
+        self._uQ = self._uQ + _dot3(c, c) * self._mask[:, :, 0] * dt
+        self._uW = self._uW + 1.0
+
+    def _reference(self):
+        """(rho_LS (B, N, 3), std_LS (B, N, 3)) of the reference fit."""
+        A = self._uA
+        G, drop_w, nk = kept_gain(A, self.pe.threshold)
+        r0 = self._rho0
+        resid = self._ub - r0 @ _swap(A)  # rows (b_j - A rho0_j)^T
+        rho_ls = (r0 + resid @ _swap(G)) * self._mask
+        rss = residual_sum(self._uQ, self._ub, self._uM, rho_ls)
+        std = sandwich_std(G, self._uM, rss, self._uW, self._uW, nk, drop_w, self._others)
+        return rho_ls, std
+
+    def _std(self) -> np.ndarray:
+        rho_ls, std = self._reference()
+        gap = (self._rho - rho_ls) * self._mask
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = np.sqrt(std * std + gap * gap)
+        return np.where(np.isnan(out), np.inf, out)
+
+    @property
+    def reference_estimate(self) -> np.ndarray:
+        """(N, 3) rho_LS, the compensated least-squares fit of the samples this law has seen, m,
+        Sigma_{e,i}; (B, N, 3) with batch."""
+        return self._out(self._reference()[0])

@@ -10,10 +10,11 @@ import functools
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
-from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _skew, _sts, _swap, eigvalsh3
+from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.linalg3 import _I3, _dot3, _inv3, _skew, _sts, _swap, eigvalsh3
 from coop_aerial_env.estimation.rho.lsq import RhoLSQ
 from coop_aerial_env.estimation.rho.rate_noise import _cross_bias, rate_noise_bias
+from coop_aerial_env.estimation.rho.uncertainty import kept_gain, residual_sum, sandwich_std
 
 
 @functools.lru_cache(maxsize=64)
@@ -78,6 +79,16 @@ class RhoFilteredLSQ(_RhoBase):
         batch: None or B (rows; `batching.py`): the prefilters, the noise covariances, s_A and the
             instrument gains are per row (a row reset restarts its filter from zero).
 
+        std_threshold: m, for `converged` (default `RHO_STD_THRESHOLD`, 0.1 m).
+
+    `std` (N, 3) m: the least-squares standard error of the filtered fit (`uncertainty.py`):
+    s2_j G M G^T with G the solve's gain on the directions above the floor, M the meat -
+    sum dt S(wf)^T L S(wf) (L the row weights, identity without row_std), sum dt S(u)^T S(u) with
+    the instrument - and s2_j the residual variance of the filtered constraint at the estimate,
+    times (1 + r) / (1 - r) (r = 1 - a the prefilter's pole: the filtered residuals are
+    correlated over ~tau, so N filtered samples carry fewer than N samples' information);
+    unsolved directions: inf. `converged`: `valid` and every std <= std_threshold.
+
     `valid`: at least two directions of A pass the floor now (a yaw swing excites two); the
     `PEMonitor` (eq. 18 on the compensated filtered matrix) is kept for reporting. `observed`: (3, 3) projector on
     the solved directions. `floor`: the current floor, rad^2/s. `normal_matrix`, `rhs`: A, b.
@@ -87,7 +98,8 @@ class RhoFilteredLSQ(_RhoBase):
     def __init__(self, n_agents: int, agent_index=0, tau: float = 0.25, kappa: float = 4.0,
                  eig_floor: float = 0.005, forgetting: float = 1.0, omega_cov=None,
                  omega_vel_cov=None, row_std=None, instrument: bool = False, pe_window: float = 5.0,
-                 pe_threshold: float = 0.02, rho0=None, batch: int | None = None) -> None:
+                 pe_threshold: float = 0.02, rho0=None, batch: int | None = None,
+                 std_threshold: float = RHO_STD_THRESHOLD) -> None:
         if not tau >= 0.0:
             raise ValueError(f"tau must be >= 0 s, got {tau!r}")
         if not kappa >= 0.0:
@@ -97,6 +109,7 @@ class RhoFilteredLSQ(_RhoBase):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
+        self._set_std_threshold(std_threshold)
         self.tau, self.kappa, self.eig_floor = float(tau), float(kappa), float(eig_floor)
         self.forgetting = float(forgetting)
         self.omega_vel_cov = None if omega_vel_cov is None else RhoLSQ._cross_cov(omega_vel_cov)
@@ -129,6 +142,10 @@ class RhoFilteredLSQ(_RhoBase):
             "_C": z33.copy(), "_has_C": no.copy(),  # cross-covariance of the filtered own omega / v noise
             "_rho": self._rho0.copy(), "_proj": z33.copy(), "_n_obs": np.zeros(B, dtype=np.int64),
             "_dirty": no.copy(),
+            # the uncertainty's sums (`std`): Q_j, raw S^T L S, S^T L cf_j, the meat, sum w, sum w^2,
+            # and the prefilter's correlation gain (1 + r) / (1 - r)
+            "_uQ": np.zeros((B, N)), "_uM": z33.copy(), "_ub": np.zeros((B, N, 3)), "_umeat": z33.copy(),
+            "_uW1": np.zeros(B), "_uW2": np.zeros(B), "_ug": np.ones(B),
         }
 
     def reset(self, rows=None) -> None:
@@ -227,6 +244,38 @@ class RhoFilteredLSQ(_RhoBase):
         self._A = self._A + Mdt
         self._b = self._b + s * dt
         self._dirty = self._every.copy()
+        self._push_uncertainty(Sw, M0, cf, use_iv, Su if use_iv.any() else None, a, dt)
+
+    def _push_uncertainty(self, Sw, M0, cf, use_iv, Su, a: float, dt: float) -> None:
+        """The raw filtered sums of `std` (never read by the fit): row weights L (instrument rows
+        unweighted, as their fit), the meat S(u)^T S(u) on the instrument rows."""
+        mask = self._mask
+        if self._lam is None:
+            Mraw, braw, q = M0, (cf @ Sw) * mask, _dot3(cf, cf)
+        else:
+            wv = np.where(use_iv[:, None], 1.0, self._lam)  # (B, 3)
+            SL = _swap(Sw) * wv[:, None, :]  # S^T L
+            Mraw = SL @ Sw
+            braw = (cf @ _swap(SL)) * mask
+            q = _dot3(cf * wv[:, None, :], cf)
+        meat = Mraw if Su is None else np.where(use_iv[:, None, None], _swap(Su) @ Su, Mraw)
+        f = self.forgetting
+        if f < 1.0:
+            self._uQ, self._uM, self._ub, self._umeat = self._uQ * f, self._uM * f, self._ub * f, self._umeat * f
+            self._uW1, self._uW2 = self._uW1 * f, self._uW2 * (f * f)
+        self._uQ = self._uQ + q * mask[:, :, 0] * dt
+        self._uM = self._uM + Mraw * dt
+        self._ub = self._ub + braw * dt
+        self._umeat = self._umeat + meat * dt
+        self._uW1, self._uW2 = self._uW1 + 1.0, self._uW2 + 1.0
+        r = 1.0 - a
+        self._ug = np.full(self._B, (1.0 + r) / max(1.0 - r, 1e-12))
+
+    def _std(self) -> np.ndarray:
+        """(B, N, 3) standard errors (class docstring), on the solved state."""
+        G, drop_w, nk = kept_gain(self._A, self._floor())
+        rss = residual_sum(self._uQ, self._ub, 0.5 * (self._uM + _swap(self._uM)), self._rho)
+        return sandwich_std(G, self._umeat, rss, self._uW1, self._uW2, nk, drop_w, self._others, gain=self._ug)
 
     @property
     def floor(self):

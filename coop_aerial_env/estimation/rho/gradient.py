@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _check_gate, _ReferenceLSQ, _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.linalg3 import _dot3
 
 
-class RhoGradient(_RhoBase):
+class RhoGradient(_ReferenceLSQ, _RhoBase):
     """The paper's gradient law for rho^i_j (eqs. 15-17 corrected), gated by the PE monitor.
 
     Args:
@@ -35,7 +35,13 @@ class RhoGradient(_RhoBase):
 
         batch: None (one agent) or B (B agents, rows; `agent_index` an int or (B,) ints; every
             input and output then has a leading B axis: `batching.py`).
+        std_threshold: m, the standard error below which `converged` holds (default
+            `RHO_STD_THRESHOLD`, 0.1 m).
 
+    `std` (N, 3) m: the law's data-driven standard error, sqrt(std_LS^2 + (rho - rho_LS)^2) per
+    component against the compensated least-squares fit of the same samples (`_ReferenceLSQ`,
+    base.py, says why); `reference_estimate` that fit. `converged`: `valid` and every component's
+    std <= std_threshold (the flag `valid` alone raises while the law is still far off).
     `valid`: True once the PE monitor's windowed lambda_min has reached pe_threshold (latched).
     The estimate then converges at a rate ~ gain * a_e * lambda_min / pe_window per second.
     `steps`: gradient steps taken since reset (int; (B,) with batch). `a_r`: float, (B,) with
@@ -45,7 +51,8 @@ class RhoGradient(_RhoBase):
     def __init__(self, n_agents: int, agent_index=0, gain: float = 20.0, a_e: float = 1.0,
                  a_r: float = 0.1, step_limit: float = 1.0, gate: str = "full",
                  pe_window: float = 5.0, pe_threshold: float = 0.02, omega_cov=None,
-                 rho0=None, printed: bool = False, batch: int | None = None) -> None:
+                 rho0=None, printed: bool = False, batch: int | None = None,
+                 std_threshold: float = RHO_STD_THRESHOLD) -> None:
         if not gain > 0.0:
             raise ValueError(f"gain must be > 0 s, got {gain!r}")
         if not a_e > 0.0:
@@ -55,6 +62,7 @@ class RhoGradient(_RhoBase):
         if not 0.0 < step_limit < 2.0:
             raise ValueError(f"step_limit must be in (0, 2) (alpha a_e |omega|^2 < 2), got {step_limit!r}")
         super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
+        self._set_std_threshold(std_threshold)
         self.gain, self.a_e, self.step_limit = float(gain), float(a_e), float(step_limit)
         self._a_r = np.where(self._idx == 0, 0.0, float(a_r))  # (B,) 1/s^2, 0 for the leader
         self.gate = _check_gate(gate)
@@ -64,7 +72,7 @@ class RhoGradient(_RhoBase):
         self.reset()
 
     def _fresh_state(self) -> dict:
-        return {"_rho": self._rho0.copy(), "_steps": np.zeros(self._B, dtype=np.int64)}
+        return {"_rho": self._rho0.copy(), "_steps": np.zeros(self._B, dtype=np.int64), **self._ref_state()}
 
     def reset(self, rows=None) -> None:
         """Restart the rows (None: all; else a (B,) bool mask) from rho0."""
@@ -101,6 +109,7 @@ class RhoGradient(_RhoBase):
         """`update` on checked inputs: x a `RhoStep` of the B rows, rho_others (B, N, 3) or None."""
         # PE monitor (eq. 18) on dt (S^T S - B), B from this sample's omega_cov, else the constructor's
         self.pe._push_once(x.pe_term(self._bias_const), x.dt)
+        self._ref_push(x)  # the uncertainty's reference fit (never read by the law)
         gate = self._gate_open()
         if not gate.any():
             return

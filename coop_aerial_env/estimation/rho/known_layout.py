@@ -12,10 +12,11 @@ import math
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.batching import _per_row, _sum_n
 from coop_aerial_env.estimation.rho.filtered_lsq import RhoFilteredLSQ
 from coop_aerial_env.estimation.rho.linalg3 import _swap
+from coop_aerial_env.estimation.rho.uncertainty import residual_sum
 
 
 class RhoLayout(_RhoBase):
@@ -60,6 +61,18 @@ class RhoLayout(_RhoBase):
         fit options (tau, kappa, eig_floor, forgetting, omega_cov, omega_vel_cov, row_std,
         pe_window, pe_threshold) go to the inner `RhoFilteredLSQ`.
         batch: None or B (rows; `batching.py`): the angle fit, the fusion and the inner fit per row.
+        std_threshold: m, for `converged` (default `RHO_STD_THRESHOLD`, 0.1 m).
+
+    `std` (N, 3) m: the angle's least-squares standard error carried to rho. Linearised at the
+    estimate, the angle solves the 1-D normal equation sum_j t_j^T A t_j dgamma = sum_j t_j^T
+    (b_j - A rho_j), t_j = d rho_j / d gamma, so var(gamma) = sum_j s2_j t_j^T M t_j /
+    (sum_j t_j^T A t_j)^2 with the inner fit's meat M and residual variances s2_j (its prefilter
+    gain included; `RhoFilteredLSQ`), evaluated at this estimator's rho_j, and std(rho_j,a) =
+    |t_j,a| std(gamma): 0 for rho_z (the flat layout fixes it), inf while the own angle is not
+    informed (also when the fused angle comes from the others only: their variances are not
+    sent). With fusion the own angle's std is reported (conservative while the others' angles are
+    as good: the fused mean then has less variance). `converged`: `valid` and every std <=
+    std_threshold.
 
     `estimate` (N, 3) m; `gamma` this agent's angle (rad, own fit, fused if `fuse`);
     `gamma_local` the own fit alone; `information` (m^2 rad^2/s); `valid`: the own angle's
@@ -74,7 +87,8 @@ class RhoLayout(_RhoBase):
                  min_information: float = 0.01, gamma0: float = 0.0, tau: float = 0.25,
                  kappa: float = 4.0, eig_floor: float = 0.005, forgetting: float = 1.0,
                  omega_cov=None, omega_vel_cov=None, row_std=None, pe_window: float = 5.0,
-                 pe_threshold: float = 0.02, batch: int | None = None) -> None:
+                 pe_threshold: float = 0.02, batch: int | None = None,
+                 std_threshold: float = RHO_STD_THRESHOLD) -> None:
         if layout is None:
             raise ValueError("RhoLayout needs layout, the (N, 3) grasp points in the payload frame")
         lay_in = np.array(layout, dtype=float)
@@ -87,6 +101,7 @@ class RhoLayout(_RhoBase):
         if not min_information > 0.0:
             raise ValueError(f"min_information must be > 0, got {min_information!r}")
         super().__init__(n_agents, agent_index, None, pe_window, pe_threshold, omega_cov, batch)
+        self._set_std_threshold(std_threshold)
         self.layout = self._out(lay)
         self.fuse, self.min_information, self.gamma0 = bool(fuse), float(min_information), float(gamma0)
         self.fit = RhoFilteredLSQ(n_agents, agent_index, tau=tau, kappa=kappa, eig_floor=eig_floor,
@@ -205,6 +220,25 @@ class RhoLayout(_RhoBase):
         self._info = np.where(rows, self._info, old[1])
         self._info_floor = np.where(rows, self._info_floor, old[2])
         self._dirty = self._dirty & ~rows
+
+    def _std(self) -> np.ndarray:
+        """(B, N, 3) standard errors (class docstring), on the solved state."""
+        fit = self.fit
+        A = 0.5 * (fit._A + _swap(fit._A))
+        g = self._gamma
+        t = (-np.sin(g)[:, None, None] * self._d - np.cos(g)[:, None, None] * self._q) * self._mask
+        tAt = _sum_n(_sum_n((t @ A) * t))  # (B,)
+        tMt = _sum_n((t @ (0.5 * (fit._umeat + _swap(fit._umeat)))) * t)  # (B, N)
+        rss = residual_sum(fit._uQ, fit._ub, 0.5 * (fit._uM + _swap(fit._uM)), self._rho)
+        W1, dof = fit._uW1, 3.0 * fit._uW1 - 1.0
+        ok = (self._info >= self._info_floor) & (dof >= 1.0) & (tAt > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            scale = (fit._uW2 / W1) * fit._ug / dof
+            var_g = _sum_n(rss * tMt * self._mask[:, :, 0]) * scale / (tAt * tAt)
+        std_g = np.where(ok & np.isfinite(var_g), np.sqrt(np.where(ok, np.maximum(var_g, 0.0), 0.0)), np.inf)
+        at = np.abs(t)
+        with np.errstate(invalid="ignore"):
+            return np.where(self._others[:, :, None] & (at > 0.0), at * std_g[:, None, None], 0.0)
 
     @property
     def gamma(self):

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _RhoBase, RhoStep
-from coop_aerial_env.estimation.rho.linalg3 import _I3, _inv3, _swap, eigvalsh3
+from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.linalg3 import _I3, _dot3, _inv3, _swap, eigvalsh3
 from coop_aerial_env.estimation.rho.pe_monitor import _WindowSum
 from coop_aerial_env.estimation.rho.rate_noise import _cross_bias
+from coop_aerial_env.estimation.rho.uncertainty import kept_gain, residual_sum, sandwich_std
 
 
 class RhoLSQ(_RhoBase):
@@ -49,6 +50,16 @@ class RhoLSQ(_RhoBase):
             samples only (closed-form inverse where every direction is excited, an eigen-
             decomposition on the others).
 
+        std_threshold: m, for `converged` (default `RHO_STD_THRESHOLD`, 0.1 m).
+
+    `std` (N, 3) m: the least-squares standard error from the normal equations and the residual
+    variance (`uncertainty.py`): s2_j G M G^T with G the solve's gain on the solved directions, M
+    the raw (uncompensated) normal matrix - the sandwich of the compensated solve, sigma^2 A^-1
+    when compensate=False - and s2_j the residual sum of squares of rho^i_j at the estimate per
+    degree of freedom (forgetting: times W2 / W1); directions left at the prior: inf. It needs
+    the raw sums Q_j = sum w dt |c_j|^2, sum w dt S^T S, sum w dt S^T c_j and the sample weights,
+    kept beside A and b (and in the same window). `converged`: `valid` and every std <= std_threshold.
+
     `valid`: True once eq. 18 has held (the PE monitor's windowed, compensated lambda_min
     >= pe_threshold; latched). `observed` -> (3, 3) projector onto the directions in the solve ((B, 3, 3) with batch).
     """
@@ -57,7 +68,7 @@ class RhoLSQ(_RhoBase):
                  forgetting: float = 1.0, window: float = 10.0, compensate: bool = True,
                  omega_cov=None, omega_vel_cov=None, eig_floor: float | None = None,
                  pe_window: float = 5.0, pe_threshold: float = 0.02, rho0=None,
-                 batch: int | None = None) -> None:
+                 batch: int | None = None, std_threshold: float = RHO_STD_THRESHOLD) -> None:
         if mode not in ("recursive", "window"):
             raise ValueError(f"mode must be 'recursive' or 'window', got {mode!r}")
         if not 0.0 < forgetting <= 1.0:
@@ -65,13 +76,16 @@ class RhoLSQ(_RhoBase):
         if not window > 0.0:
             raise ValueError(f"window must be > 0 s, got {window!r}")
         super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
+        self._set_std_threshold(std_threshold)
         self.mode, self.forgetting, self.window = mode, float(forgetting), float(window)
         self.compensate = bool(compensate)
         self.omega_vel_cov = None if omega_vel_cov is None else self._cross_cov(omega_vel_cov)
         self.eig_floor = float(pe_threshold if eig_floor is None else eig_floor)
         if not self.eig_floor > 0.0:
             raise ValueError(f"eig_floor must be > 0 rad^2/s, got {eig_floor!r}")
-        self._win = _WindowSum(self.window, ((3, 3), (self.n_agents, 3)), self._B) if mode == "window" else None
+        # A, b, then the uncertainty's raw sums Q, M, b_raw and the sample count (one window)
+        self._win = _WindowSum(self.window, ((3, 3), (self.n_agents, 3), (self.n_agents,), (3, 3), (self.n_agents, 3),
+                                             ()), self._B) if mode == "window" else None
         self.reset()
 
     @staticmethod
@@ -85,14 +99,18 @@ class RhoLSQ(_RhoBase):
     def _fresh_state(self) -> dict:
         B, N = self._B, self.n_agents
         return {"_A": np.zeros((B, 3, 3)), "_b": np.zeros((B, N, 3)), "_dirty": np.zeros(B, dtype=bool),
-                "_rho": self._rho0.copy(), "_proj": np.zeros((B, 3, 3))}
+                "_rho": self._rho0.copy(), "_proj": np.zeros((B, 3, 3)),
+                # the uncertainty's raw sums (`std`): Q_j, S^T S, S^T c_j, sum w, sum w^2
+                "_uQ": np.zeros((B, N)), "_uM": np.zeros((B, 3, 3)), "_ub": np.zeros((B, N, 3)),
+                "_uW1": np.zeros(B), "_uW2": np.zeros(B)}
 
     def reset(self, rows=None) -> None:
         """Forget the rows' samples (None: all; else a (B,) bool mask); their estimate is rho0."""
         m = self._reset_state(rows)
         if self._win is not None:
             self._win.reset(m)
-            self._A, self._b = self._win.sums
+            self._A, self._b, self._uQ, self._uM, self._ub, self._uW1 = self._win.sums
+            self._uW2 = self._uW1
         self.pe.reset(m)
 
     def update(self, v, omega, v_others, omega_others, psi, dt, rho_others=None,
@@ -106,7 +124,7 @@ class RhoLSQ(_RhoBase):
     def _step(self, x: RhoStep, rho_others) -> None:
         """`update` on checked inputs (`RhoStep` of the B rows; rho_others ignored)."""
         dt = x.dt
-        s = (x.c @ x.S) * self._mask  # (B, N, 3), row j: S^T c_j
+        s = s_raw = (x.c @ x.S) * self._mask  # (B, N, 3), row j: S^T c_j
         Mc_dt = x.pe_term(self._bias_const)  # dt (S^T S - B), dt S^T S without a covariance
         if self.compensate:
             Mdt = Mc_dt
@@ -117,15 +135,26 @@ class RhoLSQ(_RhoBase):
             Mdt = x.M * dt
         self.pe._push_once(Mc_dt, dt)  # eq. 18 on the compensated matrix whatever the fit does
         sdt = s * dt
+        # the uncertainty's raw terms (never read by the fit)
+        c = x.c
+        q_dt = _dot3(c, c) * self._mask[:, :, 0] * dt
+        Mraw_dt = Mdt if not self.compensate else x.M * dt
+        braw_dt = s_raw * dt
         if self._win is None:  # recursive: A <- f A + dt (S^T S - B), b <- f b + dt (S^T c - beta)
             if self.forgetting < 1.0:
-                self._A = self._A * self.forgetting
-                self._b = self._b * self.forgetting
+                f = self.forgetting
+                self._A = self._A * f
+                self._b = self._b * f
+                self._uQ, self._uM, self._ub = self._uQ * f, self._uM * f, self._ub * f
+                self._uW1, self._uW2 = self._uW1 * f, self._uW2 * (f * f)
             self._A = self._A + Mdt
             self._b = self._b + sdt
+            self._uQ, self._uM, self._ub = self._uQ + q_dt, self._uM + Mraw_dt, self._ub + braw_dt
+            self._uW1, self._uW2 = self._uW1 + 1.0, self._uW2 + 1.0
         else:
-            self._win.push((Mdt, sdt), dt)
-            self._A, self._b = self._win.sums
+            self._win.push((Mdt, sdt, q_dt, Mraw_dt, braw_dt, self._every.astype(float)), dt)
+            self._A, self._b, self._uQ, self._uM, self._ub, self._uW1 = self._win.sums
+            self._uW2 = self._uW1
         self._dirty = self._every.copy()
 
     def _solve(self, rows: np.ndarray) -> None:
@@ -153,6 +182,13 @@ class RhoLSQ(_RhoBase):
                 proj[part] = Vk @ _swap(Vk)
             self._rho, self._proj = rho, proj
         self._dirty = self._dirty & ~rows
+
+    def _std(self) -> np.ndarray:
+        """(B, N, 3) standard errors (class docstring), on the solved state."""
+        A = 0.5 * (self._A + _swap(self._A))
+        G, drop_w, nk = kept_gain(A, self.eig_floor)
+        rss = residual_sum(self._uQ, self._ub, self._uM, self._rho)
+        return sandwich_std(G, self._uM, rss, self._uW1, self._uW2, nk, drop_w, self._others)
 
     @property
     def observed(self) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coop_aerial_env.estimation.rho.base import _check_gate, _RhoBase, RhoStep
+from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _check_gate, _ReferenceLSQ, _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.batching import _per_row
 from coop_aerial_env.estimation.rho.linalg3 import _cross_rows
 
@@ -16,7 +16,7 @@ from coop_aerial_env.estimation.rho.linalg3 import _cross_rows
 _RODRIGUES_TAKE = np.array([0, 6, 2, 3, 0, 4, 5, 1, 0])
 
 
-class RhoRef10(_RhoBase):
+class RhoRef10(_ReferenceLSQ, _RhoBase):
     """Ref. [10]-type adaptive relative-kinematics estimator: R_ij in SO(3) and rho^i_j (6 DOF).
 
     Reconstruction (ALGORITHM-NOTES.md 2.4; [10] itself was not available): gradient descent on
@@ -44,7 +44,11 @@ class RhoRef10(_RhoBase):
         rho0: (N, 3) initial rho, m. R0: (N, 3, 3) initial R_ij (default identity); with batch
             either also (B, N, 3) / (B, N, 3, 3).
         batch: None or B (rows; `batching.py`).
+        std_threshold: m, for `converged` (default `RHO_STD_THRESHOLD`, 0.1 m).
 
+    `std` (N, 3) m: as `RhoGradient`'s, against the compensated least-squares fit of the same
+    samples with the heading psi it is given (which this law itself ignores: the reference is
+    what the tilt heading and the data say). `converged`: `valid` and every std <= std_threshold.
     `estimate` (N, 3) rho^i_j; `rotation` (N, 3, 3) R_hat_ij; `heading` (N,) its yaw, rad
     (with batch each with a leading B axis).
     `valid`: True once eq. 18 has held (PE monitor latched), as for `RhoGradient`.
@@ -54,7 +58,7 @@ class RhoRef10(_RhoBase):
                  gain_rot: float = 20.0, k_w: float = 1.0, k_v: float = 1.0,
                  step_limit: float = 1.0, gate: str = "none", pe_window: float = 5.0,
                  pe_threshold: float = 0.02, omega_cov=None, rho0=None, R0=None,
-                 batch: int | None = None) -> None:
+                 batch: int | None = None, std_threshold: float = RHO_STD_THRESHOLD) -> None:
         for name, val in (("gain_rho", gain_rho), ("gain_rot", gain_rot)):
             if not val > 0.0:
                 raise ValueError(f"{name} must be > 0 s, got {val!r}")
@@ -64,6 +68,7 @@ class RhoRef10(_RhoBase):
         if not 0.0 < step_limit < 2.0:
             raise ValueError(f"step_limit must be in (0, 2), got {step_limit!r}")
         super().__init__(n_agents, agent_index, rho0, pe_window, pe_threshold, omega_cov, batch)
+        self._set_std_threshold(std_threshold)
         self.gain_rho, self.gain_rot = float(gain_rho), float(gain_rot)
         self.k_w, self.k_v, self.step_limit = float(k_w), float(k_v), float(step_limit)
         self.gate = _check_gate(gate)
@@ -78,7 +83,8 @@ class RhoRef10(_RhoBase):
         self.reset()
 
     def _fresh_state(self) -> dict:
-        return {"_rho": self._rho0.copy(), "_R": self._R0.copy(), "_steps": np.zeros(self._B, dtype=np.int64)}
+        return {"_rho": self._rho0.copy(), "_R": self._R0.copy(), "_steps": np.zeros(self._B, dtype=np.int64),
+                **self._ref_state()}
 
     def reset(self, rows=None) -> None:
         """Restart the rows (None: all; else a (B,) bool mask) from rho0, R0."""
@@ -101,6 +107,7 @@ class RhoRef10(_RhoBase):
         """`update` on checked inputs (`RhoStep` of the B rows, omega_others given; rho_others
         ignored)."""
         self.pe._push_once(x.pe_term(self._bias_const), x.dt)
+        self._ref_push(x)  # the uncertainty's reference fit (never read by the law)
         gate = self._gate_open()
         if not gate.any():
             return
