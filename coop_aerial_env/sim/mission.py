@@ -52,11 +52,13 @@ class SmoothSwingSpec(MissionSpec):
 # mission fields each one changes. "default" is the scenario's own mission, unchanged.
 # "tilt" adds the horizontal-axis swing (15 deg at 2 f) to the yaw swing: the thrust flies it (the
 # yaw swing rides on the rotors' drag torques alone), and it adds angular-rate excitation the yaw
-# swing cannot give (baselines/generalisation.py's Cramer-Rao floors).
+# swing cannot give (baselines/generalisation.py's Cramer-Rao floors); "tilt_smooth" flies it with
+# the smooth ramps (no rate step into the transport phase).
 EXCITATIONS = {
     "default": {},
     "smooth": {"pe_ramp": 1.0},
     "tilt": {"pe_tilt_amplitude": math.radians(15.0)},
+    "tilt_smooth": {"pe_tilt_amplitude": math.radians(15.0), "pe_ramp": 1.0},
 }
 
 
