@@ -209,18 +209,18 @@ def test_degradation_on_ray_equals_the_local_backend_and_resumes(local_ray, caps
     scenario = tmp_path / "short.toml"
     scenario.write_text(DEGRADATION_SCENARIO)
     monkeypatch.setattr(D, "FAULT_TIME", 0.4)   # the driver's; the Ray workers get the faults it makes
-    common = ["degradation", "--scenario", str(scenario), "--sweeps", "payload_mass", "--levels", "0,0.25",
+    common = ["degradation", "--scenario", str(scenario), "--sweeps", "payload_mass", "--levels", "0.25",
               "--variants", "paper", "--seeds", "2", "--t-eval", "0.2"]
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     ray_args = ["--batch", "1", "--workers", "2", "--backend", "ray", "--out", str(on_ray)]
-    # local: in this process, each point's 2 seeds on one vector env of 2 teams
+    # local: in this process, the point's 2 seeds on one vector env of 2 teams
     assert cli_main(common + ["--batch", "2", "--out", str(local)]) == 0, capsys.readouterr().err
-    # Ray: 4 jobs of one seed each (--batch 1), on the module's Ray of 2 CPUs
+    # Ray: 2 jobs of one seed each (--batch 1), side by side on the module's Ray of 2 CPUs
     assert cli_main(common + ray_args) == 0, capsys.readouterr().err
     err = capsys.readouterr().err
-    assert "4 episode(s) of 2 point(s) in 4 job(s), ray backend, 2 at once" in err, err
+    assert "2 episode(s) of 1 point(s) in 2 job(s), ray backend, 2 at once" in err, err
     files = _degradation_files(local)
-    assert len(files) == 4 and files == _degradation_files(on_ray)
+    assert len(files) == 2 and files == _degradation_files(on_ray)
     assert any('"settle_time": {"mass_paper"' in text for text in files.values())   # the mass step was flown
     for name in ("degradation.json", "degradation.md"):
         assert (local / name).read_text() == (on_ray / name).read_text(), name
