@@ -31,9 +31,14 @@ def test_two_episode_run_writes_valid_results(tmp_path, scenario, workers):
     res = validate_results(json.loads((out / "results.json").read_text()))
     assert res["episodes"] == 2 and res["policy"] == "tracker" and res["privileged"] is True
     assert set(res["estimators"]) == set(registry.available())
-    # the true mass is 0.5 kg: the paper's eq. 29 must be within a fraction of it, with samples in the window
+    # the true mass is 0.5 kg. Measured E_ae of eq. 29 on these two episodes: 0.019 kg (two_bar) and
+    # 0.080 kg (three_triangle: 2 s after its short swing the super-twisting observer still lags);
+    # eq. 29 as printed (divided by N) gives 0.248 and 0.307 kg, which the tolerance must refuse
+    # (`coop-aerial evaluate --scenario tests/data/S.toml --policy tracker --episodes 2 --noise paper
+    # --t-eval 2.5 --estimators mass_paper`, docs/fidelity.md)
     mass = res["estimators"]["mass_paper"]["mass"]
-    assert mass["E_ae"]["n"] == 2 and 0.0 < mass["E_ae"]["mean"] < 0.25
+    tol = {"eval_two_bar": 0.06, "eval_three_triangle": 0.15}[scenario]
+    assert mass["E_ae"]["n"] == 2 and 0.0 < mass["E_ae"]["mean"] < tol, mass["E_ae"]
     assert res["crash_rate"] == 0.0
     for name in ("flight", "tracking_error", "estimates_mass", "estimates_rho", "estimates_com"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 1000
