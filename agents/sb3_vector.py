@@ -63,13 +63,19 @@ from coop_aerial_env.envs.gym_vector import CoopAerialTeamVectorEnv
 
 __all__ = ["BatchedSharedPolicyVecEnv", "batched_unsupported"]
 
+BATCHED_BASES = ("paper", "first_order", "improved", "nominal")  # residual bases with a batched form
+
 
 def batched_unsupported(spec) -> str | None:
     """Why the batched VecEnv cannot train on `spec` (an `EnvSpec`), or None if it can: the batched
     estimates and residual wrappers (`coop_aerial_env/wrappers/vector.py`) need a fixed team, so the
-    random family takes the raw or privileged observation only."""
+    random family takes the raw or privileged observation only; the batched residual runs the
+    scripted baseline's variants (`tracker` / `hover` bases run per team)."""
     if spec.scenario == "random" and spec.residual:
         return "the batched residual-action wrapper needs a fixed team, not the random family"
+    if spec.residual and spec.residual_base not in BATCHED_BASES:
+        return (f"the batched residual-action wrapper runs the scripted baseline's variants {BATCHED_BASES}; "
+                f"the base {spec.residual_base!r} runs per team")
     if spec.scenario == "random" and "estimates" in spec.observation:
         return "the batched estimates wrapper needs a fixed team, not the random family"
     return None

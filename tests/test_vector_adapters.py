@@ -478,6 +478,8 @@ def test_coop_aerial_train_route_choice(tmp_path):
     assert route()[0] and route("--n-envs", "4")[0]
     assert route("--wrapper", "estimates", "--residual")[0] and route("--wrapper", "privileged")[0]
     assert not route("--scenario", "random", "--wrapper", "estimates")[0]
+    assert not route("--residual", "--residual-base", "tracker")[0] and "tracker" in route("--residual", "--residual-base",
+                                                                                             "tracker")[1]
     assert "estimates" in route("--scenario", "random", "--wrapper", "estimates")[1]
     assert not route("--batched", "no")[0] and not route("--subproc", "yes")[0]
     for argv, word in ((["--batched", "yes", "--residual", "--scenario", "random"], "residual"),
