@@ -54,6 +54,11 @@ the shoulder absorbs the measured body pitch) -> eqs. 34-36 with eqs. 8-10 (`sli
 `wrench` mode: tau applied directly; `thrust` mode: thrust-vector / geometric-attitude cascade and
 rotor allocation with saturation. In `wrench` mode the yaw torque is capped like in the cascade
 (`SlidingModeGains.yaw_torque_limit`) and the action is clipped to [-1, 1].
+
+Gains: `gains=SlidingModeGains(gain_inertia="uniform_shares")` sets the feedback gains K from the
+model with equal force shares instead of the estimated ones (the feed-forward keeps the estimates):
+on two_bar it halves the `paper` variant's rotor saturation (12.2 % -> 5.6 % of ticks, 6 seeds) at
+equal tracking; the default ("model") is the published results' setting (docs/saturation.md).
 """
 
 from __future__ import annotations

@@ -32,7 +32,20 @@ Sliding variables (eq. 36), written per block so that the attitude error is geom
 v_r = v - s (in v's coordinates: the translational block rotated into base axes), and the
 reference acceleration a_r = [R^T (p_dd - Lambda_p (pdot - pdot_d)) - w x R^T v_r,lin,
 R^T R_d alpha_d - Lambda_R e_w, eta_dd - Lambda_eta (etadot - etadot_d)].
-K = diag(k_pos D_ii (3), k_att D_ii (3), k_joint D_ii (2)): gains per unit of the diagonal of D.
+K = diag(k_pos I_ii (3), k_att I_ii (3), k_joint I_ii (2)): gains per unit of an inertia's diagonal,
+`SlidingModeGains.gain_inertia`: "model" (the default, as published in Table 2, the leaderboard and
+the mission check) I = D, the decentralised model with the estimated payload share of eq. 9;
+"uniform_shares" I = D with every c_k = 1/N (the estimated mass and COM kept): the gains no longer
+follow the estimated force shares; "robot" I = M, the robot alone (no payload terms). In every
+setting the estimated payload enters the feed-forward D a_r + C v_r + G unchanged; only the
+feedback gain K differs. Why the options exist (docs/saturation.md): with "model", the agent that
+carries most of the payload (two_bar's follower, c = 0.75) gets the stiffest base-pitch loop (D_44
+0.116 kg m^2 against 0.062 for the leader; 0.083 each with equal shares) exactly where its static
+pitch load leaves the least rotor headroom; and D_44 counts the arm and the payload share as if
+welded to the base, while the shoulder joint lets the base pitch under them (the base block's
+articulated inertia, `articulated_diagonal`, is 0.0144): (k_att + lam_att) D_44 dt / 0.0144 = 2.1
+at 120 Hz, past the discrete-time limit 2, the follower's pitch torque alternates tick to tick
+(lag-1 autocorrelation -0.56) and its front rotors hit their 10 N limit on 24 % of its ticks.
 
 Realisation (`ThrustCascade`, ALGORITHM-NOTES section 3): only tau in range(B) can be applied.
 1. The translational rows of eq. 34, with the attitude block of eq. 36 taken at the present
@@ -98,6 +111,31 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 
 _DIAG3 = np.arange(3)
+GAIN_INERTIA = ("model", "uniform_shares", "robot")  # SlidingModeGains.gain_inertia (module docstring)
+
+
+def _diag(A: np.ndarray) -> np.ndarray:
+    """(B, n) diagonals of (B, n, n) matrices (a copy)."""
+    return np.diagonal(A, axis1=1, axis2=2).copy()
+
+
+def _share_pseudo_inverse(shares: np.ndarray, r: np.ndarray, index: np.ndarray, S_i: np.ndarray) -> np.ndarray:
+    """(B, 6, 6) c_i E_i^+ of eq. 6 for shares (B, N), r (B, N, 3) m (payload COM -> gripper k,
+    odometry axes), index (B,) the row's own grasp i and S_i = S(r_i) (B, 3, 3):
+    [[c_i I, -c_i S(r_i) Pi^-1], [0, c_i Pi^-1]] with Pi = I + sum_k c_k S(r_k) S(r_k)^T."""
+    B = len(shares)
+    c = shares[np.arange(B), index]                       # (B,) own share c_i
+    # Pi = I + sum_k c_k S(r_k) S(r_k)^T (eq. 6), with S(r) S(r)^T = |r|^2 I - r r^T
+    cr = shares[:, :, None] * r
+    Pi = -(cr.transpose(0, 2, 1) @ r)
+    Pi[:, _DIAG3, _DIAG3] += (1.0 + np.sum(cr * r, axis=(1, 2)))[:, None]
+    Pi_inv = _inv3(Pi)
+    cc = c[:, None, None]
+    cEp = np.zeros((B, 6, 6))
+    cEp[:, :3, :3] = cc * _EYE3
+    cEp[:, :3, 3:] = -cc * (S_i @ Pi_inv)
+    cEp[:, 3:, 3:] = cc * Pi_inv
+    return cEp
 
 
 def _inv3(A: np.ndarray) -> np.ndarray:
@@ -115,13 +153,15 @@ def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _with_axis(obj):
-    """A dataclass of values with every field given a leading axis of one row."""
-    return type(obj)(**{f.name: np.asarray(getattr(obj, f.name))[None] for f in dataclasses.fields(obj)})
+    """A dataclass of values with every field given a leading axis of one row (None stays None)."""
+    return type(obj)(**{f.name: None if getattr(obj, f.name) is None else np.asarray(getattr(obj, f.name))[None]
+                        for f in dataclasses.fields(obj)})
 
 
 def _row(obj, b: int = 0):
-    """Row b of a dataclass of batched arrays."""
-    return type(obj)(**{f.name: getattr(obj, f.name)[b] for f in dataclasses.fields(obj)})
+    """Row b of a dataclass of batched arrays (None stays None)."""
+    return type(obj)(**{f.name: None if getattr(obj, f.name) is None else getattr(obj, f.name)[b]
+                        for f in dataclasses.fields(obj)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,6 +177,9 @@ class SlidingModeGains:
     arm's internal mode (shoulder against elbow) is far lighter than D_jj, and at 120 Hz a damping
     of (5 + 10) D_jj already limit-cycles noise-free on two_bar (measured); (2 + 8) D_jj does not.
     yaw_torque_limit: N m. max_tilt: rad, limit of the cascade's thrust direction.
+    gain_inertia: the inertia K is per unit of (module docstring): "model" (D's diagonal with the
+    estimated shares; the default, the published results' setting), "uniform_shares" (D's diagonal
+    with c_k = 1/N) or "robot" (the robot-only M's diagonal); docs/saturation.md.
     """
 
     lam_pos: float = 2.0
@@ -147,6 +190,11 @@ class SlidingModeGains:
     k_joint: float = 2.0
     yaw_torque_limit: float = 0.1
     max_tilt: float = 0.5
+    gain_inertia: str = "model"
+
+    def __post_init__(self):
+        if self.gain_inertia not in GAIN_INERTIA:
+            raise ValueError(f"gain_inertia must be one of {GAIN_INERTIA}, currently {self.gain_inertia!r}")
 
 
 @dataclasses.dataclass
@@ -206,13 +254,16 @@ class ControlTarget:
 @dataclasses.dataclass
 class ModelTerms:
     """D (8, 8), C (8, 8), G (8,), delta (8, 8) of eqs. 8-10 and 35 at one state (Pinocchio
-    coordinates), and the base rotation R (3, 3) odometry <- base; with a leading axis B for B rows."""
+    coordinates), and the base rotation R (3, 3) odometry <- base; with a leading axis B for B rows.
+    gain_inertia (8,): the inertias (kg, kg m^2) the gains K are per unit of, when they are not
+    D's diagonal (`SlidingModeGains.gain_inertia` other than "model"); None: D's diagonal."""
 
     D: np.ndarray
     C: np.ndarray
     G: np.ndarray
     delta: np.ndarray
     R: np.ndarray
+    gain_inertia: np.ndarray | None = None
 
 
 def allocate_rotors(vehicle: VehicleParams, thrust, torque, allocation_inverse: np.ndarray | None = None):
@@ -277,7 +328,13 @@ class SlidingModeController:
         return self._reference(terms, v, p, target)
 
     def gain_matrix(self, terms: ModelTerms) -> np.ndarray:
-        """K (8,) or (B, 8) diagonal, per unit of D's diagonal (module docstring)."""
+        """K (8,) or (B, 8) diagonal, per unit of D's diagonal (`gains.gain_inertia` "model") or of
+        `terms.gain_inertia` (the other settings, computed by `model_terms`; module docstring)."""
+        if self.gains.gain_inertia != "model":
+            if terms.gain_inertia is None:
+                raise ValueError(f"gain_inertia={self.gains.gain_inertia!r} needs ModelTerms.gain_inertia (from "
+                                 "this controller's model_terms), currently None")
+            return self._k_unit * np.abs(terms.gain_inertia)
         return self._k_unit * np.abs(np.diagonal(terms.D, axis1=-2, axis2=-1))
 
     def generalized_force(self, terms: ModelTerms, q: np.ndarray, v: np.ndarray, target: ControlTarget) -> np.ndarray:
@@ -301,23 +358,14 @@ class SlidingModeController:
             kin = self.model.kinematics(q, v)
         R = kin.base_rotation
         B = len(q)
+        mode = self.gains.gain_inertia
         if payload is None:
-            return ModelTerms(M, C, G, np.zeros((B, 8, 8)), R)
+            return ModelTerms(M, C, G, np.zeros((B, 8, 8)), R, None if mode == "model" else _diag(M))
         mass = np.asarray(payload.mass, float)
         r, shares, inertia = payload.r, payload.shares, payload.inertia
         rows = np.arange(B)
-        c = shares[rows, payload.index]                       # (B,) own share c_i
         S_i = _skew(r[rows, payload.index])                   # (B, 3, 3) S(r_i)
-        # Pi = I + sum_k c_k S(r_k) S(r_k)^T (eq. 6), with S(r) S(r)^T = |r|^2 I - r r^T
-        cr = shares[:, :, None] * r
-        Pi = -(cr.transpose(0, 2, 1) @ r)
-        Pi[:, _DIAG3, _DIAG3] += (1.0 + np.sum(cr * r, axis=(1, 2)))[:, None]
-        Pi_inv = _inv3(Pi)
-        cc = c[:, None, None]
-        cEp = np.zeros((B, 6, 6))                             # c E^+ of eq. 6
-        cEp[:, :3, :3] = cc * _EYE3
-        cEp[:, :3, 3:] = -cc * (S_i @ Pi_inv)
-        cEp[:, 3:, 3:] = cc * Pi_inv
+        cEp = _share_pseudo_inverse(shares, r, payload.index, S_i)  # c E^+ of eq. 6
         EmT = np.zeros((B, 6, 6))                             # E^-T = [[I, S(r_i)], [0, I]]
         EmT[:, :3, :3] = EmT[:, 3:, 3:] = _EYE3
         EmT[:, :3, 3:] = S_i
@@ -341,11 +389,19 @@ class SlidingModeController:
         Gg = G + JTc[:, :, 2] * (mass * GRAVITY)[:, None]     # eq. 10: J^T cE+ G_o
         delta = 0.5 * (JTc_ang @ ((SwJ - inertia @ Sw) - 2.0 * SwJ)) @ Ja  # eq. 35
         active = mass > 0.0
+        a3 = active[:, None, None]
         if not active.all():                                  # rows without a payload: the robot alone
-            a3 = active[:, None, None]
             D, Cc, Gg = np.where(a3, D, M), np.where(a3, Cc, C), np.where(active[:, None], Gg, G)
             delta = np.where(a3, delta, 0.0)
-        return ModelTerms(D, Cc, Gg, delta, R)
+        gain_inertia = None
+        if mode == "robot":
+            gain_inertia = _diag(M)
+        elif mode == "uniform_shares":  # D of eq. 9 with c_k = 1/N: the gains do not follow the estimated shares
+            n = shares.shape[1]
+            cEp_u = _share_pseudo_inverse(np.full_like(shares, 1.0 / n), r, payload.index, S_i)
+            D_u = M + (J.transpose(0, 2, 1) @ cEp_u @ H) @ JEm
+            gain_inertia = _diag(np.where(a3, D_u, M))
+        return ModelTerms(D, Cc, Gg, delta, R, gain_inertia)
 
     def _reference(self, terms: ModelTerms, v, p, target: ControlTarget) -> tuple[np.ndarray, np.ndarray]:
         g = self.gains
@@ -501,6 +557,30 @@ class ThrustCascade:
         tj = veh.max_joint_torque
         joints = np.minimum(np.maximum(tau_lvl[:, 6:8], -tj), tj)
         return CascadeOutput(rotors, joints, sat, tau_lvl, Rd)
+
+
+def articulated_diagonal(D: np.ndarray) -> np.ndarray:
+    """The diagonal (8,) or (B, 8) of D (8, 8) or (B, 8, 8) with its base block (rows 0-5) replaced
+    by the articulated inertia, the Schur complement of the joint block, D_bb - D_bj D_jj^-1 D_jb:
+    each base coordinate's inertia when the arm's joints are free (they have their own actuators),
+    so what the rotors move. The joint entries stay D_jj. Units as D's (kg, kg m^2). For the base
+    pitch (the joints' axis) it removes the arm and the payload share, which the shoulder decouples
+    from the base; for x, y, roll and yaw it removes nearly nothing. A diagnostic (docs/saturation.md):
+    no gain setting uses it."""
+    D = np.asarray(D, float)
+    if D.ndim == 2:
+        return articulated_diagonal(D[None])[0]
+    if D.ndim != 3 or D.shape[1:] != (8, 8):
+        raise ValueError(f"D must be shape (8, 8) or (B, 8, 8), currently {D.shape}")
+    a, b, c, d = (D[:, 6, 6, None], D[:, 6, 7, None], D[:, 7, 6, None], D[:, 7, 7, None])
+    det = a * d - b * c
+    # diag(D_bj D_jj^-1 D_jb)_r with D_jj^-1 = [[d, -b], [-c, a]] / det, elementwise (so that a row's
+    # value does not depend on the batch it is computed in)
+    u0, u1 = D[:, 6, :6], D[:, 7, :6]                       # D_jb rows, (B, 6)
+    reduction = (D[:, :6, 6] * (d * u0 - b * u1) + D[:, :6, 7] * (-c * u0 + a * u1)) / det
+    diag = np.diagonal(D, axis1=1, axis2=2).copy()
+    diag[:, :6] -= reduction
+    return diag
 
 
 def roll_projection(grasp_yaws: np.ndarray) -> np.ndarray:
