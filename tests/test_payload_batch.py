@@ -10,7 +10,8 @@ sum f_z under min_force), free fall in the accel_z samples (row 5), NaN entries 
 the received shares. vel_z and accel_z are given on different steps (mixed feeds).
 
 Every property of the batched estimator must equal the stack of the unbatched ones bit for bit
-(NaN where they are NaN): both are the same code, the unbatched one on one row.
+(NaN where they are NaN): both are the same code, the unbatched one on one row. That includes the
+uncertainty read-outs `std` and `converged` (issue 17 item 6).
 """
 
 from __future__ import annotations
@@ -160,7 +161,7 @@ def test_mass_estimators_batched_equal_unbatched(name, kw):
         est.update(_rows_of(f[k, :, :, 2], b), DT, vel_z=None if vel_z is None else _rows_of(vel_z, b),
                    accel_z=None if accel_z is None else _rows_of(accel_z, b))
 
-    mismatches, values, est = _run(make, ("estimate", "valid") + extra, call)
+    mismatches, values, est = _run(make, ("estimate", "valid", "std", "converged") + extra, call)
     assert mismatches == [], mismatches[:5]
     # not vacuous: finite, different rows, the reset row behind the others
     assert np.all(np.isfinite(values[-1])) and len(np.unique(values[-1])) == B
@@ -182,7 +183,7 @@ def test_mass_ref4_agent_batched_equal_unbatched():
         own = f[k, np.arange(B), AGENT, 2]
         est.update(_rows_of(own, b), _rows_of(theta[k], b), DT, accel_z=None if accel_z is None else _rows_of(accel_z, b))
 
-    mismatches, values, est = _run(make, ("estimate", "valid", "theta", "elapsed"), call)
+    mismatches, values, est = _run(make, ("estimate", "valid", "std", "converged", "theta", "elapsed"), call)
     assert mismatches == [], mismatches[:5]
     assert np.all(np.isfinite(values[-1])) and len(np.unique(values[-1])) == B
     assert est.valid.tolist() == [True, False, True, True, True, True]  # row 1: 2 s since its reset
@@ -196,7 +197,7 @@ def test_force_shares_batched_equal_unbatched(smoothing):
         est.update(_rows_of(f[k, :, :, 2], b), DT)
 
     mismatches, values, est = _run(lambda batch, b: pp.ForceShares(N, smoothing=smoothing, batch=batch),
-                                   ("estimate", "valid"), call)
+                                   ("estimate", "valid", "std", "converged"), call)
     assert mismatches == [], mismatches[:5]
     assert np.allclose(values[-1].sum(axis=1), 1.0)
 
@@ -223,7 +224,7 @@ def test_com_estimators_batched_equal_unbatched(name, kw, per_row_layout):
     def call(est, k, b):
         est.update(_rows_of(f[k], b), _rows_of(m[k], b), DT)
 
-    props = ("estimate", "valid") + (("offset", "samples") if name == "ComFullWrench" else ())
+    props = ("estimate", "valid", "std", "converged") + (("offset", "samples") if name == "ComFullWrench" else ())
     mismatches, values, est = _run(make, props, call)
     assert mismatches == [], mismatches[:5]
     assert len(np.unique(values[-1][:, 0])) == B

@@ -9,7 +9,8 @@ Jacobian (so each row has its own omega_cov and omega_vel_cov every step), noisy
 attitudes and tilts. The team members exchange their rho estimates (one step old, as the
 pipeline does). Halfway, two rows restart (`reset(rows)`), and some communicated rows are NaN
 (rho_others, tilts) on some steps. Every estimate, validity, PE eigenvalue and method-specific
-read-out must agree within 1e-12 relative at every step (they agree bit for bit here).
+read-out - the uncertainty read-outs `std`, `converged` (and `reference_estimate` of the gradient
+laws) included - must agree within 1e-12 relative at every step (they agree bit for bit here).
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ def _close(name, k, got, want) -> None:
     got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     assert got.shape == want.shape, (name, k, got.shape, want.shape)
     assert np.array_equal(np.isnan(got), np.isnan(want)), (name, k)
+    assert np.array_equal(np.isinf(got), np.isinf(want)), (name, k)
     fin = np.isfinite(want)
     scale = max(float(np.max(np.abs(want[fin]), initial=0.0)), 1e-300)
     err = np.abs(got[fin] - want[fin])
@@ -119,8 +121,9 @@ def _close(name, k, got, want) -> None:
 
 def _readouts(est) -> dict:
     out = {"estimate": est.estimate, "valid": est.valid, "pe_eig": est.pe.eigenvalues,
-           "pe_reached": est.pe.reached}
-    for attr in ("steps", "rotation", "observed", "floor", "gamma", "gamma_local", "information"):
+           "pe_reached": est.pe.reached, "std": est.std, "converged": est.converged}
+    for attr in ("steps", "rotation", "observed", "floor", "gamma", "gamma_local", "information",
+                 "reference_estimate"):
         if hasattr(est, attr):
             out[attr] = getattr(est, attr)
     return out
@@ -238,7 +241,7 @@ def test_heading_batch_equals_separate_instances(cls, kw, data):
         batched.update(data["R_e"][k], data["tilts"][k])
         for b, e in enumerate(single):
             e.update(data["R_e"][k, b], data["tilts"][k, b])
-        for attr in ("estimate", "valid", "counts", "valid_pairs", "rotations"):
+        for attr in ("estimate", "valid", "counts", "valid_pairs", "rotations", "std", "converged"):
             _close(attr, k, getattr(batched, attr), np.array([getattr(e, attr) for e in single]))
     assert batched.valid.all() and np.all(batched.estimate[np.arange(B), (idx + 1) % N] != 0.0)
 
