@@ -8,6 +8,7 @@
 | `plain` | the env's own observation + agent one-hot | residual over the scripted `paper` baseline, clip(base + 0.2 a, -1, 1) |
 | `estimates` | + the agent's own estimates (`est_*`, the `paper` pipeline) | the same |
 | `privileged` | + the simulator's ground truth (`true_*`: mass, COM, rho, ...), the upper bound | the same |
+| `teacher_student` | as `estimates`; the policy is a `privileged` run distilled by DAgger (`agents/distill.py`) | the same |
 
 Every run: shared-parameter PPO (IPPO: one network for every agent on its own observation,
 `coop-aerial train`) on the batched research loop (`agents/sb3_vector.py`: K teams as arrays, the
@@ -38,7 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged"}
+CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged",
+              "teacher_student": "estimates"}  # the last: agents/distill.py (DAgger of a privileged teacher)
+RL_CONDITIONS = ("plain", "estimates", "privileged")  # trained by PPO here
 EVAL_SEED = 10_000
 
 
@@ -134,6 +137,9 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     from baselines.evaluation.policies import load_sb3_model
     from coop_aerial_env.sim.scenario import load_scenario
 
+    if condition not in RL_CONDITIONS:
+        raise ValueError(f"condition must be one of {RL_CONDITIONS} (teacher_student: agents/distill.py), "
+                         f"currently {condition!r}")
     spec = spec_of(condition, scenario)
     out = Path(out_root) / Path(scenario).stem / condition / f"seed_{seed}"
     m = len(load_scenario(scenario).payload.grasp_points)  # agents per team
@@ -430,7 +436,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents.study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train and evaluate one run")
-    r.add_argument("--condition", required=True, choices=tuple(CONDITIONS))
+    r.add_argument("--condition", required=True, choices=RL_CONDITIONS)
     r.add_argument("--seed", type=int, required=True)
     r.add_argument("--team-steps", type=int, default=300_000)
     r.add_argument("--scenario", default="two_bar")

@@ -65,3 +65,28 @@ def test_a_tiny_run_and_its_report(tmp_path):
     assert curve and all(0 < t <= 768 and np.isfinite(r) for t, r in curve)
     with pytest.raises(ValueError, match="no runs"):
         study.report(tmp_path / "nothing", tmp_path / "docs2", scenario=SHORT)
+
+
+def test_distill_a_tiny_teacher(tmp_path):
+    """DAgger of a (tiny) privileged run into an estimates student: the student's observation is the
+    estimates condition's, its labels the teacher's actions (fitted to a small MSE), and it is written
+    as a study run that the report tables as `teacher_student`."""
+    from agents.distill import distill
+
+    teacher = study.run("privileged", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64,
+                        batch_size=128, n_curve=1, eval_episodes=1)
+    out = distill(teacher, 0, tmp_path / "runs", scenario=SHORT, n_teams=2, iterations=2, steps_per_iteration=60,
+                  epochs=20, eval_episodes=1)
+    r = json.loads((out / "study.json").read_text())
+    assert r["condition"] == "teacher_student" and [d["samples"] for d in r["distill"]] == [240, 480]
+    assert r["distill"][0]["mse"] < 0.05 and len(r["curve"][-1]["episodes"]) == 1
+    from baselines.evaluation.policies import load_sb3_model
+
+    est = study.spec_of("estimates", SHORT)
+    from agents.sb3_vector import BatchedSharedPolicyVecEnv
+
+    shapes = BatchedSharedPolicyVecEnv.from_spec(est, n_teams=1)
+    assert load_sb3_model(str(out / "model.zip")).observation_space == shapes.observation_space
+    shapes.close()
+    md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
+    assert "| teacher_student | 1 (0) |" in md and "| privileged | 1 (0) |" in md
