@@ -7,7 +7,7 @@ slices and layout as the ParallelEnv wrappers (`wrappers/_layout.py`), over K te
 
 | wrapper | appends, per agent (`obs_slices`) | needs |
 |---|---|---|
-| `VectorEstimatesWrapper(env, config="paper")` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`) | a fixed team (not the random family) |
+| `VectorEstimatesWrapper(env, config="paper", uncertainty=False)` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`); with `uncertainty=True` also their standard errors and converged flags (`wrappers/estimates.py`, opt-in) | a fixed team (not the random family) |
 | `VectorPrivilegedWrapper(env)` | `true_*`: the ground truth (PRIVILEGED) | `infos="full"` |
 | `VectorAgentIndexWrapper(env)` | `agent_index`: the agent one-hot (M) | - |
 | `VectorResidualWrapper(env, base="paper", scale=0.2)` | nothing; the action becomes a residual: clip(base + scale clip(a, -1, 1), -1, 1) over the batched scripted baseline (`baselines/batch_policy.py`); `infos["base_action"]` (K, N, A) | a fixed team |
@@ -162,13 +162,16 @@ def _check_fixed_team(env, what: str) -> None:
 
 class VectorEstimatesWrapper(_Appending):
     """Appends each agent's own estimates (`est_*`, module docstring); `config` a PipelineConfig or
-    preset name ("paper", "first_order", "improved")."""
+    preset name ("paper", "first_order", "improved"); `uncertainty=True` also appends the standard
+    errors and converged flags (`est_*_std`, `est_converged`: `wrappers/estimates.py`, opt-in; the
+    default observation is unchanged)."""
 
-    def __init__(self, env, config="paper"):
+    def __init__(self, env, config="paper", uncertainty: bool = False):
         from coop_aerial_env.wrappers.estimates import pipeline_config
 
         _check_fixed_team(env, "VectorEstimatesWrapper")
         self.config = pipeline_config(config)
+        self.uncertainty = bool(uncertainty)
         super().__init__(env)
         self.pipeline = None
         self._shared = _shared_policy(env, self.config)
@@ -180,7 +183,10 @@ class VectorEstimatesWrapper(_Appending):
         self._fresh = np.ones(env.num_envs, dtype=bool)
 
     def extra_sizes(self):
-        return _layout.layout("est", self.env.n_agents)
+        from coop_aerial_env.wrappers.estimates import uncertainty_layout
+
+        out = _layout.layout("est", self.env.n_agents)
+        return out + uncertainty_layout("est", self.env.n_agents) if self.uncertainty else out
 
     def on_reset(self, core, teams, infos):
         if self.pipeline is not None:
@@ -196,13 +202,24 @@ class VectorEstimatesWrapper(_Appending):
         self._fresh[restart] = True
 
     def extra(self, infos):
+        from coop_aerial_env.wrappers.estimates import pack_uncertainty, team_uncertainty, unknown_uncertainty
+
         m = self.env.n_agents
         e = self.estimates
         out = np.zeros((self.env.num_envs, m, sum(s for _, s in self._extra)))
+        d = len(_layout.zeros(m))  # the default est_* slices; the uncertainty slices follow
+        if self.uncertainty:
+            out[:, :, d:] = unknown_uncertainty(m)
         if e is None:
             return out
-        out[:] = _layout.pack_batch(e.mass, e.com, e.shares, e.centroid, e.rho, e.heading, e.valid)
-        out[self._fresh] = 0.0  # a team's first observation: nothing measured yet
+        out[:, :, :d] = _layout.pack_batch(e.mass, e.com, e.shares, e.centroid, e.rho, e.heading, e.valid)
+        if self.uncertainty:
+            pipe = self.pipeline if self.pipeline is not None else self._shared.policy.pipeline
+            std, conv = team_uncertainty(pipe.agents.methods, self.config, e.valid, self.env.num_envs, m)
+            out[:, :, d:] = pack_uncertainty(std, conv, m)
+        out[self._fresh, :, :d] = 0.0  # a team's first observation: nothing measured yet
+        if self.uncertainty:
+            out[self._fresh, :, d:] = unknown_uncertainty(m)
         return out
 
     def step(self, actions):
