@@ -98,7 +98,7 @@ def _fly(gain_inertia: str, steps: int) -> np.ndarray:
 def test_short_flight_follower_saturates_less_with_uniform_share_gains():
     """Seed 0, paper noise, the first 4 s (PE phase: 480 steps): measured (docs/saturation.md) the
     follower's rotors hit a limit on 0.221 of its ticks with the default gains and 0.1375 with
-    "uniform_shares"; bounds with margin. About 14 s CPU (two flights of 7 s)."""
+    "uniform_shares"; bounds with margin. Two flights of 6-7 s CPU each."""
     t0 = time.process_time()
     default = _fly("model", 480)
     uniform = _fly("uniform_shares", 480)
