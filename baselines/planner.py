@@ -186,11 +186,16 @@ class PayloadPlanner:
         self.h = float(h)
         m = scenario.mission
         self._pe_duration, self._speed = float(m.pe_duration), float(m.speed)
-        delta = self.mission.goal - self.mission.start
+        # eq. 38 as printed (sim/mission.py PrintedEq38Spec; default: +A sin, no drift, from `start`)
+        self._start, self._drift = self.mission.transport_start, self.mission._drift
+        self._drifts = bool(self.mission._drifts)
+        delta = self.mission.goal - self._start
         self._direction = np.sign(delta)               # eq. 39: per axis toward the goal
         self._axis_time = np.abs(delta) / m.speed      # s after the PE phase at which each axis arrives
         self._w = 2 * np.pi * m.pe_frequency
         self._yaw_amp, self._tilt_amp = float(m.pe_yaw_amplitude), float(m.pe_tilt_amplitude)
+        if self.mission._yaw_sign != 1.0:
+            self._yaw_amp = self.mission._yaw_sign * self._yaw_amp
         self._ez = np.array([0.0, 0.0, 1.0])
         a = self.mission.tilt_axis
         # Rodrigues' terms of the two swing axes: (S(u), S(u) S(u)) for u = e_z, the tilt axis
@@ -285,12 +290,14 @@ class PayloadPlanner:
             r = _mv(R, mis.start - mis.pivot)
             v = _cross(om, r)
             pos[pe], rot[pe], vel[pe], omega[pe] = mis.pivot + r, R, v, om
+            if self._drifts:
+                pos[pe], vel[pe] = pos[pe] + self._drift * tp[:, None], vel[pe] + self._drift
             acc[pe] = _cross(al, r) + _cross(om, v)
         tr = ~pe
         if tr.any():  # eq. 39: each axis moves at `speed` until it reaches the goal; level, no rotation
             tau = (t[tr] - self._pe_duration)[:, None]
             moving = tau < self._axis_time
-            pos[tr] = np.where(moving, mis.start + self._direction * self._speed * tau, mis.goal)
+            pos[tr] = np.where(moving, self._start + self._direction * self._speed * tau, mis.goal)
             vel[tr] = np.where(moving, self._direction * self._speed, 0.0)
             rot[tr] = np.eye(3)
         return PayloadReference(pos, rot, vel, omega, acc, np.where(pe, PHASE_PE, PHASE_TRANSPORT))

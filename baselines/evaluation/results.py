@@ -164,8 +164,9 @@ def validate_results(obj: dict) -> dict:
     if obj["action_mode"] not in ("thrust", "wrench"):
         raise ValueError(f"results.action_mode must be 'thrust' or 'wrench', got {obj['action_mode']!r}")
     if not (obj["noise"] in ("none", "paper") or (isinstance(obj["noise"], (int, float))
-                                                  and not isinstance(obj["noise"], bool) and obj["noise"] >= 0)):
-        raise ValueError(f"results.noise must be 'none', 'paper' or a scale >= 0, got {obj['noise']!r}")
+                                                  and not isinstance(obj["noise"], bool) and obj["noise"] >= 0)
+            or (isinstance(obj["noise"], str) and obj["noise"].startswith("channels:"))):  # runner.noise_model
+        raise ValueError(f"results.noise must be 'none', 'paper', a scale >= 0 or 'channels:...', got {obj['noise']!r}")
     for k in ("episodes", "seed"):
         if not isinstance(obj[k], int) or isinstance(obj[k], bool):
             raise ValueError(f"results.{k} must be an integer, got {obj[k]!r}")

@@ -86,7 +86,15 @@ class EvalConfig:
     pipeline: the side-by-side pipeline's main configuration, a `PipelineConfig` preset ("paper",
     "first_order", "improved"): it decides which observer feeds the main mass/com/shares methods
     (for a baseline variant, its own preset, so that its estimators are scored exactly as it runs
-    them; see `default_pipeline`)."""
+    them; see `default_pipeline`);
+    mission_reading: how eq. 38 is flown (`sim.mission.EQ38_READINGS`: "rigid", the default, or
+    one of the printed readings, `with_eq38_reading`); closed_loop: the baseline policy acts on
+    the side-by-side pipeline's main estimates, its kinematics included (`kinematics="estimated"`:
+    the estimated rho and heading plan eq. 20) - the paper's closed loop with whatever preset
+    `pipeline` names (batched baseline variants only). Both enter the identity only when not
+    their defaults (the folders written before they existed keep theirs).
+    noise: also "channels:<names>" - the paper preset on the named channels only (`NOISE_CHANNELS`,
+    comma-separated), zero elsewhere (`noise_model`)."""
 
     scenario: str
     policy: str
@@ -100,6 +108,8 @@ class EvalConfig:
     record_hz: float = 20.0
     pipeline: str = "paper"
     grasp: str = "tree"
+    mission_reading: str = "rigid"
+    closed_loop: bool = False
 
     def identity(self) -> dict:
         """What must match for a rerun to resume (everything but the episode count).
@@ -114,6 +124,10 @@ class EvalConfig:
         ident["estimators"] = list(self.estimators)
         if self.grasp != "constraint":  # absent = constraint: the folders of release 0.1 keep their identity
             ident["grasp"] = self.grasp
+        if self.mission_reading != "rigid":
+            ident["mission_reading"] = self.mission_reading
+        if self.closed_loop:
+            ident["closed_loop"] = True
         path = Path(str(self.scenario))
         ident["scenario_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
                                     if path.suffix == ".toml" and path.is_file() else None)
@@ -139,22 +153,91 @@ def resolve_estimators(text: "str | Sequence[str] | None") -> tuple:
     return tuple(dict.fromkeys(names))
 
 
-PIPELINE_PRESETS = ("paper", "first_order", "improved")
+# the paper preset's measurement-noise channels (indices into q_std / qdot_std, paper form)
+NOISE_CHANNELS = {"pos": ("q", (0, 1, 2)), "att": ("q", (3, 4, 5)), "joint": ("q", (6, 7)),
+                  "linrate": ("qdot", (0, 1, 2)), "angrate": ("qdot", (3, 4, 5)), "jointrate": ("qdot", (6, 7))}
+
+
+def noise_model(noise):
+    """The env's noise option for `noise`: "none", "paper", a scale (passed through), or
+    "channels:a,b" - a `NoiseModel` with the paper's stds on the channels named (`NOISE_CHANNELS`:
+    pos, att, joint = q's position, attitude, joint angles; linrate, angrate, jointrate = qdot's)
+    and 0 on the others. ValueError naming a bad channel."""
+    from coop_aerial_env.sim.noise import PAPER_Q_STD, PAPER_QDOT_STD, NoiseModel
+
+    if isinstance(noise, str) and noise.startswith("channels:"):
+        names = [c.strip() for c in noise[len("channels:"):].split(",") if c.strip()]
+        bad = [c for c in names if c not in NOISE_CHANNELS]
+        if bad or not names:
+            raise ValueError(f"noise {noise!r}: channels must be among {sorted(NOISE_CHANNELS)}, got {bad or names}")
+        q, qd = np.zeros(8), np.zeros(8)
+        for c in names:
+            which, idx = NOISE_CHANNELS[c]
+            (q if which == "q" else qd)[list(idx)] = (PAPER_Q_STD if which == "q" else PAPER_QDOT_STD)[list(idx)]
+        return NoiseModel(q, qd)
+    NoiseModel.from_option(noise)
+    return noise
+
+
+def flown_scenario(config: "EvalConfig"):
+    """The scenario the env flies: `config.scenario` itself for the default eq. 38 reading (bit for
+    bit what it always was), else the loaded scenario with that reading (`with_eq38_reading`)."""
+    if config.mission_reading == "rigid":
+        return config.scenario
+    from coop_aerial_env.sim.mission import with_eq38_reading
+
+    return with_eq38_reading(config.scenario, config.mission_reading)
+
+
+PIPELINE_PRESETS = ("paper", "first_order", "improved", "paper_setting")
+
+
+PIPELINE_MODIFIERS = ("gate=full", "gate=partial", "gate=none", "heading=heading_lsq", "heading=heading_paper",
+                      "cross_cov=off", "com_arms=layout", "pe_threshold=1e-9")
+_PE_METHODS = ("rho_paper", "rho_ref10", "rho_lsq", "rho_lsq_plain")
 
 
 def pipeline_config(preset: str, methods: Sequence[str]):
-    """PipelineConfig.<preset>(extra=methods)."""
+    """PipelineConfig.<preset>(extra=methods). `preset` may carry modifiers after a colon, comma-
+    separated (`PIPELINE_MODIFIERS`; the ablations of `table2 --ablation`): gate=G (rho_paper's PE
+    gate), heading=H (the main heading, and so the paper's rho law's), cross_cov=off (no omega-v
+    cross-covariance to the rho methods), com_arms=layout, pe_threshold=1e-9 (the PE monitors of the
+    gradient, ref. [10] and LSQ rho methods latch - hence mark the estimates valid - on any excitation:
+    noise-free, the yaw-only swing never makes eq. 18's lambda_min positive, so nothing would be
+    scored; under noise it latches on the noise)."""
     from coop_aerial_env.estimation.pipeline import PipelineConfig
 
-    if preset not in PIPELINE_PRESETS:
+    name, _, mods = str(preset).partition(":")
+    if name not in PIPELINE_PRESETS:
         raise ValueError(f"pipeline must be one of {PIPELINE_PRESETS}, got {preset!r}")
-    return getattr(PipelineConfig, preset)(extra=tuple(methods))
+    cfg = getattr(PipelineConfig, name)(extra=tuple(methods))
+    for mod in (m.strip() for m in mods.split(",") if m.strip()):
+        if mod not in PIPELINE_MODIFIERS:
+            raise ValueError(f"pipeline {preset!r}: modifier {mod!r} is not one of {PIPELINE_MODIFIERS}")
+        key, _, value = mod.partition("=")
+        if key == "gate":
+            opts = {k: dict(v) for k, v in cfg.options.items()}
+            opts.setdefault("rho_paper", {})["gate"] = value
+            cfg = dataclasses.replace(cfg, options=opts)
+        elif key == "heading":
+            cfg = dataclasses.replace(cfg, heading=value)
+        elif key == "cross_cov":
+            cfg = dataclasses.replace(cfg, cross_cov=False)
+        elif key == "pe_threshold":
+            opts = {k: dict(v) for k, v in cfg.options.items()}
+            for m in _PE_METHODS:
+                if m in cfg.method_names:
+                    opts.setdefault(m, {})["pe_threshold"] = float(value)
+            cfg = dataclasses.replace(cfg, options=opts)
+        else:
+            cfg = dataclasses.replace(cfg, com_arms=value)
+    return cfg
 
 
 def default_pipeline(policy: str) -> str:
     """The policy's own preset for a baseline variant named like one ('paper', 'first_order',
     'improved'), else 'paper'."""
-    return policy if policy in PIPELINE_PRESETS else "paper"
+    return policy if policy in PIPELINE_PRESETS[:3] else "paper"
 
 
 # ------------------------------------------------------------------ one process's episode machinery
@@ -168,7 +251,25 @@ def make_batch_pipeline(env, n_teams: int, config):
 
 def _same_main(a, b) -> bool:
     """Two PipelineConfigs of the same main configuration (their extra methods aside)."""
+    if a is b:   # closed_loop: the policy acts on this very configuration (options for extras included)
+        return a is not None
     return a is not None and b is not None and dataclasses.replace(a, extra=()) == dataclasses.replace(b, extra=())
+
+
+def _is_channels(noise) -> bool:
+    return isinstance(noise, str) and noise.startswith("channels:")
+
+
+class _PaperNoiseView:
+    """`env` with the paper's noise spec as its `noise` (what a policy's filter is tuned with)."""
+
+    def __init__(self, env):
+        from coop_aerial_env.sim.noise import NoiseModel
+
+        self._env, self.noise = env, NoiseModel.from_option("paper")
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
 
 
 class _Rig:
@@ -181,12 +282,21 @@ class _Rig:
         from baselines.evaluation.policies import make_batch_policy
 
         self.k = k
-        self.venv = coop_aerial_env.vector_env(config.scenario, num_envs=k, autoreset_mode="disabled", infos="full",
-                                               action_mode=config.action_mode, noise=config.noise,
-                                               frames=config.frames, grasp=config.grasp)
+        self.venv = coop_aerial_env.vector_env(flown_scenario(config), num_envs=k, autoreset_mode="disabled",
+                                               infos="full", action_mode=config.action_mode,
+                                               noise=noise_model(config.noise), frames=config.frames,
+                                               grasp=config.grasp)
         try:
             cfg = pipeline_config(config.pipeline, methods) if methods else None
-            self.policy = make_batch_policy(config.policy, self.venv)
+            # a channels noise: the policy's state filter keeps the paper's sensor spec (its Kalman
+            # gains with some stds at the 1e-6 floor crash the team within 1 s: only_jointrate,
+            # measured); the estimators get the env's true channel covariance
+            seen = _PaperNoiseView(self.venv) if _is_channels(config.noise) else self.venv
+            if config.closed_loop:  # the policy acts on this pipeline's main estimates, kinematics too
+                self.policy = make_batch_policy(config.policy, seen, kinematics="estimated")
+                self.policy.own_config = cfg
+            else:
+                self.policy = make_batch_policy(config.policy, seen)
             own = self.policy.own_config
             self.shared = _same_main(cfg, own)
             self.pipeline = make_batch_pipeline(self.venv, k, cfg) if cfg is not None else None
@@ -220,8 +330,9 @@ class _Evaluator:
             import coop_aerial_env
             from baselines.evaluation.policies import make_policy
 
-            self.env = coop_aerial_env.parallel_env(scenario=config.scenario, action_mode=config.action_mode,
-                                                    noise=config.noise, frames=config.frames, grasp=config.grasp)
+            self.env = coop_aerial_env.parallel_env(scenario=flown_scenario(config), action_mode=config.action_mode,
+                                                    noise=noise_model(config.noise), frames=config.frames,
+                                                    grasp=config.grasp)
             try:
                 self.policy = make_policy(config.policy, self.env)
                 if self.methods:
@@ -592,9 +703,17 @@ def validate_config(config: EvalConfig) -> None:
     from coop_aerial_env.sim.scenario import load_scenario
 
     scen = load_scenario(config.scenario)
-    check_policy_spec(config.policy)
+    from baselines.evaluation.policies import has_batch_form
+    from coop_aerial_env.sim.mission import EQ38_READINGS
+
+    ps = check_policy_spec(config.policy)
     resolve_estimators(list(config.estimators))
-    NoiseModel.from_option(config.noise)
+    NoiseModel.from_option(noise_model(config.noise))
+    if config.mission_reading not in EQ38_READINGS:
+        raise ValueError(f"mission_reading must be one of {EQ38_READINGS}, got {config.mission_reading!r}")
+    if config.closed_loop and not (ps.kind == "baseline" and has_batch_form(ps) and config.estimators):
+        raise ValueError(f"closed_loop needs a scripted-baseline policy and estimators (its estimates drive it), "
+                         f"got policy {config.policy!r} with estimators {list(config.estimators)!r}")
     if config.action_mode not in ("thrust", "wrench"):
         raise ValueError(f"action_mode must be 'thrust' or 'wrench', got {config.action_mode!r}")
     if config.frames not in ("local", "shared"):

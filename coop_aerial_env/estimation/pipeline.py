@@ -77,12 +77,23 @@ extra: more registry names run side by side on the same data; each extra force-f
 by its registry spec's observer (e.g. mass_first_order by the first-order observer), run only if
 some method needs it. options: {name: {constructor kwargs}} overrides (passed to registry.create).
 observer_options: {"sosm": {...}, "first_order": {...}} observer constructor kwargs.
+rho_headings: {rho method: heading method} - the heading that feeds that rho method (default
+{}: every rho method takes the main heading); each heading named is run. com_arms: "layout"
+(default) - the closed-form COM methods (com_eq33, com_moment) use the known grasp layout's arms
+r^g_j = l_j - l_bar; "estimated" - the arms from the agent's own main rho estimate, r^g_j =
+Rz(gamma_i) (rho^i_j - mean_k rho^i_k) with z = 0 (eq. 30's r_j = rho^i_j - r_g - o_g, the paper's
+own chain; gamma_i the payload axes' yaw, below). feeds: {method: observer} - overrides the
+observer that feeds a force-fed method (e.g. {"mass_ref4": "first_order"}). cross_cov (default
+True): pass the own twist noise's omega-v cross-covariance to the rho methods that take it
+(False: an ablation of that compensation term).
 statics_in_transport (default True): the mass and COM methods - static force balances - are fed
 only in the mission's transport phase (the observation's `phase` slice), not during the PE swing,
 which violates them: measured (noise-free, 10 deg tilt swing, three_triangle) mass errors of 30-70 %
 during the swing, and mass_rls carrying a 30-40 % bias long after it when fed from the start. With
 False they are fed from the observer's settling on.
 Presets: `paper()` (sosm + heading_paper + rho_paper + mass_paper + com_eq33 + shares_paper),
+`paper_setting()` (Table 2's `--setting paper`: the same with eq. 17 ungated, COM arms from the
+estimated rho, ref. [4] fed by the first-order momentum residual, our rho methods on heading_lsq),
 `first_order()` (the same with the first-order observer and mass_first_order), `improved()`
 (sosm + heading_lsq + rho_lsq + mass_paper + com_moment + shares_paper; see its docstring).
 
@@ -136,6 +147,8 @@ __all__ = ["AgentBatch", "AgentEstimates", "AgentEstimator", "AgentMessage", "Ba
            "PipelineConfig", "TeamEstimates"]
 
 OBSERVERS = ("sosm", "first_order")
+COM_ARMS = ("layout", "estimated")
+_ARM_COM = ("com_eq33", "com_moment")  # the closed-form COM methods whose arms com_arms sets
 _MAIN = ("heading", "rho", "mass", "com", "shares")
 # s after reset before a force-fed estimate counts as valid: the observers start at tau_ext = 0.
 # first_order: 3 time constants of the default gain (e^-3 = 5 % left); sosm: its linear part has a
@@ -166,6 +179,10 @@ class PipelineConfig:
     options: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=_empty)
     observer_options: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=_empty)
     statics_in_transport: bool = True
+    rho_headings: Mapping[str, str] = dataclasses.field(default_factory=_empty)
+    com_arms: str = "layout"
+    feeds: Mapping[str, str] = dataclasses.field(default_factory=_empty)
+    cross_cov: bool = True
 
     def __post_init__(self) -> None:
         if self.observer not in OBSERVERS:
@@ -184,18 +201,30 @@ class PipelineConfig:
         unknown = [k for k in self.options if k not in self.method_names]
         if unknown:
             raise ValueError(f"options given for methods not configured: {unknown}")
+        object.__setattr__(self, "rho_headings", types.MappingProxyType(dict(self.rho_headings)))
+        object.__setattr__(self, "feeds", types.MappingProxyType(dict(self.feeds)))
+        for r, h in self.rho_headings.items():
+            if registry.get(r).quantity != "rho" or registry.get(h).quantity != "heading":
+                raise ValueError(f"rho_headings maps rho methods to heading methods, got {r!r}: {h!r}")
+        if self.com_arms not in COM_ARMS:
+            raise ValueError(f"com_arms must be one of {COM_ARMS}, got {self.com_arms!r}")
+        for name, kind in self.feeds.items():
+            if kind not in OBSERVERS or registry.get(name).observer is None:
+                raise ValueError(f"feeds maps force-fed methods to one of {OBSERVERS}, got {name!r}: {kind!r}")
 
     @property
     def method_names(self) -> tuple:
         """Every method run: the five main ones, then the extras (duplicates dropped)."""
         names = [getattr(self, q) for q in _MAIN]
-        return tuple(dict.fromkeys(names + list(self.extra)))
+        return tuple(dict.fromkeys(names + list(self.extra) + list(self.rho_headings.values())))
 
     def observer_of(self, name: str) -> str | None:
         """The observer whose forces feed method `name` (None: kinematic method)."""
         spec = registry.get(name)
         if spec.observer is None:
             return None
+        if name in self.feeds:
+            return self.feeds[name]
         if name in (self.mass, self.com, self.shares):
             return self.observer
         return spec.observer
@@ -208,6 +237,24 @@ class PipelineConfig:
     @classmethod
     def paper(cls, **kw) -> "PipelineConfig":
         """The paper's pipeline (corrected): super-twisting observer, eqs. 12, 15-17, 29, 33."""
+        return cls(observer="sosm", heading="heading_paper", rho="rho_paper", mass="mass_paper",
+                   com="com_eq33", shares="shares_paper", **kw)
+
+    @classmethod
+    def paper_setting(cls, **kw) -> "PipelineConfig":
+        """Table 2's `--setting paper` (baselines/evaluation/table2.py): the paper's chain as it
+        describes it - super-twisting observer, the paper's heading (eq. 12, corrected) feeding
+        the paper's rho law (eqs. 15-17 corrected) stepping at every sample (no PE gate: eq. 17
+        has none; eq. 18 only says when it converges), eq. 29 mass, eq. 33 COM on the arms of
+        the estimated rho (eq. 30), c_i of Section 5.2. Ref. [4] (the uniform-share adaptive
+        law, mass from each robot's own state) is fed by the first-order momentum residual of the
+        robot's own state rather than the super-twisting observer of this paper. Our rho methods,
+        run beside it, keep their own heading (heading_lsq)."""
+        kw.setdefault("options", {"rho_paper": {"gate": "none"}})
+        ours = ("rho_lsq", "rho_lsq_plain", "rho_lsq_filtered", "rho_layout")
+        kw.setdefault("rho_headings", {r: "heading_lsq" for r in ours if r in kw.get("extra", ())})
+        kw.setdefault("com_arms", "estimated")
+        kw.setdefault("feeds", {"mass_ref4": "first_order"})
         return cls(observer="sosm", heading="heading_paper", rho="rho_paper", mass="mass_paper",
                    com="com_eq33", shares="shares_paper", **kw)
 
@@ -586,6 +633,7 @@ class AgentBatch:
         c, s = np.cos(gamma), np.sin(gamma)
         Rz = np.zeros((self.b, 3, 3))
         Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+        self._Rz_pay = Rz  # payload axes <- gripper axes (com_arms="estimated")
         to_pay = Rz @ R_e.transpose(0, 2, 1)  # payload axes <- odometry axes
         fp = {k: (to_pay @ f[:, :, None])[:, :, 0] for k, f in forces.items()}
         mp = {k: (to_pay @ m[:, :, None])[:, :, 0] for k, m in moments.items()}
@@ -613,16 +661,26 @@ class AgentBatch:
             est = methods[name]
             est.update(m.R_e, m.tilts, dt)
             out[name] = (est.estimate, est.valid & pe_reached)
-        psi = methods[cfg.heading].estimate
+        psi_main = methods[cfg.heading].estimate
         heading_ok = out[cfg.heading][1]
         for name, est, takes_vel_cov, uses_ro in self._rho_list:
+            h = cfg.rho_headings.get(name, cfg.heading)
+            psi, h_ok = (psi_main, heading_ok) if h == cfg.heading else (methods[h].estimate, out[h][1])
             ro = None
             if uses_ro:  # row j: rho^j_i, sender j's estimate of its distance to this row's agent
                 ro = team.rho[name][self._rows, :, self.index].copy()
                 ro[self._rows, self.index] = np.nan
-            kw = {"omega_vel_cov": m.omega_vel_cov} if (takes_vel_cov and m.omega_vel_cov is not None) else {}
+            kw = {"omega_vel_cov": m.omega_vel_cov} if (takes_vel_cov and m.omega_vel_cov is not None
+                                                         and cfg.cross_cov) else {}
             est.update(m.v_e, m.w_e, m.v_others, m.w_others, psi, dt, rho_others=ro, omega_cov=m.omega_cov, **kw)
-            out[name] = (est.estimate, est.valid & heading_ok)
+            out[name] = (est.estimate, est.valid & h_ok)
+        if cfg.com_arms == "estimated":  # eq. 30: r_j = rho^i_j - r_g, in payload axes, flat (z = 0)
+            rho = methods[cfg.rho].estimate
+            arms = (rho - rho.mean(axis=1, keepdims=True)) @ self._Rz_pay.transpose(0, 2, 1)
+            arms[:, :, 2] = 0.0
+            for name in _ARM_COM:
+                if name in methods:
+                    methods[name]._r = arms
         static_any = m.transport | (not cfg.statics_in_transport)
         axes_ok = team.axes_valid.all(axis=1)
         for name, est, q, kind, settle in self._static_list:

@@ -20,6 +20,23 @@ Phase 2, transport (t >= pe_duration): eq. 39 - the payload frame's origin moves
 `speed` m/s along each axis, each axis stopping at the goal; attitude level with yaw 0.
 
 `PayloadReference.at(t)` returns the desired payload pose and twist at time t.
+
+Eq. 38 as printed (`with_eq38_reading`, used by `coop-aerial table2 --setting paper`): the paper
+gives the follower's desired state q_2^d = [0.05 t, 0.05 t, 0.6, 0, 0, -30 sin(2 pi t / 5), -90, 0]
+(deg) with the leader fixed. The default reading above keeps the leader fixed and drops the drift
+(a rigid grasp cannot let the follower drift relative to a fixed leader) and swings by +A sin.
+A `PrintedEq38Spec` mission (a `MissionSpec` with two more fields) flies the printed yaw sign
+(`pe_yaw_sign` = -1: delta_psi = -A sin(2 pi f t)) and, optionally, the printed drift
+(`pe_drift`, m/s, world axes, (0.05, 0.05, 0) as printed) as a translation of the whole payload
+reference during the PE phase - the follower drifts as printed and, the grasp being rigid, the
+leader with it (so the leader is NOT fixed: the two printed statements cannot both hold). Eq. 39's
+transport then starts where the PE phase ended. Readings (`EQ38_READINGS`):
+
+| reading | yaw | drift | leader fixed |
+|---|---|---|---|
+| `rigid` (the default, unchanged) | +A sin | dropped | yes |
+| `printed_pivot` | -A sin (as printed) | dropped (conflicts with the fixed leader) | yes (as printed) |
+| `printed_drift` | -A sin (as printed) | (0.05, 0.05, 0) m/s (as printed) | no (moves with the drift) |
 """
 
 from __future__ import annotations
@@ -33,6 +50,31 @@ from coop_aerial_env.sim.rotations import skew
 from coop_aerial_env.sim.scenario import MissionSpec, Scenario, load_scenario
 
 PHASE_PE, PHASE_TRANSPORT = 0, 1
+EQ38_READINGS = ("rigid", "printed_pivot", "printed_drift")
+EQ38_PRINTED_DRIFT = (0.05, 0.05, 0.0)  # m/s, world axes: eq. 38's follower x, y = 0.05 t
+
+
+@dataclasses.dataclass(frozen=True)
+class PrintedEq38Spec(MissionSpec):
+    """A `MissionSpec` flying eq. 38 as printed (module docstring): pe_yaw_sign (+1 or -1, the
+    sign of the yaw swing; -1 as printed), pe_drift (3,) m/s world axes, the payload reference's
+    translation rate during the PE phase (0 for the pivot reading)."""
+
+    pe_yaw_sign: float = -1.0
+    pe_drift: tuple = (0.0, 0.0, 0.0)
+
+
+def with_eq38_reading(scenario, reading: str) -> Scenario:
+    """`scenario` (a name, a TOML path or a Scenario) with eq. 38 flown in `reading` (one of
+    `EQ38_READINGS`); "rigid" returns the loaded scenario unchanged."""
+    if reading not in EQ38_READINGS:
+        raise ValueError(f"eq. 38 reading must be one of {EQ38_READINGS}, got {reading!r}")
+    scen = load_scenario(scenario)
+    if reading == "rigid":
+        return scen
+    fields = {f.name: getattr(scen.mission, f.name) for f in dataclasses.fields(MissionSpec)}
+    drift = EQ38_PRINTED_DRIFT if reading == "printed_drift" else (0.0, 0.0, 0.0)
+    return dataclasses.replace(scen, mission=PrintedEq38Spec(**fields, pe_yaw_sign=-1.0, pe_drift=tuple(drift)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +182,12 @@ class Mission:
         inward = inward / np.linalg.norm(inward)
         self.tilt_axis = np.cross([0.0, 0.0, 1.0], inward)  # horizontal, perpendicular to leader->centroid
         self.tilt_axis /= np.linalg.norm(self.tilt_axis)
-        delta = self.goal - self.start
+        # eq. 38 as printed (PrintedEq38Spec): yaw sign and the PE-phase drift; defaults: +1, none
+        self._yaw_sign = float(getattr(m, "pe_yaw_sign", 1.0))
+        self._drift = np.asarray(getattr(m, "pe_drift", (0.0, 0.0, 0.0)), dtype=float)
+        self._drifts = bool(np.any(self._drift != 0.0))
+        self.transport_start = self.start + self._drift * m.pe_duration  # where eq. 39 starts
+        delta = self.goal - self.transport_start
         self._direction = np.sign(delta)
         self._axis_time = np.abs(delta) / m.speed  # s after the PE phase at which each axis arrives
         self.pe_ramp = float(getattr(m, "pe_ramp", 0.0))  # SmoothSwingSpec: the swings' ramp time, s
@@ -149,8 +196,8 @@ class Mission:
         m = self.scenario.mission
         if t < m.pe_duration:
             w = 2 * np.pi * m.pe_frequency
-            yaw, yaw_d, yaw_dd = (m.pe_yaw_amplitude * np.sin(w * t), m.pe_yaw_amplitude * w * np.cos(w * t),
-                                  -m.pe_yaw_amplitude * w * w * np.sin(w * t))
+            amp = m.pe_yaw_amplitude if self._yaw_sign == 1.0 else self._yaw_sign * m.pe_yaw_amplitude
+            yaw, yaw_d, yaw_dd = (amp * np.sin(w * t), amp * w * np.cos(w * t), -amp * w * w * np.sin(w * t))
             tilt, tilt_d, tilt_dd = (m.pe_tilt_amplitude * np.sin(2 * w * t),
                                      2 * w * m.pe_tilt_amplitude * np.cos(2 * w * t),
                                      -4 * w * w * m.pe_tilt_amplitude * np.sin(2 * w * t))
@@ -169,9 +216,11 @@ class Mission:
             pos = self.pivot + r
             vel = _cross(omega, r)
             acc = _cross(alpha, r) + _cross(omega, vel)
+            if self._drifts:  # eq. 38's printed drift: the whole reference translates
+                pos, vel = pos + self._drift * t, vel + self._drift
             return PayloadReference(pos, rot, vel, omega, acc, PHASE_PE)
         tau = t - m.pe_duration
         moving = tau < self._axis_time
-        pos = np.where(moving, self.start + self._direction * m.speed * tau, self.goal)
+        pos = np.where(moving, self.transport_start + self._direction * m.speed * tau, self.goal)
         vel = np.where(moving, self._direction * m.speed, 0.0)
         return PayloadReference(pos, np.eye(3), vel, np.zeros(3), np.zeros(3), PHASE_TRANSPORT)
