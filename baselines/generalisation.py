@@ -573,6 +573,8 @@ def write_markdown(out_dir: Path, docs: dict | None = None) -> Path:
                 lines.append(f"| Cramer-Rao floor, {kind} | {c} | - | " + " | ".join(cells) + " | - |")
         lines.append("")
     lines += _comparison(docs)
+    if (Path(out_dir) / "generalisation.png").is_file() or docs:
+        lines += ["![mean E_ae per method and excitation](generalisation.png)", ""]
     path = Path(out_dir) / "generalisation.md"
     old = path.read_text() if path.is_file() else ""
     keep = old[old.index("## Runs"):] if "## Runs" in old else "## Runs\n\n(to be filled in with the measured runs)\n"
@@ -648,6 +650,50 @@ def _comparison(docs: dict) -> list:
     return lines
 
 
+def write_figure(out_dir: Path, docs: dict | None = None) -> Path | None:
+    """OUT/generalisation.png: per excitation, the mean E_ae of each rho/mass/COM method and component
+    over the payloads every excitation flew (log scale), with the targets; None without matplotlib."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    from coop_aerial_env.estimation import registry
+
+    folder = Path(out_dir) / "generalisation"
+    if docs is None:
+        docs = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))}
+    if not docs:
+        return None
+    common = set.intersection(*({(r["label"], r["seed"]) for r in d["results"]} for d in docs.values()))
+    if not common:
+        return None
+    summ = {e: summarise([r for r in d["results"] if (r["label"], r["seed"]) in common]) for e, d in docs.items()}
+    first = next(iter(summ.values()))
+    rows = [(m, c) for m, comps in first.items() if not m.startswith("_") and registry.get(m).quantity != "heading"
+            for c in comps if not (m == "rho_layout" and c == "rho_z")]
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    width = 0.8 / len(summ)
+    for k, (e, sm) in enumerate(summ.items()):
+        vals = [sm.get(m, {}).get(c, {}).get("mean") or np.nan for m, c in rows]
+        ax.bar(np.arange(len(rows)) + k * width, vals, width, label=e)
+    for x, (m, c) in enumerate(rows):
+        tgt = _target_of(m, registry.get(m).quantity, c)
+        ax.plot([x - width / 2, x + 0.8 - width / 2], [tgt[0], tgt[0]], color="k", lw=1.5)
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(rows)) + 0.4 - width / 2)
+    ax.set_xticklabels([f"{m}\n{c}" for m, c in rows], rotation=90, fontsize=7)
+    ax.set_ylabel("mean E_ae over the payloads (kg or m)")
+    ax.set_title(f"{len(common)} payloads flown with every excitation; black: the target mean")
+    ax.legend()
+    fig.tight_layout()
+    path = Path(out_dir) / "generalisation.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     from coop_aerial_env.sim.mission import EXCITATIONS
 
@@ -668,6 +714,9 @@ def main(argv=None) -> int:
             hard_names=a.hard_cases, progress=lambda s: print(s, file=sys.stderr, flush=True))
         print(f"{a.excitation}: {time.perf_counter() - t0:.0f} s wall", file=sys.stderr)
     print(write_markdown(out))
+    fig = write_figure(out)
+    if fig is not None:
+        print(fig)
     return 0
 
 
