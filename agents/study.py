@@ -1,7 +1,8 @@
 """The learning study (issue 20): does knowing the payload help a team learn? Train, evaluate, report.
 
-    python -m agents.study run --condition estimates --seed 0 --team-steps 300000 --out runs/study
-    python -m agents.study report --runs runs/study --docs docs/learning_study
+    coop-aerial study run --condition estimates --seed 0 --team-steps 100000 --out runs/study
+    coop-aerial study report --runs runs/study --docs docs/learning_study
+(`python -m agents.study ...` is the same.)
 
 | condition | observation (per agent) | actions |
 |---|---|---|
@@ -433,7 +434,7 @@ def main(argv=None) -> int:
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    p = argparse.ArgumentParser(prog="python -m agents.study", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="coop-aerial study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train and evaluate one run")
     r.add_argument("--condition", required=True, choices=RL_CONDITIONS)

@@ -34,7 +34,7 @@ axis |t_j,axis| sigma_gamma (before the team fusion of `rho_layout`, which can b
 
     python -m baselines.generalisation --payloads 50 --seed 0 --excitation default
     python -m baselines.generalisation --payloads 50 --seed 0 --excitation tilt
-    coop-aerial-generalisation ...   (the same, as a console script)
+    coop-aerial generalisation ...   (the same, as a subcommand)
 
 Each run appends one JSON line per payload to OUT/generalisation/<excitation>.jsonl as it ends (a
 rerun with the same seed and settings skips the payloads already there), then writes
@@ -697,7 +697,7 @@ def write_figure(out_dir: Path, docs: dict | None = None) -> Path | None:
 def main(argv=None) -> int:
     from coop_aerial_env.sim.mission import EXCITATIONS
 
-    ap = argparse.ArgumentParser(prog="coop-aerial-generalisation", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="coop-aerial generalisation", description=__doc__.split("\n\n")[0])
     ap.add_argument("--payloads", type=int, default=50, help="family payloads (default 50)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--excitation", default="default", choices=tuple(EXCITATIONS))

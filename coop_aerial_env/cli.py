@@ -370,6 +370,9 @@ DELEGATED = {
     "mission-check": ("baselines.mission_check", "main", "30-episode success check of the scripted baseline"),
     "soak": ("coop_aerial_env.soak", "main", "soak benchmark: memory and PyBullet clients over create/step/close cycles"),
     "degradation": ("baselines.degradation", "main", "fault sweeps: how the baseline and its estimators degrade"),
+    "generalisation": ("baselines.generalisation", "main",
+                       "every estimator on the randomised payload family and hard cases, against the targets"),
+    "study": ("agents.study", "main", "the learning study: train, evaluate, report (plain / estimates / privileged)"),
 }
 
 
