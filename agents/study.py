@@ -398,8 +398,11 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
 
     fig, axes = plt.subplots(1, 1 + len(METRICS), figsize=(4.0 * (1 + len(METRICS)), 3.4))
     ax = axes[0]
+    if max((len(cv) for c in conds for cv in curves[c]), default=0) < 3:
+        ax.text(0.5, 0.5, "no training curve:\nfewer than 3 logged points\n(an episode is 3,000 steps;\n"
+                "K teams end theirs together)", ha="center", va="center", transform=ax.transAxes, fontsize=8)
     for c in conds:
-        runs_c = [np.asarray(cv) for cv in curves[c] if len(cv)]
+        runs_c = [np.asarray(cv) for cv in curves[c] if len(cv) >= 3]
         if not runs_c:
             continue
         n = min(len(cv) for cv in runs_c)
@@ -412,7 +415,8 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
     ax.set_xlabel("team steps")
     ax.set_title("training return (last 100 episodes)\nIQM over seeds, 95 % CI", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     for ax, (name, label, _) in zip(axes[1:], METRICS):
         for i, c in enumerate(conds):
             v = [score(r["curve"][-1]["episodes"], name) for r in runs[c]]
