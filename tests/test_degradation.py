@@ -5,24 +5,14 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from baselines import degradation as D
 
-SHORT = """
-name = "short"
-[payload]
-grasp_points = [[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]
-mass = 0.5
-com = [0.0, -0.2, 0.0]
-[mission]
-start = [0.0, 0.6, 0.6]
-goal = [0.05, 0.65, 0.6]
-pe_duration = 0.3
-duration = 0.8
-"""
+SHORT = (Path(__file__).parent / "data" / "short_mass_step.toml").read_text()  # a 0.8 s mission
 
 
 def test_sweep_writes_resumes_and_aggregates(tmp_path, monkeypatch):
@@ -51,8 +41,9 @@ def test_sweep_writes_resumes_and_aggregates(tmp_path, monkeypatch):
         D.run(out, "two_bar", sweeps=["payload_mass"], variants=["nominal"], seeds=1, progress=False)
 
 
-def _records(out):
-    """Every episode file's record, its wall time aside, as JSON text (NaN kept: equal means equal)."""
+def episode_records(out):
+    """Every episode file's record, its wall time aside, as JSON text (NaN kept: equal means equal);
+    also tests/test_ray_backend.py's."""
     recs = {}
     for path in sorted((out / "episodes").rglob("seed_*.json")):
         r = json.loads(path.read_text())
@@ -82,8 +73,8 @@ def test_a_backend_flies_the_same_records_as_this_process(tmp_path, monkeypatch)
     monkeypatch.setattr(D, "fly_job", spy)
     D.run(tmp_path / "jobs", str(scenario), batch=1, backend=LocalPool(1), **kw)
     assert [j.seeds for j in jobs] == [(0,), (1,)]
-    here = _records(tmp_path / "here")
-    assert len(here) == 2 and here == _records(tmp_path / "jobs")
+    here = episode_records(tmp_path / "here")
+    assert len(here) == 2 and here == episode_records(tmp_path / "jobs")
     assert '"settle_time": {"mass_paper"' in next(iter(here.values()))
     assert (tmp_path / "here" / "degradation.md").read_text() == (tmp_path / "jobs" / "degradation.md").read_text()
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_degradation import episode_records
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -178,29 +179,8 @@ def test_mission_check_on_ray_equals_the_local_pool(local_ray):
     assert local == on_ray and local[0]["episodes"] == 2
 
 
-# a 0.8 s mission (tests/test_degradation.py's), its mass step at 0.4 s
-DEGRADATION_SCENARIO = """
-name = "short"
-[payload]
-grasp_points = [[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]]
-mass = 0.5
-com = [0.0, -0.2, 0.0]
-[mission]
-start = [0.0, 0.6, 0.6]
-goal = [0.05, 0.65, 0.6]
-pe_duration = 0.3
-duration = 0.8
-"""
-
-
-def _degradation_files(out: Path) -> dict:
-    """Every episode file's record (wall time aside) as JSON text (NaN kept, so that equal means equal)."""
-    files = {}
-    for path in sorted((out / "episodes").rglob("seed_*.json")):
-        record = json.loads(path.read_text())
-        record.pop("wall_time")
-        files[path.relative_to(out).as_posix()] = json.dumps(record, sort_keys=True)
-    return files
+# a 0.8 s mission, its mass step at 0.4 s; the records compared as tests/test_degradation.py compares them
+DEGRADATION_SCENARIO = (DATA / "short_mass_step.toml").read_text()
 
 
 def test_degradation_on_ray_equals_the_local_backend_and_resumes(local_ray, capsys, tmp_path, monkeypatch):
@@ -219,8 +199,8 @@ def test_degradation_on_ray_equals_the_local_backend_and_resumes(local_ray, caps
     assert cli_main(common + ray_args) == 0, capsys.readouterr().err
     err = capsys.readouterr().err
     assert "2 episode(s) of 1 point(s) in 2 job(s), ray backend, 2 at once" in err, err
-    files = _degradation_files(local)
-    assert len(files) == 2 and files == _degradation_files(on_ray)
+    files = episode_records(local)
+    assert len(files) == 2 and files == episode_records(on_ray)
     assert any('"settle_time": {"mass_paper"' in text for text in files.values())   # the mass step was flown
     for name in ("degradation.json", "degradation.md"):
         assert (local / name).read_text() == (on_ray / name).read_text(), name
@@ -231,7 +211,7 @@ def test_degradation_on_ray_equals_the_local_backend_and_resumes(local_ray, caps
     assert cli_main(common + ray_args) == 0, capsys.readouterr().err
     assert "1 episode(s) of 1 point(s) in 1 job(s)" in capsys.readouterr().err
     assert {p: p.stat().st_mtime_ns for p in kept} == kept
-    assert _degradation_files(on_ray) == files
+    assert episode_records(on_ray) == files
 
 
 def _kill_once(marker_dir: str, job: int):
