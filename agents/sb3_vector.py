@@ -186,8 +186,8 @@ class BatchedSharedPolicyVecEnv(VecEnv):
             final_state = None
             if self.central_state:
                 if "final_state" not in infos:
-                    raise RuntimeError("central_state needs the vector env's infos['final_state'] (the in-process "
-                                       "vector env, num_workers=1)")
+                    raise RuntimeError("central_state needs the vector env's infos['final_state'] "
+                                       "(autoreset_mode='same_step')")
                 final_state = infos["final_state"]
             final_obs = self._slots(infos["final_obs"], acted, final_state)
             codes = infos["final_info"]["crash_code"]

@@ -106,7 +106,7 @@ def test_bad_rllib_arguments_are_named(capsys, tmp_path):
     for argv, words in ((["--framework", "rllib", "--algo", "sac"], ("--algo", "'sac'")),
                         (["--framework", "rllib", "--env-runners", "-1"], ("--env-runners", "-1")),
                         (["--framework", "tf"], ("'tf'",)),
-                        (["--central-critic"], ("--central-critic", "--framework rllib"))):
+                        (["--env-runners", "2"], ("--env-runners", "--framework rllib"))):
         assert cli_main(["train", *argv, "--out", out]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and all(w in err for w in words), (argv, err)

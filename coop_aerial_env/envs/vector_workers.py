@@ -40,6 +40,7 @@ teams are contiguous), the parent maps the whole arrays (`SharedLayout`):
 | `info.agent_mask` | (K, N) | bool | workers |
 | `info._ground_truth` | (K,) | bool | workers (`infos="full"`) |
 | `final_obs`, `_final_obs` | (K, N, D), (K,) | `obs_dtype`, bool | workers (`autoreset_mode="same_step"`) |
+| `final_state` | (K, 16 N + 13) | float64 | workers (`autoreset_mode="same_step"`) |
 
 A step sends ("step",) down each worker's Pipe and gets back a small tuple (the infos' keys, and
 whatever did not fit the table). Object-valued infos go over the pipe, pickled: `ground_truth`
@@ -101,7 +102,7 @@ DEFAULT_WORKER_TIMEOUT = 600.0  # s, per answer of a worker
 STARTUP_TIMEOUT = 120.0  # s, the least a worker is given to build its teams and answer
 _ALIGN = 64  # bytes
 _STEP_ARRAYS = ("obs", "rewards", "terminations", "truncations")
-_FINAL_KEYS = ("final_obs", "_final_obs", "final_info", "_final_info")
+_FINAL_KEYS = ("final_obs", "_final_obs", "final_info", "_final_info", "final_state")
 # the in-process env's attributes that do not depend on its number of teams (copied from worker 0)
 _SHARED_ATTRIBUTES = ("n_agents", "possible_agents", "dt", "obs_slices", "single_observation_space",
                       "single_action_space", "autoreset_mode", "infos_mode", "obs_dtype", "render_mode",
@@ -208,7 +209,8 @@ def _layout(num_envs: int, attrs: dict) -> SharedLayout:
     if attrs["infos_mode"] == "full":
         specs.append(("info._ground_truth", (), bool))
     if attrs["autoreset_mode"] == "same_step":
-        specs += [("final_obs", (n, d), obs_dtype), ("_final_obs", (), bool)]
+        specs += [("final_obs", (n, d), obs_dtype), ("_final_obs", (), bool),
+                  ("final_state", (16 * n + 13,), np.float64)]  # the in-process env's infos["final_state"]
     return SharedLayout.build(num_envs, specs)
 
 
@@ -328,13 +330,14 @@ class _Server:
                 extras["info." + key] = infos[key]
         ended = self.same_step and "final_obs" in infos
         if ended:
-            for name in ("final_obs", "_final_obs"):
+            for name in ("final_obs", "_final_obs", "final_state"):
                 if not self._put(name, infos[name]):
                     extras[name] = infos[name]
             extras["final_info"] = infos["final_info"]
         elif self.same_step and "final_obs" in self.views:
             self.views["final_obs"][...] = 0
             self.views["_final_obs"][...] = False
+            self.views["final_state"][...] = 0
         return keys, extras, ended
 
 
@@ -659,6 +662,7 @@ class WorkerVectorEnv:
             ended = self._array("_final_obs", metas)
             infos["final_obs"], infos["_final_obs"] = self._array("final_obs", metas), ended
             infos["final_info"], infos["_final_info"] = final_info, ended
+            infos["final_state"] = self._array("final_state", metas)
         return arrays, infos
 
     def _array(self, name: str, metas: list) -> np.ndarray:
