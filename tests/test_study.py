@@ -67,6 +67,7 @@ def test_a_tiny_run_and_its_report(tmp_path):
         study.report(tmp_path / "nothing", tmp_path / "docs2", scenario=SHORT)
 
 
+@pytest.mark.slow
 def test_distill_a_tiny_teacher(tmp_path):
     """DAgger of a (tiny) privileged run into an estimates student: the student's observation is the
     estimates condition's, its labels the teacher's actions (fitted to a small MSE), and it is written
