@@ -7,8 +7,6 @@ added) and its exact static grasp wrenches (noise added).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 

@@ -14,7 +14,7 @@ from coop_aerial_env.estimation.rho.batching import _agent_rows, _Batched, _per_
 from coop_aerial_env.estimation.rho.linalg3 import _dot3, _rotate_z, _skew, _sts, _swap
 from coop_aerial_env.estimation.rho.pe_monitor import PEMonitor
 from coop_aerial_env.estimation.rho.rate_noise import _as_cov, _cov_rows, _cross_cov_rows, rate_noise_bias
-from coop_aerial_env.estimation.rho.uncertainty import RHO_STD_THRESHOLD, kept_gain, residual_sum, sandwich_std
+from coop_aerial_env.estimation.rho.uncertainty import RHO_STD_THRESHOLD, kept_gain, residual_sum, sandwich_std  # noqa: F401 (re-exported)
 
 _GATES = ("full", "partial", "none")
 
