@@ -58,7 +58,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from coop_aerial_env.envs.core import CRASH_NAMES
+from coop_aerial_env.envs.core import CRASH_NAMES, state_size
 from coop_aerial_env.envs.gym_vector import CoopAerialTeamVectorEnv
 
 __all__ = ["BatchedSharedPolicyVecEnv", "batched_unsupported"]
@@ -112,7 +112,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self._one_hot = np.broadcast_to(np.eye(self.m), (self.n_teams, self.m, self.m))
         self.central_state = bool(central_state)
         self.local_dim = d + (self.m if self.agent_index else 0)  # what an actor may see
-        self.state_dim = 16 * int(vector_env.n_agents) + 13 if self.central_state else 0  # envs/vector.py state()
+        self.state_dim = state_size(vector_env.n_agents) if self.central_state else 0  # envs/vector.py state()
         obs_space = spaces.Box(-np.inf, np.inf, (self.local_dim + self.state_dim,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (a,), dtype=np.float32)
         super().__init__(self.n_teams * self.m, obs_space, act_space)

@@ -42,6 +42,11 @@ GRASP_BROKEN = 0.05                     # m
 DIVERGED = 1.0e6                        # m, m/s: a payload farther or faster has left the physics
 
 
+def state_size(n: int) -> int:
+    """Entries of a team's global `state()` for n agents (`global_state`): 16 n + 13."""
+    return 16 * int(n) + 13
+
+
 class RewardWeights:
     """Weights of the reward terms (`envs/transport.py`'s docstring)."""
 
@@ -469,8 +474,8 @@ class TransportCore:
         return self.faults.active(k, int(self.steps[k]), n)
 
     def global_state(self) -> np.ndarray:
-        """(K, 16 M + 13): every agent's true paper-form q and qdot (world), then the payload's
-        position, roll-pitch-yaw, linear and angular velocity, and time / duration (the state is
+        """(K, state_size(M)) = (K, 16 M + 13): every agent's true paper-form q and qdot (world), then
+        the payload's position, roll-pitch-yaw, linear and angular velocity, and time / duration (the state is
         read now if no reset or step has read it yet)."""
         st = self.state if self.state is not None else self._read()
         q, qd = self.paper

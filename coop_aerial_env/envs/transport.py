@@ -100,6 +100,7 @@ from coop_aerial_env.envs.arguments import ARGUMENTS_TABLE
 from coop_aerial_env.envs.core import (  # noqa: F401 - the task's constants, importable from here
     ACTION_MODES, CRASH_CODES, CRASH_NAMES, DIVERGED, FLOOR_BASE, FLOOR_PAYLOAD, GRASP_BROKEN, REWARD_TERMS,
     TILT_LIMIT, RewardWeights, TransportCore)
+from coop_aerial_env.envs.core import state_size
 from coop_aerial_env.envs.layout import slice_layout, transport_slices  # noqa: F401
 from coop_aerial_env.envs.lifecycle import AgentSpaces, ReplayableEnv
 from coop_aerial_env.sim.mission import Mission
@@ -213,7 +214,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
     # ------------------------------------------------------------ spaces
     @property
     def state_space(self) -> spaces.Box:
-        return spaces.Box(-np.inf, np.inf, (16 * self.n + 13,), dtype=np.float64)
+        return spaces.Box(-np.inf, np.inf, (state_size(self.n),), dtype=np.float64)
 
     # ------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):

@@ -90,7 +90,7 @@ from multiprocessing.connection import wait
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from coop_aerial_env.envs.core import REWARD_TERMS
+from coop_aerial_env.envs.core import REWARD_TERMS, state_size
 from coop_aerial_env.envs.lifecycle import ClosedEnvError
 from coop_aerial_env.envs.vector import CoopAerialVectorEnv, check_actions, reset_mask
 from coop_aerial_env.processes import describe_exit
@@ -210,7 +210,7 @@ def _layout(num_envs: int, attrs: dict) -> SharedLayout:
         specs.append(("info._ground_truth", (), bool))
     if attrs["autoreset_mode"] == "same_step":
         specs += [("final_obs", (n, d), obs_dtype), ("_final_obs", (), bool),
-                  ("final_state", (16 * n + 13,), np.float64)]  # the in-process env's infos["final_state"]
+                  ("final_state", (state_size(n),), np.float64)]  # the in-process env's infos["final_state"]
     return SharedLayout.build(num_envs, specs)
 
 
