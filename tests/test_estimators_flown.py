@@ -9,7 +9,8 @@ all noise-free, FLIGHT_S s long. Tolerances (issue 4), checked at every step of 
 CHECK_S s of the flight (after the PE phase and the start-of-transport transient: mass and COM are
 static balances, and the measured errors right after the swing ends are up to ~10 %):
 heading 1 deg, rho 5 mm per axis (rho_z on the tilted missions), mass 1 %, COM 5 mm (moment-
-inclusive form), force shares 0.01. With the paper's noise (three_triangle, tilted swing): every
+inclusive form), force shares 0.01. The paper's rho law, the ref. [10] reconstruction and eq. 33 run
+beside them (issue 17 item 4): their tolerances are stated where they are tested. With the paper's noise (three_triangle, tilted swing): every
 estimate of every method stays finite; the validity flags are all false at the first step, mass
 and COM false during the PE phase, and all true at the end (8 s).
 """
@@ -40,6 +41,8 @@ HEADING_TOL_DEG, RHO_TOL, MASS_TOL, COM_TOL, SHARE_TOL = 1.0, 0.005, 0.01, 0.005
 # run beside the improved preset: the prefiltered measurement-only fit and the known-configuration
 # fit (rho.py); same 5 mm tolerance (rho_z: the layout's 0 always, the free fit's only when tilted)
 NEW_RHO = ("rho_lsq_filtered", "rho_layout")
+# the paper's methods, run beside them on the same flights (issue 17 item 4; tolerances below)
+PAPER = ("rho_paper", "rho_ref10", "com_eq33")
 
 EPISODES = {
     "two_bar-paper": ("two_bar", 0.0),
@@ -87,7 +90,7 @@ def _fly(scenario, noise="none", seed=1, flight_s=FLIGHT_S, extra=()):
             true_com.append(true_fit.estimate)
             steps.append((est, gt))
         return {"steps": steps, "n": env.n, "dt": env.dt, "pe": env.scenario.mission.pe_duration,
-                "true_com": true_com}
+                "true_com": true_com, "layout": np.asarray(env.grasp_points, dtype=float)}
     finally:
         env.close()
 
@@ -96,8 +99,9 @@ def _fly(scenario, noise="none", seed=1, flight_s=FLIGHT_S, extra=()):
 def flown(request):
     """One noise-free flight per episode; errors of every agent over the last CHECK_S s."""
     name, tilt = EPISODES[request.param]
-    rec = _fly(_scenario(name, tilt), extra=NEW_RHO + ("com_full_wrench",))
+    rec = _fly(_scenario(name, tilt), extra=NEW_RHO + ("com_full_wrench",) + PAPER)
     k0 = len(rec["steps"]) - int(round(CHECK_S / rec["dt"]))
+    est_end, gt_end = rec["steps"][-1]
     err = {"heading": [], "rho": [], "mass": [], "com": [], "shares": [], "valid": []}
     for m in NEW_RHO:
         err[m] = []
@@ -105,7 +109,23 @@ def flown(request):
     err["com_full_wrench"], err["com_full_wrench/valid"] = [], []
     err["com_full_wrench/true_wrench"] = [np.abs(c - gt.payload_com_offset[:2]).max()
                                           for c, (_, gt) in zip(rec["true_com"][k0:], rec["steps"][k0:])]
+    for m in ("rho_paper", "rho_ref10"):  # (N, N, 3): agent i's |rho^i_j - true| at the last step
+        err[m + "/final"] = np.array([np.abs(est_end.methods[m].values[i] - gt_end.rho[i]) for i in range(rec["n"])])
+    err["com_eq33/formula"], err["com_eq33/explained"] = [], []
     for est, gt in rec["steps"][k0:]:
+        # eq. 33 computed here from the simulator's grasp wrenches (payload axes) and the layout's
+        # arms r_j = l_j - mean l; and the part of the balance it drops, the grasp moments' gap
+        # (-sum m_jy, sum m_jx) / sum f_jz, which the complete static balance adds back
+        R, w = gt.payload_rotation, gt.grasp_wrench
+        f, mo = w[:, :3] @ R, w[:, 3:] @ R
+        r = rec["layout"] - rec["layout"].mean(axis=0)
+        fz = f[:, 2].sum()
+        eq33 = (f[:, 2] @ r[:, :2]) / fz
+        gap = np.array([-mo[:, 1].sum(), mo[:, 0].sum()]) / fz
+        for i in range(rec["n"]):
+            o = est.methods["com_eq33"].values[i]
+            err["com_eq33/formula"].append(np.abs(o - eq33).max())
+            err["com_eq33/explained"].append(np.abs(o + gap - gt.payload_com_offset[:2]).max())
         for i in range(rec["n"]):
             cf = est.methods["com_full_wrench"]
             err["com_full_wrench"].append(np.abs(cf.values[i] - gt.payload_com_offset[:2]).max())
@@ -181,6 +201,54 @@ def test_full_wrench_com_fit_within_5_mm_on_the_true_grasp_wrench(flown):
     the tilt swing, four_point)."""
     worst = max(flown["com_full_wrench/true_wrench"])
     assert worst < COM_TOL, f"{flown['episode']}: {1e3 * worst:.2f} mm"
+
+
+# The paper's rho law (eqs. 15-17, `rho_paper`: gated by the PE check in this preset) and the
+# ref. [10] reconstruction noise-free on the same flights: worst |rho^i_j - true| over agents and
+# rows at the end of the 10 s flight (x, y on the yaw-only swing, where rho_z is unobservable;
+# x, y, z with the tilt swing). Both converge slowly from errors of 0.4-0.8 m, so the tolerances
+# are the measured values (commit of this test) with ~20 % margin, not the 5 mm of our methods:
+# rho_paper 0.018 / 0.060 m (two_bar, three_triangle, yaw), 0.000 / 0.043 / 0.013 m (tilted
+# two_bar, three_triangle, four_point); rho_ref10 0.13 m on three_triangle's yaw swing (x, y), 0.008 /
+# 0.099 / 0.19 m tilted. They catch a law that stalls or diverges (a flipped or missing S(omega)^T
+# factor), not one that is merely slower.
+RHO_PAPER_TOL = {"two_bar-paper": 0.025, "three_triangle-paper": 0.075, "two_bar-tilt": 0.005,
+                 "three_triangle-tilt": 0.055, "four_point-tilt": 0.02}
+REF10_TOL = {"three_triangle-paper": 0.16, "two_bar-tilt": 0.012, "three_triangle-tilt": 0.125,
+             "four_point-tilt": 0.23}
+
+
+def _rho_axes(episode):
+    return 3 if episode in TILTED else 2
+
+
+def test_paper_rho_law_converges_on_its_own_manoeuvre(flown):
+    ep = flown["episode"]
+    worst = flown["rho_paper/final"].max(axis=(0, 1))[:_rho_axes(ep)]
+    assert np.all(worst < RHO_PAPER_TOL[ep]), f"{ep}: rho_paper error {worst} m, tolerance {RHO_PAPER_TOL[ep]} m"
+
+
+def test_rho_ref10_in_flight(flown):
+    ep = flown["episode"]
+    if ep not in REF10_TOL:
+        # measured 0.33 / 0.13 / 1.20 m (x, y, z) for agent 1 at 10 s: with a yaw-only swing of a
+        # two-point team R_hat's tilt and rho trade off (RhoRef10's docstring), and the law drifts
+        # along that family instead of converging
+        pytest.skip("ref. [10]'s 6-DOF reconstruction has no unique solution on two_bar's yaw-only swing")
+    worst = flown["rho_ref10/final"].max(axis=(0, 1))[:_rho_axes(ep)]
+    assert np.all(worst < REF10_TOL[ep]), f"{ep}: rho_ref10 error {worst} m, tolerance {REF10_TOL[ep]} m"
+
+
+def test_com_eq33_is_eq33_and_misses_by_the_grasp_moments(flown):
+    """Eq. 33 in flight, against the simulator: the pipeline's `com_eq33` (fed the super-twisting
+    observer's wrenches in its payload axes) equals eq. 33 computed here from the true grasp forces
+    and the layout's arms, and its error against the true COM is exactly the part of the static
+    balance eq. 33 drops, the grasp moments' (-sum m_jy, sum m_jx) / sum f_jz: so its bias on a
+    rigid grasp (up to 0.16 m on these flights) is the method's, not the code's. Measured worst over
+    the last second: 0.3 mm (formula), 0.6 mm (explained); tolerance 1 mm."""
+    ep = flown["episode"]
+    assert flown["com_eq33/formula"].max() < 1e-3, f"{ep}: {1e3 * flown['com_eq33/formula'].max():.2f} mm"
+    assert flown["com_eq33/explained"].max() < 1e-3, f"{ep}: {1e3 * flown['com_eq33/explained'].max():.2f} mm"
 
 
 def test_mass_within_1_percent(flown):
