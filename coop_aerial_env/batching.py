@@ -8,9 +8,10 @@ import numbers
 
 import numpy as np
 
+from coop_aerial_env.sim.rotations import cross3
+
 __all__ = ["check_batch", "cross", "row_mask"]
 
-_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts of a 3-vector
 
 
 def check_batch(batch) -> int | None:
@@ -33,6 +34,4 @@ def row_mask(rows, n: int, name: str = "rows") -> np.ndarray:
     return mask
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (..., 3), broadcast: (a_{k+1} b_{k+2} - a_{k+2} b_{k+1})_k."""
-    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+cross = cross3  # a x b over the last axis (..., 3), broadcast (`sim.rotations.cross3`)

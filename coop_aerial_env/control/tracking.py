@@ -41,7 +41,7 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.sim.mission import PayloadReference
-from coop_aerial_env.sim.rotations import matrix_to_quat, rot_z, yaw_of
+from coop_aerial_env.sim.rotations import cross3, matrix_to_quat, rot_z, yaw_of
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
 from coop_aerial_env.sim.world import Actuation, TeamState
 
@@ -106,13 +106,13 @@ def team_targets(ref: PayloadReference, grasp_points: np.ndarray, grasp_yaw: np.
     n = len(grasp_points)
     r = (ref.rotation @ grasp_points.T).T
     g_pos = ref.position + r
-    g_vel = ref.linear_velocity + np.cross(ref.angular_velocity, r)
-    g_acc = ref.linear_acceleration + np.cross(ref.angular_velocity, np.cross(ref.angular_velocity, r))
+    g_vel = ref.linear_velocity + cross3(ref.angular_velocity, r)
+    g_acc = ref.linear_acceleration + cross3(ref.angular_velocity, cross3(ref.angular_velocity, r))
     yaw = np.array([yaw_of(ref.rotation @ rot_z(grasp_yaw[i])) for i in range(n)])
     offs = np.array([rot_z(yaw[i]) @ gripper_offset for i in range(n)])
     w = ref.angular_velocity[2]
     pos = g_pos - offs
-    vel = g_vel - np.cross([0.0, 0.0, w], offs)
+    vel = g_vel - cross3([0.0, 0.0, w], offs)
     return AgentTargets(pos, vel, g_acc, yaw, np.tile(arm_nominal, (n, 1)))
 
 
@@ -175,8 +175,8 @@ def tilt_targets(ref: PayloadReference, grasp_points: np.ndarray, grasp_yaw: np.
     r = (ref.rotation @ grasp_points.T).T
     w = ref.angular_velocity
     g_pos = ref.position + r
-    g_vel = ref.linear_velocity + np.cross(w, r)
-    g_acc = ref.linear_acceleration + np.cross(w, np.cross(w, r))
+    g_vel = ref.linear_velocity + cross3(w, r)
+    g_acc = ref.linear_acceleration + cross3(w, cross3(w, r))
     R_gd = np.einsum("ab,nbc->nac", ref.rotation, np.array([rot_z(a) for a in grasp_yaw]))
     yaw = np.arctan2(R_gd[:, 1, 0], R_gd[:, 0, 0])
     pitch = -np.arcsin(np.clip(R_gd[:, 2, 0], -1.0, 1.0))
@@ -194,7 +194,7 @@ def tilt_targets(ref: PayloadReference, grasp_points: np.ndarray, grasp_yaw: np.
         offs[i] = arm_map.gripper_offset(R_b, joints[i])
         d_elbow = (arm_map.gripper_offset(R_b, joints[i] + [0.0, h]) - offs[i]) / h
         # the base yaws with the payload; link 2 turns with the elbow (the shoulder keeps link 1)
-        offs_vel[i] = np.cross([0.0, 0.0, w[2]], offs[i]) + d_elbow * eta2_rate[i]
+        offs_vel[i] = cross3([0.0, 0.0, w[2]], offs[i]) + d_elbow * eta2_rate[i]
     return AgentTargets(g_pos - offs, g_vel - offs_vel, g_acc, yaw, joints,
                         roll=roll if roll_with_payload else None)
 
@@ -247,9 +247,9 @@ class TrackingController:
             f = force[i]
             b3 = f / max(np.linalg.norm(f), 1e-6)
             c = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
-            b2 = np.cross(b3, c)
+            b2 = cross3(b3, c)
             b2 /= max(np.linalg.norm(b2), 1e-9)
-            Rd = np.column_stack([np.cross(b2, b3), b2, b3])
+            Rd = np.column_stack([cross3(b2, b3), b2, b3])
             if roll is not None:  # the body rolls with its gripper (the arm has no roll joint)
                 cr, sr = np.cos(roll[i]), np.sin(roll[i])
                 Rd = Rd @ np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])

@@ -90,6 +90,7 @@ import dataclasses
 import numpy as np
 
 from coop_aerial_env.dynamics.robot_model import RobotModel
+from coop_aerial_env.sim.rotations import cross3
 
 __all__ = ["BatchRobotModel", "BatchTerms", "GripperKinematics"]
 
@@ -168,17 +169,12 @@ def _rows(x, n: int, name: str, batch: int | None = None) -> np.ndarray:
     return a
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (length 3) of broadcastable arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _motion_cross(V: np.ndarray, U: np.ndarray) -> np.ndarray:
     """V x U (spatial motion cross product) of 6-vectors [lin; ang] over the last axis."""
-    lin = _cross(V[..., 3:], U[..., :3]) + _cross(V[..., :3], U[..., 3:])
-    return np.concatenate([lin, _cross(V[..., 3:], U[..., 3:])], axis=-1)
+    lin = cross3(V[..., 3:], U[..., :3]) + cross3(V[..., :3], U[..., 3:])
+    return np.concatenate([lin, cross3(V[..., 3:], U[..., 3:])], axis=-1)
 
 
 def _skew(a: np.ndarray) -> np.ndarray:
@@ -283,7 +279,7 @@ class _SpatialModel:
             R.append(Rp @ R_loc)
             p.append(p[k - 1] + Rp @ self._offset[k - 1])
             u = Rp @ self._axis0[k - 1]
-            S[:, :3, 5 + k] = _cross(p[k], u)
+            S[:, :3, 5 + k] = cross3(p[k], u)
             S[:, 3:, 5 + k] = u
         return R, p, S
 
@@ -337,12 +333,12 @@ class _SpatialModel:
         Rg = R[kg] @ self._grip_R
         pg = p[kg] + R[kg] @ self._grip_p
         Sg, dSg = S[:, :, cols], dS[:, :, cols]
-        vg = V[:, kg, :3] + _cross(V[:, kg, 3:], pg)
+        vg = V[:, kg, :3] + cross3(V[:, kg, 3:], pg)
         J, dJ = np.zeros((n, 6, nv)), np.zeros((n, 6, nv))
         J[:, 3:, cols], dJ[:, 3:, cols] = Sg[:, 3:], dSg[:, 3:]
         wT, dwT = Sg[:, 3:].transpose(0, 2, 1), dSg[:, 3:].transpose(0, 2, 1)
-        J[:, :3, cols] = Sg[:, :3] - _cross(pg[:, None, :], wT).transpose(0, 2, 1)
-        dJ[:, :3, cols] = dSg[:, :3] - (_cross(pg[:, None, :], dwT) + _cross(vg[:, None, :], wT)).transpose(0, 2, 1)
+        J[:, :3, cols] = Sg[:, :3] - cross3(pg[:, None, :], wT).transpose(0, 2, 1)
+        dJ[:, :3, cols] = dSg[:, :3] - (cross3(pg[:, None, :], dwT) + cross3(vg[:, None, :], wT)).transpose(0, 2, 1)
         J_local = (Rg.transpose(0, 2, 1)[:, None] @ J.reshape(n, 2, 3, nv)).reshape(n, 6, nv)
         return {
             "M": out[:, :nv * nv].reshape(n, nv, nv),

@@ -16,6 +16,7 @@ import numpy as np
 
 from coop_aerial_env.sim.faults import (AIR_DENSITY, CHANNELS, PAYLOAD_DRAG_COEFFICIENT, RANDOMIZE_KEYS,
                                         VEHICLE_DRAG_AREA, Disturbances, DrydenGusts)
+from coop_aerial_env.sim.rotations import cross3
 from coop_aerial_env.sim.vehicle import GRAVITY
 
 _FAULT_TAG = 0x0FA17  # mixed into the faults' seed: a stream apart from the episode's
@@ -197,7 +198,7 @@ class FaultModel:
                         payload = np.zeros((self.k, 6))
                     weight = np.array([0.0, 0.0, -GRAVITY * self.current_mass(k, t[k])])
                     arm = state.payload_rotation[k] @ shift
-                    payload[k, 3:6] = np.cross(arm, weight)
+                    payload[k, 3:6] = cross3(arm, weight)
         return vehicle, payload
 
     def current_mass(self, k: int, t: float) -> float:

@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from coop_aerial_env.sim.rotations import skew
+from coop_aerial_env.sim.rotations import cross3, skew
 from coop_aerial_env.sim.scenario import MissionSpec, Scenario, load_scenario
 
 PHASE_PE, PHASE_TRANSPORT = 0, 1
@@ -159,9 +159,6 @@ class PayloadReference:
     phase: int
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors: np.cross's arithmetic, without its per-call overhead (~10 us)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -180,7 +177,7 @@ class Mission:
         self.pivot = self.start + scenario.payload.grasp_points[0]  # leader's grasp point, world
         inward = -scenario.payload.grasp_points[0]
         inward = inward / np.linalg.norm(inward)
-        self.tilt_axis = np.cross([0.0, 0.0, 1.0], inward)  # horizontal, perpendicular to leader->centroid
+        self.tilt_axis = cross3([0.0, 0.0, 1.0], inward)  # horizontal, perpendicular to leader->centroid
         self.tilt_axis /= np.linalg.norm(self.tilt_axis)
         # eq. 38 as printed (PrintedEq38Spec): yaw sign and the PE-phase drift; defaults: +1, none
         self._yaw_sign = float(getattr(m, "pe_yaw_sign", 1.0))
@@ -211,11 +208,11 @@ class Mission:
             omega = yaw_d * ez + tilt_d * (r_yaw @ self.tilt_axis)
             # d(omega)/dt: yaw_dd ez + tilt_dd r_yaw a + tilt_d (yaw_d ez x r_yaw a)
             ra = r_yaw @ self.tilt_axis
-            alpha = yaw_dd * ez + tilt_dd * ra + tilt_d * yaw_d * _cross(ez, ra)
+            alpha = yaw_dd * ez + tilt_dd * ra + tilt_d * yaw_d * cross3(ez, ra)
             r = rot @ (self.start - self.pivot)
             pos = self.pivot + r
-            vel = _cross(omega, r)
-            acc = _cross(alpha, r) + _cross(omega, vel)
+            vel = cross3(omega, r)
+            acc = cross3(alpha, r) + cross3(omega, vel)
             if self._drifts:  # eq. 38's printed drift: the whole reference translates
                 pos, vel = pos + self._drift * t, vel + self._drift
             return PayloadReference(pos, rot, vel, omega, acc, PHASE_PE)

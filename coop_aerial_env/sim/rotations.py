@@ -13,6 +13,23 @@ import math
 import numpy as np
 
 
+def cross3(a, b) -> np.ndarray:
+    """a x b over the last axis (length 3), broadcasting like np.cross, with np.cross's arithmetic
+    (a1 b2 - a2 b1, ...: the same bits) without its per-call overhead (~35x slower on (3,) vectors
+    with numpy 2.4)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim == 1 and b.ndim == 1:
+        a0, a1, a2 = a.tolist()
+        b0, b1, b2 = b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def skew(a: np.ndarray) -> np.ndarray:
     """(3, 3) matrix S(a) with S(a) @ b = a x b."""
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])

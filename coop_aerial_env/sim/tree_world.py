@@ -54,7 +54,7 @@ import pinocchio as pin
 import pybullet as p
 
 from coop_aerial_env.sim.payload import PayloadBody
-from coop_aerial_env.sim.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix_batch, rot_z
+from coop_aerial_env.sim.rotations import cross3, euler_to_matrix, matrix_to_quat, quat_to_matrix_batch, rot_z
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
 from coop_aerial_env.sim.client import PLANE_GROUP as _PLANE_GROUP, ROBOT_GROUP as _ROBOT_GROUP
 from coop_aerial_env.sim.world import _ZERO_ROW, Actuation, World
@@ -332,7 +332,7 @@ class _GraspWrenches:
         v_com = axes.actInv(pin.Motion(start[7:13]))  # COM velocity and rate, COM-frame axes
         rates = (end[7:] - start[7:]) / dt  # classical accelerations (world) and joint accelerations
         a_com = axes.actInv(pin.Motion(rates[0:6])).vector
-        a_com[0:3] -= _cross(v_com.angular, v_com.linear)  # d/dt of the COM-frame components
+        a_com[0:3] -= cross3(v_com.angular, v_com.linear)  # d/dt of the COM-frame components
         q, v, a = self._q, self._v, self._a
         q[0:7] = pin.SE3ToXYZQUAT(payload)
         q[self.arm_q] = start[13:13 + nj]
@@ -357,11 +357,6 @@ class _GraspWrenches:
         return -(out.reshape(-1, 3) @ payload.rotation.T).reshape(self.n, 6)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two (3,) vectors (np.cross costs ~10 us a call)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 # --------------------------------------------------------------------------------------- the world

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+
 _TWO_PI_3 = 2.0 * math.pi / 3.0
 _I3 = np.eye(3)
 _I3.setflags(write=False)
@@ -60,13 +61,6 @@ def _sts(w: np.ndarray) -> np.ndarray:
     return _dot3(w, w)[..., None, None] * _I3 - w[..., :, None] * w[..., None, :]
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a x b for (..., 3) arrays (np.cross is several times slower on small arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
 
 
 def _rotate_z(psi: np.ndarray, x: np.ndarray) -> np.ndarray:

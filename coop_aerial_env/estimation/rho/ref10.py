@@ -10,7 +10,7 @@ import numpy as np
 
 from coop_aerial_env.estimation.rho.base import RHO_STD_THRESHOLD, _check_gate, _ReferenceLSQ, _RhoBase, RhoStep
 from coop_aerial_env.estimation.rho.batching import _per_row
-from coop_aerial_env.estimation.rho.linalg3 import _cross_rows
+from coop_aerial_env.sim.rotations import cross3
 
 # columns of [c, s k_x, s k_y, s k_z, -s k_x, -s k_y, -s k_z] giving c I + s S(k), row-major
 _RODRIGUES_TAKE = np.array([0, 6, 2, 3, 0, 4, 5, 1, 0])
@@ -126,7 +126,7 @@ class RhoRef10(_ReferenceLSQ, _RhoBase):
         alpha_rho = np.minimum(self.gain_rho * dt, self.step_limit / np.maximum(x.w2, 1e-300))
         rho = self._rho + alpha_rho[:, None, None] * (e_v @ S) * self._mask
         # rotation step: R_hat <- exp(S(d)) R_hat, d = -alpha_R grad (batched Rodrigues)
-        grad = _cross_rows(self.k_w * a_w, e_w) + _cross_rows(self.k_v * a_v, e_v)
+        grad = cross3(self.k_w * a_w, e_w) + cross3(self.k_v * a_v, e_v)
         h = np.einsum("bnij,bnij->bn", X * X, self._kwv)  # k_w |omega_j|^2 + k_v |v_j|^2
         alpha_R = np.minimum(self.gain_rot * dt, self.step_limit / np.maximum(h, 1e-300))
         d = grad * (-alpha_R * self._others)[:, :, None]
