@@ -10,7 +10,7 @@ import pytest
 
 import coop_aerial_env
 
-CYCLES = 300
+CYCLES = 100  # a leak of one client or descriptor a cycle shows 20x over FD_SLACK; tests/test_soak.py runs longer
 FD_SLACK = 5
 
 

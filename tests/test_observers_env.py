@@ -106,9 +106,9 @@ def test_super_twisting_doubled_bound_tracks_three_triangle_swing():
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_estimates_bounded_with_paper_noise(scenario):
-    rec = record_episode(scenario, "paper", seed=0, duration=25.0)
+    rec = record_episode(scenario, "paper", seed=0, duration=16.0)  # the swing, then 11 s of transport
     assert rec.crashed is None
-    assert len(rec.t) >= int(24.9 / rec.dt)
+    assert len(rec.t) >= int(15.9 / rec.dt)
     for kind in ("fo", "st"):
         est = replay(rec, kind, 1.0)
         assert np.all(np.isfinite(est)), kind
