@@ -49,6 +49,18 @@ def pytest_report_header(config):
     return f"coop-aerial grasp model (default of the envs): {config.getoption('--grasp')}"
 
 
+def pytest_xdist_make_scheduler(config, log):
+    """`-n N` (xdist's default `--dist load`): hand out whole modules instead (`loadscope`). With
+    `load` a module's tests are split between the workers, and every worker that runs one of them
+    builds the module's fixtures again: the flown missions of tests/test_estimators_flown.py were
+    flown twice with -n 2 (10 flights for 5 episodes, measured). Another `--dist` is kept."""
+    if config.getoption("dist") != "load":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    return LoadScopeScheduling(config, log)
+
+
 @pytest.fixture
 def make_env():
     """Factory `make_env(**kwargs)` -> a CoopAerialParallelEnv that is closed at teardown."""
