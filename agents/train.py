@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wrapper", choices=OBSERVATIONS + ("none",), default="plain",
                    help="observation: plain (= none), estimates, privileged, estimates+privileged")
     p.add_argument("--pipeline", default="paper", help="estimates preset: paper, first_order, improved")
+    p.add_argument("--uncertainty", action="store_true",
+                   help="with estimates: also each estimate's standard error and converged flag (docs/uncertainty.md)")
     p.add_argument("--residual", action="store_true", help="residual actions over --residual-base")
     p.add_argument("--residual-base", default="paper", help="base policy spec (paper, ..., tracker = privileged)")
     p.add_argument("--residual-scale", type=float, default=0.2)
@@ -119,7 +121,7 @@ def spec_from_args(args) -> EnvSpec:
                    observation=obs, pipeline=args.pipeline, residual=args.residual,
                    residual_base=args.residual_base, residual_scale=args.residual_scale,
                    agent_index=not args.no_agent_index, random_config=json.loads(args.random_config),
-                   grasp=args.grasp)
+                   grasp=args.grasp, uncertainty=args.uncertainty)
 
 
 def evaluate(model, norm, spec: EnvSpec, seeds, env=None, policy=None) -> dict:

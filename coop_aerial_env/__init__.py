@@ -52,7 +52,8 @@ def parallel_env(scenario="two_bar", action_mode="thrust", noise="paper", render
 
 
 def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, wrapper=None, residual=None,
-               residual_scale: float = 0.2, pipeline="paper", agent_index: bool = False, **options):
+               residual_scale: float = 0.2, pipeline="paper", agent_index: bool = False, uncertainty: bool = False,
+               **options):
     """K = `num_envs` teams of the task stepped as arrays (`coop_aerial_env.envs.vector.CoopAerialVectorEnv`;
     its docstring holds the shapes, the autoreset modes and the infos): observations (K, N, D),
     actions (K, N, A), rewards, terminations and truncations (K, N).
@@ -75,7 +76,8 @@ def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, wra
     "privileged" (the ground truth as `true_*`; sets `infos="full"`) or "estimates+privileged";
     `residual` None or a baseline variant ("paper", "first_order", "improved", "nominal"): actions
     become residuals, clip(base + residual_scale * a, -1, 1), over the batched scripted baseline;
-    `agent_index` appends the agent one-hot. The wrappers run in this process (on the workers'
+    `agent_index` appends the agent one-hot; `uncertainty=True` (with "estimates") also the
+    estimates' standard errors and converged flags (opt-in, docs/uncertainty.md). The wrappers run in this process (on the workers'
     shared observations when num_workers > 1).
 
         venv = coop_aerial_env.vector_env("two_bar", num_envs=64, wrapper="estimates", residual="paper")
@@ -87,13 +89,13 @@ def vector_env(scenario="two_bar", num_envs: int = 16, num_workers: int = 1, wra
     if wrapper is not None and "privileged" in wrapper:
         options.setdefault("infos", "full")
     env = _vector_env(scenario, num_envs, num_workers, **options)
-    if wrapper is None and residual is None and not agent_index:
+    if wrapper is None and residual is None and not agent_index and not uncertainty:
         return env
     from coop_aerial_env.wrappers.vector import wrap_vector_env
 
     try:
         return wrap_vector_env(env, wrapper=wrapper, residual=residual, residual_scale=residual_scale,
-                               pipeline=pipeline, agent_index=agent_index)
+                               pipeline=pipeline, agent_index=agent_index, uncertainty=uncertainty)
     except Exception:
         env.close()
         raise

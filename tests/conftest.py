@@ -49,6 +49,7 @@ def pytest_report_header(config):
     return f"coop-aerial grasp model (default of the envs): {config.getoption('--grasp')}"
 
 
+@pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown (and unused) without xdist
 def pytest_xdist_make_scheduler(config, log):
     """`-n N` (xdist's default `--dist load`): hand out whole modules instead (`loadscope`). With
     `load` a module's tests are split between the workers, and every worker that runs one of them

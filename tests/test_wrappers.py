@@ -244,3 +244,31 @@ def test_estimates_over_residual_share_the_policy_pipeline():
     finally:
         a.close()
         b.close()
+
+
+def test_spec_uncertainty_reaches_both_routes_and_the_train_command(closing):
+    """EnvSpec(uncertainty=True) (issue 17 item 6 for learners): the ParallelEnv chain and the batched
+    env both append the estimates' standard errors and converged flags after the est_* slices, the
+    same width; the spec round-trips its JSON; without an estimates observation it is refused naming
+    the observation; `coop-aerial train --uncertainty` sets it."""
+    from agents.train import build_parser, check_args
+    from coop_aerial_env.wrappers.estimates import uncertainty_layout
+
+    plain = EnvSpec(scenario="two_bar", observation="estimates").make()
+    unc = EnvSpec(scenario="two_bar", observation="estimates", uncertainty=True).make()
+    vec = EnvSpec(scenario="two_bar", observation="estimates", uncertainty=True, num_envs=2).make()
+    for e in (plain, unc, vec):
+        closing(e)
+    extra = sum(w for _, w in uncertainty_layout("est", 2))  # two_bar: N = 2 slots
+    d0, d1 = plain.observation_space("drone_0").shape[0], unc.observation_space("drone_0").shape[0]
+    assert d1 - d0 == extra > 0
+    o1, _ = unc.reset(seed=3)
+    assert o1["drone_0"].shape == (d1,) and np.all(np.isfinite(o1["drone_0"]))
+    x, _ = vec.reset(seed=3)
+    assert x.shape == (2, 2, d1)  # K teams, N agents, the same slices as the ParallelEnv chain
+    spec = EnvSpec(observation="estimates", uncertainty=True)
+    assert EnvSpec.from_dict(spec.to_dict()) == spec and EnvSpec.from_dict(EnvSpec().to_dict()).uncertainty is False
+    with pytest.raises(ValueError, match="'privileged'"):
+        EnvSpec(observation="privileged", uncertainty=True)
+    args = build_parser().parse_args(["--wrapper", "estimates", "--uncertainty", "--out", "x"])
+    assert check_args(args).uncertainty is True

@@ -16,6 +16,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 | grasp | "tree" | the transport env's grasp model: "tree" (the env's default) or "constraint"; a saved spec without the key (release 0.1) reads "constraint", the model it was trained on |
 | observation | "plain" | "plain", "estimates", "privileged" or "estimates+privileged" |
 | pipeline | "paper" | estimates preset: "paper", "first_order", "improved" |
+| uncertainty | False | with an estimates observation: also each estimate's standard error and converged flag (`EstimatesWrapper(uncertainty=True)`, docs/uncertainty.md; `coop-aerial train --uncertainty`) |
 | residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy, named (`base_policies.py` resolves the name) |
 | agent_index | True | append the agent one-hot (parameter sharing) |
 | random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
@@ -44,10 +45,13 @@ class EnvSpec:
     random_config: tuple = ()  # ((field, value), ...): hashable form of the overrides
     grasp: str = "tree"
     num_envs: "int | None" = None
+    uncertainty: bool = False
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, currently {self.observation!r}")
+        if self.uncertainty and "estimates" not in self.observation:
+            raise ValueError(f"uncertainty=True needs an estimates observation, currently {self.observation!r}")
         if self.num_envs is not None and (isinstance(self.num_envs, bool) or int(self.num_envs) != self.num_envs
                                           or self.num_envs < 1):
             raise ValueError(f"num_envs must be None or an integer >= 1, currently {self.num_envs!r}")
@@ -88,7 +92,8 @@ class EnvSpec:
         return coop_aerial_env.vector_env(self.scenario, int(self.num_envs), wrapper=wrapper,
                                           residual=self.residual_base if self.residual else None,
                                           residual_scale=self.residual_scale, pipeline=self.pipeline,
-                                          agent_index=self.agent_index, **kw, **options)
+                                          agent_index=self.agent_index, uncertainty=self.uncertainty, **kw,
+                                          **options)
 
     def make(self, render_mode=None):
         """The ParallelEnv chain (num_envs None), else `make_vector()`."""
@@ -101,7 +106,7 @@ class EnvSpec:
         if self.residual:
             env = ResidualActionWrapper(env, base=self.residual_base, scale=self.residual_scale)
         if "estimates" in self.observation:
-            env = EstimatesWrapper(env, self.pipeline)
+            env = EstimatesWrapper(env, self.pipeline, uncertainty=self.uncertainty)
         if "privileged" in self.observation:
             env = PrivilegedTruthWrapper(env)
         if self.agent_index:

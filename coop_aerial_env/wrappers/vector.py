@@ -372,14 +372,18 @@ def _batch_policy_factory():
 
 
 def wrap_vector_env(env, wrapper=None, residual=None, residual_scale: float = 0.2, pipeline="paper",
-                    agent_index: bool = False):
-    """The research configuration on a vector env in one call (module docstring's order)."""
+                    agent_index: bool = False, uncertainty: bool = False):
+    """The research configuration on a vector env in one call (module docstring's order);
+    `uncertainty=True` (with an estimates wrapper only) appends the estimates' standard errors and
+    converged flags (`VectorEstimatesWrapper`)."""
     if wrapper not in WRAPPERS:
         raise ValueError(f"wrapper must be one of {WRAPPERS}, currently {wrapper!r}")
+    if uncertainty and (wrapper is None or "estimates" not in wrapper):
+        raise ValueError(f"uncertainty=True needs an estimates wrapper, currently wrapper={wrapper!r}")
     if residual is not None:
         env = VectorResidualWrapper(env, base=residual, scale=residual_scale)
     if wrapper is not None and "estimates" in wrapper:
-        env = VectorEstimatesWrapper(env, pipeline)
+        env = VectorEstimatesWrapper(env, pipeline, uncertainty=uncertainty)
     if wrapper is not None and "privileged" in wrapper:
         env = VectorPrivilegedWrapper(env)
     if agent_index:
