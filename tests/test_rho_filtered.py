@@ -80,6 +80,25 @@ def _run_team(m, make, omega_cov=None):
     return ests
 
 
+def _run_teams(ms, make, omega_cov=None):
+    """`_run_team` for S noisy copies of one motion at once: each agent's estimator with batch=S, row
+    s fed copy s (a row gives the same bits alone or in a batch: tests/test_rho_batch.py). Returns
+    the N estimators; `.estimate[s]` is copy s's."""
+    S, (K, n) = len(ms), ms[0]["v"].shape[:2]
+    v = np.stack([m["v"] for m in ms], axis=1)  # (K, S, N, 3)
+    om = np.stack([m["om"] for m in ms], axis=1)
+    psi = np.stack([m["psi"] for m in ms])  # (S, N, N)
+    ests = [make(n, i, S) for i in range(n)]
+    prev = [e.estimate for e in ests]  # (S, N, 3) each
+    nan = np.full((S, 3), np.nan)
+    for k in range(K):
+        for i, e in enumerate(ests):
+            ro = np.stack([prev[j][:, i] if j != i else nan for j in range(n)], axis=1)  # (S, N, 3)
+            e.update(v[k, :, i], om[k, :, i], v[k], om[k], psi[:, i], DT, rho_others=ro, omega_cov=omega_cov)
+        prev = [e.estimate for e in ests]
+    return ests
+
+
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_filtered_lsq_noise_free_exact_with_tilt(n):
     """Noise-free, yaw + tilt swing (full rank): the prefilter keeps the relation exact, < 1 mm."""
@@ -111,18 +130,17 @@ def test_weak_swing_divergence_cause_and_fix():
     clean = _motion(n, T=25.0, yaw_amp=np.deg2rad(8.0))
     cov = np.diag(OMEGA_STD ** 2)
     z_old, z_new, xy_old, xy_new = [], [], [], []
-    for seed in range(4):
-        m = _noisy(clean, seed)
-        old = _run_team(m, lambda n_, i: RhoLSQ(n_, i, omega_cov=cov), cov)
-        new = _run_team(m, lambda n_, i: RhoFilteredLSQ(n_, i, omega_cov=cov), cov)
-        for e_o, e_n in zip(old, new):
-            i = e_o.agent_index
+    ms = [_noisy(clean, seed) for seed in range(4)]
+    old = _run_teams(ms, lambda n_, i, b: RhoLSQ(n_, i, omega_cov=cov, batch=b), cov)
+    new = _run_teams(ms, lambda n_, i, b: RhoFilteredLSQ(n_, i, omega_cov=cov, batch=b), cov)
+    for s in range(len(ms)):
+        for i, (e_o, e_n) in enumerate(zip(old, new)):
             j = 1 - i
-            z_old.append(abs(e_o.estimate[j, 2] - clean["rho"][i, j, 2]))
-            z_new.append(abs(e_n.estimate[j, 2] - clean["rho"][i, j, 2]))
-            xy_old.append(np.abs(e_o.estimate[j, :2] - clean["rho"][i, j, :2]).max())
-            xy_new.append(np.abs(e_n.estimate[j, :2] - clean["rho"][i, j, :2]).max())
-            assert np.all(np.isfinite(e_n.estimate))
+            z_old.append(abs(e_o.estimate[s, j, 2] - clean["rho"][i, j, 2]))
+            z_new.append(abs(e_n.estimate[s, j, 2] - clean["rho"][i, j, 2]))
+            xy_old.append(np.abs(e_o.estimate[s, j, :2] - clean["rho"][i, j, :2]).max())
+            xy_new.append(np.abs(e_n.estimate[s, j, :2] - clean["rho"][i, j, :2]).max())
+            assert np.all(np.isfinite(e_n.estimate[s]))
     # the rejected direction is z up to the noise's tilt of the eigenvectors: centimetres at most
     assert max(z_new) < 0.03
     assert max(z_old) > 0.3  # the old floor lets noise in along z
@@ -140,15 +158,14 @@ def test_instrument_noise_free_exact_and_noisy_bounded():
     clean = _motion(2, T=25.0, yaw_amp=np.deg2rad(8.0))
     cov = np.diag(OMEGA_STD ** 2)
     err_iv, err_f = [], []
-    for seed in range(3):
-        mn = _noisy(clean, 20 + seed)
-        iv = _run_team(mn, lambda n_, i: RhoFilteredLSQ(n_, i, tau=0.05, instrument=True, omega_cov=cov), cov)
-        f = _run_team(mn, lambda n_, i: RhoFilteredLSQ(n_, i, omega_cov=cov), cov)
-        for a, b in zip(iv, f):
-            i = a.agent_index
-            assert np.all(np.isfinite(a.estimate))
-            err_iv.append(np.abs(a.estimate - clean["rho"][i]).max())
-            err_f.append(np.abs(b.estimate - clean["rho"][i]).max())
+    ms = [_noisy(clean, 20 + seed) for seed in range(3)]
+    iv = _run_teams(ms, lambda n_, i, b: RhoFilteredLSQ(n_, i, tau=0.05, instrument=True, omega_cov=cov, batch=b), cov)
+    f = _run_teams(ms, lambda n_, i, b: RhoFilteredLSQ(n_, i, omega_cov=cov, batch=b), cov)
+    for s in range(len(ms)):
+        for i, (a, b) in enumerate(zip(iv, f)):
+            assert np.all(np.isfinite(a.estimate[s]))
+            err_iv.append(np.abs(a.estimate[s] - clean["rho"][i]).max())
+            err_f.append(np.abs(b.estimate[s] - clean["rho"][i]).max())
     assert np.mean(err_iv) < 1.5 * np.mean(err_f) and max(err_iv) < 0.5
 
 
@@ -175,15 +192,14 @@ def test_layout_under_noise_beats_the_free_fit():
     clean = _motion(n, T=25.0, yaw_amp=np.deg2rad(8.0))
     cov = np.diag(OMEGA_STD ** 2)
     lay_err, free_err = [], []
-    for seed in range(3):
-        m = _noisy(clean, 10 + seed)
-        lay = _run_team(m, lambda n_, i: RhoLayout(n_, i, layout=LAYOUTS[n], omega_cov=cov), cov)
-        free = _run_team(m, lambda n_, i: RhoFilteredLSQ(n_, i, omega_cov=cov), cov)
-        for a, b in zip(lay, free):
-            i = a.agent_index
-            assert a.valid
-            lay_err.append(np.abs(a.estimate - clean["rho"][i]).max())
-            free_err.append(np.abs(b.estimate - clean["rho"][i]).max())
+    ms = [_noisy(clean, 10 + seed) for seed in range(3)]
+    lay = _run_teams(ms, lambda n_, i, b: RhoLayout(n_, i, layout=LAYOUTS[n], omega_cov=cov, batch=b), cov)
+    free = _run_teams(ms, lambda n_, i, b: RhoFilteredLSQ(n_, i, omega_cov=cov, batch=b), cov)
+    for s in range(len(ms)):
+        for i, (a, b) in enumerate(zip(lay, free)):
+            assert a.valid[s]
+            lay_err.append(np.abs(a.estimate[s] - clean["rho"][i]).max())
+            free_err.append(np.abs(b.estimate[s] - clean["rho"][i]).max())
     assert max(lay_err) < 0.12
     assert np.mean(lay_err) < 0.5 * np.mean(free_err)
 
