@@ -31,7 +31,9 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
-    """`--grasp constraint`: make it the default of `CoopAerialParallelEnv(grasp=...)` for the run."""
+    """`--grasp constraint`: make it the default of `CoopAerialParallelEnv(grasp=...)` for the run;
+    under -n, the module-fixture grouping (below)."""
+    _switch_to_loadgroup(config)
     grasp = config.getoption("--grasp")
     if grasp == "tree":
         return
@@ -49,17 +51,40 @@ def pytest_report_header(config):
     return f"coop-aerial grasp model (default of the envs): {config.getoption('--grasp')}"
 
 
-@pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown (and unused) without xdist
-def pytest_xdist_make_scheduler(config, log):
-    """`-n N` (xdist's default `--dist load`): hand out whole modules instead (`loadscope`). With
-    `load` a module's tests are split between the workers, and every worker that runs one of them
-    builds the module's fixtures again: the flown missions of tests/test_estimators_flown.py were
-    flown twice with -n 2 (10 flights for 5 episodes, measured). Another `--dist` is kept."""
-    if config.getoption("dist") != "load":
-        return None
-    from xdist.scheduler import LoadScopeScheduling
+# -n N with xdist's default `--dist load` splits a module's tests between the workers, and every
+# worker that runs one of them builds the module's fixtures again: the flown missions of
+# tests/test_estimators_flown.py were flown twice with -n 2 (10 flights for 5 episodes, measured).
+# So the tests that use a module- or class-scoped fixture of their own module are grouped per module
+# (`xdist_group`) and the run uses `loadgroup`: each group on one worker, every other test handed out
+# one by one as with `load`. An explicit other `--dist` is kept.
+def _grouping(config) -> bool:
+    return bool(getattr(config, "workerinput", {}).get("coop_aerial_group_fixtures"))
 
-    return LoadScopeScheduling(config, log)
+
+@pytest.hookimpl(optionalhook=True)  # xdist's hooks: unknown (and unused) without xdist
+def pytest_configure_node(node):
+    if node.config.getoption("dist") == "loadgroup" and getattr(node.config, "_coop_grouped", False):
+        node.workerinput["coop_aerial_group_fixtures"] = True
+
+
+def _switch_to_loadgroup(config) -> None:
+    if config.pluginmanager.hasplugin("xdist") and not hasattr(config, "workerinput") \
+            and config.getoption("numprocesses", None) and config.getoption("dist", "no") == "load":
+        config.option.dist = "loadgroup"
+        config._coop_grouped = True
+    if _grouping(config):  # a worker: xdist sends the group names only when this is set
+        config.option.loadgroup = True
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _grouping(config):
+        return
+    for item in items:
+        defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+        module = item.nodeid.split("::")[0]
+        if any(d.scope in ("module", "class") and str(getattr(d, "baseid", "")).startswith(module)
+               for fds in defs.values() for d in fds):
+            item.add_marker(pytest.mark.xdist_group(module))
 
 
 @pytest.fixture
