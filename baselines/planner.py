@@ -45,9 +45,10 @@ import dataclasses
 
 import numpy as np
 
-from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross, row_mask
+from coop_aerial_env.batching import check_batch as _check_batch, row_mask
 from coop_aerial_env.sim.mission import (PHASE_PE, PHASE_TRANSPORT, Mission, PayloadReference, _modulate,
                                           swing_envelope)
+from coop_aerial_env.sim.rotations import cross3
 from coop_aerial_env.sim.scenario import initial_base_layout
 
 __all__ = ["GripperTrajectory", "OdometryFrame", "FrameEstimator", "geometric_centroid", "grasp_yaws",
@@ -157,10 +158,10 @@ def plan_gripper(ref: PayloadReference, angular_acceleration: np.ndarray, centro
     R_e = np.matmul(ref.rotation, Rz)
     r = -_mv(R_e, np.asarray(centroid, float))  # from the payload origin to the gripper, world axes
     w, al = ref.angular_velocity, np.asarray(angular_acceleration, float)
-    wr = _cross(w, r)
+    wr = cross3(w, r)
     pos = ref.position + r
     vel = ref.linear_velocity + wr
-    acc = ref.linear_acceleration + _cross(al, r) + _cross(w, wr)
+    acc = ref.linear_acceleration + cross3(al, r) + cross3(w, wr)
     batched = R_e.ndim == 3
     pitch = -np.arcsin(np.clip(R_e[..., 2, 0], -1.0, 1.0))
     return GripperTrajectory(pos, vel, acc, _scalar(_yaw_of(R_e), batched), _scalar(w[..., 2], batched),
@@ -286,13 +287,13 @@ class PayloadPlanner:
             ra = _mv(r_yaw, mis.tilt_axis)
             om = yaw_d[:, None] * self._ez + tilt_d[:, None] * ra
             # d(omega)/dt: yaw_dd ez + tilt_dd r_yaw a + tilt_d (yaw_d ez x r_yaw a)
-            al = yaw_dd[:, None] * self._ez + tilt_dd[:, None] * ra + (tilt_d * yaw_d)[:, None] * _cross(self._ez, ra)
+            al = yaw_dd[:, None] * self._ez + tilt_dd[:, None] * ra + (tilt_d * yaw_d)[:, None] * cross3(self._ez, ra)
             r = _mv(R, mis.start - mis.pivot)
-            v = _cross(om, r)
+            v = cross3(om, r)
             pos[pe], rot[pe], vel[pe], omega[pe] = mis.pivot + r, R, v, om
             if self._drifts:
                 pos[pe], vel[pe] = pos[pe] + self._drift * tp[:, None], vel[pe] + self._drift
-            acc[pe] = _cross(al, r) + _cross(om, v)
+            acc[pe] = cross3(al, r) + cross3(om, v)
         tr = ~pe
         if tr.any():  # eq. 39: each axis moves at `speed` until it reaches the goal; level, no rotation
             tau = (t[tr] - self._pe_duration)[:, None]

@@ -90,8 +90,9 @@ import dataclasses
 
 import numpy as np
 
-from coop_aerial_env.batching import check_batch as _check_batch, cross as _cross
+from coop_aerial_env.batching import check_batch as _check_batch
 from coop_aerial_env.dynamics.batch_model import BatchRobotModel
+from coop_aerial_env.sim.rotations import cross3
 from coop_aerial_env.sim.vehicle import GRAVITY, VehicleParams
 
 __all__ = ["SlidingModeGains", "PayloadModel", "ControlTarget", "ModelTerms", "CascadeOutput", "SlidingModeController",
@@ -142,7 +143,7 @@ def _inv3(A: np.ndarray) -> np.ndarray:
     """(B, 3, 3) inverses of (B, 3, 3) non-singular matrices (here I + a positive semi-definite
     sum): the adjugate over the determinant, its columns the cross products of A's rows."""
     r0, r1, r2 = A[:, 0], A[:, 1], A[:, 2]
-    c0, c1, c2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
+    c0, c1, c2 = cross3(r1, r2), cross3(r2, r0), cross3(r0, r1)
     det = np.sum(r0 * c0, axis=1)
     return np.stack([c0, c1, c2], axis=2) / det[:, None, None]
 
@@ -422,7 +423,7 @@ class SlidingModeController:
         vr_j = target.joint_rates - g.lam_joint * (p[:, 3:5] - target.joints)
         ar_j = target.joint_accelerations - g.lam_joint * (v[:, 6:8] - target.joint_rates)
         vr_lin = _mv(RT, vr_lin_w)
-        ar_lin = _mv(RT, ar_lin_w) - _cross(w, vr_lin)
+        ar_lin = _mv(RT, ar_lin_w) - cross3(w, vr_lin)
         return np.concatenate([vr_lin, vr_ang, vr_j], axis=1), np.concatenate([ar_lin, ar_ang, ar_j], axis=1)
 
     def _generalized_force(self, terms: ModelTerms, q, v, target: ControlTarget) -> np.ndarray:
@@ -529,9 +530,9 @@ class ThrustCascade:
             cr, sr = np.cos(roll), np.sin(roll)
             h0, h1, h2 = np.sin(pitch) * cr, -sr, np.cos(pitch) * cr  # heading frame
             b3 = np.stack([c[:, 0] * h0 - c[:, 1] * h1, c[:, 1] * h0 + c[:, 0] * h1, h2], axis=1)
-        b2 = _cross(b3, c)
+        b2 = cross3(b3, c)
         b2 = b2 / np.linalg.norm(b2, axis=1)[:, None]
-        b1 = _cross(b2, b3)
+        b1 = cross3(b2, b3)
         return np.stack([b1, b2, b3], axis=2)
 
     def _force_demand(self, terms, q, v, target):

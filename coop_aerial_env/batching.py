@@ -1,6 +1,6 @@
 """Small helpers of the batch axis (issue 16) shared by the batched controller's modules:
-the `batch` argument's check, the row mask of a partial reset, and the cross product over the last
-axis."""
+the `batch` argument's check and the row mask of a partial reset (the cross product over the last
+axis: `sim.rotations.cross3`)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,7 @@ import numbers
 
 import numpy as np
 
-from coop_aerial_env.sim.rotations import cross3
-
-__all__ = ["check_batch", "cross", "row_mask"]
-
+__all__ = ["check_batch", "row_mask"]
 
 
 def check_batch(batch) -> int | None:
@@ -33,5 +30,3 @@ def row_mask(rows, n: int, name: str = "rows") -> np.ndarray:
         raise ValueError(f"{name} must be None or a ({n},) bool mask, currently {mask.dtype} of shape {mask.shape}")
     return mask
 
-
-cross = cross3  # a x b over the last axis (..., 3), broadcast (`sim.rotations.cross3`)

@@ -57,23 +57,26 @@ def pytest_report_header(config):
 # So the tests that use a module- or class-scoped fixture of their own module are grouped per module
 # (`xdist_group`) and the run uses `loadgroup`: each group on one worker, every other test handed out
 # one by one as with `load`. An explicit other `--dist` is kept.
+_GROUP_KEY = "coop_aerial_group_fixtures"  # in the workers' workerinput when the controller switched
+
+
 def _grouping(config) -> bool:
-    return bool(getattr(config, "workerinput", {}).get("coop_aerial_group_fixtures"))
+    """On a worker: whether the controller switched this run to the grouping."""
+    return bool(getattr(config, "workerinput", {}).get(_GROUP_KEY))
 
 
-@pytest.hookimpl(optionalhook=True)  # xdist's hooks: unknown (and unused) without xdist
+@pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown (and unused) without xdist
 def pytest_configure_node(node):
-    if node.config.getoption("dist") == "loadgroup" and getattr(node.config, "_coop_grouped", False):
-        node.workerinput["coop_aerial_group_fixtures"] = True
+    node.workerinput[_GROUP_KEY] = getattr(node.config, "_coop_grouped", False)
 
 
 def _switch_to_loadgroup(config) -> None:
-    if config.pluginmanager.hasplugin("xdist") and not hasattr(config, "workerinput") \
-            and config.getoption("numprocesses", None) and config.getoption("dist", "no") == "load":
+    if _grouping(config):  # a worker: xdist sends the group names only with this option set
+        config.option.loadgroup = True
+    elif (config.pluginmanager.hasplugin("xdist") and not hasattr(config, "workerinput")
+          and config.getoption("numprocesses", None) and config.getoption("dist", "no") == "load"):
         config.option.dist = "loadgroup"
         config._coop_grouped = True
-    if _grouping(config):  # a worker: xdist sends the group names only when this is set
-        config.option.loadgroup = True
 
 
 def pytest_collection_modifyitems(config, items):

@@ -169,8 +169,6 @@ def _rows(x, n: int, name: str, batch: int | None = None) -> np.ndarray:
     return a
 
 
-
-
 def _motion_cross(V: np.ndarray, U: np.ndarray) -> np.ndarray:
     """V x U (spatial motion cross product) of 6-vectors [lin; ang] over the last axis."""
     lin = cross3(V[..., 3:], U[..., :3]) + cross3(V[..., :3], U[..., 3:])

@@ -159,8 +159,6 @@ class PayloadReference:
     phase: int
 
 
-
-
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     k = skew(axis)
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)

@@ -357,8 +357,6 @@ class _GraspWrenches:
         return -(out.reshape(-1, 3) @ payload.rotation.T).reshape(self.n, 6)
 
 
-
-
 # --------------------------------------------------------------------------------------- the world
 
 

@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 
-
 _TWO_PI_3 = 2.0 * math.pi / 3.0
 _I3 = np.eye(3)
 _I3.setflags(write=False)
@@ -59,8 +58,6 @@ def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _sts(w: np.ndarray) -> np.ndarray:
     """S(w)^T S(w) = |w|^2 I - w w^T, (..., 3, 3) for w (..., 3)."""
     return _dot3(w, w)[..., None, None] * _I3 - w[..., :, None] * w[..., None, :]
-
-
 
 
 def _rotate_z(psi: np.ndarray, x: np.ndarray) -> np.ndarray:
