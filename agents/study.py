@@ -11,6 +11,14 @@
 | `privileged` | + the simulator's ground truth (`true_*`: mass, COM, rho, ...), the upper bound | the same |
 | `teacher_student` | as `estimates`; the policy is a `privileged` run distilled by DAgger (`agents/distill.py`) | the same |
 
+Each of the three trained conditions has four arms (`run --learner`, `--from-scratch`): IPPO (the
+default) or MAPPO (`--learner mappo`: the same PPO with a centralised critic on the team's
+noise-free `state()`, `agents/mappo.py`; the actors see their own observation only), each residual
+over `paper` or from scratch (`--from-scratch`: the policy's action is the env's normalised action
+itself). An arm's runs go to `<scenario>/<arm>/seed_<s>/`, arm = condition + `_mappo` and/or
+`_scratch` (`plain`, `plain_mappo`, `plain_scratch`, `plain_mappo_scratch`, ...), and `report`
+tables every arm it finds.
+
 Every run: shared-parameter PPO (IPPO: one network for every agent on its own observation,
 `coop-aerial train`) on the batched research loop (`agents/sb3_vector.py`: K teams as arrays, the
 batched estimates / privileged / residual wrappers), `--scenario` (default `two_bar`) with the
@@ -43,6 +51,7 @@ import numpy as np
 CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged",
               "teacher_student": "estimates"}  # the last: agents/distill.py (DAgger of a privileged teacher)
 RL_CONDITIONS = ("plain", "estimates", "privileged")  # trained by PPO here
+LEARNERS = ("ippo", "mappo")
 EVAL_SEED = 10_000
 
 
@@ -51,12 +60,22 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_options=None) -> list[dict]:
+def arm_name(condition: str, learner: str = "ippo", residual: bool = True) -> str:
+    """The folder and table name of a study arm (module docstring): e.g. `estimates_mappo_scratch`."""
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {LEARNERS}, currently {learner!r}")
+    return condition + ("_mappo" if learner == "mappo" else "") + ("" if residual else "_scratch")
+
+
+def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_options=None,
+                     central_state: bool = False) -> list[dict]:
     """One deterministic episode per seed of `seeds` (consecutive ints), all teams at once on the
     batched research loop of `spec` (an `EnvSpec`): per seed {seed, return, success, final_error m,
     tracking_rmse m, crash, steps}, scored against the simulator's ground truth. `model` an SB3
     model and `norm` its `ObsNorm` (None both with zero_residual: the residual base alone).
-    env_options: more arguments of the env (e.g. `faults=[...]`, `sim/faults.py`)."""
+    env_options: more arguments of the env (e.g. `faults=[...]`, `sim/faults.py`). central_state: the
+    slots carry the team's `state()` after the agent's own observation (a MAPPO model's input; its
+    actor masks that part out)."""
     from agents.sb3_vector import BatchedSharedPolicyVecEnv
     from baselines.evaluation import metrics
     from coop_aerial_env.sim.mission import Mission
@@ -65,7 +84,7 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_
     if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
         raise ValueError(f"seeds must be consecutive integers, currently {seeds}")
     vec = BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=len(seeds), seed=seeds[0], infos="full",
-                                              **(env_options or {}))
+                                              central_state=central_state, **(env_options or {}))
     try:
         k, m = vec.n_teams, vec.m
         inner = vec.vector_env
@@ -120,19 +139,26 @@ def _last_step_truth(infos):
     return gt, t
 
 
-def spec_of(condition: str, scenario: str = "two_bar"):
+def spec_of(condition: str, scenario: str = "two_bar", residual: bool = True):
     from coop_aerial_env.wrappers import EnvSpec
 
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {tuple(CONDITIONS)}, currently {condition!r}")
-    return EnvSpec(scenario=scenario, observation=CONDITIONS[condition], residual=True, residual_base="paper",
+    return EnvSpec(scenario=scenario, observation=CONDITIONS[condition], residual=residual, residual_base="paper",
                    noise="paper")
 
 
+def _spec_of_run(r: dict):
+    """The `EnvSpec` a study run (its `study.json`) was trained on (runs before the arms: residual)."""
+    return spec_of(r["condition"], r["scenario"], r.get("residual", True))
+
+
 def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "two_bar", n_teams: int = 32,
-        n_steps: int = 256, batch_size: int = 2048, n_curve: int = 4, eval_episodes: int = 8) -> Path:
-    """Train one run (IPPO, residual over the baseline) and evaluate its checkpoints; returns the run's
-    folder, `out_root/<scenario>/<condition>/seed_<seed>/` with the training outputs and `study.json`."""
+        n_steps: int = 256, batch_size: int = 2048, n_curve: int = 4, eval_episodes: int = 8,
+        learner: str = "ippo", residual: bool = True) -> Path:
+    """Train one run (IPPO or MAPPO, residual over the baseline or from scratch) and evaluate its
+    checkpoints; returns the run's folder, `out_root/<scenario>/<arm>/seed_<seed>/` (`arm_name`) with
+    the training outputs and `study.json`."""
     from agents.policy import ObsNorm
     from agents.train import train_main
     from baselines.evaluation.policies import load_sb3_model
@@ -141,14 +167,16 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     if condition not in RL_CONDITIONS:
         raise ValueError(f"condition must be one of {RL_CONDITIONS} (teacher_student: agents/distill.py), "
                          f"currently {condition!r}")
-    spec = spec_of(condition, scenario)
-    out = Path(out_root) / Path(scenario).stem / condition / f"seed_{seed}"
+    arm = arm_name(condition, learner, residual)
+    spec = spec_of(condition, scenario, residual)
+    out = Path(out_root) / Path(scenario).stem / arm / f"seed_{seed}"
     m = len(load_scenario(scenario).payload.grasp_points)  # agents per team
     timesteps = int(team_steps) * m
     per_rollout = n_teams * m * n_steps
     ck_every = max(per_rollout, (timesteps // n_curve) // per_rollout * per_rollout)
-    argv = ["--algo", "ppo", "--scenario", scenario, "--wrapper", CONDITIONS[condition], "--residual",
-            "--residual-base", "paper", "--noise", "paper", "--timesteps", str(timesteps), "--seed", str(seed),
+    argv = ["--algo", "ppo", "--scenario", scenario, "--wrapper", CONDITIONS[condition],
+            *(["--residual", "--residual-base", "paper"] if residual else []), *(["--central-critic"] if learner == "mappo" else []),
+            "--noise", "paper", "--timesteps", str(timesteps), "--seed", str(seed),
             "--out", str(out), "--n-envs", str(n_teams), "--batched", "yes", "--n-steps", str(n_steps),
             "--batch-size", str(batch_size), "--eval-freq", "0", "--checkpoint-freq", str(ck_every),
             "--no-progress"]
@@ -165,10 +193,14 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     t1, c1 = time.time(), _cpu_s()
     for t, path in points:
         norm_path = path.with_name(path.stem + "_obs_norm.npz") if path.name != "model.zip" else out / "obs_norm.npz"
-        recs = evaluate_batched(load_sb3_model(str(path)), ObsNorm.load(norm_path), spec, seeds)
+        recs = evaluate_batched(load_sb3_model(str(path)), ObsNorm.load(norm_path), spec, seeds,
+                                central_state=learner == "mappo")
         curve.append({"timesteps": t, "team_steps": t // m, "episodes": recs})
-    result = {"format": "coop_aerial_study/1", "scenario": scenario, "condition": condition, "seed": seed,
-              "team_steps": int(team_steps), "algo": "ppo (IPPO: shared parameters)", "residual_base": "paper",
+    algo = "ppo (MAPPO: centralised critic on state(), shared parameters)" if learner == "mappo" else \
+        "ppo (IPPO: shared parameters)"
+    result = {"format": "coop_aerial_study/1", "scenario": scenario, "condition": condition, "arm": arm,
+              "learner": learner, "residual": bool(residual), "seed": seed,
+              "team_steps": int(team_steps), "algo": algo, "residual_base": "paper" if residual else None,
               "noise": "paper", "n_teams": n_teams, "n_steps": n_steps, "batch_size": batch_size,
               "eval_seeds": seeds, "curve": curve, "train": train,
               "eval": {"wall_s": time.time() - t1, "cpu_s": _cpu_s() - c1}}
@@ -214,8 +246,9 @@ def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8,
             continue
         c0 = _cpu_s()
         recs = evaluate_batched(load_sb3_model(str(f.parent / "model.zip")), ObsNorm.load(f.parent / "obs_norm.npz"),
-                                spec_of(r["condition"], r["scenario"]), seeds, env_options=opts)
-        out.write_text(json.dumps({"condition": r["condition"], "seed": r["seed"], "fault": FAULT, "eval_seeds": seeds,
+                                _spec_of_run(r), seeds, env_options=opts, central_state=r.get("learner") == "mappo")
+        out.write_text(json.dumps({"condition": r["condition"], "arm": _arm(r), "seed": r["seed"], "fault": FAULT,
+                                   "eval_seeds": seeds,
                                    "episodes": recs, "cpu_s": _cpu_s() - c0}, indent=1))
         done.append(out)
     return done
@@ -248,12 +281,23 @@ METRICS = (("return", "team return", True), ("success", "success rate", True),
            ("final_error", "final error (m)", False), ("tracking_rmse", "tracking RMSE (m)", False))
 
 
+def _arm(r: dict) -> str:
+    return r.get("arm", r["condition"])  # runs before the arms: the condition's IPPO residual arm
+
+
 def load_runs(runs_root, scenario: str) -> dict:
+    """{arm: [study.json of each of its runs]} of `runs_root/<scenario>/`."""
     runs: dict = {}
     for f in sorted(Path(runs_root, scenario).glob("*/seed_*/study.json")):
         r = json.loads(f.read_text())
-        runs.setdefault(r["condition"], []).append(r)
+        runs.setdefault(_arm(r), []).append(r)
     return runs
+
+
+def _arm_order(arm: str) -> tuple:
+    cond = next((c for c in CONDITIONS if arm == c or arm.startswith(c + "_")), arm)
+    return (list(CONDITIONS).index(cond) if cond in CONDITIONS else len(CONDITIONS), "_scratch" in arm,
+            "_mappo" in arm, arm)
 
 
 def _fmt(name: str, v: float) -> str:
@@ -328,7 +372,7 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     docs.mkdir(parents=True, exist_ok=True)
     base_file = Path(runs_root, scenario, "baseline.json")
     base = json.loads(base_file.read_text()) if base_file.is_file() else None
-    conds = [c for c in CONDITIONS if c in runs]
+    conds = sorted(runs, key=_arm_order)
     runs = {c: sorted(runs[c], key=lambda r: r["seed"]) for c in conds}
     final = {c: {name: [score(r["curve"][-1]["episodes"], name) for r in runs[c]] for name, _, _ in METRICS}
              for c in conds}
@@ -450,6 +494,9 @@ def main(argv=None) -> int:
     r.add_argument("--eval-episodes", type=int, default=8)
     r.add_argument("--n-steps", type=int, default=256)
     r.add_argument("--batch-size", type=int, default=2048)
+    r.add_argument("--learner", choices=LEARNERS, default="ippo",
+                   help="ippo: shared-parameter PPO; mappo: the same with a centralised critic on state()")
+    r.add_argument("--from-scratch", action="store_true", help="no residual: the policy's action is the env's")
     r.add_argument("--out", required=True)
     b = sub.add_parser("baseline", help="the zero residual on the evaluation seeds")
     b.add_argument("--scenario", default="two_bar")
@@ -470,7 +517,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if a.cmd == "run":
         print(run(a.condition, a.seed, a.team_steps, a.out, a.scenario, a.n_teams, a.n_steps, a.batch_size,
-                  a.n_curve, a.eval_episodes))
+                  a.n_curve, a.eval_episodes, a.learner, not a.from_scratch))
     elif a.cmd == "baseline":
         print(baseline_reference(a.scenario, a.eval_episodes, a.out))
     elif a.cmd == "fault":

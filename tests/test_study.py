@@ -91,3 +91,27 @@ def test_distill_a_tiny_teacher(tmp_path):
     shapes.close()
     md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
     assert "| teacher_student | 1 (0) |" in md and "| privileged | 1 (0) |" in md
+
+
+def test_a_mappo_run_from_scratch_is_its_own_arm(tmp_path):
+    """`--learner mappo --from-scratch`: the run trains PPO with the centralised critic on the env's
+    own actions (no residual), is written under its arm's folder, evaluated with the team state in
+    its slots, and tabled by the report beside the default arm."""
+    from baselines.evaluation.policies import load_sb3_model
+
+    out = study.run("plain", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64, batch_size=128,
+                    n_curve=1, eval_episodes=1, learner="mappo", residual=False)
+    assert out.parent.name == "plain_mappo_scratch" == study.arm_name("plain", "mappo", False)
+    r = json.loads((out / "study.json").read_text())
+    assert (r["arm"], r["learner"], r["residual"]) == ("plain_mappo_scratch", "mappo", False)
+    meta = json.loads((out / "coop_aerial.json").read_text())
+    assert meta["central_critic"] is True and meta["env"]["residual"] is False
+    assert type(load_sb3_model(str(out / "model.zip")).policy).__name__ == "CentralCriticPolicy"
+    assert len(r["curve"][-1]["episodes"]) == 1 and np.isfinite(r["curve"][-1]["episodes"][0]["return"])
+    study.run("plain", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64, batch_size=128,
+              n_curve=1, eval_episodes=1)
+    md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
+    rows = [line.split(" | ")[0] for line in md.splitlines() if line.startswith("| plain")]
+    assert rows[:2] == ["| plain", "| plain_mappo_scratch"]
+    with pytest.raises(ValueError, match="learner must be one of"):
+        study.arm_name("plain", "qmix")
