@@ -222,3 +222,57 @@ class TrainedPolicy:
                    for a in act}
         return act
 
+
+
+# ------------------------------------------------------------------ the batched form (K teams at once)
+def batch_unsupported(spec: EnvSpec) -> str | None:
+    """Why a checkpoint trained on `spec` has no batched evaluation form (None: it has one)."""
+    if spec.scenario == "random":
+        return "trained on the random family (its padded layout and estimates need the per-team env)"
+    if "privileged" in spec.observation:
+        return "trained on privileged observations"
+    return None
+
+
+def batch_env_options(spec: EnvSpec) -> dict:
+    """The `coop_aerial_env.vector_env` arguments that put a checkpoint's wrappers (`spec`: its
+    EnvSpec) on the evaluation's vector env: its observations are then the model's (the agent
+    one-hot appended last, as `agents/sb3_vector.py` appends it in training), its actions the
+    model's (the residual wrapper adds the base policy's)."""
+    return dict(wrapper=None if spec.observation == "plain" else spec.observation,
+                residual=spec.residual_base if spec.residual else None, residual_scale=spec.residual_scale,
+                pipeline=spec.pipeline, agent_index=spec.agent_index, uncertainty=spec.uncertainty)
+
+
+class BatchTrainedPolicy:
+    """A checkpoint acting for the K teams of a vector env that carries its wrappers
+    (`batch_env_options`): the batched form of `TrainedPolicy` (`episode.BatchPolicy`: `reset(seeds,
+    teams)`, `act(obs (K, N, D), estimates) -> (K, N, A)`; its estimates come from the wrappers, so
+    `own_config` is None). Deterministic actions. A MAPPO checkpoint's actor gets zeros in place of
+    the team state (its first layer masks that part out: `agents/mappo.py`)."""
+
+    privileged = False
+    own_config = None
+
+    def __init__(self, venv, path):
+        self.model, self.norm, self.spec, self.meta = load_model(path)
+        reason = batch_unsupported(self.spec)
+        if reason is not None:
+            raise ValueError(f"{path}: no batched form: {reason}")
+        self.state_dim = int(self.meta.get("state_dim", 0)) if self.meta.get("central_critic") else 0
+        width = int(venv.single_observation_space.shape[-1])
+        if width + self.state_dim != self.norm.mean.shape[0]:
+            raise ValueError(f"{path}: trained on scenario {self.spec.scenario!r} (observation "
+                             f"{self.norm.mean.shape[0] - self.state_dim} entries); this env gives {width} "
+                             "(another team size or layout)")
+        self.k, self.n = int(venv.num_envs), int(venv.n_agents)
+
+    def reset(self, seeds, teams) -> None:
+        """Nothing to reset: the actions are deterministic and the wrappers hold the estimators."""
+
+    def act(self, obs, estimates=None) -> np.ndarray:
+        flat = np.asarray(obs, dtype=np.float64).reshape(self.k * self.n, -1)
+        if self.state_dim:
+            flat = np.concatenate([flat, np.zeros((len(flat), self.state_dim))], axis=1)
+        act, _ = self.model.predict(self.norm(flat), deterministic=True)
+        return np.clip(np.asarray(act, dtype=np.float32), -1.0, 1.0).reshape(self.k, self.n, -1)

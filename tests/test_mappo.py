@@ -100,6 +100,25 @@ def test_train_central_critic_end_to_end(tmp_path):
             obs, *_ = env.step(act)
     finally:
         env.close()
+    # its batched form (agents.policy.BatchTrainedPolicy: zeros for the state) flies the same episode
+    import coop_aerial_env
+    from baselines.evaluation.episode import run_episode
+    from baselines.evaluation.policies import make_policy
+    from baselines.evaluation.runner import EvalConfig, _Evaluator
+
+    ev = _Evaluator(EvalConfig(scenario=SHORT, policy=f"sb3:{out / 'model.zip'}", episodes=1, seed=2), batch=1)
+    try:
+        assert ev.batched and type(ev._rig(1).policy).__name__ == "BatchTrainedPolicy"
+        (batched,) = ev.run([0])
+    finally:
+        ev.close()
+    env = coop_aerial_env.parallel_env(scenario=SHORT)
+    try:
+        single = run_episode(env, make_policy(f"sb3:{out / 'model.zip'}", env), None, (), {}, 0, 2)
+    finally:
+        env.close()
+    assert batched.steps == single.steps and batched.return_ == pytest.approx(single.return_, rel=1e-6)
+    assert batched.final_error == pytest.approx(single.final_error, rel=1e-5, abs=1e-8)
     with pytest.raises(ValueError, match="batched"):
         train_main(["--algo", "ppo", "--central-critic", "--batched", "no", "--scenario", SHORT,
                     "--out", str(tmp_path / "x")])

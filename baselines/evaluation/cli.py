@@ -11,9 +11,10 @@
 --backend ray [--address ADDR]: the chunks of episodes fly as Ray tasks (`backends.py`, docs/ray.md);
 the same seeds, records, results.json and progress bar as the local worker processes.
 
---batch K: a policy with a batched form (random, the scripted baseline's variants) flies up to K
-episodes at once per worker process, on a vector env of K team slots (the same records as one at a
-time; `runner.DEFAULT_BATCH` by default); the other policies fly one episode at a time.
+--batch K: a policy with a batched form (random, the scripted baseline's variants, `agents.train`
+checkpoints of a fixed scenario) flies up to K episodes at once per worker process, on a vector env
+of K team slots (the same records as one at a time; `runner.DEFAULT_BATCH` by default); the other
+policies fly one episode at a time.
 
 Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line
 naming the bad value or the extra to install; nothing is written), 1 a worker process died (the lost
@@ -64,7 +65,8 @@ def add_batch_option(parser) -> None:
 
     parser.add_argument("--batch", type=positive_int, default=None, metavar="K",
                         help=f"episodes flown at once per worker process by a policy with a batched form (random, "
-                             f"the scripted baseline's variants; default {DEFAULT_BATCH}); the others fly one at a time")
+                             f"the scripted baseline's variants, agents.train checkpoints of a fixed scenario; "
+                             f"default {DEFAULT_BATCH}); the others fly one at a time")
 
 
 def _failed(command: str, exc: BaseException, status: int) -> int:

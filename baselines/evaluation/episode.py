@@ -46,8 +46,8 @@ import numpy as np
 
 from baselines.evaluation import metrics
 
-__all__ = ["COMPONENTS", "EpisodeRecord", "EpisodeSettings", "component_errors", "run_episode", "run_episodes",
-           "BatchPolicy"]
+__all__ = ["COMPONENTS", "EpisodeRecord", "EpisodeSettings", "component_errors", "core_observations", "run_episode",
+           "run_episodes", "BatchPolicy"]
 
 # error components of each quantity: name -> index into the error's last axis (None: scalar)
 COMPONENTS = {
@@ -365,6 +365,13 @@ class _Slots:
             wall_time=(clock - float(self.t0[k])) / self.k, errors=errors, series=series)
 
 
+def core_observations(venv, obs: np.ndarray) -> np.ndarray:
+    """The vector env's own (K, N, D) observations behind `obs`, the last reset's or step's of `venv`:
+    `obs` itself for a bare vector env, the core ones under observation wrappers
+    (`coop_aerial_env/wrappers/vector.py`), which the estimators are fed."""
+    return venv.core_observations() if hasattr(venv, "core_observations") else obs
+
+
 def run_episodes(venv, policy: BatchPolicy, pipeline, methods: Sequence[str], quantities: dict,
                  indices: Sequence[int], seeds: Sequence[int], settings: EpisodeSettings = EpisodeSettings(),
                  shared: bool = False, policy_pipeline=None,
@@ -401,17 +408,19 @@ def run_episodes(venv, policy: BatchPolicy, pipeline, methods: Sequence[str], qu
     everyone = np.ones(k_slots, dtype=bool)
     obs, _ = venv.reset(seed=seed_row.tolist())
     policy.reset(seed_row.copy(), everyone)
+    core = core_observations(venv, obs)
     for p in pipes:
-        p.reset(obs)
+        p.reset(core)
     rec.begin(everyone, time.perf_counter())
     est = own = None
     while any(s is not None for s in slots):
         actions = policy.act(obs, est if shared else own)
-        last = obs
+        last = core
         obs, rewards, terms, truncs, infos = venv.step(actions)
+        core = core_observations(venv, obs)
         truths = infos["ground_truth"]
         broken = ~np.asarray(infos["_ground_truth"], dtype=bool)
-        feed = obs if not broken.any() else np.where(broken[:, None, None], last, obs)   # zero rows: not fed
+        feed = core if not broken.any() else np.where(broken[:, None, None], last, core)   # zero rows: not fed
         if pipeline is not None:
             est = pipeline.update(feed)
         if policy_pipeline is not None:
@@ -435,8 +444,9 @@ def run_episodes(venv, policy: BatchPolicy, pipeline, methods: Sequence[str], qu
             break
         obs, _ = venv.reset(seed=seed_row.tolist(), options={"reset_mask": done})
         policy.reset(seed_row.copy(), done)
+        core = core_observations(venv, obs)
         for p in pipes:
-            p.reset(obs, teams=done)
+            p.reset(core, teams=done)
         rec.begin(done, time.perf_counter())
     return out
 

@@ -29,8 +29,12 @@ Batched forms (`has_batch_form`, `make_batch_policy(spec, venv)`): `random` (`Ba
 world) and the scripted baseline's variants (`BatchBaselinePolicy` of `baselines.batch_policy`) also fly
 K teams of a vector env at once (`episode.BatchPolicy`: `reset(seeds, teams)`, `act(obs (K, N, D),
 estimates) -> (K, N, A)`), each team exactly as the per-team policy with its seed; the evaluation
-flies them in batches (`--batch`). The others (`module:callable`, `sb3:`, `rllib:`) act on one team's
-observation dict of the single env: they fly one episode at a time on it.
+flies them in batches (`--batch`). So does an `sb3:` checkpoint of `agents.train` trained on a fixed
+scenario without privileged observations (`agents.policy.BatchTrainedPolicy`: the vector env is built
+with the checkpoint's wrappers, `batch_env_options(spec)`, and the model acts on all K x N
+observations in one call). The others (`module:callable`, a bare `sb3:` zip, `rllib:`, random-family
+or privileged checkpoints) act on one team's observation dict of the single env: they fly one
+episode at a time on it.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ import numpy as np
 
 __all__ = ["Policy", "PolicySpec", "BUILTIN_POLICIES", "check_policy_spec", "make_policy",
            "RandomPolicy", "TrackerPolicy", "SB3Policy", "baseline_variants", "BatchRandomPolicy",
-           "BatchTrackerPolicy", "TeamView", "has_batch_form", "make_batch_policy"]
+           "BatchTrackerPolicy", "TeamView", "has_batch_form", "batch_env_options", "make_batch_policy"]
 
 BUILTIN_POLICIES = ("random", "hover", "tracker")
 
@@ -182,12 +186,44 @@ def batch_baseline_class():
     return None
 
 
+def _checkpoint_spec(ps: PolicySpec):
+    """The EnvSpec an `sb3:` spec's agents.train checkpoint was trained on (None: a bare zip)."""
+    from pathlib import Path
+
+    if ps.kind != "sb3" or not (Path(ps.path).parent / "coop_aerial.json").is_file():
+        return None
+    from agents.policy import read_meta
+    from coop_aerial_env.wrappers import EnvSpec
+
+    return EnvSpec.from_dict(read_meta(ps.path)["env"])
+
+
 def has_batch_form(spec: "str | PolicySpec") -> bool:
     """True for the policies that fly K teams of a vector env at once (the built-ins `random`,
-    `hover`, `tracker` and the baseline's variants); the others (`module:callable`, `sb3:`) fly one
-    episode at a time on the single env."""
+    `hover`, `tracker`, the baseline's variants, and `agents.train` checkpoints of a fixed scenario
+    without privileged observations); the others (`module:callable`, a bare `sb3:` zip, `rllib:`,
+    the other checkpoints) fly one episode at a time on the single env."""
     ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
+    if ps.kind == "sb3":
+        cs = _checkpoint_spec(ps)
+        if cs is None:
+            return False
+        from agents.policy import batch_unsupported
+
+        return batch_unsupported(cs) is None
     return ps.kind in ("builtin", "baseline")
+
+
+def batch_env_options(spec: "str | PolicySpec") -> dict:
+    """The `vector_env` arguments the batched form of `spec` needs on its vector env: a checkpoint's
+    wrappers (`agents.policy.batch_env_options`), {} for the others."""
+    ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
+    cs = _checkpoint_spec(ps) if ps.kind == "sb3" else None
+    if cs is None:
+        return {}
+    from agents.policy import batch_env_options as options
+
+    return options(cs)
 
 
 def make_batch_policy(spec: "str | PolicySpec", venv, **kwargs):
@@ -202,6 +238,12 @@ def make_batch_policy(spec: "str | PolicySpec", venv, **kwargs):
         if kwargs:
             raise ValueError(f"policy {ps.text!r} takes no options, got {sorted(kwargs)}")
         return BatchRandomPolicy(venv) if ps.text == "random" else BatchTrackerPolicy(venv, hold=ps.text == "hover")
+    if ps.kind == "sb3":
+        from agents.policy import BatchTrainedPolicy
+
+        if kwargs:
+            raise ValueError(f"policy {ps.text!r} takes no options, got {sorted(kwargs)}")
+        return BatchTrainedPolicy(venv, ps.path)
     from baselines.policy import VARIANTS
 
     make_cfg = VARIANTS[ps.text]

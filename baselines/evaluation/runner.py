@@ -9,7 +9,11 @@ Batches: a policy with a batched form (`policies.has_batch_form`: `random`, `hov
 baseline's variants) flies up to K episodes at once per process, as the K team slots of a vector env
 (`episode.run_episodes`; team k reset with seed s flies bit for bit as the single env reset with s,
 so the records are those of the episodes flown one at a time); a slot whose episode ends takes the
-next missing one. A `module:callable` or `sb3:` policy flies one episode at a time on the single env.
+next missing one. So does an `agents.train` checkpoint of a fixed scenario (`sb3:DIR/model.zip`,
+not privileged): its wrappers are put on the vector env and the model acts on all slots in one call;
+its records equal those flown one at a time to ~1e-5 relative (the network's float32 arithmetic
+over a batch of another size; tests/test_evaluation_batched_checkpoint.py). A `module:callable`,
+`rllib:` or other `sb3:` policy flies one episode at a time on the single env.
 The missing episodes are dealt to the workers in chunks of min(K, ceil(missing / workers)).
 
 Output folder (every file written to a temporary name and renamed, so nothing is half-written):
@@ -64,7 +68,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from baselines.evaluation import metrics
-from baselines.evaluation.episode import EpisodeRecord, EpisodeSettings, run_episode, run_episodes
+from baselines.evaluation.episode import (EpisodeRecord, EpisodeSettings, core_observations, run_episode,
+                                         run_episodes)
 from coop_aerial_env.cli import GRASP_MODELS, check_writable_dir, import_pybullet_quietly
 from coop_aerial_env.processes import describe_exit
 
@@ -279,13 +284,15 @@ class _Rig:
 
     def __init__(self, config: "EvalConfig", k: int, methods: tuple):
         import coop_aerial_env
-        from baselines.evaluation.policies import make_batch_policy
+        from baselines.evaluation.policies import batch_env_options, make_batch_policy
 
         self.k = k
+        # a checkpoint's wrappers (estimates, residual, agent index) on the vector env: the policy
+        # acts on the wrapped observations, the side-by-side pipeline on the core ones
         self.venv = coop_aerial_env.vector_env(flown_scenario(config), num_envs=k, autoreset_mode="disabled",
                                                infos="full", action_mode=config.action_mode,
                                                noise=noise_model(config.noise), frames=config.frames,
-                                               grasp=config.grasp)
+                                               grasp=config.grasp, **batch_env_options(config.policy))
         try:
             cfg = pipeline_config(config.pipeline, methods) if methods else None
             # a channels noise: the policy's state filter keeps the paper's sensor spec (its Kalman
@@ -382,12 +389,12 @@ class _Evaluator:
             rig.policy.reset(seeds, np.ones(rig.k, dtype=bool))
             for p in (rig.pipeline, rig.own):
                 if p is not None:
-                    p.reset(obs)
+                    p.reset(core_observations(rig.venv, obs))
             actions = rig.policy.act(obs, None)
             obs, *_ = rig.venv.step(actions)
             for p in (rig.pipeline, rig.own):
                 if p is not None:
-                    p.update(obs)
+                    p.update(core_observations(rig.venv, obs))
             return
         obs, _ = self.env.reset(seed=seed)
         self.policy.reset(seed)
