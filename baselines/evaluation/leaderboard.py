@@ -34,6 +34,21 @@ Submit an entry: add to `baselines/evaluation/entries.toml`
     estimators = []                            # registry names your policy's estimates come from, if any
     scenarios = ["two_bar"]                    # optional: the task set's scenarios it runs (default all)
 
+A learned entry of several training runs (one checkpoint per training seed, e.g. a study's
+runs) names them with `{seed}` in its policy and lists the seeds:
+
+    [[entry]]
+    name = "ppo_study_estimates"
+    policy = "sb3:agents/checkpoints/study_two_bar/estimates/seed_{seed}/model.zip"
+    training_seeds = [0, 1, 2, 3, 4]
+
+Each training seed's checkpoint flies the task's episodes as its own run (`<runs>/<entry>/<task>/
+seed_<s>/`); the task row pools them (success and crash rates, tracking RMSE and return over every
+run's episodes; the return's IQM over the pooled episodes, its 95 % interval from resampling the
+runs - the training seeds - with their episodes, so that it holds the spread between training
+runs), keeps each run's own row under `runs` ({seed: row}) and `per_episode` with a
+`training_seed` list, and the marl-eval export gives each training seed its own run.
+
 (`scenarios`: an entry that can fly only some of the task set's scenarios - e.g. a checkpoint
 trained for `two_bar`, whose observation size is fixed by its team - runs only their tasks and
 appears only in their tables; `LEADERBOARD.md` says which. `module:callable`: callable(env) -> object with reset(seed) and act(observations) -> actions;
@@ -98,12 +113,27 @@ SCENARIOS = tuple(dict.fromkeys(s for s, _ in TASKS))
 class Entry:
     """A leaderboard entry: name, policy spec, estimators (registry names scored for it),
     description, privileged (reads the true state), scenarios (the task set's scenarios it runs;
-    default all of them)."""
+    default all of them), training_seeds (None, or the seeds s of a policy spec holding `{seed}`:
+    one checkpoint, one run, per training seed)."""
 
     def __init__(self, name: str, policy: str, estimators=(), description: str = "", privileged: bool = False,
-                 scenarios=None):
+                 scenarios=None, training_seeds=None):
         if not isinstance(name, str) or not name or "/" in name:
             raise ValueError(f"entry name must be a non-empty string without '/', got {name!r}")
+        if training_seeds is not None:
+            ok = isinstance(training_seeds, (list, tuple)) and training_seeds and all(
+                isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in training_seeds) \
+                and len(set(training_seeds)) == len(training_seeds)
+            if not ok:
+                raise ValueError(f"entry {name!r}: training_seeds must be a non-empty list of distinct integers >= 0, "
+                                 f"got {training_seeds!r}")
+            if "{seed}" not in str(policy):
+                raise ValueError(f"entry {name!r}: with training_seeds the policy names each seed's checkpoint "
+                                 f"with '{{seed}}', got {policy!r}")
+            training_seeds = tuple(training_seeds)
+        elif "{seed}" in str(policy):
+            raise ValueError(f"entry {name!r}: policy {policy!r} has '{{seed}}' but the entry lists no training_seeds")
+        self.training_seeds = training_seeds
         self.name, self.policy = name, policy
         self.estimators = tuple(estimators)
         self.description, self.privileged = description, bool(privileged)
@@ -118,6 +148,12 @@ class Entry:
     def tasks(self) -> tuple:
         """The (scenario, noise) tasks of the task set this entry runs."""
         return tuple(t for t in TASKS if t[0] in self.scenarios)
+
+    def policies(self) -> list:
+        """[(training seed or None, policy spec)]: one per run the entry flies."""
+        if self.training_seeds is None:
+            return [(None, self.policy)]
+        return [(s, self.policy.replace("{seed}", str(s))) for s in self.training_seeds]
 
     def as_dict(self) -> dict:
         return {"policy": self.policy, "estimators": list(self.estimators), "description": self.description,
@@ -158,12 +194,12 @@ def load_entries(path: Path = ENTRIES_FILE) -> list[Entry]:
         raise ValueError(f"{path}: unknown key(s) {sorted(bad)}; expected [[entry]] tables")
     out = []
     for k, e in enumerate(raw.get("entry", [])):
-        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged", "scenarios"}
+        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged", "scenarios", "training_seeds"}
         if unknown or "name" not in e or "policy" not in e:
             raise ValueError(f"{path}: entry {k} needs 'name' and 'policy' (and optionally description, "
-                             f"estimators, privileged, scenarios); unknown key(s) {sorted(unknown)}")
+                             f"estimators, privileged, scenarios, training_seeds); unknown key(s) {sorted(unknown)}")
         out.append(Entry(e["name"], e["policy"], e.get("estimators", ()), e.get("description", ""),
-                         e.get("privileged", False), e.get("scenarios")))
+                         e.get("privileged", False), e.get("scenarios"), e.get("training_seeds")))
     return out
 
 
@@ -190,6 +226,44 @@ def _task_row(res: dict, records=None) -> dict:
                               "tracking_rmse": [None if r["tracking_rmse"] is None else float(r["tracking_rmse"])
                                                 for r in records]}
     return row
+
+
+def _pooled_row(rows: dict, seed_of_run: dict) -> dict:
+    """One task row of a multi-seed entry from its runs' rows ({training seed: `_task_row` with
+    per_episode}): rates and means over the pooled episodes, the return's IQM over them with a 95 %
+    interval from resampling the runs (each with its episodes), each run's row under `runs`."""
+    import numpy as np
+
+    seeds = list(rows)
+    per = {s: rows[s]["per_episode"] for s in seeds}
+    ret = {s: np.asarray(per[s]["return"], dtype=float) for s in seeds}
+    pooled = np.concatenate([ret[s] for s in seeds])
+    rmse = np.array([v for s in seeds for v in per[s]["tracking_rmse"] if v is not None], dtype=float)
+    n = {s: rows[s]["episodes"] for s in seeds}
+    total = sum(n.values())
+    rng = np.random.default_rng(0)
+    stats = [metrics.iqm(np.concatenate([ret[seeds[i]] for i in rng.integers(0, len(seeds), len(seeds))]))
+             for _ in range(2000)]
+    crash = [rows[s].get("crash_rate") for s in seeds]
+    est = {}
+    for m in rows[seeds[0]]["estimators"]:
+        est[m] = {}
+        for c in rows[seeds[0]]["estimators"][m]:
+            vals = [rows[s]["estimators"][m][c] for s in seeds]
+            est[m][c] = {"E_ae": float(np.mean([v["E_ae"] for v in vals])),
+                         "E_ae_std": float(np.std([v["E_ae"] for v in vals])),  # between the runs' means
+                         "E_me": float(np.mean([v["E_me"] for v in vals]))}
+    return {"success_rate": float(sum(rows[s]["success_rate"] * n[s] for s in seeds) / total),
+            "tracking_rmse": {"mean": float(rmse.mean()) if rmse.size else None,
+                              "std": float(rmse.std()) if rmse.size else None},
+            "return": {"mean": float(pooled.mean()), "std": float(pooled.std()), "iqm": metrics.iqm(pooled),
+                       "iqm_ci95": [float(np.quantile(stats, 0.025)), float(np.quantile(stats, 0.975))]},
+            "crash_rate": None if None in crash else float(sum(c * n[s] for c, s in zip(crash, seeds)) / total),
+            "estimators": est, "wall_time_s": sum(rows[s].get("wall_time_s") or 0.0 for s in seeds),
+            "episodes": total,
+            "per_episode": {**{k: [v for s in seeds for v in per[s][k]] for k in per[seeds[0]]},
+                            "training_seed": [seed_of_run[s] for s in seeds for _ in per[s]["seed"]]},
+            "runs": {str(s): rows[s] for s in seeds}}
 
 
 # ------------------------------------------------------------------ learned entries' checkpoint metadata
@@ -266,6 +340,29 @@ def checkpoint_metadata(policy: str) -> dict:
         pass
     return {"checkpoint": _repo_path(folder), "training_seeds": [seed],
             "training_timesteps": steps if isinstance(steps, int) and not isinstance(steps, bool) else None}
+
+
+def entry_metadata(policy: str, training_seeds=None) -> dict:
+    """`checkpoint_metadata` of an entry: of its policy, or for a multi-seed entry (`training_seeds`,
+    the policy naming each checkpoint with `{seed}`) of every seed's checkpoint: checkpoint (the
+    folder with `{seed}`), training_seeds (each checkpoint's own, ValueError if one is not the seed
+    its folder is named for), training_timesteps (one value if every run took the same, else the
+    list in seed order)."""
+    if not training_seeds:
+        return checkpoint_metadata(policy)
+    metas = [checkpoint_metadata(policy.replace("{seed}", str(s))) for s in training_seeds]
+    missing = [s for s, m in zip(training_seeds, metas) if not m]
+    if missing:
+        raise ValueError(f"policy {policy!r}: no checkpoint (coop_aerial.json) for training seed(s) {missing}")
+    wrong = [(s, m["training_seeds"][0]) for s, m in zip(training_seeds, metas) if m["training_seeds"] != [s]]
+    if wrong:
+        raise ValueError(f"policy {policy!r}: the checkpoint of training seed {wrong[0][0]} was trained with seed "
+                         f"{wrong[0][1]} (its coop_aerial.json)")
+    steps = [m["training_timesteps"] for m in metas]
+    folder = metas[0]["checkpoint"].replace(f"seed_{training_seeds[0]}", "seed_{seed}") \
+        if f"seed_{training_seeds[0]}" in metas[0]["checkpoint"] else policy
+    return {"checkpoint": folder, "training_seeds": list(training_seeds),
+            "training_timesteps": steps[0] if len(set(steps)) == 1 else steps}
 
 
 def _with_metadata(row: dict, meta: dict) -> dict:
@@ -349,20 +446,26 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
     board_path = out_dir / "leaderboard.json"
     wanted = task_set(episodes)
     board = {"task_set": wanted, "entries": _existing_entries(board_path, wanted, all_names)}
+    out_dir.mkdir(parents=True, exist_ok=True)
     for name in names:
         e = entries[name]
-        row = {**e.as_dict(), **checkpoint_metadata(e.policy), "tasks": {}}
+        row = {**e.as_dict(), **entry_metadata(e.policy, e.training_seeds), "tasks": {}}
         t_entry = time.perf_counter()
         for scen, noise in e.tasks:
-            run = Path(runs_dir) / name / f"{scen}-{noise}"
-            if fresh and run.exists():
-                shutil.rmtree(run)
-            cfg = EvalConfig(scenario=scen, policy=e.policy, estimators=e.estimators, episodes=episodes, noise=noise,
-                             action_mode=ACTION_MODE, seed=SEED, frames=FRAMES, pipeline=default_pipeline(e.policy),
-                             grasp=GRASP)
-            res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch, backend=backend)
-            row["privileged"] = row["privileged"] or res["privileged"]
-            row["tasks"][task_id(scen, noise)] = _task_row(res, load_episodes(run, episodes, SEED))
+            task_dir = Path(runs_dir) / name / f"{Path(scen).stem}-{noise}"  # a TOML scenario: its file's stem
+            if fresh and task_dir.exists():
+                shutil.rmtree(task_dir)
+            rows = {}
+            for seed, policy in e.policies():
+                run = task_dir if seed is None else task_dir / f"seed_{seed}"
+                cfg = EvalConfig(scenario=scen, policy=policy, estimators=e.estimators, episodes=episodes,
+                                 noise=noise, action_mode=ACTION_MODE, seed=SEED, frames=FRAMES,
+                                 pipeline=default_pipeline(policy), grasp=GRASP)
+                res = run_evaluation(cfg, run, workers=workers, progress=progress, batch=batch, backend=backend)
+                row["privileged"] = row["privileged"] or res["privileged"]
+                rows[seed] = _task_row(res, load_episodes(run, episodes, SEED))
+            row["tasks"][task_id(scen, noise)] = rows[None] if e.training_seeds is None else \
+                _pooled_row(rows, {s: s for s in rows})
         # the episodes' own wall times (so that a resumed entry reports its whole cost)
         row["wall_time_s"] = sum(t["wall_time_s"] or 0.0 for t in row["tasks"].values())
         row["invocation_wall_time_s"] = time.perf_counter() - t_entry
@@ -401,6 +504,8 @@ def format_leaderboard(board: dict) -> str:
         for n, r in rows:
             ret, ci = r["return"], r["return"].get("iqm_ci95") or [None, None]
             label = n + (" (privileged)" if entries[n].get("privileged") else "")
+            if len(entries[n].get("training_seeds") or ()) > 1 and r.get("runs"):
+                label += f" ({len(r['runs'])} training seeds)"
             only = entries[n].get("scenarios")
             if only and len(only) < len(SCENARIOS):
                 label += f" ({', '.join(only)} only)"
@@ -476,7 +581,8 @@ def refresh_metadata(path: Path, entries: dict | None = None) -> tuple[dict, lis
     changed = []
     for name, row in list(board["entries"].items()):
         policy = entries[name].policy if name in entries else row.get("policy")
-        meta = checkpoint_metadata(policy) if isinstance(policy, str) else {}
+        seeds = entries[name].training_seeds if name in entries else None
+        meta = entry_metadata(policy, seeds) if isinstance(policy, str) else {}
         new = _with_metadata(row, meta)
         if json.dumps(new) != json.dumps(row):
             changed.append(name)
@@ -507,8 +613,10 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
     as marl-eval's win rate). The estimator errors are left out (only some entries have them).
     Runs: `run_<k>`, k the index in the entry's `training_seeds` (marl-eval's
     create_matrices_for_rliable reads every algorithm under the first one's run names, so they
-    cannot carry the seed); a leaderboard row is one evaluation of one checkpoint, so every entry
-    has one run, `run_0` (its training seed: `training_seeds[0]` in leaderboard.json). The
+    cannot carry the seed); a row of one checkpoint is one run, `run_0` (its training seed:
+    `training_seeds[0]` in leaderboard.json), a multi-seed entry's row (`runs`) one run per
+    training seed, each with its own episodes (a note says when the entries' run counts differ:
+    marl-eval's aggregation needs the same runs for every algorithm). The
     leaderboard evaluates the final checkpoint only, so each run has one
     logging step `step_0` (step_count: its training timesteps, 0 if untrained; marl-eval's pipeline
     needs at least one) holding the same values as `absolute_metrics`. notes: what a marl-eval user
@@ -523,11 +631,10 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
                 continue
             if "," in name:
                 raise ValueError(f"entry name {name!r} has a comma, which marl-eval refuses in algorithm names")
-            per = r.get("per_episode") or {}
 
-            def values(key):
-                """The episodes' values of `key` where the row keeps them (a None left out), else its one
-                aggregate (a rate, or the mean over the task's episodes)."""
+            def values(key, r, per):
+                """The episodes' values of `key` where the row `r` keeps them (`per`; a None left out),
+                else its one aggregate (a rate, or the mean over the task's episodes)."""
                 if per.get(key):
                     vals = [float(v) for v in per[key] if v is not None]
                 else:
@@ -537,17 +644,27 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
                     raise ValueError(f"entry {name!r}, task {task!r}: no {key} value to export")
                 return vals
 
-            metrics = {"return": values("return"), "success_rate": [float(r["success_rate"])],
-                       "tracking_rmse": values("tracking_rmse"), "crash_rate": values("crash_rate")}
             steps = e.get("training_timesteps") if e.get("training_seeds") else 0
-            algos[name] = {"run_0": {"step_0": {"step_count": int(steps or 0), **metrics},
-                                     "absolute_metrics": {k: list(v) for k, v in metrics.items()}}}
+            runs = {}
+            for k, (seed, rr) in enumerate((r.get("runs") or {None: r}).items()):
+                per = rr.get("per_episode") or {}
+                metrics = {"return": values("return", rr, per), "success_rate": [float(rr["success_rate"])],
+                           "tracking_rmse": values("tracking_rmse", rr, per), "crash_rate": values("crash_rate", rr, per)}
+                count = steps[k] if isinstance(steps, list) else steps
+                runs[f"run_{k}"] = {"step_0": {"step_count": int(count or 0), **metrics},
+                                    "absolute_metrics": {key: list(v) for key, v in metrics.items()}}
+            algos[name] = runs
         data[env_name][marl_eval_task(task)] = algos
     for name, e in entries.items():
         missing = [t for t in tasks if t not in e["tasks"]]
         if missing:
             notes.append(f"entry {name!r} has no row for {', '.join(missing)}: marl-eval's aggregation "
                          "needs every algorithm on every task of an environment")
+    counts = {name: len(algo) for t in data[env_name].values() for name, algo in t.items()}
+    if len(set(counts.values())) > 1:
+        notes.append("the entries have different numbers of runs (" + ", ".join(f"{n}: {c}" for n, c in counts.items())
+                     + "): marl-eval's create_matrices_for_rliable reads every algorithm under the first one's "
+                     "run names - compare entries with the same number of training seeds")
     if not any(r.get("per_episode") for e in entries.values() for r in e["tasks"].values()):
         notes.append("no row has per-episode values (a leaderboard.json written before they were kept): "
                      "return and tracking_rmse are one mean per run")
