@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grasp model: the multibody tree (default: exact rigid grasp, sim/tree_world.py) or "
                         "PyBullet fixed constraints (SPEC's reference model)")
     p.add_argument("--random-config", default="{}", help="JSON overrides of RandomPayloadConfig")
+    p.add_argument("--start-perturbation", default="0,0", metavar="POS,YAW",
+                   help="randomised starts: half-widths of each episode's rigid displacement of the team (m, rad)")
     p.add_argument("--no-agent-index", action="store_true", help="do not append the agent one-hot")
     p.add_argument("--timesteps", type=int, default=50_000)
     p.add_argument("--seed", type=int, default=0)
@@ -121,7 +123,16 @@ def spec_from_args(args) -> EnvSpec:
                    observation=obs, pipeline=args.pipeline, residual=args.residual,
                    residual_base=args.residual_base, residual_scale=args.residual_scale,
                    agent_index=not args.no_agent_index, random_config=json.loads(args.random_config),
-                   grasp=args.grasp, uncertainty=args.uncertainty)
+                   grasp=args.grasp, uncertainty=args.uncertainty,
+                   start_perturbation=_pair(args.start_perturbation, "--start-perturbation"))
+
+
+def _pair(text: str, option: str) -> tuple:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{option} must be two numbers 'position,yaw' (m, rad), currently {text!r}") from None
+    return a, b
 
 
 def evaluate(model, norm, spec: EnvSpec, seeds, env=None, policy=None) -> dict:

@@ -2,6 +2,8 @@
 (`transport.py`) and the factories' (`coop_aerial_env.parallel_env`, `help()`) both show it.
 Imports nothing, so that the package's import stays light."""
 
+import math
+
 ARGUMENTS_TABLE = """\
 | parameter | type | default | description |
 |---|---|---|---|
@@ -19,5 +21,26 @@ ARGUMENTS_TABLE = """\
 | obs_dtype | str | `"float64"` | `"float64"` or `"float32"` observations (float32 for float32 networks, e.g. TorchRL's; the estimators and the baseline always read the float64 values, `core_observations()`) |
 | max_cycles | int or None | None | cap the episode at this many steps (truncation), below the mission's duration / dt |
 | disturbances | dict or None | None (the scenario file's `[disturbances]`, else none) | `{"wind": [vx, vy, vz] (m/s, world), "gusts": sigma (m/s, Dryden turbulence), "start": s, "randomize": {...}}`; keys, models and limits in `sim/faults.py` and docs/faults.md |
+| start_perturbation | (float, float) | (0.0, 0.0) | (position m, yaw rad): each episode starts with the whole team and payload moved rigidly from the scenario's start by a uniform offset in [-position, position]^3 (world) and turned by a uniform yaw in [-yaw, yaw] about the payload centroid's vertical, drawn from the reset's seed (after the odometry frames: (0, 0) leaves every seed's episode as it was); at most (0.5 m, pi) |
 | faults | list of dicts or None | None (the scenario file's `[[faults]]`, else none) | each `{"kind": "rotor" / "comm" / "sensor" / "payload_mass" / "actuator", "start": s, "end": s, ...}`; keys in `sim/faults.py`; the active ones in `infos[agent]["faults"]`, their truth in the ground truth |
 """
+
+
+START_PERTURBATION_LIMITS = (0.5, math.pi)  # m, rad: the largest half-widths `start_perturbation` takes
+
+
+def check_start_perturbation(value) -> tuple[float, float]:
+    """`start_perturbation` as (position m, yaw rad): every episode starts with the whole team and
+    payload moved rigidly from the scenario's start by a uniform offset in [-position, position]^3
+    (world) and turned by a uniform yaw in [-yaw, yaw] about the vertical through the payload's
+    centroid, drawn from the episode's seed after the odometry frames. ValueError naming the value
+    unless it is two finite numbers in [0, START_PERTURBATION_LIMITS]."""
+    try:
+        pos, yaw = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"start_perturbation must be (position m, yaw rad), currently {value!r}") from None
+    lim_p, lim_y = START_PERTURBATION_LIMITS
+    if not (math.isfinite(pos) and math.isfinite(yaw) and 0.0 <= pos <= lim_p and 0.0 <= yaw <= lim_y):
+        raise ValueError(f"start_perturbation must be (position in [0, {lim_p}] m, yaw in [0, pi] rad), "
+                         f"currently {value!r}")
+    return pos, yaw

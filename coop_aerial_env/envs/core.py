@@ -26,6 +26,7 @@ from coop_aerial_env.envs.layout import family_slices, transport_slices
 from coop_aerial_env.sim.batch import BatchState, TeamBatch, matvec, tmatvec
 from coop_aerial_env.sim.faults import FaultError, check_for_env, parse_disturbances, parse_faults
 from coop_aerial_env.sim.mission import PHASE_PE, Mission
+from coop_aerial_env.envs.arguments import check_start_perturbation
 from coop_aerial_env.sim.noise import FrameRanges, NoiseModel, OdometryFrames
 from coop_aerial_env.sim.scenario import Scenario
 from coop_aerial_env.sim.truth import GroundTruth, ground_truth, paper_state_arrays as paper_state
@@ -100,12 +101,16 @@ class TransportCore:
         pad_to: M (default the largest team).
         disturbances, faults: as the env's (`sim/faults.py`); None: the scenario's (the first
             team's), if any.
+        start_perturbation: (position m, yaw rad) half-widths of each episode's rigid displacement of
+            the whole team from the scenario's start (`check_start_perturbation`); (0, 0): none.
     """
 
     def __init__(self, scenarios: list[Scenario], action_mode: str = "thrust", noise="paper", frames: str = "local",
                  frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0, control_hz: float = 120.0,
                  grasp: str = "tree", max_cycles: int | None = None, teams_per_client: int = 16, gui: bool = False,
-                 layout: str = "transport", pad_to: int | None = None, disturbances=None, faults=None):
+                 layout: str = "transport", pad_to: int | None = None, disturbances=None, faults=None,
+                 start_perturbation=(0.0, 0.0)):
+        self.start_perturbation = check_start_perturbation(start_perturbation)
         self.batch = TeamBatch(scenarios, grasp=grasp, physics_hz=physics_hz, control_hz=control_hz,
                                teams_per_client=teams_per_client, gui=gui, pad_to=pad_to)
         b = self.batch
@@ -196,8 +201,9 @@ class TransportCore:
     # ------------------------------------------------------------ reset and step
     def reset_teams(self, teams, physical: bool = True) -> None:
         """Start new episodes of `teams` (indices) from each one's generator: the odometry frames are
-        drawn (`frames="local"`), the applied input zeroed, the bodies put back (`physical`: now; else
-        the caller has `TeamBatch.step` do it after its substeps)."""
+        drawn (`frames="local"`), then the start offsets (`start_perturbation`), the applied input
+        zeroed, the bodies put back (`physical`: now; else the caller has `TeamBatch.step` do it after
+        its substeps, and with a start perturbation they are placed again here, at their offsets)."""
         for k in teams:
             n = int(self.n_agents[k])
             if self.faults is not None:
@@ -211,6 +217,10 @@ class TransportCore:
             self.translation[k] = 0.0
             self.yaw[k] = 0.0
             self.translation[k, :n], self.yaw[k, :n] = f.translation, f.yaw
+            dp, dyaw = self.start_perturbation
+            if dp or dyaw:  # drawn after the frames: without a perturbation the episodes are unchanged
+                rng = self.rngs[k]
+                self.batch.worlds[k].start_offset = (rng.uniform(-dp, dp, 3), float(rng.uniform(-dyaw, dyaw)))
             self.tau_applied[k] = 0.0
             self.steps[k] = 0
         if teams is not None and len(teams):
@@ -220,7 +230,9 @@ class TransportCore:
             r = np.zeros(y.shape + (3, 3))
             r[..., 0, 0], r[..., 0, 1], r[..., 1, 0], r[..., 1, 1], r[..., 2, 2] = c, -s, s, c, 1.0
             self.odom_rot[idx] = r
-            if physical:
+            if physical or any(self.start_perturbation):
+                # a step's resets (physical=False) put the bodies back before the start offsets are
+                # drawn here: those teams are placed again, at their offsets
                 self.batch.reset(teams)
 
     def reset(self, teams) -> CoreStep:

@@ -149,12 +149,13 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
                  frames: str = "local", frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0,
                  control_hz: float = 120.0, render_size: tuple[int, int] = (640, 480), grasp: str = "tree",
                  infos: str = "full", obs_dtype: str = "float64", max_cycles: int | None = None,
-                 disturbances: dict | None = None, faults: list | None = None):
+                 disturbances: dict | None = None, faults: list | None = None,
+                 start_perturbation: tuple = (0.0, 0.0)):
         self._remember_init(dict(scenario=scenario, action_mode=action_mode, noise=noise, render_mode=render_mode,
                                  frames=frames, frame_ranges=frame_ranges, physics_hz=physics_hz,
                                  control_hz=control_hz, render_size=render_size, grasp=grasp, infos=infos,
                                  obs_dtype=obs_dtype, max_cycles=max_cycles, disturbances=disturbances,
-                                 faults=faults))
+                                 faults=faults, start_perturbation=start_perturbation))
         check_env_arguments(action_mode, frames, render_mode, infos, obs_dtype, frame_ranges, grasp, max_cycles)
         self.render_size = _render_size(render_size)
         self.scenario: Scenario = load_scenario(scenario)
@@ -164,7 +165,8 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         self._core = TransportCore([self.scenario], action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz,
                                   grasp=grasp, max_cycles=max_cycles, teams_per_client=1,
-                                  gui=(render_mode == "human"), disturbances=disturbances, faults=faults)
+                                  gui=(render_mode == "human"), disturbances=disturbances, faults=faults,
+                                  start_perturbation=start_perturbation)
         self._core.batch.record_grasp_wrench(infos == "full")
         self.noise, self.frame_ranges = self._core.noise, self._core.frame_ranges
         self.world = self._core.batch.worlds[0]

@@ -121,7 +121,8 @@ class CoopAerialVectorEnv:
                  control_hz: float = 120.0, grasp: str = "tree", infos: str = "minimal", obs_dtype: str = "float64",
                  max_cycles: int | None = None, autoreset_mode: str = "next_step", teams_per_client: int = 16,
                  render_mode=None, render_size: tuple[int, int] = (640, 480), random_config=None,
-                 disturbances: dict | None = None, faults: list | None = None):
+                 disturbances: dict | None = None, faults: list | None = None,
+                 start_perturbation: tuple = (0.0, 0.0)):
         self._closed = True  # until built
         if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, currently {num_envs!r}")
@@ -155,7 +156,8 @@ class CoopAerialVectorEnv:
         self.core = TransportCore(scenarios, action_mode=action_mode, noise=noise, frames=frames,
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz, grasp=grasp,
                                   max_cycles=max_cycles, teams_per_client=teams_per_client, layout=layout,
-                                  pad_to=pad_to, disturbances=disturbances, faults=faults)
+                                  pad_to=pad_to, disturbances=disturbances, faults=faults,
+                                  start_perturbation=start_perturbation)
         self._closed = False
         self.core.batch.record_grasp_wrench(infos == "full")
         if render_mode is not None:

@@ -421,7 +421,7 @@ class TreeWorld(World):
 
     def _place_initial(self) -> None:
         c = self.client
-        pos, rot = self._initial["payload"]
+        pos, rot, _, _ = self._start_pose()  # the vehicles hang on the payload (the tree's base)
         com, r_in = self.payload_body.inertial_pose_from_payload(pos, rot)
         p.resetBasePositionAndOrientation(self.team, list(com + self.origin), list(matrix_to_quat(r_in)),
                                           physicsClientId=c)

@@ -155,6 +155,10 @@ class World:
     # substep of the coming step (the wind's drag, a shifted COM's gravity moment: `envs/fault_model.py`);
     # None: nothing (set by `TeamBatch.step` before each step)
     payload_wrench: "list | None" = None
+    # the next reset's rigid displacement of the whole team from its initial configuration: (dp (3,)
+    # m, world; dyaw rad, about the vertical through the payload's centroid), or None (set by the
+    # env's core before each reset: its `start_perturbation`)
+    start_offset: "tuple | None" = None
 
     def __init__(self, scenario: Scenario, physics_hz: float = 240.0, control_hz: float = 48.0,
                  gui: bool = False, vehicle: VehicleParams | None = None, client: PhysicsClient | None = None,
@@ -275,15 +279,27 @@ class World:
                           for i in range(self.n_agents)])
         return {"payload": (start, np.eye(3)), "base": bases, "yaw": yaw}
 
+    def _start_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(payload position (3,), payload rotation (3, 3), base positions (N, 3), base yaws (N,)),
+        slot-relative: the initial configuration moved rigidly by `start_offset`."""
+        pos, rot = self._initial["payload"]
+        bases, yaws = self._initial["base"], self._initial["yaw"]
+        if self.start_offset is None:
+            return pos, rot, bases, yaws
+        dp, dyaw = self.start_offset
+        r = rot_z(float(dyaw))
+        shifted = pos + np.asarray(dp, dtype=float)
+        return shifted, r @ rot, shifted + (bases - pos) @ r.T, yaws + float(dyaw)
+
     def _place_initial(self) -> None:
         c = self.client
-        for uid, base, yaw in zip(self.robots, self._initial["base"], self._initial["yaw"]):
+        pos, rot, bases, yaws = self._start_pose()
+        for uid, base, yaw in zip(self.robots, bases, yaws):
             p.resetBasePositionAndOrientation(uid, list(base + self.origin), p.getQuaternionFromEuler([0, 0, yaw]),
                                               physicsClientId=c)
             p.resetBaseVelocity(uid, [0, 0, 0], [0, 0, 0], physicsClientId=c)
             for j, a in zip(self.arm_joint_ids, self.vehicle.arm_nominal):
                 p.resetJointState(uid, j, a, 0.0, physicsClientId=c)
-        pos, rot = self._initial["payload"]
         com, r_in = self.payload_body.inertial_pose_from_payload(pos, rot)
         # resetBasePositionAndOrientation takes the inertial frame's pose
         p.resetBasePositionAndOrientation(self.payload, list(com + self.origin), list(matrix_to_quat(r_in)),

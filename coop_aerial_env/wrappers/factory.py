@@ -20,6 +20,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 | residual, residual_base, residual_scale | False, "paper", 0.2 | residual actions over a base policy, named (`base_policies.py` resolves the name) |
 | agent_index | True | append the agent one-hot (parameter sharing) |
 | random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
+| start_perturbation | (0.0, 0.0) | (position m, yaw rad): the transport env's randomised start (each episode's rigid displacement of the team) |
 | num_envs | None | None: `make()` builds the ParallelEnv chain above; K: the batched env of K teams with the same configuration (`coop_aerial_env.vector_env(..., wrapper=, residual=, agent_index=)`, `wrappers/vector.py`) |
 """
 
@@ -46,6 +47,7 @@ class EnvSpec:
     grasp: str = "tree"
     num_envs: "int | None" = None
     uncertainty: bool = False
+    start_perturbation: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -57,6 +59,9 @@ class EnvSpec:
             raise ValueError(f"num_envs must be None or an integer >= 1, currently {self.num_envs!r}")
         if isinstance(self.random_config, dict):
             object.__setattr__(self, "random_config", tuple(sorted(self.random_config.items())))
+        from coop_aerial_env.envs.arguments import check_start_perturbation
+
+        object.__setattr__(self, "start_perturbation", check_start_perturbation(self.start_perturbation))
 
     def random(self):
         from coop_aerial_env.envs.random_family import RandomPayloadConfig
@@ -66,7 +71,7 @@ class EnvSpec:
 
     def make_base(self, render_mode=None):
         kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, render_mode=render_mode,
-                  grasp=self.grasp)
+                  grasp=self.grasp, **self._start_kw())
         if self.scenario == "random":
             from coop_aerial_env.envs.random_family import make_random_env
 
@@ -86,7 +91,7 @@ class EnvSpec:
             raise ValueError("the batched estimates and residual wrappers need a fixed team, not scenario='random'")
         wrapper = None if self.observation == "plain" else self.observation
         kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, grasp=self.grasp,
-                  render_mode=render_mode)
+                  render_mode=render_mode, **self._start_kw())
         if self.scenario == "random":
             kw["random_config"] = self.random()
         return coop_aerial_env.vector_env(self.scenario, int(self.num_envs), wrapper=wrapper,
@@ -94,6 +99,11 @@ class EnvSpec:
                                           residual_scale=self.residual_scale, pipeline=self.pipeline,
                                           agent_index=self.agent_index, uncertainty=self.uncertainty, **kw,
                                           **options)
+
+    def _start_kw(self) -> dict:
+        """The env's `start_perturbation` argument, only when there is one (so that the envs of the
+        specs without it are built with the same arguments as before the field)."""
+        return {"start_perturbation": self.start_perturbation} if any(self.start_perturbation) else {}
 
     def make(self, render_mode=None):
         """The ParallelEnv chain (num_envs None), else `make_vector()`."""
