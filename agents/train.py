@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from coop_aerial_env.cli import ArgumentParser
+from coop_aerial_env.envs.arguments import start_perturbation_from_text
 from coop_aerial_env.wrappers import EnvSpec
 from coop_aerial_env.wrappers.factory import OBSERVATIONS
 
@@ -124,15 +125,7 @@ def spec_from_args(args) -> EnvSpec:
                    residual_base=args.residual_base, residual_scale=args.residual_scale,
                    agent_index=not args.no_agent_index, random_config=json.loads(args.random_config),
                    grasp=args.grasp, uncertainty=args.uncertainty,
-                   start_perturbation=_pair(args.start_perturbation, "--start-perturbation"))
-
-
-def _pair(text: str, option: str) -> tuple:
-    try:
-        a, b = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{option} must be two numbers 'position,yaw' (m, rad), currently {text!r}") from None
-    return a, b
+                   start_perturbation=start_perturbation_from_text(args.start_perturbation))
 
 
 def evaluate(model, norm, spec: EnvSpec, seeds, env=None, policy=None) -> dict:

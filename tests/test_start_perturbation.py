@@ -133,3 +133,32 @@ def test_the_spec_carries_it_to_training():
         env.close()
     with pytest.raises(ValueError, match="start_perturbation"):
         EnvSpec(start_perturbation=(1.0, 0.0))
+
+
+def test_evaluate_flies_randomised_starts(tmp_path):
+    """`coop-aerial evaluate --start-perturbation`: the episodes start where the env seeded with
+    their seed starts; the run's identity names the perturbation (a rerun without it is refused in
+    the same folder); a bad value is named, exit 2."""
+    from coop_aerial_env.cli import main as cli_main
+
+    out = tmp_path / "ev"
+    argv = ["evaluate", "--scenario", SHORT, "--policy", "hover", "--episodes", "2", "--estimators", "none",
+            "--noise", "none", "--workers", "1", "--out", str(out), "--no-progress"]
+    assert cli_main(argv + ["--start-perturbation", "0.2,0.5"]) == 0
+    import json
+
+    assert json.loads((out / "run.json").read_text())["start_perturbation"] == [0.2, 0.5]
+    rec = json.loads((out / "episodes" / "ep_00001.json").read_text())
+    from baselines.evaluation.runner import load_series
+
+    first = load_series(out, 1)["payload"][0]
+    env = coop_aerial_env.parallel_env(SHORT, noise="none", start_perturbation=(0.2, 0.5))
+    try:
+        _, info = env.reset(seed=rec["seed"])
+        # the series' first sample is after the first step (the team moves ~3e-5 m in it)
+        start = info["drone_0"]["ground_truth"].payload_position
+        assert np.linalg.norm(first - start) < 1e-3 < 0.02 < np.linalg.norm(start - env.mission.start)
+    finally:
+        env.close()
+    assert cli_main(argv) == 2                                       # the folder holds the perturbed run
+    assert cli_main(argv + ["--start-perturbation", "0.2"]) == 2

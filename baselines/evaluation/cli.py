@@ -29,6 +29,7 @@ import sys
 
 from baselines.evaluation.backends import add_backend_options, backend_from_args
 from coop_aerial_env.cli import ArgumentParser, MissingExtra, add_grasp_option, has_modules, one_line
+from coop_aerial_env.envs.arguments import start_perturbation_from_text
 
 __all__ = ["evaluate_main", "table2_main", "leaderboard_main", "positive_int", "add_batch_option"]
 
@@ -92,6 +93,9 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     add_grasp_option(p)
     p.add_argument("--seed", type=int, default=0, help="episode k uses seed + k (default 0)")
     p.add_argument("--t-eval", type=float, default=10.0, help="start of the metric window, s (default 10)")
+    p.add_argument("--start-perturbation", default="0,0", metavar="POS,YAW",
+                   help="randomised starts: half-widths of each episode's rigid displacement of the team, m and rad "
+                        "(default 0,0: the scenario's start)")
     p.add_argument("--pipeline", default=None, choices=["paper", "first_order", "improved"],
                    help="main configuration of the side-by-side pipeline (which observer feeds the main "
                         "mass/com/shares methods); default: the policy's own for a baseline variant, else paper")
@@ -114,7 +118,8 @@ def evaluate_main(argv: list[str] | None = None) -> int:
                             estimators=resolve_estimators(args.estimators), episodes=args.episodes,
                             noise=_noise(args.noise), action_mode=args.action_mode, seed=args.seed,
                             frames=args.frames, t_eval=args.t_eval,
-                            pipeline=args.pipeline or default_pipeline(args.policy), grasp=args.grasp)
+                            pipeline=args.pipeline or default_pipeline(args.policy), grasp=args.grasp,
+                            start_perturbation=start_perturbation_from_text(args.start_perturbation))
         if not figures:
             print("coop-aerial evaluate: matplotlib is not installed: no figures will be drawn "
                   "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)

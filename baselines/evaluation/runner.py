@@ -99,7 +99,9 @@ class EvalConfig:
     `pipeline` names (batched baseline variants only). Both enter the identity only when not
     their defaults (the folders written before they existed keep theirs).
     noise: also "channels:<names>" - the paper preset on the named channels only (`NOISE_CHANNELS`,
-    comma-separated), zero elsewhere (`noise_model`)."""
+    comma-separated), zero elsewhere (`noise_model`). start_perturbation: the env's randomised
+    starts, (position m, yaw rad) (`parallel_env(start_perturbation=...)`); in the identity only
+    when not (0, 0)."""
 
     scenario: str
     policy: str
@@ -115,6 +117,7 @@ class EvalConfig:
     grasp: str = "tree"
     mission_reading: str = "rigid"
     closed_loop: bool = False
+    start_perturbation: tuple = (0.0, 0.0)
 
     def identity(self) -> dict:
         """What must match for a rerun to resume (everything but the episode count).
@@ -133,6 +136,8 @@ class EvalConfig:
             ident["mission_reading"] = self.mission_reading
         if self.closed_loop:
             ident["closed_loop"] = True
+        if any(self.start_perturbation):
+            ident["start_perturbation"] = [float(v) for v in self.start_perturbation]
         path = Path(str(self.scenario))
         ident["scenario_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
                                     if path.suffix == ".toml" and path.is_file() else None)
@@ -182,6 +187,11 @@ def noise_model(noise):
         return NoiseModel(q, qd)
     NoiseModel.from_option(noise)
     return noise
+
+
+def _start_kw(config: "EvalConfig") -> dict:
+    """The env's `start_perturbation` argument when the evaluation has one."""
+    return {"start_perturbation": tuple(config.start_perturbation)} if any(config.start_perturbation) else {}
 
 
 def flown_scenario(config: "EvalConfig"):
@@ -292,7 +302,8 @@ class _Rig:
         self.venv = coop_aerial_env.vector_env(flown_scenario(config), num_envs=k, autoreset_mode="disabled",
                                                infos="full", action_mode=config.action_mode,
                                                noise=noise_model(config.noise), frames=config.frames,
-                                               grasp=config.grasp, **batch_env_options(config.policy))
+                                               grasp=config.grasp, **_start_kw(config),
+                                               **batch_env_options(config.policy))
         try:
             cfg = pipeline_config(config.pipeline, methods) if methods else None
             # a channels noise: the policy's state filter keeps the paper's sensor spec (its Kalman
@@ -339,7 +350,7 @@ class _Evaluator:
 
             self.env = coop_aerial_env.parallel_env(scenario=flown_scenario(config), action_mode=config.action_mode,
                                                     noise=noise_model(config.noise), frames=config.frames,
-                                                    grasp=config.grasp)
+                                                    grasp=config.grasp, **_start_kw(config))
             try:
                 self.policy = make_policy(config.policy, self.env)
                 if self.methods:
@@ -727,6 +738,9 @@ def validate_config(config: EvalConfig) -> None:
         raise ValueError(f"frames must be 'local' or 'shared', got {config.frames!r}")
     if config.grasp not in GRASP_MODELS:
         raise ValueError(f"grasp must be one of {GRASP_MODELS}, got {config.grasp!r}")
+    from coop_aerial_env.envs.arguments import check_start_perturbation
+
+    check_start_perturbation(config.start_perturbation)
     if int(config.episodes) != config.episodes or config.episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {config.episodes!r}")
     if config.estimators and not 0.0 <= config.t_eval < scen.mission.duration:

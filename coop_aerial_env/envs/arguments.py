@@ -44,3 +44,14 @@ def check_start_perturbation(value) -> tuple[float, float]:
         raise ValueError(f"start_perturbation must be (position in [0, {lim_p}] m, yaw in [0, pi] rad), "
                          f"currently {value!r}")
     return pos, yaw
+
+
+def start_perturbation_from_text(text: str, option: str = "--start-perturbation") -> tuple[float, float]:
+    """A command line's 'position,yaw' (m, rad) as a checked `start_perturbation`."""
+    try:
+        pair = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        pair = ()
+    if len(pair) != 2:
+        raise ValueError(f"{option} must be two numbers 'position,yaw' (m, rad), currently {text!r}")
+    return check_start_perturbation(pair)
