@@ -124,3 +124,18 @@ def test_a_multi_seed_entry_flies_each_seeds_checkpoint(tmp_path, monkeypatch):
     # the two training runs fly differently (their networks differ), so the runs are not copies
     assert task_row["runs"]["0"]["per_episode"]["return"] != task_row["runs"]["1"]["per_episode"]["return"]
     assert "(2 training seeds)" in (tmp_path / "out" / "LEADERBOARD.md").read_text()
+
+
+def test_the_page_shows_the_study_curves_for_a_multi_seed_entry():
+    from baselines.evaluation.leaderboard_html import _figures
+
+    task = leaderboard.task_id("two_bar", "none")
+    row = leaderboard._pooled_row({0: _row([1.0, 2.0], [True, True]), 1: _row([3.0, 4.0], [True, True])}, {0: 0, 1: 1})
+    board = {"task_set": {"tasks": [task]},
+             "entries": {"multi": {"training_seeds": [0, 1], "scenarios": ["two_bar"], "checkpoint": "nowhere/seed_{seed}",
+                                   "tasks": {task: row}}}}
+    names = [name for _, figs in _figures(board, leaderboard.REPO_ROOT) for _, name, _ in figs]
+    assert "learning_study_two_bar.png" in names
+    board["entries"]["multi"]["training_seeds"] = [0]
+    names = [name for _, figs in _figures(board, leaderboard.REPO_ROOT) for _, name, _ in figs]
+    assert "learning_study_two_bar.png" not in names

@@ -217,6 +217,14 @@ def _figures(board: dict, repo_root: Path) -> list[tuple[str, list[tuple[Path | 
             seeds = ", ".join(str(s) for s in e["training_seeds"])
             figs.append((svg, f"curve_{n}.svg", f"{n}: evaluation return during training, from {ck}/eval.csv "
                          f"(training seed {seeds}; its evaluation episodes, not the leaderboard's)"))
+    # entries of several training seeds (a study's runs): the study's own curves and final scores
+    studied = sorted({sc for _, e in learned if len(e["training_seeds"]) > 1 for sc in e.get("scenarios", [])})
+    for sc in studied:
+        png = repo_root / "docs/learning_study" / f"curves_{sc}.png"
+        if png.is_file():
+            figs.append((png, f"learning_study_{sc}.png", f"The learning study on {sc} (docs/learning_study.md): "
+                         "training return per condition, IQM over the training seeds with 95 % intervals, and "
+                         "each seed's final scores on the study's own evaluation seeds"))
     if figs:
         sections.append(("Learning curves", figs))
     estimating = [e for e in entries.values() if e.get("estimators")]
