@@ -432,6 +432,27 @@ def training_curve(run_dir, m: int) -> list:
     return out
 
 
+def _plot_checkpoints(ax, runs, conds, base) -> None:
+    """The evaluation return at each checkpoint (deterministic, the evaluation seeds): IQM over the
+    training seeds with its 95 % interval, the zero residual (the baseline) at 0 team steps."""
+    from baselines.evaluation.metrics import bootstrap_ci, iqm
+
+    for c in conds:
+        n = min(len(r["curve"]) for r in runs[c])
+        xs = [runs[c][0]["curve"][j]["team_steps"] for j in range(n)]
+        vals = np.array([[score(r["curve"][j]["episodes"], "return") for j in range(n)] for r in runs[c]])
+        if base is not None and all(r.get("residual", True) for r in runs[c]):
+            xs, vals = [0, *xs], np.column_stack([np.full(len(vals), score(base["episodes"], "return")), vals])
+        mid = [iqm(v) for v in vals.T]
+        ci = np.array([bootstrap_ci(v, iqm, n_resamples=500) for v in vals.T])
+        ax.plot(xs, mid, marker="o", ms=3, label=f"{c} ({len(vals)} seeds)")
+        ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
+    ax.set_xlabel("team steps")
+    ax.set_title("evaluation return at the checkpoints\nIQM over seeds, 95 % CI (0: the baseline)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
 def _plot_curves(runs, conds, base, png, curves) -> None:
     import matplotlib
 
@@ -440,7 +461,9 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
 
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
-    fig, axes = plt.subplots(1, 1 + len(METRICS), figsize=(4.0 * (1 + len(METRICS)), 3.4))
+    fig, axes = plt.subplots(1, 2 + len(METRICS), figsize=(4.0 * (2 + len(METRICS)), 3.4))
+    _plot_checkpoints(axes[1], runs, conds, base)
+    axes = [axes[0], *axes[2:]]
     ax = axes[0]
     if max((len(cv) for c in conds for cv in curves[c]), default=0) < 3:
         ax.text(0.5, 0.5, "no training curve:\nfewer than 3 logged points\n(an episode is 3,000 steps;\n"
@@ -471,7 +494,7 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
             ax.axhline(score(base["episodes"], name), color="k", ls="--", lw=1, label="zero residual")
             ax.legend(fontsize=7)
         ax.set_xticks(range(len(conds)), conds, fontsize=8)
-        ax.set_title(f"final {label}\nper training seed; IQM, 95 % CI", fontsize=9)
+        ax.set_title(f"{label}, final model\nper training seed; IQM, 95 % CI", fontsize=9)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
