@@ -223,7 +223,6 @@ class TrainedPolicy:
         return act
 
 
-
 # ------------------------------------------------------------------ the batched form (K teams at once)
 def batch_unsupported(spec: EnvSpec) -> str | None:
     """Why a checkpoint trained on `spec` has no batched evaluation form (None: it has one)."""

@@ -404,7 +404,7 @@ def make_policy(spec: "str | PolicySpec", env) -> Policy:
             except ImportError as exc:
                 raise ValueError(f"policy {ps.text!r} is an agents.train checkpoint, and agents.policy "
                                  f"cannot be imported: {exc}") from None
-            return _check_protocol(TrainedPolicy(env, Path(ps.path).parent), ps.text)
+            return _check_protocol(TrainedPolicy(env, ps.path), ps.text)  # that zip, its folder's wrappers
         return SB3Policy(env, ps.path)
     if ps.kind == "rllib":
         try:
