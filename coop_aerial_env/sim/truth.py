@@ -150,6 +150,48 @@ def _derived_fields(gp: np.ndarray, gr: np.ndarray, wrench, odom_rot: np.ndarray
             "force_share": share, "internal_force": internal}
 
 
+def derived_batch(truths) -> dict:
+    """The `_DERIVED` fields of several teams' truths of one team size N at once, stacked on a
+    leading axis (K, ...): rho (K, N, N, 3), heading (K, N, N), centroid (K, 3), grasp_wrench and
+    grasp_wrench_odom (K, N, 6), force_share (K, N), internal_force (K,). Each truth's own fields
+    take the same values (computed once here, not again on a later read): the arithmetic is
+    `_derived_fields`' term by term, so they are bit for bit those an eager computation gives
+    (tests/test_truth_batch.py). The truths already computed are read, not recomputed."""
+    truths = list(truths)
+    if not truths:
+        raise ValueError("derived_batch needs at least one truth")
+    pending = [t.__dict__.get("_pending") for t in truths]
+    todo = [i for i, pd in enumerate(pending) if pd is not None]
+    if todo:
+        gp = np.stack([pending[i][0] for i in todo])
+        gr = np.stack([pending[i][1] for i in todo])
+        w = np.stack([pending[i][2]() for i in todo])
+        odom = np.stack([pending[i][3] for i in todo])
+        n = gp.shape[1]
+        diff = gp[:, None, :, :] - gp[:, :, None, :]                   # [k, i, j] = p_j - p_i, world
+        rho = np.einsum("kiba,kijb->kija", gr, diff)                    # into gripper i's frame
+        rel = np.einsum("kiba,kjbc->kijac", gr, gr)                     # R_gi^T R_gj
+        heading = np.arctan2(rel[..., 1, 0], rel[..., 0, 0])
+        centroid = rho[:, 0].sum(axis=1) / n
+        rt = odom.transpose(0, 1, 3, 2)                                 # odometry <- world
+        w_odom = np.empty_like(w)
+        w_odom[..., :3], w_odom[..., 3:] = (rt @ w[..., :3, None])[..., 0], (rt @ w[..., 3:, None])[..., 0]
+        fz = w[..., 2]
+        total = fz.sum(axis=1)
+        ok = np.abs(total) > 1e-9
+        share = np.full(fz.shape, np.nan)
+        share[ok] = fz[ok] / total[ok, None]
+        f = w[..., :3]
+        dev = f - f.sum(axis=1, keepdims=True) / n
+        internal = np.sqrt((dev * dev).sum(axis=2)).max(axis=1)
+        for j, i in enumerate(todo):
+            t = truths[i]
+            t.__dict__.pop("_pending", None)
+            t.__dict__.update(rho=rho[j], heading=heading[j], centroid=centroid[j], grasp_wrench=w[j].copy(),
+                              grasp_wrench_odom=w_odom[j], force_share=share[j], internal_force=float(internal[j]))
+    return {name: np.stack([np.asarray(getattr(t, name)) for t in truths]) for name in sorted(_DERIVED)}
+
+
 def ground_truth(world: World, team: TeamState, payload: PayloadState, frames: OdometryFrames,
                  paper: tuple[np.ndarray, np.ndarray] | None = None, extra: dict | None = None) -> GroundTruth:
     """The `GroundTruth` of the world's current step. `paper`: `paper_state(team)` if the caller has

@@ -27,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from coop_aerial_env.estimation.pipeline import BatchEstimationPipeline
+from coop_aerial_env.sim.truth import derived_batch
 from coop_aerial_env.wrappers import _layout
 
 __all__ = ["VectorAgentIndexWrapper", "VectorEstimatesWrapper", "VectorPrivilegedWrapper", "VectorResidualWrapper",
@@ -261,16 +262,21 @@ class VectorPrivilegedWrapper(_Appending):
         truths = infos.get("ground_truth")
         if truths is None:
             return out
+        groups: dict = {}  # the teams of each size (the random family's differ), their truths at once
         for k, t in enumerate(truths):
-            if t is None:
-                continue
-            n = len(t.rho)
-            valid = {q: np.ones((1, n), dtype=bool) for q in _layout.VALID_KEYS}
-            shares = np.broadcast_to(np.asarray(t.force_share, float), (1, n, n))
-            out[k, :n] = _layout.pack_batch(np.full((1, n), t.payload_mass),
-                                            np.broadcast_to(np.asarray(t.payload_com_offset[:2], float), (1, n, 2)),
-                                            shares, t.rho.mean(axis=1)[None], t.rho[None], t.heading[None], valid,
-                                            m=m)[0]
+            if t is not None:
+                groups.setdefault(len(t.q), []).append(k)
+        for n, teams in groups.items():
+            ts = [truths[k] for k in teams]
+            d = derived_batch(ts)  # the grasp-wrench bookkeeping of the K teams in one pass
+            kk = len(teams)
+            valid = {q: np.ones((kk, n), dtype=bool) for q in _layout.VALID_KEYS}
+            mass = np.repeat(np.array([t.payload_mass for t in ts], dtype=float)[:, None], n, axis=1)
+            com = np.broadcast_to(np.array([np.asarray(t.payload_com_offset[:2], float) for t in ts])[:, None, :],
+                                  (kk, n, 2))
+            shares = np.broadcast_to(d["force_share"][:, None, :], (kk, n, n))
+            out[teams, :n] = _layout.pack_batch(mass, com, shares, d["rho"].mean(axis=2), d["rho"], d["heading"],
+                                                valid, m=m)
         return out
 
 
