@@ -183,8 +183,10 @@ def test_marl_eval_export_follows_its_raw_data_format(board, tmp_path):
                 row = e["tasks"][src]
                 am = steps["absolute_metrics"]
                 assert am["success_rate"] == [row["success_rate"]] and am["crash_rate"] == [row["crash_rate"]]
-                assert am["return"] == [row["return"]["mean"]]             # no per-episode values committed
-                assert am["tracking_rmse"] == [row["tracking_rmse"]["mean"]]
+                per = row.get("per_episode")                              # the rows written since they are kept
+                assert am["return"] == (per["return"] if per else [row["return"]["mean"]])
+                assert am["tracking_rmse"] == ([v for v in per["tracking_rmse"] if v is not None] if per
+                                               else [row["tracking_rmse"]["mean"]])
     # what marl-eval's DiagnoseData checks: the same metrics, runs and steps everywhere
     assert metric_sets == {tuple(sorted(leaderboard.MARL_EVAL_METRICS))}
     assert len(run_counts) == 1 and len(step_counts) == 1
