@@ -156,10 +156,11 @@ def test_marl_eval_export_follows_its_raw_data_format(board, tmp_path):
     out = tmp_path / "marl_eval.json"
     assert cli_main(["leaderboard", "--marl-eval", str(out), "--board", str(BOARD)]) == 0
     data = json.loads(out.read_text())
-    assert list(data) == ["coop_aerial"]
-    tasks = data["coop_aerial"]
+    scenarios = list(dict.fromkeys(t.split("/")[0] for t in board["task_set"]["tasks"]))
+    assert list(data) == [f"coop_aerial_{sc}" for sc in scenarios]          # one environment a scenario
+    tasks = {task: algos for env in data.values() for task, algos in env.items()}
     assert list(tasks) == [leaderboard.marl_eval_task(t) for t in board["task_set"]["tasks"]]
-    assert "two_bar_noise_paper" in tasks
+    assert "two_bar_noise_paper" in data["coop_aerial_two_bar"]
     metric_sets, run_counts, step_counts = set(), set(), set()
     for task, algos in tasks.items():
         assert task == task.lower()
@@ -200,18 +201,22 @@ def test_marl_eval_export_reads_in_marl_eval(board):
     from marl_eval.utils.diagnose_data_errors import DiagnoseData
 
     raw, _ = leaderboard.marl_eval_export(board)
-    checks = DiagnoseData(json.loads(json.dumps(raw))).check_data()["coop_aerial"]
-    assert all(checks.values()), checks
+    report = DiagnoseData(json.loads(json.dumps(raw))).check_data()
+    assert set(report) == set(raw)
+    for env, checks in report.items():
+        assert all(checks.values()), (env, checks)
     proc = dpu.data_process_pipeline(raw_data=json.loads(json.dumps(raw)), metrics_to_normalize=["return"])
     assert "extra" in proc, "marl-eval's pipeline refused the export"
-    by_metric, _ = dpu.create_matrices_for_rliable(data_dictionary=proc, environment_name="coop_aerial",
-                                                   metrics_to_normalize=["return"])
-    tasks = board["task_set"]["tasks"]
-    success = by_metric["mean_success_rate"]
-    assert set(success) == set(board["entries"])
-    for n, m in success.items():
-        assert m.shape == (1, len(tasks))
-        assert m[0].tolist() == [board["entries"][n]["tasks"][t]["success_rate"] for t in tasks], n
+    for env in raw:  # create_matrices_for_rliable rewrites the processed data's "extra" for its env
+        proc = dpu.data_process_pipeline(raw_data=json.loads(json.dumps(raw)), metrics_to_normalize=["return"])
+        by_metric, _ = dpu.create_matrices_for_rliable(data_dictionary=proc, environment_name=env,
+                                                       metrics_to_normalize=["return"])
+        tasks = [t for t in board["task_set"]["tasks"] if f"coop_aerial_{t.split('/')[0]}" == env]
+        success = by_metric["mean_success_rate"]
+        assert set(success) == {n for n, e in board["entries"].items() if tasks[0] in e["tasks"]}
+        for n, m in success.items():
+            assert m.shape == (1, len(tasks))
+            assert m[0].tolist() == [board["entries"][n]["tasks"][t]["success_rate"] for t in tasks], n
 
 
 def test_marl_eval_export_lists_the_episodes_where_the_row_has_them(board):
@@ -222,7 +227,7 @@ def test_marl_eval_export_lists_the_episodes_where_the_row_has_them(board):
     row["per_episode"] = {"seed": [0, 1, 2], "return": [1.0, 2.5, 3.0], "success": [True, False, True],
                           "tracking_rmse": [0.1, None, 0.3]}
     data, notes = leaderboard.marl_eval_export(b)
-    (run,) = data["coop_aerial"][leaderboard.marl_eval_task(task)][name].values()
+    (run,) = data[f"coop_aerial_{task.split('/')[0]}"][leaderboard.marl_eval_task(task)][name].values()
     assert run["absolute_metrics"]["return"] == [1.0, 2.5, 3.0]
     assert run["absolute_metrics"]["tracking_rmse"] == [0.1, 0.3]           # a None is left out
     assert run["absolute_metrics"]["success_rate"] == [row["success_rate"]]

@@ -604,8 +604,13 @@ def marl_eval_task(task: str) -> str:
 
 def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, list[str]]:
     """The leaderboard as marl-eval's raw-data JSON (github.com/instadeepai/marl-eval, README "Data
-    Structure for Raw Experiment data"): {env_name: {task: {entry: {run: {"step_0": {"step_count": n,
+    Structure for Raw Experiment data"): {env: {task: {entry: {run: {"step_0": {"step_count": n,
     metric: [values]}, "absolute_metrics": {metric: [values]}}}}}}. Returns (data, notes).
+
+    One marl-eval environment per scenario, `<env_name>_<scenario>` (e.g. `coop_aerial_two_bar`),
+    holding that scenario's tasks: marl-eval aggregates an algorithm over every task of an
+    environment, and an entry may fly only some scenarios (`scenarios = ["two_bar"]`), so it is
+    complete in the environments of the scenarios it flies.
 
     Metrics `MARL_EVAL_METRICS`, the same for every entry (marl-eval requires it): return and
     tracking_rmse [m] list the episodes' values where the row has `per_episode`, else the one mean
@@ -620,9 +625,14 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
     leaderboard evaluates the final checkpoint only, so each run has one
     logging step `step_0` (step_count: its training timesteps, 0 if untrained; marl-eval's pipeline
     needs at least one) holding the same values as `absolute_metrics`. notes: what a marl-eval user
-    should know (entries missing from some tasks: marl-eval's aggregation needs all on all)."""
+    should know (an entry missing from some tasks of an environment: marl-eval's aggregation needs
+    all on all)."""
     entries, tasks = board["entries"], board["task_set"]["tasks"]
-    data, notes = {env_name: {}}, []
+    data, notes = {}, []
+
+    def env_of(task: str) -> str:
+        return f"{env_name}_{task.split('/')[0]}"
+
     for task in tasks:
         algos = {}
         for name, e in entries.items():
@@ -654,13 +664,14 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
                 runs[f"run_{k}"] = {"step_0": {"step_count": int(count or 0), **metrics},
                                     "absolute_metrics": {key: list(v) for key, v in metrics.items()}}
             algos[name] = runs
-        data[env_name][marl_eval_task(task)] = algos
+        data.setdefault(env_of(task), {})[marl_eval_task(task)] = algos
     for name, e in entries.items():
-        missing = [t for t in tasks if t not in e["tasks"]]
+        flown = {env_of(t) for t in e["tasks"]}
+        missing = [t for t in tasks if t not in e["tasks"] and env_of(t) in flown]
         if missing:
             notes.append(f"entry {name!r} has no row for {', '.join(missing)}: marl-eval's aggregation "
                          "needs every algorithm on every task of an environment")
-    counts = {name: len(algo) for t in data[env_name].values() for name, algo in t.items()}
+    counts = {name: len(algo) for env in data.values() for t in env.values() for name, algo in t.items()}
     if len(set(counts.values())) > 1:
         notes.append("the entries have different numbers of runs (" + ", ".join(f"{n}: {c}" for n, c in counts.items())
                      + "): marl-eval's create_matrices_for_rliable reads every algorithm under the first one's "
