@@ -1,6 +1,7 @@
 """The learning study (issue 20): does knowing the payload help a team learn? Train, evaluate, report.
 
     coop-aerial study run --condition estimates --seed 0 --team-steps 100000 --out runs/study
+    coop-aerial study grid --conditions plain,estimates --seeds 0-4 --team-steps 1000000 --lanes 2 --out runs/study
     coop-aerial study report --runs runs/study --docs docs/learning_study
 (`python -m agents.study ...` is the same.)
 
@@ -251,6 +252,76 @@ def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8,
                                    "eval_seeds": seeds,
                                    "episodes": recs, "cpu_s": _cpu_s() - c0}, indent=1))
         done.append(out)
+    return done
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4' or '0,2,5' (or a mix, '0-2,7') -> the training seeds; ValueError naming the text."""
+    out: list[int] = []
+    try:
+        for part in str(text).split(","):
+            a, _, b = part.strip().partition("-")
+            out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    except ValueError:
+        raise ValueError(f"seeds must be like '0-4' or '0,2,5', currently {text!r}") from None
+    if not out or min(out) < 0 or len(set(out)) != len(out):
+        raise ValueError(f"seeds must be distinct integers >= 0, currently {text!r}")
+    return out
+
+
+def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario: str = "two_bar",
+         learner: str = "ippo", residual: bool = True, run_args=(), fault: bool = True,
+         fault_episodes: int = 8) -> list:
+    """Every (seed, condition) run not done yet (no `study.json`), seed by seed, in `lanes` worker
+    processes (`python -m agents.study run ...`, one run each; its output in `<run folder>.log`),
+    then (`fault`) every finished run flown through `FAULT`. An interrupted grid resumes where it
+    stopped (a run restarts from its beginning). Returns [(condition, seed, exit status)] of the runs
+    it started; RuntimeError naming the failed runs and their logs if any failed."""
+    import subprocess
+
+    bad = [c for c in conditions if c not in RL_CONDITIONS]
+    if bad:
+        raise ValueError(f"conditions must be drawn from {RL_CONDITIONS}, currently {bad}")
+    if int(lanes) != lanes or lanes < 1:
+        raise ValueError(f"lanes must be an integer >= 1, currently {lanes!r}")
+    arm_of = {c: arm_name(c, learner, residual) for c in conditions}
+    base = Path(out_root) / Path(scenario).stem
+    todo = [(c, s) for s in seeds for c in conditions if not (base / arm_of[c] / f"seed_{s}" / "study.json").is_file()]
+    running: list = []
+    done: list = []
+
+    def reap(block: bool) -> None:
+        for item in list(running):
+            proc, c, s, log = item
+            if block or proc.poll() is not None:
+                rc = proc.wait()
+                log.close()
+                running.remove(item)
+                done.append((c, s, rc))
+                print(f"coop-aerial study grid: {arm_of[c]} seed {s} {'done' if rc == 0 else f'FAILED (exit {rc})'}",
+                      flush=True)
+
+    for c, s in todo:
+        while len(running) >= lanes:
+            time.sleep(2.0)
+            reap(False)
+        folder = base / arm_of[c] / f"seed_{s}"
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        log = open(folder.with_suffix(".log"), "w")
+        argv = [sys.executable, "-m", "agents.study", "run", "--condition", c, "--seed", str(s), "--team-steps",
+                str(team_steps), "--scenario", scenario, "--learner", learner, "--out", str(out_root),
+                *(["--from-scratch"] if not residual else []), *run_args]
+        print(f"coop-aerial study grid: {arm_of[c]} seed {s} started", flush=True)
+        running.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT), c, s, log))
+    while running:
+        time.sleep(2.0)
+        reap(False)
+    failed = [(c, s, rc) for c, s, rc in done if rc != 0]
+    if failed:
+        raise RuntimeError("study runs failed: " + "; ".join(
+            f"{arm_of[c]} seed {s} (exit {rc}, log {base / arm_of[c] / f'seed_{s}.log'})" for c, s, rc in failed))
+    if fault:
+        evaluate_fault(out_root, scenario, fault_episodes)
     return done
 
 
@@ -521,6 +592,18 @@ def main(argv=None) -> int:
                    help="ippo: shared-parameter PPO; mappo: the same with a centralised critic on state()")
     r.add_argument("--from-scratch", action="store_true", help="no residual: the policy's action is the env's")
     r.add_argument("--out", required=True)
+    g = sub.add_parser("grid", help="every (seed, condition) run not done yet, in parallel lanes, then the fault")
+    g.add_argument("--conditions", default=",".join(RL_CONDITIONS), help="comma-separated (default: all three)")
+    g.add_argument("--seeds", default="0-4", help="training seeds, '0-4' or '0,2,5' (default 0-4)")
+    g.add_argument("--team-steps", type=int, default=300_000)
+    g.add_argument("--scenario", default="two_bar")
+    g.add_argument("--lanes", type=int, default=1, help="runs at once (worker processes; one core each)")
+    g.add_argument("--learner", choices=LEARNERS, default="ippo")
+    g.add_argument("--from-scratch", action="store_true")
+    g.add_argument("--n-curve", type=int, default=4)
+    g.add_argument("--eval-episodes", type=int, default=8)
+    g.add_argument("--no-fault", dest="fault", action="store_false", help="skip the fault evaluation")
+    g.add_argument("--out", required=True)
     b = sub.add_parser("baseline", help="the zero residual on the evaluation seeds")
     b.add_argument("--scenario", default="two_bar")
     b.add_argument("--eval-episodes", type=int, default=8)
@@ -541,6 +624,12 @@ def main(argv=None) -> int:
     if a.cmd == "run":
         print(run(a.condition, a.seed, a.team_steps, a.out, a.scenario, a.n_teams, a.n_steps, a.batch_size,
                   a.n_curve, a.eval_episodes, a.learner, not a.from_scratch))
+    elif a.cmd == "grid":
+        conds = [c.strip() for c in a.conditions.split(",") if c.strip()]
+        if not Path(a.out, Path(a.scenario).stem, "baseline.json").is_file():
+            print(baseline_reference(a.scenario, a.eval_episodes, a.out))
+        grid(conds, parse_seeds(a.seeds), a.team_steps, a.out, a.lanes, a.scenario, a.learner, not a.from_scratch,
+             ["--n-curve", str(a.n_curve), "--eval-episodes", str(a.eval_episodes)], a.fault, a.eval_episodes)
     elif a.cmd == "baseline":
         print(baseline_reference(a.scenario, a.eval_episodes, a.out))
     elif a.cmd == "fault":

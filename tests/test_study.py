@@ -115,3 +115,27 @@ def test_a_mappo_run_from_scratch_is_its_own_arm(tmp_path):
     assert rows[:2] == ["| plain", "| plain_mappo_scratch"]
     with pytest.raises(ValueError, match="learner must be one of"):
         study.arm_name("plain", "qmix")
+
+
+def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path, capsys):
+    """`study grid`: the missing (seed, condition) runs in two worker processes, then the fault;
+    a second call starts nothing (every run has its study.json); a failing run is named with its log."""
+    small = ["--n-teams", "2", "--n-steps", "64", "--batch-size", "128", "--n-curve", "1", "--eval-episodes", "1"]
+    done = study.grid(["plain", "estimates"], [0], 256, tmp_path / "runs", lanes=2, scenario=SHORT, run_args=small,
+                      fault_episodes=1)
+    assert sorted((c, s, rc) for c, s, rc in done) == [("estimates", 0, 0), ("plain", 0, 0)]
+    for c in ("plain", "estimates"):
+        folder = tmp_path / "runs" / "short_hover" / c / "seed_0"
+        assert (folder / "study.json").is_file() and (folder / "study_fault.json").is_file()
+        assert (folder.parent / "seed_0.log").stat().st_size > 0
+    assert study.grid(["plain", "estimates"], [0], 256, tmp_path / "runs", lanes=2, scenario=SHORT,
+                      run_args=small, fault_episodes=1) == []
+    with pytest.raises(RuntimeError, match=r"plain seed 1 \(exit .*seed_1.log"):
+        study.grid(["plain"], [1], 256, tmp_path / "runs", scenario=SHORT, run_args=small + ["--n-teams", "0"],
+                   fault=False)
+    assert study.parse_seeds("0-2,7") == [0, 1, 2, 7]
+    for bad in ("", "a-b", "1,1", "-1"):
+        with pytest.raises(ValueError, match="seeds"):
+            study.parse_seeds(bad)
+    with pytest.raises(ValueError, match="conditions"):
+        study.grid(["teacher_student"], [0], 256, tmp_path / "runs")
