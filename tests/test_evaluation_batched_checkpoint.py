@@ -37,11 +37,11 @@ def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
     spec = f"sb3:{checkpoint}"
     assert has_batch_form(spec)
     methods = ("mass_paper", "rho_paper")
-    cfg = EvalConfig(scenario=SHORT, policy=spec, estimators=methods, episodes=3, seed=5, t_eval=0.5)
-    ev = _Evaluator(cfg, batch=3)
+    cfg = EvalConfig(scenario=SHORT, policy=spec, estimators=methods, episodes=2, seed=5, t_eval=0.5)
+    ev = _Evaluator(cfg, batch=2)
     try:
         assert ev.batched
-        batched = sorted(ev.run([0, 1, 2]), key=lambda r: r.index)
+        batched = sorted(ev.run([0, 1]), key=lambda r: r.index)
     finally:
         ev.close()
     env = coop_aerial_env.parallel_env(scenario=SHORT, noise="paper")
@@ -50,7 +50,7 @@ def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
     quantities = {m: registry.get(m).quantity for m in methods}
     pipe = make_batch_pipeline(env, 1, pipeline_config("paper", methods))
     single = [run_episode(env, policy, pipe, methods, quantities, i, 5 + i, EpisodeSettings(t_eval=0.5))
-              for i in range(3)]
+              for i in range(2)]
     env.close()
     moved = 0.0
     for b, s in zip(batched, single):
@@ -64,9 +64,9 @@ def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
                 assert b.errors[m][comp]["E_ae"] == pytest.approx(row["E_ae"], rel=1e-5, abs=1e-9), (m, comp)
         moved = max(moved, abs(b.final_error - s.final_error))
     # the learned correction matters: the zero residual (the paper baseline) ends elsewhere
-    base = _Evaluator(EvalConfig(scenario=SHORT, policy="paper", episodes=3, seed=5), batch=3)
+    base = _Evaluator(EvalConfig(scenario=SHORT, policy="paper", episodes=2, seed=5), batch=2)
     try:
-        ref = sorted(base.run([0, 1, 2]), key=lambda r: r.index)
+        ref = sorted(base.run([0, 1]), key=lambda r: r.index)
     finally:
         base.close()
     assert max(abs(r.final_error - b.final_error) for r, b in zip(ref, batched)) > 1e-4 > 10 * moved

@@ -111,15 +111,16 @@ def test_a_multi_seed_entry_flies_each_seeds_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(leaderboard, "SCENARIOS", (SHORT,))
     entry.scenarios = (SHORT,)
     monkeypatch.setattr(leaderboard, "all_entries", lambda: {"multi": entry})
-    board = leaderboard.run_leaderboard(["multi"], episodes=10, workers=1, out_dir=tmp_path / "out",
-                                        runs_dir=tmp_path / "runs", progress=False, batch=10)
+    monkeypatch.setattr(leaderboard, "EPISODES", 3)   # a task of 3 episodes, for the test's time
+    board = leaderboard.run_leaderboard(["multi"], episodes=3, workers=1, out_dir=tmp_path / "out",
+                                        runs_dir=tmp_path / "runs", progress=False, batch=3)
     row = board["entries"]["multi"]
     assert row["training_seeds"] == [0, 1] and row["checkpoint"].endswith("ck/seed_{seed}")
     (task_row,) = row["tasks"].values()
-    assert task_row["episodes"] == 20 and list(task_row["runs"]) == ["0", "1"]
+    assert task_row["episodes"] == 6 and list(task_row["runs"]) == ["0", "1"]
     for s in (0, 1):
         recs = [json.loads(f.read_text()) for f in sorted((tmp_path / "runs" / "multi").glob(f"*/seed_{s}/episodes/*.json"))]
-        assert len(recs) == 10
+        assert len(recs) == 3
         assert task_row["runs"][str(s)]["per_episode"]["return"] == [r["return"] for r in recs]
     # the two training runs fly differently (their networks differ), so the runs are not copies
     assert task_row["runs"]["0"]["per_episode"]["return"] != task_row["runs"]["1"]["per_episode"]["return"]

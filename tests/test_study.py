@@ -93,46 +93,39 @@ def test_distill_a_tiny_teacher(tmp_path):
     assert "| teacher_student | 1 (0) |" in md and "| privileged | 1 (0) |" in md
 
 
-def test_a_mappo_run_from_scratch_is_its_own_arm(tmp_path):
-    """`--learner mappo --from-scratch`: the run trains PPO with the centralised critic on the env's
-    own actions (no residual), is written under its arm's folder, evaluated with the team state in
-    its slots, and tabled by the report beside the default arm."""
+def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path):
+    """`study grid` of an arm (MAPPO from scratch): the missing (seed, condition) runs in two worker
+    processes, each PPO with the centralised critic on the env's own actions in its arm's folder,
+    evaluated with the team state in its slots, then the fault; a second call starts nothing (every
+    run has its study.json); a failing run is named with its log; the report tables the arm."""
     from baselines.evaluation.policies import load_sb3_model
 
-    out = study.run("plain", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64, batch_size=128,
-                    n_curve=1, eval_episodes=1, learner="mappo", residual=False)
-    assert out.parent.name == "plain_mappo_scratch" == study.arm_name("plain", "mappo", False)
-    r = json.loads((out / "study.json").read_text())
-    assert (r["arm"], r["learner"], r["residual"]) == ("plain_mappo_scratch", "mappo", False)
-    meta = json.loads((out / "coop_aerial.json").read_text())
-    assert meta["central_critic"] is True and meta["env"]["residual"] is False
-    assert type(load_sb3_model(str(out / "model.zip")).policy).__name__ == "CentralCriticPolicy"
-    assert len(r["curve"][-1]["episodes"]) == 1 and np.isfinite(r["curve"][-1]["episodes"][0]["return"])
-    study.run("plain", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64, batch_size=128,
-              n_curve=1, eval_episodes=1)
-    md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
-    rows = [line.split(" | ")[0] for line in md.splitlines() if line.startswith("| plain")]
-    assert rows[:2] == ["| plain", "| plain_mappo_scratch"]
-    with pytest.raises(ValueError, match="learner must be one of"):
-        study.arm_name("plain", "qmix")
-
-
-def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path, capsys):
-    """`study grid`: the missing (seed, condition) runs in two worker processes, then the fault;
-    a second call starts nothing (every run has its study.json); a failing run is named with its log."""
     small = ["--n-teams", "2", "--n-steps", "64", "--batch-size", "128", "--n-curve", "1", "--eval-episodes", "1"]
-    done = study.grid(["plain", "estimates"], [0], 256, tmp_path / "runs", lanes=2, scenario=SHORT, run_args=small,
-                      fault_episodes=1)
+    kw = dict(lanes=2, scenario=SHORT, run_args=small, fault_episodes=1, learner="mappo", residual=False)
+    done = study.grid(["plain", "estimates"], [0], 128, tmp_path / "runs", **kw)
     assert sorted((c, s, rc) for c, s, rc in done) == [("estimates", 0, 0), ("plain", 0, 0)]
     for c in ("plain", "estimates"):
-        folder = tmp_path / "runs" / "short_hover" / c / "seed_0"
-        assert (folder / "study.json").is_file() and (folder / "study_fault.json").is_file()
+        folder = tmp_path / "runs" / "short_hover" / f"{c}_mappo_scratch" / "seed_0"
+        assert folder.parent.name == study.arm_name(c, "mappo", False)
+        r = json.loads((folder / "study.json").read_text())
+        assert (r["arm"], r["learner"], r["residual"]) == (f"{c}_mappo_scratch", "mappo", False)
+        meta = json.loads((folder / "coop_aerial.json").read_text())
+        assert meta["central_critic"] is True and meta["env"]["residual"] is False
+        assert type(load_sb3_model(str(folder / "model.zip")).policy).__name__ == "CentralCriticPolicy"
+        assert np.isfinite(r["curve"][-1]["episodes"][0]["return"]) and (folder / "study_fault.json").is_file()
         assert (folder.parent / "seed_0.log").stat().st_size > 0
-    assert study.grid(["plain", "estimates"], [0], 256, tmp_path / "runs", lanes=2, scenario=SHORT,
-                      run_args=small, fault_episodes=1) == []
-    with pytest.raises(RuntimeError, match=r"plain seed 1 \(exit .*seed_1.log"):
-        study.grid(["plain"], [1], 256, tmp_path / "runs", scenario=SHORT, run_args=small + ["--n-teams", "0"],
-                   fault=False)
+    assert study.grid(["plain", "estimates"], [0], 128, tmp_path / "runs", **kw) == []
+    with pytest.raises(RuntimeError, match=r"plain_mappo_scratch seed 1 \(exit .*seed_1.log"):
+        study.grid(["plain"], [1], 128, tmp_path / "runs", scenario=SHORT, learner="mappo", residual=False,
+                   run_args=["--n-teams", "none"], fault=False)
+    md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
+    assert "| plain_mappo_scratch | 1 (0) | 128 |" in md and "| estimates_mappo_scratch | 1 (0) | 128 |" in md
+    # the report's order: by condition, the residual arms before the from-scratch ones, IPPO first
+    arms = ["privileged", "plain_mappo_scratch", "estimates_mappo", "plain_scratch", "plain", "plain_mappo"]
+    assert sorted(arms, key=study._arm_order) == ["plain", "plain_mappo", "plain_scratch", "plain_mappo_scratch",
+                                                  "estimates_mappo", "privileged"]
+    with pytest.raises(ValueError, match="learner must be one of"):
+        study.arm_name("plain", "qmix")
     assert study.parse_seeds("0-2,7") == [0, 1, 2, 7]
     for bad in ("", "a-b", "1,1", "-1"):
         with pytest.raises(ValueError, match="seeds"):
