@@ -123,7 +123,9 @@ def test_page_is_self_contained_and_its_figures_are_copied(board, site):
     assert "learning_curves.png" in names                                   # learned entries are on the board
     assert {"table2_two_bar_estimates_mass.png", "observer_study.png"} <= names   # estimating entries too
     for n, e in board["entries"].items():
-        if e.get("training_seeds"):
+        if len(e.get("training_seeds") or ()) > 1:                          # a study's runs: its figure
+            assert all(f"learning_study_{sc}.png" in names for sc in e["scenarios"]), n
+        elif e.get("training_seeds"):                                        # one checkpoint: its eval.csv
             assert f"curve_{n}.svg" in names, n
     copied = (site.parent / "figures/learning_curves.png").read_bytes()
     assert copied == (REPO / "docs/learning_curves.png").read_bytes()
@@ -157,40 +159,55 @@ def test_marl_eval_export_follows_its_raw_data_format(board, tmp_path):
     assert cli_main(["leaderboard", "--marl-eval", str(out), "--board", str(BOARD)]) == 0
     data = json.loads(out.read_text())
     scenarios = list(dict.fromkeys(t.split("/")[0] for t in board["task_set"]["tasks"]))
-    assert list(data) == [f"coop_aerial_{sc}" for sc in scenarios]          # one environment a scenario
-    tasks = {task: algos for env in data.values() for task, algos in env.items()}
-    assert list(tasks) == [leaderboard.marl_eval_task(t) for t in board["task_set"]["tasks"]]
+    # one environment a scenario, and one more for the entries of R > 1 training seeds (R runs each)
+    multi = {len(e["training_seeds"]) for e in board["entries"].values() if len(e.get("training_seeds") or ()) > 1}
+    assert set(data) == {f"coop_aerial_{sc}" for sc in scenarios} | {f"coop_aerial_two_bar_{r}runs" for r in multi}
     assert "two_bar_noise_paper" in data["coop_aerial_two_bar"]
-    metric_sets, run_counts, step_counts = set(), set(), set()
-    for task, algos in tasks.items():
-        assert task == task.lower()
-        src = board["task_set"]["tasks"][list(tasks).index(task)]
-        assert list(algos) == [n for n, e in board["entries"].items() if src in e["tasks"]]
-        for algo, runs in algos.items():
-            e = board["entries"][algo]
-            assert list(runs) == ["run_0"], algo                   # one evaluation of one checkpoint
-            run_counts.add(len(runs))
-            for steps in runs.values():
-                assert list(steps)[-1] == "absolute_metrics"             # marl-eval reads the last step as it
-                step_counts.add(len(steps))
-                for step, metrics in steps.items():
-                    if step != "absolute_metrics":
-                        assert step.startswith("step_") and isinstance(metrics["step_count"], int)
-                        assert metrics["step_count"] == (e.get("training_timesteps") or 0)
-                    values = {k: v for k, v in metrics.items() if k != "step_count"}
-                    metric_sets.add(tuple(sorted(values)))
-                    assert all(isinstance(v, list) and v and all(isinstance(x, float) for x in v)
-                               for v in values.values()), (task, algo, step)
-                row = e["tasks"][src]
-                am = steps["absolute_metrics"]
-                assert am["success_rate"] == [row["success_rate"]] and am["crash_rate"] == [row["crash_rate"]]
-                per = row.get("per_episode")                              # the rows written since they are kept
-                assert am["return"] == (per["return"] if per else [row["return"]["mean"]])
-                assert am["tracking_rmse"] == ([v for v in per["tracking_rmse"] if v is not None] if per
-                                               else [row["tracking_rmse"]["mean"]])
-    # what marl-eval's DiagnoseData checks: the same metrics, runs and steps everywhere
+    metric_sets, step_counts = set(), set()
+    for env, tasks in data.items():
+        run_counts = set()
+        for task, algos in tasks.items():
+            assert task == task.lower()
+            src = next(t for t in board["task_set"]["tasks"] if leaderboard.marl_eval_task(t) == task)
+            for algo, runs in algos.items():
+                e = board["entries"][algo]
+                assert src in e["tasks"]
+                seeds = e.get("training_seeds") or [0]
+                assert list(runs) == [f"run_{k}" for k in range(len(seeds) if len(seeds) > 1 else 1)], algo
+                run_counts.add(len(runs))
+                _check_runs(runs, e, src, metric_sets, step_counts)
+        assert len(run_counts) == 1, env                        # marl-eval: the same runs in an environment
+    every = {(n, t) for n, e in board["entries"].items() for t in e["tasks"]}
+    exported = {(a, src) for env in data.values() for task, algos in env.items() for a in algos
+                for src in board["task_set"]["tasks"] if leaderboard.marl_eval_task(src) == task}
+    assert exported == every
+    # what marl-eval's DiagnoseData checks: the same metrics and steps everywhere
     assert metric_sets == {tuple(sorted(leaderboard.MARL_EVAL_METRICS))}
-    assert len(run_counts) == 1 and len(step_counts) == 1
+    assert len(step_counts) == 1
+
+
+def _check_runs(runs, e, src, metric_sets, step_counts):
+    """One exported entry's runs of task `src` against its leaderboard row (a multi-seed entry's run k:
+    its k-th training seed's own row)."""
+    row = e["tasks"][src]
+    for k, steps in enumerate(runs.values()):
+        rr = list(row["runs"].values())[k] if row.get("runs") else row
+        assert list(steps)[-1] == "absolute_metrics"             # marl-eval reads the last step as it
+        step_counts.add(len(steps))
+        for step, metrics in steps.items():
+            if step != "absolute_metrics":
+                assert step.startswith("step_") and isinstance(metrics["step_count"], int)
+                assert metrics["step_count"] == (e.get("training_timesteps") or 0)
+            values = {key: v for key, v in metrics.items() if key != "step_count"}
+            metric_sets.add(tuple(sorted(values)))
+            assert all(isinstance(v, list) and v and all(isinstance(x, float) for x in v)
+                       for v in values.values()), (src, step)
+        am = steps["absolute_metrics"]
+        assert am["success_rate"] == [rr["success_rate"]] and am["crash_rate"] == [rr["crash_rate"]]
+        per = rr.get("per_episode")                               # the rows written since they are kept
+        assert am["return"] == (per["return"] if per else [rr["return"]["mean"]])
+        assert am["tracking_rmse"] == ([v for v in per["tracking_rmse"] if v is not None] if per
+                                       else [rr["tracking_rmse"]["mean"]])
 
 
 def test_marl_eval_export_reads_in_marl_eval(board):
@@ -211,12 +228,14 @@ def test_marl_eval_export_reads_in_marl_eval(board):
         proc = dpu.data_process_pipeline(raw_data=json.loads(json.dumps(raw)), metrics_to_normalize=["return"])
         by_metric, _ = dpu.create_matrices_for_rliable(data_dictionary=proc, environment_name=env,
                                                        metrics_to_normalize=["return"])
-        tasks = [t for t in board["task_set"]["tasks"] if f"coop_aerial_{t.split('/')[0]}" == env]
+        tasks = [t for t in board["task_set"]["tasks"] if leaderboard.marl_eval_task(t) in raw[env]]
         success = by_metric["mean_success_rate"]
-        assert set(success) == {n for n, e in board["entries"].items() if tasks[0] in e["tasks"]}
+        assert set(success) == set(raw[env][leaderboard.marl_eval_task(tasks[0])])
         for n, m in success.items():
-            assert m.shape == (1, len(tasks))
-            assert m[0].tolist() == [board["entries"][n]["tasks"][t]["success_rate"] for t in tasks], n
+            row = {t: board["entries"][n]["tasks"][t] for t in tasks}
+            runs = [list(r["runs"].values()) if r.get("runs") else [r] for r in row.values()]
+            assert m.shape == (len(runs[0]), len(tasks))                   # runs x tasks
+            assert m.T.tolist() == [[rr["success_rate"] for rr in per_task] for per_task in runs], n
 
 
 def test_marl_eval_export_lists_the_episodes_where_the_row_has_them(board):

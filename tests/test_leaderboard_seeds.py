@@ -86,7 +86,7 @@ def test_marl_eval_export_gives_each_training_seed_its_run():
                                    "tasks": {task: leaderboard._pooled_row(rows, {0: 0, 4: 4})}},
                          "scripted": {"tasks": {task: _row([2.0, 2.5], [True, True])}}}}
     data, notes = leaderboard.marl_eval_export(board)
-    runs = data["coop_aerial_two_bar"][leaderboard.marl_eval_task(task)]["multi"]
+    runs = data["coop_aerial_two_bar_2runs"][leaderboard.marl_eval_task(task)]["multi"]
     assert list(runs) == ["run_0", "run_1"]
     assert runs["run_1"]["absolute_metrics"]["return"] == [3.0, 5.0]
     assert runs["run_1"]["absolute_metrics"]["success_rate"] == [0.5] and runs["run_1"]["step_0"]["step_count"] == 100

@@ -610,7 +610,9 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
     One marl-eval environment per scenario, `<env_name>_<scenario>` (e.g. `coop_aerial_two_bar`),
     holding that scenario's tasks: marl-eval aggregates an algorithm over every task of an
     environment, and an entry may fly only some scenarios (`scenarios = ["two_bar"]`), so it is
-    complete in the environments of the scenarios it flies.
+    complete in the environments of the scenarios it flies. The entries of R > 1 training seeds
+    (one run each) go to `<env_name>_<scenario>_<R>runs`: marl-eval needs the same runs for every
+    algorithm of an environment, so entries are compared with those of as many runs.
 
     Metrics `MARL_EVAL_METRICS`, the same for every entry (marl-eval requires it): return and
     tracking_rmse [m] list the episodes' values where the row has `per_episode`, else the one mean
@@ -630,11 +632,15 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
     entries, tasks = board["entries"], board["task_set"]["tasks"]
     data, notes = {}, []
 
-    def env_of(task: str) -> str:
-        return f"{env_name}_{task.split('/')[0]}"
+    def n_runs(e: dict) -> int:
+        return max(1, len(e.get("training_seeds") or ())) if any(r.get("runs") for r in e["tasks"].values()) else 1
+
+    def env_of(task: str, e: dict) -> str:
+        n = n_runs(e)
+        return f"{env_name}_{task.split('/')[0]}" + (f"_{n}runs" if n > 1 else "")
 
     for task in tasks:
-        algos = {}
+        algos: dict = {}
         for name, e in entries.items():
             r = e["tasks"].get(task)
             if r is None:
@@ -663,19 +669,20 @@ def marl_eval_export(board: dict, env_name: str = MARL_EVAL_ENV) -> tuple[dict, 
                 count = steps[k] if isinstance(steps, list) else steps
                 runs[f"run_{k}"] = {"step_0": {"step_count": int(count or 0), **metrics},
                                     "absolute_metrics": {key: list(v) for key, v in metrics.items()}}
-            algos[name] = runs
-        data.setdefault(env_of(task), {})[marl_eval_task(task)] = algos
+            algos.setdefault(env_of(task, e), {})[name] = runs
+        for env, by_name in algos.items():
+            data.setdefault(env, {})[marl_eval_task(task)] = by_name
     for name, e in entries.items():
-        flown = {env_of(t) for t in e["tasks"]}
-        missing = [t for t in tasks if t not in e["tasks"] and env_of(t) in flown]
+        flown = {env_of(t, e) for t in e["tasks"]}
+        missing = [t for t in tasks if t not in e["tasks"] and env_of(t, e) in flown]
         if missing:
             notes.append(f"entry {name!r} has no row for {', '.join(missing)}: marl-eval's aggregation "
                          "needs every algorithm on every task of an environment")
     counts = {name: len(algo) for env in data.values() for t in env.values() for name, algo in t.items()}
     if len(set(counts.values())) > 1:
         notes.append("the entries have different numbers of runs (" + ", ".join(f"{n}: {c}" for n, c in counts.items())
-                     + "): marl-eval's create_matrices_for_rliable reads every algorithm under the first one's "
-                     "run names - compare entries with the same number of training seeds")
+                     + "): each number of runs has its own environments (<env>_<scenario>_<R>runs), since "
+                     "marl-eval compares only algorithms of the same runs")
     if not any(r.get("per_episode") for e in entries.values() for r in e["tasks"].values()):
         notes.append("no row has per-episode values (a leaderboard.json written before they were kept): "
                      "return and tracking_rmse are one mean per run")
