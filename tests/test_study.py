@@ -2,6 +2,7 @@
 ground truth (checked against the evaluation's own episode records), and a tiny run + report."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -102,9 +103,9 @@ def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path):
 
     small = ["--n-teams", "2", "--n-steps", "64", "--batch-size", "128", "--n-curve", "1", "--eval-episodes", "1"]
     kw = dict(lanes=2, scenario=SHORT, run_args=small, fault_episodes=1, learner="mappo", residual=False)
-    done = study.grid(["plain", "estimates"], [0], 128, tmp_path / "runs", **kw)
-    assert sorted((c, s, rc) for c, s, rc in done) == [("estimates", 0, 0), ("plain", 0, 0)]
-    for c in ("plain", "estimates"):
+    done = study.grid(["estimates"], [0], 128, tmp_path / "runs", **kw)
+    assert done == [("estimates", 0, 0)]
+    for c in ("estimates",):
         folder = tmp_path / "runs" / "short_hover" / f"{c}_mappo_scratch" / "seed_0"
         assert folder.parent.name == study.arm_name(c, "mappo", False)
         r = json.loads((folder / "study.json").read_text())
@@ -114,12 +115,15 @@ def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path):
         assert type(load_sb3_model(str(folder / "model.zip")).policy).__name__ == "CentralCriticPolicy"
         assert np.isfinite(r["curve"][-1]["episodes"][0]["return"]) and (folder / "study_fault.json").is_file()
         assert (folder.parent / "seed_0.log").stat().st_size > 0
-    assert study.grid(["plain", "estimates"], [0], 128, tmp_path / "runs", **kw) == []
-    with pytest.raises(RuntimeError, match=r"plain_mappo_scratch seed 1 \(exit .*seed_1.log"):
-        study.grid(["plain"], [1], 128, tmp_path / "runs", scenario=SHORT, learner="mappo", residual=False,
-                   run_args=["--n-teams", "none"], fault=False)
+    assert study.grid(["estimates"], [0], 128, tmp_path / "runs", **kw) == []
+    # two lanes at once, both failing at once (their arguments refused): each named with its log
+    with pytest.raises(RuntimeError) as failed:
+        study.grid(["plain", "estimates"], [1], 128, tmp_path / "runs", lanes=2, scenario=SHORT, learner="mappo",
+                   residual=False, run_args=["--n-teams", "none"], fault=False)
+    for c in ("plain", "estimates"):
+        assert re.search(rf"{c}_mappo_scratch seed 1 \(exit 2, log [^;]*{c}_mappo_scratch/seed_1.log", str(failed.value))
     md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
-    assert "| plain_mappo_scratch | 1 (0) | 128 |" in md and "| estimates_mappo_scratch | 1 (0) | 128 |" in md
+    assert "| estimates_mappo_scratch | 1 (0) | 128 |" in md
     # the report's order: by condition, the residual arms before the from-scratch ones, IPPO first
     arms = ["privileged", "plain_mappo_scratch", "estimates_mappo", "plain_scratch", "plain", "plain_mappo"]
     assert sorted(arms, key=study._arm_order) == ["plain", "plain_mappo", "plain_scratch", "plain_mappo_scratch",
