@@ -290,10 +290,10 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
     running: list = []
     done: list = []
 
-    def reap(block: bool) -> None:
+    def reap() -> None:
         for item in list(running):
             proc, c, s, log = item
-            if block or proc.poll() is not None:
+            if proc.poll() is not None:
                 rc = proc.wait()
                 log.close()
                 running.remove(item)
@@ -304,7 +304,7 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
     for c, s in todo:
         while len(running) >= lanes:
             time.sleep(2.0)
-            reap(False)
+            reap()
         folder = base / arm_of[c] / f"seed_{s}"
         folder.parent.mkdir(parents=True, exist_ok=True)
         log = open(folder.with_suffix(".log"), "w")
@@ -315,7 +315,7 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
         running.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT), c, s, log))
     while running:
         time.sleep(2.0)
-        reap(False)
+        reap()
     failed = [(c, s, rc) for c, s, rc in done if rc != 0]
     if failed:
         raise RuntimeError("study runs failed: " + "; ".join(

@@ -64,7 +64,7 @@ def _row(returns, success):
 def test_pooled_row_keeps_the_spread_between_training_runs():
     rows = {0: _row([10.0, 10.5, 11.0, 10.2], [True] * 4), 1: _row([20.0, 19.5, 21.0, 20.2], [True, False, True, True]),
             2: _row([15.0, 15.5, 14.0, 15.2], [True] * 4)}
-    row = leaderboard._pooled_row(rows, {0: 0, 1: 1, 2: 2})
+    row = leaderboard._pooled_row(rows)
     assert row["episodes"] == 12 and row["success_rate"] == pytest.approx(11 / 12)
     pooled = [v for r in rows.values() for v in r["per_episode"]["return"]]
     assert row["return"]["iqm"] == pytest.approx(leaderboard.metrics.iqm(pooled))
@@ -83,7 +83,7 @@ def test_marl_eval_export_gives_each_training_seed_its_run():
     task = leaderboard.task_id("two_bar", "none")
     board = {"task_set": {"tasks": [task]},
              "entries": {"multi": {"training_seeds": [0, 4], "training_timesteps": 100,
-                                   "tasks": {task: leaderboard._pooled_row(rows, {0: 0, 4: 4})}},
+                                   "tasks": {task: leaderboard._pooled_row(rows)}},
                          "scripted": {"tasks": {task: _row([2.0, 2.5], [True, True])}}}}
     data, notes = leaderboard.marl_eval_export(board)
     runs = data["coop_aerial_two_bar_2runs"][leaderboard.marl_eval_task(task)]["multi"]
@@ -94,10 +94,10 @@ def test_marl_eval_export_gives_each_training_seed_its_run():
     assert any("different numbers of runs" in n for n in notes)
 
 
-@pytest.mark.skipif(not pytest.importorskip("stable_baselines3"), reason="stable-baselines3")
 def test_a_multi_seed_entry_flies_each_seeds_checkpoint(tmp_path, monkeypatch):
     """Two tiny checkpoints (training seeds 0 and 1) entered as one entry on a one-task set: each
     flies the task's episodes (batched) into its own folder; the row pools them."""
+    pytest.importorskip("stable_baselines3")
     from agents.train import train_main
 
     for s in (0, 1):
@@ -131,7 +131,7 @@ def test_the_page_shows_the_study_curves_for_a_multi_seed_entry():
     from baselines.evaluation.leaderboard_html import _figures
 
     task = leaderboard.task_id("two_bar", "none")
-    row = leaderboard._pooled_row({0: _row([1.0, 2.0], [True, True]), 1: _row([3.0, 4.0], [True, True])}, {0: 0, 1: 1})
+    row = leaderboard._pooled_row({0: _row([1.0, 2.0], [True, True]), 1: _row([3.0, 4.0], [True, True])})
     board = {"task_set": {"tasks": [task]},
              "entries": {"multi": {"training_seeds": [0, 1], "scenarios": ["two_bar"], "checkpoint": "nowhere/seed_{seed}",
                                    "tasks": {task: row}}}}

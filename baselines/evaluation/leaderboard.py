@@ -228,7 +228,7 @@ def _task_row(res: dict, records=None) -> dict:
     return row
 
 
-def _pooled_row(rows: dict, seed_of_run: dict) -> dict:
+def _pooled_row(rows: dict) -> dict:
     """One task row of a multi-seed entry from its runs' rows ({training seed: `_task_row` with
     per_episode}): rates and means over the pooled episodes, the return's IQM over them with a 95 %
     interval from resampling the runs (each with its episodes), each run's row under `runs`."""
@@ -262,7 +262,7 @@ def _pooled_row(rows: dict, seed_of_run: dict) -> dict:
             "estimators": est, "wall_time_s": sum(rows[s].get("wall_time_s") or 0.0 for s in seeds),
             "episodes": total,
             "per_episode": {**{k: [v for s in seeds for v in per[s][k]] for k in per[seeds[0]]},
-                            "training_seed": [seed_of_run[s] for s in seeds for _ in per[s]["seed"]]},
+                            "training_seed": [s for s in seeds for _ in per[s]["seed"]]},
             "runs": {str(s): rows[s] for s in seeds}}
 
 
@@ -465,7 +465,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
                 row["privileged"] = row["privileged"] or res["privileged"]
                 rows[seed] = _task_row(res, load_episodes(run, episodes, SEED))
             row["tasks"][task_id(scen, noise)] = rows[None] if e.training_seeds is None else \
-                _pooled_row(rows, {s: s for s in rows})
+                _pooled_row(rows)
         # the episodes' own wall times (so that a resumed entry reports its whole cost)
         row["wall_time_s"] = sum(t["wall_time_s"] or 0.0 for t in row["tasks"].values())
         row["invocation_wall_time_s"] = time.perf_counter() - t_entry
