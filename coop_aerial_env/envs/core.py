@@ -103,16 +103,18 @@ class TransportCore:
             team's), if any.
         start_perturbation: (position m, yaw rad) half-widths of each episode's rigid displacement of
             the whole team from the scenario's start (`check_start_perturbation`); (0, 0): none.
+        visuals: build the bodies' visual shapes (the envs pass `render_mode is not None`: without a
+            renderer the team loads without them, the same physics; `sim/client.py`).
     """
 
     def __init__(self, scenarios: list[Scenario], action_mode: str = "thrust", noise="paper", frames: str = "local",
                  frame_ranges: FrameRanges | None = None, physics_hz: float = 240.0, control_hz: float = 120.0,
                  grasp: str = "tree", max_cycles: int | None = None, teams_per_client: int = 16, gui: bool = False,
                  layout: str = "transport", pad_to: int | None = None, disturbances=None, faults=None,
-                 start_perturbation=(0.0, 0.0)):
+                 start_perturbation=(0.0, 0.0), visuals: bool = True):
         self.start_perturbation = check_start_perturbation(start_perturbation)
         self.batch = TeamBatch(scenarios, grasp=grasp, physics_hz=physics_hz, control_hz=control_hz,
-                               teams_per_client=teams_per_client, gui=gui, pad_to=pad_to)
+                               teams_per_client=teams_per_client, gui=gui, pad_to=pad_to, visuals=visuals)
         b = self.batch
         self.vehicle = b.vehicle
         self.model = RobotModel(self.vehicle.urdf_path)

@@ -166,7 +166,7 @@ class CoopAerialParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz,
                                   grasp=grasp, max_cycles=max_cycles, teams_per_client=1,
                                   gui=(render_mode == "human"), disturbances=disturbances, faults=faults,
-                                  start_perturbation=start_perturbation)
+                                  start_perturbation=start_perturbation, visuals=render_mode is not None)
         self._core.batch.record_grasp_wrench(infos == "full")
         self.noise, self.frame_ranges = self._core.noise, self._core.frame_ranges
         self.world = self._core.batch.worlds[0]

@@ -157,7 +157,7 @@ class CoopAerialVectorEnv:
                                   frame_ranges=frame_ranges, physics_hz=physics_hz, control_hz=control_hz, grasp=grasp,
                                   max_cycles=max_cycles, teams_per_client=teams_per_client, layout=layout,
                                   pad_to=pad_to, disturbances=disturbances, faults=faults,
-                                  start_perturbation=start_perturbation)
+                                  start_perturbation=start_perturbation, visuals=render_mode is not None)
         self._closed = False
         self.core.batch.record_grasp_wrench(infos == "full")
         if render_mode is not None:

@@ -145,12 +145,13 @@ class TeamBatch:
         physics_hz, control_hz: as `World`.
         teams_per_client: teams per PyBullet client, 1 to 256.
         gui: team 0's client opens PyBullet's GUI (K = 1 only).
+        visuals: the clients build visual shapes (`PhysicsClient`); False where nothing renders.
         pad_to: M, the agent slots of the state arrays (default: the largest N).
     """
 
     def __init__(self, scenarios: list[Scenario], grasp: str = "tree", physics_hz: float = 240.0,
                  control_hz: float = 120.0, teams_per_client: int = 16, gui: bool = False,
-                 vehicle: VehicleParams | None = None, pad_to: int | None = None):
+                 vehicle: VehicleParams | None = None, pad_to: int | None = None, visuals: bool = True):
         if grasp not in GRASP_MODELS:
             raise ValueError(f"grasp must be one of {GRASP_MODELS}, currently {grasp!r}")
         if (isinstance(teams_per_client, bool) or not isinstance(teams_per_client, numbers.Integral)
@@ -173,7 +174,7 @@ class TeamBatch:
             for k, scenario in enumerate(scenarios):
                 slot = k % self.teams_per_client
                 if slot == 0:
-                    self.clients.append(PhysicsClient(1.0 / self.physics_hz, gui=gui))
+                    self.clients.append(PhysicsClient(1.0 / self.physics_hz, gui=gui, visuals=visuals))
                 self.worlds.append(self._world(scenario, k))
         except Exception:
             self.close()

@@ -66,12 +66,16 @@ class PhysicsClient:
     Args:
         physics_dt: the physics step, s.
         gui: open PyBullet's GUI (one per process) instead of a headless DIRECT client.
+        visuals: build the visual shapes of the bodies loaded into it (the worlds read `visuals`);
+            False for a client nothing renders: a team's URDF then loads ~8x faster (its meshes
+            are not read), its physics is the same (visual shapes take no part in it). The GUI
+            always has them.
 
     `id` is PyBullet's client id (-1 once closed). The client is disconnected by `close()`, or when
     it is garbage-collected or the interpreter exits (a finalizer holding only the id).
     """
 
-    def __init__(self, physics_dt: float, gui: bool = False):
+    def __init__(self, physics_dt: float, gui: bool = False, visuals: bool = True):
         if gui:
             from coop_aerial_env.sim.world import require_display
 
@@ -87,6 +91,7 @@ class PhysicsClient:
                 " in GUI mode (PyBullet allows one GUI connection per process: is another env with "
                 "render_mode='human' open?)" if gui else "") + f": {reason}")
         self.gui, self.physics_dt = gui, float(physics_dt)
+        self.visuals = bool(visuals or gui)
         self.teams = 0  # teams built into this client (`World` counts itself in and out)
         self._finalizer = weakref.finalize(self, _disconnect, self.id)
         self._visual_floors: set[int] = set()
@@ -101,6 +106,12 @@ class PhysicsClient:
         p.setCollisionFilterGroupMask(self.floor, -1, PLANE_GROUP, ROBOT_GROUP, physicsClientId=c)
         if gui:
             p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
+
+    @property
+    def urdf_flags(self) -> int:
+        """PyBullet's loadURDF flags of this client's bodies: the URDF's inertia, and no visual
+        shapes where nothing renders (`visuals`)."""
+        return p.URDF_USE_INERTIA_FROM_FILE | (0 if self.visuals else p.URDF_IGNORE_VISUAL_SHAPES)
 
     def step(self) -> None:
         """One physics step of every team in the client."""

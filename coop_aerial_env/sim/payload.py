@@ -110,12 +110,13 @@ class PayloadBody:
 
 
 def create_payload_multibody(client, body: PayloadBody, position: np.ndarray, rotation: np.ndarray,
-                             rgba=(0.55, 0.35, 0.2, 1.0)) -> int:
+                             rgba=(0.55, 0.35, 0.2, 1.0), visual: bool = True) -> int:
     """Create the payload in a PyBullet client at a payload-frame pose; returns its body id.
 
     Collision and visual shapes are the footprint prism (a box for a two-point bar); the inertial
     frame sits at the COM along the principal axes, with the principal moments set explicitly
-    (PyBullet would otherwise derive an inertia from the collision shape).
+    (PyBullet would otherwise derive an inertia from the collision shape). visual: False, no visual
+    shape (a client nothing renders).
     """
     import pybullet as p
 
@@ -131,7 +132,7 @@ def create_payload_multibody(client, body: PayloadBody, position: np.ndarray, ro
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, collisionFrameOrientation=shape_quat,
                                      physicsClientId=client)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, visualFrameOrientation=shape_quat,
-                                  rgbaColor=rgba, physicsClientId=client)
+                                  rgbaColor=rgba, physicsClientId=client) if visual else -1
     else:
         k = len(poly)
         verts = [[x, y, z] for z in (-half_t, half_t) for x, y in poly]
@@ -143,7 +144,7 @@ def create_payload_multibody(client, body: PayloadBody, position: np.ndarray, ro
             idx += [i, j, k + j, i, k + j, k + i]
         col = p.createCollisionShape(p.GEOM_MESH, vertices=verts, physicsClientId=client)
         vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, rgbaColor=rgba,
-                                  physicsClientId=client)
+                                  physicsClientId=client) if visual else -1
     com_pos, r_inertial = body.inertial_pose_from_payload(position, rotation)
     # PyBullet's basePosition is the link frame's; it places the inertial frame at
     # basePosition + R_base @ baseInertialFramePosition.

@@ -373,9 +373,9 @@ class TreeWorld(World):
     def _build(self) -> None:
         c = self.client
         veh = self.vehicle
-        # the gripper's nominal pose in the base frame, from a throwaway copy of the vehicle
-        probe = p.loadURDF(veh.urdf_path, basePosition=list(self.origin), flags=p.URDF_USE_INERTIA_FROM_FILE,
-                           physicsClientId=c)
+        # the gripper's nominal pose in the base frame, from a throwaway copy of the vehicle (never drawn)
+        probe = p.loadURDF(veh.urdf_path, basePosition=list(self.origin),
+                           flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_IGNORE_VISUAL_SHAPES, physicsClientId=c)
         info = [p.getJointInfo(probe, j, physicsClientId=c) for j in range(p.getNumJoints(probe, physicsClientId=c))]
         self.arm_joint_ids = [next(k for k, f in enumerate(info) if f[1].decode() == n) for n in veh.arm_joints]
         self.gripper_link = next(k for k, f in enumerate(info) if f[12].decode() == veh.gripper_link)
@@ -395,7 +395,7 @@ class TreeWorld(World):
             urdf = Path(tmp) / "team.urdf"
             urdf_text = team_urdf(veh, body, self._initial["yaw"], mesh)
             urdf.write_text(urdf_text)
-            self.team = p.loadURDF(str(urdf), basePosition=list(self.origin), flags=p.URDF_USE_INERTIA_FROM_FILE,
+            self.team = p.loadURDF(str(urdf), basePosition=list(self.origin), flags=self.physics.urdf_flags,
                                    physicsClientId=c)
         self._bodies.append(self.team)
         self.payload = self.team

@@ -142,6 +142,8 @@ class World:
         physics_hz: physics rate, Hz; an integer multiple of `control_hz`.
         control_hz: rate of `step` calls, Hz.
         gui: open the PyBullet GUI instead of a headless (DIRECT) client (own client only).
+        visuals: build visual shapes (own client only; a shared client's `visuals` decides):
+            False where nothing renders (`PhysicsClient`).
         vehicle: vehicle parameters (default: `load_vehicle()`).
         client: the `PhysicsClient` to build into, shared with other teams (`sim/batch.py` steps
             them); None: a client of its own, which `close()` disconnects.
@@ -162,7 +164,7 @@ class World:
 
     def __init__(self, scenario: Scenario, physics_hz: float = 240.0, control_hz: float = 48.0,
                  gui: bool = False, vehicle: VehicleParams | None = None, client: PhysicsClient | None = None,
-                 slot: int = 0):
+                 slot: int = 0, visuals: bool = True):
         for name, rate in (("physics_hz", physics_hz), ("control_hz", control_hz)):
             if not (np.isfinite(rate) and rate > 0):
                 raise ValueError(f"{name} must be > 0, currently {rate}")
@@ -181,7 +183,7 @@ class World:
         self.payload_body = PayloadBody.from_spec(scenario.payload)
         self._owns_client = client is None
         if client is None:
-            client = PhysicsClient(self.physics_dt, gui=gui)
+            client = PhysicsClient(self.physics_dt, gui=gui, visuals=visuals)
         elif client.physics_dt != self.physics_dt:
             raise ValueError(f"the client steps {client.physics_dt} s, this world {self.physics_dt} s")
         self.physics = client
@@ -207,7 +209,7 @@ class World:
         veh = self.vehicle
         self.robots: list[int] = []
         for _ in range(self.n_agents):
-            uid = p.loadURDF(veh.urdf_path, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            uid = p.loadURDF(veh.urdf_path, flags=self.physics.urdf_flags, physicsClientId=c)
             self.robots.append(uid)
             self._bodies.append(uid)
         names = {p.getJointInfo(self.robots[0], j, physicsClientId=c)[12].decode():
@@ -240,7 +242,8 @@ class World:
             raise ValueError("the URDF's gripper frame must have the base's axes at the nominal arm")
         self._initial = self._initial_configuration()
         pos, rot = self._initial["payload"]
-        self.payload = create_payload_multibody(c, self.payload_body, pos + self.origin, rot)
+        self.payload = create_payload_multibody(c, self.payload_body, pos + self.origin, rot,
+                                                visual=self.physics.visuals)
         self._bodies.append(self.payload)
         p.setCollisionFilterGroupMask(self.payload, -1, _ROBOT_GROUP, _PLANE_GROUP, physicsClientId=c)
         self._place_initial()
@@ -551,7 +554,7 @@ def make_world(scenario: Scenario, grasp: str = "tree", **kwargs) -> World:
     """The world of `scenario` with the grasp model `grasp`: "tree" (the default,
     `coop_aerial_env.sim.tree_world.TreeWorld`: the team as one multibody tree, exactly rigid) or
     "constraint" (`World`: one PyBullet fixed constraint per grasp, the SPEC's reference model).
-    `kwargs` go to the world (physics_hz, control_hz, gui, vehicle, client, slot)."""
+    `kwargs` go to the world (physics_hz, control_hz, gui, vehicle, client, slot, visuals)."""
     if grasp == "constraint":
         return World(scenario, **kwargs)
     if grasp == "tree":
