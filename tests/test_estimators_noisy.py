@@ -1,8 +1,8 @@
 """Accuracy under the paper's noise (issue 17 item 4), on the flights of our Table 2.
 
 `coop-aerial table2` (our setting: the improved baseline flying, thrust mode, paper noise, local
-frames, the tree grasp, errors over t >= 10 s) flies two fresh seeds per scenario (100 and 101:
-not among the 30 committed runs, seeds 0-29). Every Table 2 estimator's per-run E_ae must lie
+frames, the tree grasp, errors over t >= 10 s) flies one fresh seed per scenario (100: not among
+the 30 committed runs, seeds 0-29). Every Table 2 estimator's per-run E_ae must lie
 within the spread those 30 runs measured (`docs/table2/<scenario>/results.json`):
 
     E_ae <= mean + 4 std + floor,    floor = 1 mm (rho, COM) or 1 g (mass),
@@ -10,8 +10,8 @@ within the spread those 30 runs measured (`docs/table2/<scenario>/results.json`)
 the floor for the rows whose 30 runs agree to the printed digit (std ~ 0: the known-configuration
 rho_z, eq. 33's o_x on two_bar). The envelope is wide for the paper's rho law (its E_ae is ~0.9 m
 with a std of 0.04 m) and tight for the mass and COM rows (std 0.5-3 g, 0.3-2 mm): a divided-by-N
-eq. 29 (0.25 kg off) or a flipped moment term in the moment-inclusive COM fail it. Both scenarios
-take ~30 s CPU together (batch of 2 per scenario, one process).
+eq. 29 (0.25 kg off) or a flipped moment term in the moment-inclusive COM fail it. One
+seed of two_bar: ~40 s CPU (three_triangle would add as much; its Table 2 runs hold the same rows).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from baselines.evaluation.table2 import main as table2_main
 pytestmark = pytest.mark.slow
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "table2"
-SEED, EPISODES, SIGMAS = 100, 2, 4.0
+SEED, EPISODES, SIGMAS = 100, 1, 4.0
 FLOOR = {"mass": 1e-3}  # kg; the rest (rho_*, com_*) 1e-3 m
 
 
@@ -55,5 +55,5 @@ def test_table2_estimators_within_the_measured_spread(tmp_path, scenario):
                 if not got <= tol:
                     out.append(f"{method} {comp} seed {r['seed']}: E_ae {got:.4f} > {tol:.4f} "
                                f"(30 runs: {e['mean']:.4f} +- {e['std']:.4f})")
-    assert checked >= 2 * 20, checked
+    assert checked >= EPISODES * 20, checked
     assert not out, "\n".join(out)

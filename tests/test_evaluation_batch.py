@@ -171,12 +171,13 @@ def test_resume_after_an_interrupted_batch(tmp_path):
     first = load_episodes(out)[0]
     seen.clear()
     # resumed 2 episodes at once: only the missing episodes fly
-    res = run_evaluation(cfg, out, workers=1, batch=2, progress=False, on_episode=lambda rec: seen.append(rec.index))
+    res = run_evaluation(cfg, out, workers=1, batch=2, progress=False, on_episode=lambda rec: seen.append(rec.index),
+                         figures=False)
     assert sorted(seen) == sorted(set(range(4)) - set(kept)) and res["episodes"] == 4
     recs = load_episodes(out)
     assert recs[kept[0]] == first                              # the kept record untouched
     # the same records as an uninterrupted run at batch 1
-    run_evaluation(cfg, tmp_path / "whole", workers=1, batch=1, progress=False)
+    run_evaluation(cfg, tmp_path / "whole", workers=1, batch=1, progress=False, figures=False)
     for a, b in zip(recs, load_episodes(tmp_path / "whole")):
         a.pop("wall_time"), b.pop("wall_time")
         assert a == b

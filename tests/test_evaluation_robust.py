@@ -109,7 +109,7 @@ def _config(**kw):
 def finished_run(tmp_path_factory):
     """A finished 3-episode run (seeds 3, 4, 5), copied by each test that damages it."""
     out = tmp_path_factory.mktemp("eval") / "run"
-    run_evaluation(_config(), out, workers=1, progress=False)
+    run_evaluation(_config(), out, workers=1, progress=False, figures=False)
     return out
 
 
@@ -225,7 +225,7 @@ def test_output_files_honour_the_umask(tmp_path):
     old = os.umask(0o027)
     try:
         out = tmp_path / "run"
-        run_evaluation(_config(episodes=1), out, workers=1, progress=False)
+        run_evaluation(_config(episodes=1), out, workers=1, progress=False, figures=False)
     finally:
         os.umask(old)
     for path in (out / "run.json", out / "results.json", out / "results.md", out / "episodes" / "ep_00000.json",
@@ -235,7 +235,7 @@ def test_output_files_honour_the_umask(tmp_path):
 
 def test_progress_redraws_at_every_episode(tmp_path, capsys):
     pytest.importorskip("tqdm")
-    run_evaluation(_config(episodes=3), tmp_path / "run", workers=1, progress=True)
+    run_evaluation(_config(episodes=3), tmp_path / "run", workers=1, progress=True, figures=False)
     err = capsys.readouterr().err
     for k in (1, 2, 3):
         assert f"{k}/3" in err

@@ -76,18 +76,19 @@ def test_resume_after_interruption_runs_only_missing_episodes(tmp_path):
     assert not (out / "results.json").exists()
     first = load_episodes(out)[0]
     seen.clear()
-    res = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: seen.append(rec.index))
+    res = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: seen.append(rec.index),
+                         figures=False)
     assert seen == [1, 2]                           # only the missing episodes ran
     assert res["episodes"] == 3 and load_episodes(out)[0] == first   # the kept one untouched
     validate_results(json.loads((out / "results.json").read_text()))
     # seeded per episode: episode 0 flown alone elsewhere gives the same record
-    alone = run_evaluation(_config(policy="hover", episodes=1), tmp_path / "alone", workers=1, progress=False)
+    alone = run_evaluation(_config(policy="hover", episodes=1), tmp_path / "alone", workers=1, progress=False, figures=False)
     rec = load_episodes(tmp_path / "alone")[0]
     assert rec["errors"] == first["errors"] and rec["return"] == first["return"]
     assert alone["estimators"]["mass_paper"]["mass"]["E_ae"]["n"] == 1
     # a different identity in the same folder is refused, naming the key
     with pytest.raises(ValueError, match="noise"):
-        run_evaluation(_config(policy="hover", noise="none"), out, workers=1, progress=False)
+        run_evaluation(_config(policy="hover", noise="none"), out, workers=1, progress=False, figures=False)
 
 
 def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_path, capsys):
@@ -98,11 +99,11 @@ def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_p
     assert _config().identity()["grasp"] == "tree"
     out = tmp_path / "constraint_run"
     cfg = _config(grasp="constraint", estimators=(), episodes=1)
-    res = run_evaluation(cfg, out, workers=1, progress=False)
+    res = run_evaluation(cfg, out, workers=1, progress=False, figures=False)
     assert res["grasp"] == "constraint" and "grasp constraint" in (out / "results.md").read_text()
     assert "grasp" not in json.loads((out / "run.json").read_text())
     with pytest.raises(ValueError, match=r"grasp: None there, 'tree' asked"):
-        run_evaluation(dataclasses.replace(cfg, grasp="tree"), out, workers=1, progress=False)
+        run_evaluation(dataclasses.replace(cfg, grasp="tree"), out, workers=1, progress=False, figures=False)
     # the command line's default is the tree too: refused with one line naming the key, status 2
     argv = ["--scenario", cfg.scenario, "--policy", "random", "--estimators", "none", "--episodes", "1",
             "--noise", "paper", "--seed", "5", "--t-eval", "1", "--out", str(out), "--no-progress"]
@@ -111,10 +112,11 @@ def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_p
     assert "grasp" in err and "'tree' asked" in err
     # the same folder resumes with the constraint model (nothing flown again) and is unchanged
     flown = []
-    again = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: flown.append(rec.index))
+    again = run_evaluation(cfg, out, workers=1, progress=False, on_episode=lambda rec: flown.append(rec.index),
+                           figures=False)
     assert flown == [] and again["grasp"] == "constraint"
     with pytest.raises(ValueError, match="grasp must be one of"):
-        run_evaluation(_config(grasp="glue"), tmp_path / "glue", workers=1, progress=False)
+        run_evaluation(_config(grasp="glue"), tmp_path / "glue", workers=1, progress=False, figures=False)
     assert not (tmp_path / "glue").exists()
 
 
@@ -147,7 +149,7 @@ def test_callable_policy_spec_and_estimator_names(tmp_path):
     assert resolve_estimators("none") == ()
     assert resolve_estimators("mass_rls, rho_lsq") == ("mass_rls", "rho_lsq")
     cfg = _config(policy="baselines.evaluation.policies:RandomPolicy", estimators=(), episodes=1)
-    res = run_evaluation(cfg, tmp_path / "cb", workers=1, progress=False)
+    res = run_evaluation(cfg, tmp_path / "cb", workers=1, progress=False, figures=False)
     assert res["estimators"] == {} and res["privileged"] is False
 
 
@@ -188,3 +190,14 @@ def test_baseline_sharing_the_side_by_side_pipeline_changes_no_number():
             assert rig.shared == shared and (rig.own is None) == shared
         finally:
             rig.close()
+
+
+def test_no_figures_writes_the_results_without_the_figures(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["--scenario", str(DATA / "short_hover.toml"), "--policy", "random", "--estimators", "mass_paper",
+            "--episodes", "1", "--t-eval", "1", "--out", str(out), "--no-progress"]
+    assert evaluate_main(argv + ["--no-figures"]) == 0
+    assert (out / "results.json").is_file() and not list(out.glob("figures/*.png"))
+    assert "figures/" not in capsys.readouterr().out
+    assert evaluate_main(argv) == 0                      # the same folder, with them: nothing flown again
+    assert (out / "figures" / "tracking_error.png").is_file()

@@ -54,13 +54,16 @@ def _single(cfg, config):
     return BatchEstimationPipeline(1, n, layout, dt, slices, noise.q_std, noise.qdot_std, config, urdf)
 
 
-@pytest.mark.parametrize("preset,in_transport", [("improved", False), ("paper", True)])
-def test_batch_equals_single_teams(recorded, preset, in_transport):
+@pytest.mark.parametrize("preset,in_transport,extra", [("improved", False, ALL), ("paper", True, ())],
+                         ids=["improved-settled-every-method", "paper-transport-own-methods"])
+def test_batch_equals_single_teams(recorded, preset, in_transport, extra):
     """statics_in_transport False: the mass and COM methods are fed from the observers' settling
-    on (so that they are valid within the flight); True: the paper's default (fed from transport)."""
+    on (so that they are valid within the flight), every method of the registry run; True: the
+    paper's default (fed from transport), its own methods only (the extra methods' batching is the
+    first case's; this case checks the other feeding of the statics, at a third of the cost)."""
     obs, cfg = recorded
     env, n, layout, dt, slices, noise, urdf = cfg
-    config = getattr(PipelineConfig, preset)(extra=ALL, statics_in_transport=in_transport)
+    config = getattr(PipelineConfig, preset)(extra=extra, statics_in_transport=in_transport)
     batch = BatchEstimationPipeline(K, n, layout, dt, slices, noise.q_std, noise.qdot_std, config, urdf)
     singles = [_single(cfg, config) for _ in range(K)]
     batch.reset(obs[0])

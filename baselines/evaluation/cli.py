@@ -103,9 +103,11 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     add_batch_option(p)
     p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--no-figures", dest="figures", action="store_false",
+                   help="write results.json, results.md and the episodes, not the figures (~1 s of matplotlib each)")
     add_backend_options(p)
     args = p.parse_args(argv)
-    figures = has_modules("matplotlib")
+    figures = args.figures and has_modules("matplotlib")
     try:
         backend = backend_from_args(args, args.workers)
         if args.policy.startswith("sb3:") and not has_modules("stable_baselines3", "torch"):
@@ -120,12 +122,12 @@ def evaluate_main(argv: list[str] | None = None) -> int:
                             frames=args.frames, t_eval=args.t_eval,
                             pipeline=args.pipeline or default_pipeline(args.policy), grasp=args.grasp,
                             start_perturbation=start_perturbation_from_text(args.start_perturbation))
-        if not figures:
+        if args.figures and not figures:
             print("coop-aerial evaluate: matplotlib is not installed: no figures will be drawn "
                   "(pip install 'coop-aerial-env[plot]')", file=sys.stderr)
         with backend or contextlib.nullcontext():
             res = run_evaluation(config, args.out, workers=args.workers, progress=args.progress, batch=args.batch,
-                                 backend=backend)
+                                 backend=backend, figures=figures)
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (ValueError, MissingExtra) as exc:
@@ -138,7 +140,8 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     wrote = ["results.json", "results.md", "episodes/"]
     if figures:
         wrote.append("figures/")
-    print(f"wrote {args.out}/{', '.join(wrote)}" + ("" if figures else " (no figures: matplotlib is not installed)"))
+    print(f"wrote {args.out}/{', '.join(wrote)}" + ("" if figures or not args.figures
+                                                     else " (no figures: matplotlib is not installed)"))
     return 0
 
 

@@ -771,7 +771,7 @@ def check_batch(batch) -> int:
 
 def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | None = None, progress: bool = True,
                    on_episode: Callable[[EpisodeRecord], None] | None = None, finalize: bool = True,
-                   batch: int | None = None, backend=None) -> dict:
+                   batch: int | None = None, backend=None, figures: bool = True) -> dict:
     """Run (or resume) the evaluation into `out_dir`; return the results dict (results.py).
 
     workers: processes (default None: all cores, at most the chunks of missing episodes); 1 runs in
@@ -782,7 +782,8 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     time. The records are the same whatever the batch (each episode is seeded on its own).
     on_episode(record): called here after each episode is saved (an exception it raises - e.g.
     KeyboardInterrupt - stops the run; the saved episodes stay: a batch's episodes are saved one by
-    one as they end). finalize: write results.json, results.md and the figures at the end. A
+    one as they end). finalize: write results.json, results.md and (figures: True) the figures at
+    the end; the figures are ~1 s of matplotlib each, several seconds of a short run. A
     damaged episode record (see `scan_episodes`) is reported on stderr and flown again. A worker
     process that dies raises WorkerDied (the episodes finished until then are saved).
     backend: None, the worker processes above; or an entered `backends.RayBackend` (or any backend
@@ -845,7 +846,7 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
         return {}
     from baselines.evaluation import results as res
 
-    return res.finalize(out, config, wall_time=wall, workers=workers, privileged=privileged)
+    return res.finalize(out, config, wall_time=wall, workers=workers, privileged=privileged, figures=figures)
 
 
 _PROCESS_EVALUATOR: dict = {}   # fly_chunk's evaluator of this (worker) process: {"key", "evaluator"}
