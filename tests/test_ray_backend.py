@@ -147,7 +147,7 @@ def assert_same_run(a: Path, b: Path) -> None:
 def test_evaluate_on_ray_equals_the_local_backend_and_resumes(capsys, tmp_path):
     pytest.importorskip("ray")
     common = ["evaluate", "--scenario", SHORT, "--policy", "paper", "--estimators", "mass_paper,rho_lsq,com_eq33", "--episodes", "3",
-              "--t-eval", "1", "--seed", "5", "--batch", "2"]
+              "--t-eval", "1", "--seed", "5", "--batch", "2", "--no-figures"]  # 3 runs' figures: ~10 s, not the point
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     assert cli_main(common + ["--workers", "1", "--no-progress", "--out", str(local)]) == 0
     capsys.readouterr()
