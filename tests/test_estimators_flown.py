@@ -12,7 +12,7 @@ heading 1 deg, rho 5 mm per axis (rho_z on the tilted missions), mass 1 %, COM 5
 inclusive form), force shares 0.01. The paper's rho law, the ref. [10] reconstruction and eq. 33 run
 beside them (issue 17 item 4): their tolerances are stated where they are tested. With the paper's noise (three_triangle, tilted swing): every
 estimate of every method stays finite; the validity flags are all false at the first step, mass
-and COM false during the PE phase, and all true at the end (8 s).
+and COM false during the PE phase, and all true at the end (NOISY_S = 6 s).
 """
 
 from __future__ import annotations
@@ -31,10 +31,13 @@ from coop_aerial_env.estimation.pipeline import EstimationPipeline, PipelineConf
 from coop_aerial_env.sim.rotations import wrap_angle
 from coop_aerial_env.sim.scenario import load_scenario
 
-pytestmark = pytest.mark.slow  # missions flown per scenario in module fixtures (~170 s on the loaded 2-core machine)
+# missions flown per scenario in module fixtures: ~100 s wall on the loaded 2-core machine (measured
+# 99 s, 118 s before the paper-noise flight was shortened to NOISY_S); each 10 s flight ~15 s
+pytestmark = pytest.mark.slow
 
 FLIGHT_S = 10.0
 CHECK_S = 1.0
+NOISY_S = 6.0  # the paper-noise flight (`noisy`)
 TILT = math.radians(10.0)
 FOUR_POINT = Path(__file__).parent / "data" / "four_point_flown.toml"
 HEADING_TOL_DEG, RHO_TOL, MASS_TOL, COM_TOL, SHARE_TOL = 1.0, 0.005, 0.01, 0.005, 0.01
@@ -267,8 +270,11 @@ def test_force_shares_within_001(flown):
 def noisy():
     """three_triangle with the tilt swing (with the yaw-only swing, the paper's noise keeps the PE
     monitor's compensated lambda_min below its threshold through the PE phase: no excitation of
-    rho_z), paper noise, every registry method side by side."""
-    return _fly(_scenario("three_triangle", TILT), noise="paper", seed=2, flight_s=8.0,
+    rho_z), paper noise, every registry method side by side. NOISY_S = 6 s: the PE phase (5 s) and
+    1 s of transport; every flag of every agent is true from t = 5.0 s on (measured: mass and COM
+    the last, at the PE phase's end; rho and heading at 2.15 s), so the flags' end state is reached
+    with a second to spare (was 8 s: 2 s more flight, ~25 % of this fixture)."""
+    return _fly(_scenario("three_triangle", TILT), noise="paper", seed=2, flight_s=NOISY_S,
                 extra=tuple(registry.available()))
 
 
