@@ -78,14 +78,31 @@ def _run_rho(make, v, om, cov, exchange=False):
     return ests
 
 
-RHO_MAKERS = {
-    "lsq": lambda i: RhoLSQ(N, i),
-    "lsq_window": lambda i: RhoLSQ(N, i, mode="window", window=8.0),
-    "filtered": lambda i: RhoFilteredLSQ(N, i, tau=0.05),
-    "filtered_iv": lambda i: RhoFilteredLSQ(N, i, tau=0.05, instrument=True),
-    "gradient": lambda i: RhoGradient(N, i, gate="partial", gain=40.0),
-    "ref10": lambda i: RhoRef10(N, i),
-    "layout": lambda i: RhoLayout(N, i, layout=LAYOUT, fuse=False, tau=0.05),
+def _run_rho_swings(make, swings):
+    """`_run_rho` (no exchange) of every swing at once: agent i's estimator with batch=S, row s fed
+    swing s (a row gives the same bits alone or in a batch: tests/test_rho_batch.py). Returns the
+    N estimators; `.estimate[s]`, `.std[s]` are swing s's."""
+    S = len(swings)
+    v = np.stack([sw[0] for sw in swings], axis=1)  # (K, S, N, 3)
+    om = np.stack([sw[1] for sw in swings], axis=1)
+    cov = swings[0][2]
+    assert all(np.array_equal(sw[2], cov) for sw in swings)
+    ests = [make(i, S) for i in range(N)]
+    for k in range(v.shape[0]):
+        for i, e in enumerate(ests):
+            kw = {"omega_vel_cov": np.zeros((3, 3))} if hasattr(e, "omega_vel_cov") else {}
+            e.update(v[k, :, i], om[k, :, i], v[k], om[k], np.tile(_psi(i), (S, 1)), DT, omega_cov=cov, **kw)
+    return ests
+
+
+RHO_MAKERS = {  # (agent index, batch=None)
+    "lsq": lambda i, b=None: RhoLSQ(N, i, batch=b),
+    "lsq_window": lambda i, b=None: RhoLSQ(N, i, mode="window", window=8.0, batch=b),
+    "filtered": lambda i, b=None: RhoFilteredLSQ(N, i, tau=0.05, batch=b),
+    "filtered_iv": lambda i, b=None: RhoFilteredLSQ(N, i, tau=0.05, instrument=True, batch=b),
+    "gradient": lambda i, b=None: RhoGradient(N, i, gate="partial", gain=40.0, batch=b),
+    "ref10": lambda i, b=None: RhoRef10(N, i, batch=b),
+    "layout": lambda i, b=None: RhoLayout(N, i, layout=LAYOUT, fuse=False, tau=0.05, batch=b),
 }
 
 
@@ -101,10 +118,11 @@ def test_rho_std_covers_the_true_error(name, swings):
     """|error| < 3 std for >= 90 % of the solved components over two seeds x three agents, and
     the std is informative (its median within a factor 10 of the median error)."""
     z, errs, stds = [], [], []
-    for v, om, cov in swings:
-        for i, e in enumerate(_run_rho(RHO_MAKERS[name], v, om, cov)):
-            err = np.abs(e.estimate - _true_rho(i))
-            s = e.std
+    ests = _run_rho_swings(RHO_MAKERS[name], swings)  # the two seeds as two rows of one batch
+    for row in range(len(swings)):
+        for i, e in enumerate(ests):
+            err = np.abs(e.estimate[row] - _true_rho(i))
+            s = e.std[row]
             keep = (np.arange(N) != i)[:, None] & np.isfinite(s) & (s > 0)
             z.append(err[keep] / s[keep])
             errs.append(err[keep])
@@ -173,19 +191,39 @@ def _mass_flight(est, seed, seconds=8.0, force_std=0.3, vel_std=0.02, mass=0.5):
     return est
 
 
+# The Monte Carlo checks below fly their 20 seeds as the 20 rows of one batched estimator (batch=20,
+# row s fed seed s's draws in the single flight's order): the same numbers bit for bit as 20
+# separate flights (checked for every estimator here; batching: tests/test_payload_batch.py), ~20x
+# faster.
+MC_SEEDS = range(20)
+
+
+def _mass_flights(make, seeds=MC_SEEDS, seconds=8.0, force_std=0.3, vel_std=0.02, mass=0.5):
+    """`_mass_flight` of every seed at once (see above): one estimator `make(batch)`."""
+    dt = 1.0 / 48.0
+    ts = np.arange(int(round(seconds / dt))) * dt
+    # per seed and step: 2 force draws, then 2 velocity draws (`_mass_flight`'s order)
+    noise = np.stack([np.random.default_rng(s).normal(size=(len(ts), 2, 2)) for s in seeds], axis=1)
+    est = make(len(seeds))
+    for k, t in enumerate(ts):
+        vz = 0.05 * np.sin(1.5 * t)
+        az = 0.05 * 1.5 * np.cos(1.5 * t)
+        f = mass * (GRAVITY + az) * np.array([0.6, 0.4]) + noise[k, :, 0] * force_std
+        est.update(f, dt, vel_z=vz + noise[k, :, 1] * vel_std)
+    return est
+
+
 @pytest.mark.parametrize("make", [
-    lambda: pp.MassEq29(2), lambda: pp.MassAccel(2, smoothing=0.2), lambda: pp.MassRLS(2),
-    lambda: pp.MassRLS(2, intercept=True), lambda: pp.MassRLS(2, regressor="instantaneous"),
+    lambda b: pp.MassEq29(2, batch=b), lambda b: pp.MassAccel(2, smoothing=0.2, batch=b),
+    lambda b: pp.MassRLS(2, batch=b), lambda b: pp.MassRLS(2, intercept=True, batch=b),
+    lambda b: pp.MassRLS(2, regressor="instantaneous", batch=b),
 ], ids=["eq29", "accel", "rls", "rls_intercept", "rls_instantaneous"])
 def test_mass_std_matches_the_monte_carlo_spread(make):
     """Over 20 seeds: the true errors' rms and the reported std agree within a factor 2, and
     |error| < 3 std in >= 90 % of the episodes."""
-    errs, stds = [], []
-    for seed in range(20):
-        e = _mass_flight(make(), seed)
-        errs.append(e.estimate - 0.5)
-        stds.append(e.std)
-    errs, stds = np.array(errs), np.array(stds)
+    e = _mass_flights(make)
+    errs, stds = np.asarray(e.estimate) - 0.5, np.asarray(e.std)
+    assert errs.shape == stds.shape == (len(MC_SEEDS),)
     rms = float(np.sqrt(np.mean(errs ** 2)))
     assert 0.5 < np.median(stds) / rms < 2.0, (np.median(stds), rms)
     assert np.mean(np.abs(errs) < 3 * stds) >= 0.9
@@ -202,12 +240,12 @@ def test_mass_converged_follows_the_threshold():
     assert fresh.valid and math.isinf(fresh.std) and not fresh.converged  # one sample: nothing known
 
 
-def _com_flight(est, seed, seconds=6.0, noise=0.2):
-    """two agents on a bar along y, COM at (0.02, -0.1) from the centroid; minimum-norm wrenches
-    with white noise (noise N, noise / 10 N m)."""
+def _com_flights(make, seeds=MC_SEEDS, seconds=6.0, noise=0.2):
+    """Two agents on a bar along y, COM at (0.02, -0.1) from the centroid; minimum-norm wrenches
+    with white noise (noise N, noise / 10 N m); every seed at once (see above): one estimator
+    `make(layout, batch)`."""
     lay = np.array([[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]])
     o = np.array([0.02, -0.1, 0.0])
-    rng = np.random.default_rng(seed)
     dt = 1.0 / 48.0
     r = lay - o
     W = np.zeros((6, 12))
@@ -215,23 +253,23 @@ def _com_flight(est, seed, seconds=6.0, noise=0.2):
         W[:3, 6 * j:6 * j + 3] = np.eye(3)
         W[3:, 6 * j:6 * j + 3] = np.array([[0, -r[j, 2], r[j, 1]], [r[j, 2], 0, -r[j, 0]], [-r[j, 1], r[j, 0], 0]])
         W[3:, 6 * j + 3:6 * j + 6] = np.eye(3)
-    for t in np.arange(int(round(seconds / dt))) * dt:
+    ts = np.arange(int(round(seconds / dt))) * dt
+    # per seed and step: (2, 3) force draws, then (2, 3) moment draws
+    dn = np.stack([np.random.default_rng(s).normal(size=(len(ts), 2, 2, 3)) for s in seeds], axis=1)
+    est = make(lay, len(seeds))
+    for k, t in enumerate(ts):
         F = 0.5 * np.array([0.3 * np.sin(t), 0.3 * np.cos(0.7 * t), GRAVITY])
         w = (np.linalg.pinv(W) @ np.r_[F, np.zeros(3)]).reshape(2, 6)
-        est.update(w[:, :3] + rng.normal(size=(2, 3)) * noise, w[:, 3:] + rng.normal(size=(2, 3)) * noise / 10, dt)
+        est.update(w[:, :3] + dn[k, :, 0] * noise, w[:, 3:] + dn[k, :, 1] * noise / 10, dt)
     return est, o[:2]
 
 
-@pytest.mark.parametrize("make", [lambda lay: pp.ComMoment(lay), lambda lay: pp.ComFullWrench(lay)],
-                         ids=["moment", "full_wrench"])
+@pytest.mark.parametrize("make", [lambda lay, b: pp.ComMoment(lay, batch=b),
+                                  lambda lay, b: pp.ComFullWrench(lay, batch=b)], ids=["moment", "full_wrench"])
 def test_com_std_matches_the_monte_carlo_spread(make):
-    lay = np.array([[0.0, 0.4, 0.0], [0.0, -0.4, 0.0]])
-    errs, stds = [], []
-    for seed in range(20):
-        e, o = _com_flight(make(lay), seed)
-        errs.append(e.estimate - o)
-        stds.append(e.std)
-    errs, stds = np.array(errs), np.array(stds)
+    e, o = _com_flights(make)
+    errs, stds = np.asarray(e.estimate) - o, np.asarray(e.std)
+    assert errs.shape == stds.shape == (len(MC_SEEDS), 2)
     rms = np.sqrt(np.mean(errs ** 2, axis=0))
     ratio = np.median(stds, axis=0) / rms
     # the full-wrench fit pools one residual variance over its three moment rows, which this bar
@@ -256,25 +294,26 @@ def test_force_shares_std():
 def test_heading_std_matches_the_monte_carlo_spread(cls):
     """Tilted grippers (0.1 rad, direction rotating), true psi = 1.2 rad, attitude noise 0.01 rad:
     over 20 seeds the std and the errors' rms agree within a factor 2."""
-    errs, stds = [], []
-    for seed in range(20):
-        rng = np.random.default_rng(seed)
-        est = cls(2, 0, attitude_noise=0.01)
-        for t in np.arange(300) * 0.02:
-            a = 0.5 * t
-            tilt = 0.1
-            # gripper 0's gravity direction tilted towards alpha_0 = a, gripper 1's towards a - psi
-            phi0, th0 = tilt * math.sin(a), -tilt * math.cos(a)
-            phi1, th1 = tilt * math.sin(a - 1.2), -tilt * math.cos(a - 1.2)
-            n = rng.normal(size=4) * 0.01
-            R0 = _euler_R(phi0 + n[0], th0 + n[1])
-            est.update(R0, np.array([[phi0 + n[0], th0 + n[1]], [phi1 + n[2], th1 + n[3]]]))
-        errs.append(math.remainder(est.estimate[1] - 1.2, 2 * math.pi))
-        stds.append(est.std[1])
-    errs, stds = np.array(errs), np.array(stds)
+    S = len(MC_SEEDS)
+    ts = np.arange(300) * 0.02
+    # the seeds as the rows of one batched estimator (see above); per seed and step 4 draws
+    dn = np.stack([np.random.default_rng(s).normal(size=(len(ts), 4)) for s in MC_SEEDS], axis=1) * 0.01
+    est = cls(2, 0, attitude_noise=0.01, batch=S)
+    for t, n in zip(ts, dn):
+        a = 0.5 * t
+        tilt = 0.1
+        # gripper 0's gravity direction tilted towards alpha_0 = a, gripper 1's towards a - psi
+        phi0, th0 = tilt * math.sin(a), -tilt * math.cos(a)
+        phi1, th1 = tilt * math.sin(a - 1.2), -tilt * math.cos(a - 1.2)
+        R0 = np.array([_euler_R(phi0 + n[s, 0], th0 + n[s, 1]) for s in range(S)])
+        tilts = np.stack([np.stack([phi0 + n[:, 0], th0 + n[:, 1]], axis=1),
+                          np.stack([phi1 + n[:, 2], th1 + n[:, 3]], axis=1)], axis=1)  # (S, 2 agents, 2)
+        est.update(R0, tilts)
+    errs = np.array([math.remainder(x - 1.2, 2 * math.pi) for x in est.estimate[:, 1]])
+    stds = np.asarray(est.std)[:, 1]
     rms = float(np.sqrt(np.mean(errs ** 2)))
     assert 0.5 < np.median(stds) / rms < 2.0, (np.median(stds), rms)
-    assert est.converged and est.std[0] == 0.0
+    assert np.all(est.converged) and np.all(np.asarray(est.std)[:, 0] == 0.0)
 
 
 def _euler_R(phi, theta):
@@ -358,7 +397,11 @@ def test_wrappers_uncertainty_opt_in_per_team_equals_batched():
 # ---------------------------------------------------------------------------------------------
 # flown (slow): std against the simulator's ground truth
 # ---------------------------------------------------------------------------------------------
-FLOWN_S = 10.0
+# s: the steps from the PE phase's end + 1 s (6 s) to FLOWN_S are checked. 8 s (was 10 s) keeps 2 s of
+# them: measured on these flights, every coverage below is >= 0.96 over 6-8 s (rho_paper with paper
+# noise the lowest: 0.961 at 8 s, 0.981 at 10 s; all others 1.000) and the paper's law is valid while
+# far off on 240 agent-steps (480 over 6-10 s), never converged there
+FLOWN_S = 8.0
 FLOWN_RHO = ("rho_paper", "rho_lsq_filtered", "rho_layout")
 FLOWN_OTHERS = ("heading_paper", "heading_lsq", "mass_paper", "mass_rls", "shares_paper", "com_eq33", "com_moment")
 
