@@ -101,8 +101,9 @@ def _run_teams(ms, make, omega_cov=None):
 
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_filtered_lsq_noise_free_exact_with_tilt(n):
-    """Noise-free, yaw + tilt swing (full rank): the prefilter keeps the relation exact, < 1 mm."""
-    m = _motion(n, tilt_amp=np.deg2rad(10.0))
+    """Noise-free, yaw + tilt swing (full rank): the prefilter keeps the relation exact, < 1 mm
+    (5 s, one yaw period, was 10 s: measured 3e-15 m)."""
+    m = _motion(n, T=5.0, tilt_amp=np.deg2rad(10.0))
     for e in _run_team(m, lambda n_, i: RhoFilteredLSQ(n_, i)):
         assert e.valid
         np.testing.assert_allclose(e.estimate, m["rho"][e.agent_index], atol=1e-3)
@@ -125,9 +126,10 @@ def test_weak_swing_divergence_cause_and_fix():
     actually flies three_triangle), the compensated normal matrix's unexcited direction (rho_z)
     fluctuates by the rate noise's own scatter, passes RhoLSQ's fixed 0.02 rad^2/s floor and is
     solved for (rho_z errors of metres in some seeds); RhoFilteredLSQ's noise-referenced floor keeps
-    it at the prior, and the prefilter shrinks the errors of the excited directions."""
+    it at the prior, and the prefilter shrinks the errors of the excited directions. 15 s (was 25 s):
+    measured max rho_z error 0.013 m (new) vs 2.3 m (old), mean x, y error 0.092 vs 0.155 m."""
     n = 2
-    clean = _motion(n, T=25.0, yaw_amp=np.deg2rad(8.0))
+    clean = _motion(n, T=15.0, yaw_amp=np.deg2rad(8.0))
     cov = np.diag(OMEGA_STD ** 2)
     z_old, z_new, xy_old, xy_new = [], [], [], []
     ms = [_noisy(clean, seed) for seed in range(4)]
@@ -151,11 +153,12 @@ def test_weak_swing_divergence_cause_and_fix():
 def test_instrument_noise_free_exact_and_noisy_bounded():
     """The instrument variant: noise-free (no covariance given, so no instrument and no
     compensation) exact; with the paper-structured noise and its covariance it stays finite and
-    within the plain filtered fit's error scale on the weak swing."""
+    within the plain filtered fit's error scale on the weak swing (15 s, was 25 s: measured mean
+    error 0.075 m vs the plain fit's 0.100 m, max 0.14 m)."""
     m = _motion(3, tilt_amp=np.deg2rad(10.0))
     for e in _run_team(m, lambda n_, i: RhoFilteredLSQ(n_, i, tau=0.05, instrument=True)):
         np.testing.assert_allclose(e.estimate, m["rho"][e.agent_index], atol=1e-3)
-    clean = _motion(2, T=25.0, yaw_amp=np.deg2rad(8.0))
+    clean = _motion(2, T=15.0, yaw_amp=np.deg2rad(8.0))
     cov = np.diag(OMEGA_STD ** 2)
     err_iv, err_f = [], []
     ms = [_noisy(clean, 20 + seed) for seed in range(3)]
@@ -172,8 +175,9 @@ def test_instrument_noise_free_exact_and_noisy_bounded():
 @pytest.mark.parametrize("n", [2, 3, 4])
 @pytest.mark.parametrize("fuse", [False, True])
 def test_layout_noise_free_exact(n, fuse):
-    """Known configuration, noise-free: gamma_i and every rho^i_j exact (< 1e-6 m), rho_z = 0."""
-    m = _motion(n)
+    """Known configuration, noise-free: gamma_i and every rho^i_j exact (< 1e-6 m), rho_z = 0 (5 s,
+    one yaw period, was 10 s: measured 2e-16 m)."""
+    m = _motion(n, T=5.0)
     ests = _run_team(m, lambda n_, i: RhoLayout(n_, i, layout=LAYOUTS[n], fuse=fuse))
     for e in ests:
         i = e.agent_index
