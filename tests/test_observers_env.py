@@ -29,6 +29,7 @@ end-to-end run (the full run is a benchmark: `docs/observer_study.md`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -45,13 +46,26 @@ FO_FAST_GAIN = 100.0  # 1/s, see the module docstring
 ST_SWING_SCALE = 2.0  # x DEFAULT_DERIVATIVE_BOUND, see the module docstring
 
 _CACHE: dict = {}
+# the noise-free two_bar hover is flown once, for the longest duration a test asks of it (the
+# first-order lag test's 8 s); the 5 s checks read its first 5 s (a recording is causal: the first
+# k steps of a longer flight are bit for bit the shorter flight's, measured)
+_FLOWN_FOR = {("two_bar", True, "none", 0): 8.0}
+
+
+def _truncated(rec, duration):
+    k = int(round(duration / rec.dt)) + 1  # the reset observation, then one row per step
+    assert len(rec.t) >= k, (len(rec.t), k)
+    return dataclasses.replace(rec, t=rec.t[:k].copy(), q=rec.q[:k].copy(), qdot=rec.qdot[:k].copy(),
+                               tau=rec.tau[:k].copy(), fz_true=rec.fz_true[:k].copy())
 
 
 def _recording(scenario, hold, noise="none", duration=5.0, seed=0):
-    key = (scenario, hold, noise, duration, seed)
-    if key not in _CACHE:
-        _CACHE[key] = record_episode(scenario, noise, seed, duration, hold=hold)
-    return _CACHE[key]
+    key = (scenario, hold, noise, seed)
+    flown = max(duration, _FLOWN_FOR.get(key, duration))
+    if (key, flown) not in _CACHE:
+        _CACHE[key, flown] = record_episode(scenario, noise, seed, flown, hold=hold)
+    rec = _CACHE[key, flown]
+    return rec if flown == duration or rec.crashed is not None else _truncated(rec, duration)
 
 
 def _relative_error(rec, kind, gain):
@@ -106,9 +120,11 @@ def test_super_twisting_doubled_bound_tracks_three_triangle_swing():
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_estimates_bounded_with_paper_noise(scenario):
-    rec = record_episode(scenario, "paper", seed=0, duration=16.0)  # the swing, then 11 s of transport
+    # the swing, then 7 s of transport (12 s, was 16 s: measured mean errors after 10 s <= 0.03 N,
+    # max |f_z| 3.9 N, the same as over 16 s)
+    rec = record_episode(scenario, "paper", seed=0, duration=12.0)
     assert rec.crashed is None
-    assert len(rec.t) >= int(15.9 / rec.dt)
+    assert len(rec.t) >= int(11.9 / rec.dt)
     for kind in ("fo", "st"):
         est = replay(rec, kind, 1.0)
         assert np.all(np.isfinite(est)), kind
@@ -158,7 +174,7 @@ def test_first_order_hover_step_is_a_first_order_lag():
     exp(-K t) from the full grasp load: t_conv = ln(max share / band) / K_o per agent and ln(50) / K_o
     for the team's sum to 2 %, checked on the simulator's grasp reaction. The super-twisting observer converges (finite t_conv) and faster with
     a larger derivative bound."""
-    rec = record_episode("two_bar", "none", seed=0, duration=8.0, hold=True)
+    rec = _recording("two_bar", True, duration=8.0)
     assert rec.crashed is None
     k0 = int(np.searchsorted(rec.t, 5.0))
     prep = study.prepare(rec)
