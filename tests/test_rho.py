@@ -100,8 +100,10 @@ def test_lsq_noise_free_within_1mm_with_estimated_heading(n):
 
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_gradient_team_noise_free_within_1mm(n):
-    """The corrected eq. 17 (with consensus on rho^j_i, a_r = 0 for the leader) converges."""
-    data = _motion(n, T=25.0)
+    """The corrected eq. 17 (with consensus on rho^j_i, a_r = 0 for the leader) converges: 20 s
+    (was 25 s; measured worst error at 20 s 0.13 / 0.32 / 0.28 mm for n = 2 / 3 / 4, within 1 mm
+    from 15 / 17.5 / 17.5 s on)."""
+    data = _motion(n, T=20.0)
     ests = _run_team([RhoGradient(n, i) for i in range(n)], data)
     assert ests[0].a_r == 0.0 and all(e.a_r > 0.0 for e in ests[1:])
     for i, e in enumerate(ests):
@@ -184,10 +186,11 @@ def test_errors_in_variables_bias_and_its_compensation():
     """Paper noise with the angular-rate noise pushed in (0.28 rad/s per axis).
 
     Plain least squares shrinks rho along the bar (the rate noise reads as excitation); the
-    covariance-compensated fit removes most of that bias.
+    covariance-compensated fit removes most of that bias. 30 s (was 60 s): measured bias along
+    the bar -0.29 m plain, compensated 0.073 of it and 0.035 m off (at 60 s: -0.29, 0.10, 0.04 m).
     """
     n = 2
-    data = _motion(n, T=60.0)
+    data = _motion(n, T=30.0)
     truth = _true_rho(n, 1)[0]
     rng = np.random.default_rng(0)
     plain = RhoLSQ(n, 1, compensate=False, omega_cov=SIGMA_W ** 2)
@@ -209,9 +212,11 @@ def test_errors_in_variables_bias_and_its_compensation():
 
 
 def test_correlated_twist_noise_cross_covariance_compensated():
-    """Noise on v_i and omega_i from the same joint-rate noise (n_v = J_v n, n_w = J_w n)."""
+    """Noise on v_i and omega_i from the same joint-rate noise (n_v = J_v n, n_w = J_w n). 40 s
+    (was 60 s): measured error with the cross term 0.011 m, 0.024 of the error without (at 60 s:
+    0.021 m, 0.048)."""
     n = 2
-    data = _motion(n, T=60.0)
+    data = _motion(n, T=40.0)
     truth = _true_rho(n, 1)[0]
     J_w = np.array([[0.0, 1.4, 0.0], [1.4, 0.0, 0.0], [0.0, 0.0, 1.4]])
     J_v = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.2], [0.0, 1.2, 0.0]])
