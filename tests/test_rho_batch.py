@@ -9,8 +9,11 @@ Jacobian (so each row has its own omega_cov and omega_vel_cov every step), noisy
 attitudes and tilts. The team members exchange their rho estimates (one step old, as the
 pipeline does). Halfway, two rows restart (`reset(rows)`), and some communicated rows are NaN
 (rho_others, tilts) on some steps. Every estimate, validity, PE eigenvalue and method-specific
-read-out - the uncertainty read-outs `std`, `converged` (and `reference_estimate` of the gradient
-laws) included - must agree within 1e-12 relative at every step (they agree bit for bit here).
+read-out must agree within 1e-12 relative at every step (they agree bit for bit here); the
+uncertainty read-outs `std`, `converged` (and `reference_estimate` of the gradient laws), solved
+on demand from the state, on every UNC_EVERY-th step and the steps around the restart and at the
+end (`_unc_step`). Measured 73-99 s wall for this file on the loaded 2-core machine (105-131 s
+reading them at every step, in the same two back-to-back pairs), the 12 rho methods 3.5-7 s each.
 """
 
 from __future__ import annotations
@@ -119,13 +122,32 @@ def _close(name, k, got, want) -> None:
     assert np.all(err <= RTOL * np.maximum(np.abs(want[fin]), scale * 1e-3)), (name, k, float(err.max()))
 
 
-def _readouts(est) -> dict:
+_ABSENT = object()
+# the read-outs derived from the state on demand (a least-squares solve and a sandwich covariance
+# per read, the gradient laws' reference fit three times per step with hasattr + getattr) were ~2/3
+# of this file's time when read at every step; so they are compared on every UNC_EVERY-th step, at
+# the restart and at the end (`_unc_step`). They are pure functions of the per-row state, sums kept
+# over seconds (the whole run, a forgetting factor or a 1.5 s window), so a row mixed up in that
+# state at one step is still off UNC_EVERY - 1 steps later (checked: a masked reset that keeps the
+# restarting rows' uncertainty sum fails 11 of the 12 methods; a 1e-9 error on one row's residual
+# sum fails lsq_window and layout_local, the other two)
+UNC_EVERY = 4  # the read-outs std, converged and reference_estimate (gradient laws)
+
+
+def _unc_step(k: int) -> bool:
+    return k % UNC_EVERY == 0 or k in (RESET_AT - 1, RESET_AT, RESET_AT + 1, STEPS - 1)
+
+
+def _readouts(est, uncertainty: bool = True) -> dict:
     out = {"estimate": est.estimate, "valid": est.valid, "pe_eig": est.pe.eigenvalues,
-           "pe_reached": est.pe.reached, "std": est.std, "converged": est.converged}
-    for attr in ("steps", "rotation", "observed", "floor", "gamma", "gamma_local", "information",
-                 "reference_estimate"):
-        if hasattr(est, attr):
-            out[attr] = getattr(est, attr)
+           "pe_reached": est.pe.reached}
+    if uncertainty:
+        out["std"], out["converged"] = est.std, est.converged
+    for attr in ("steps", "rotation", "observed", "floor", "gamma", "gamma_local", "information") + \
+            (("reference_estimate",) if uncertainty else ()):
+        val = getattr(est, attr, _ABSENT)  # one read: a hasattr on a property evaluates it as well
+        if val is not _ABSENT:
+            out[attr] = val
     return out
 
 
@@ -164,8 +186,9 @@ def _run(make, data, via_step: bool):
         for b, e in enumerate(single):
             kw = {"omega_vel_cov": data["cross"][k, b]} if uses_vel else {}
             e.update(*(a[b] for a in args[:5]), DT, rho_others=ro_s[b], omega_cov=data["cov"][k, b], **kw)
-        got = _readouts(batched)
-        want = [_readouts(e) for e in single]
+        unc = _unc_step(k)
+        got = _readouts(batched, unc)
+        want = [_readouts(e, unc) for e in single]
         for name, val in got.items():
             _close(name, k, val, np.array([w[name] for w in want]))
     return batched, single
