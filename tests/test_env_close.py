@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 
 import numpy as np
@@ -27,6 +28,9 @@ def test_create_close_cycles_do_not_leak():
     warm = coop_aerial_env.parallel_env(scenario="two_bar")  # warm-up: imports, caches, URDF parsing
     warm.reset(seed=0)
     warm.close()
+    # the envs earlier tests of this worker dropped, freed now (their finalizers disconnect them) and
+    # not during the cycles below, where they would count as clients closed by these cycles
+    gc.collect()
     fds0, clients0 = _open_fds(), _connected_clients()
     for k in range(CYCLES):
         env = coop_aerial_env.parallel_env(scenario="two_bar" if k % 2 else "three_triangle")
