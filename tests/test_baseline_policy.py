@@ -19,12 +19,12 @@ SHORT = {"two_bar": "tests/data/baseline_two_bar_short.toml",
          "three_triangle": "tests/data/baseline_three_triangle_short.toml"}
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("action_mode", ["wrench", "thrust"])
+@pytest.mark.parametrize("action_mode", [pytest.param("wrench", marks=pytest.mark.slow), "thrust"])
 @pytest.mark.parametrize("scenario", ["two_bar", "three_triangle"])
 def test_noise_free_mission_reaches_the_goal(scenario, action_mode, data_dir, record_property):
     """Noise none, local odometry frames, the paper's estimators: payload within 0.05 m of the goal,
-    no crash; tracking RMSE after the PE phase reported."""
+    no crash; tracking RMSE after the PE phase reported. Thrust mode in the default run, the wrench
+    mode in the slow tier."""
     res = run_episode(str(data_dir / SHORT[scenario].split("/")[-1]), "paper", seed=4, noise="none",
                       action_mode=action_mode, frames="local")
     record_property("tracking_rmse_after_pe_m", res.tracking_rmse)

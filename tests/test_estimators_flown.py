@@ -32,8 +32,8 @@ from coop_aerial_env.sim.rotations import wrap_angle
 from coop_aerial_env.sim.scenario import load_scenario
 
 # missions flown per scenario in module fixtures: ~100 s wall on the loaded 2-core machine (measured
-# 99 s, 118 s before the paper-noise flight was shortened to NOISY_S); each 10 s flight ~15 s
-pytestmark = pytest.mark.slow
+# 99 s, 118 s before the paper-noise flight was shortened to NOISY_S); each 10 s flight ~15 s. In the
+# default run (not the slow tier): every estimator against the simulator's truth in flight.
 
 FLIGHT_S = 10.0
 CHECK_S = 1.0
