@@ -32,7 +32,9 @@ which a machine shared with other jobs inflates less):
   physics figures differ (two_bar thrust, idle: ~104 us a substep from the saved state, ~130 us
   inside the flight): the saved-state batches repeat one actuation from one state, the flight's
   constraint loads change every substep; the in-flight one is the env's true physics cost.
-- `reset`: `env.reset(seed)` time, ms, after a few flown steps.
+- `reset`: `env.reset(seed)` time, ms, after a few flown steps; and the env's construction
+  (`parallel_env(...)` then `close()`, ms, two a repetition) without a render mode (`construct_ms`:
+  the team loads without visual shapes) and with `render_mode="rgb_array"` (`construct_rgb_ms`).
 - `pipeline`: cost per agent per control step of the estimators (`EstimationPipeline`, paper
   preset), of the baseline's controller alone (`BaselinePolicy("nominal")`: filter, planner, IK,
   sliding mode - no estimation), of the whole scripted baseline (`BaselinePolicy("paper")`, which
@@ -450,8 +452,18 @@ def _reset_rows(settings: BenchSettings) -> list:
                     env.reset(seed=settings.seed + rep * settings.reset_count + k)
                     times.append(time.perf_counter() - t0)
                 per_rep.append(float(np.mean(times)))
+            built = {None: [], "rgb_array": []}
+            for rep in range(settings.repeats):
+                for mode, times in built.items():
+                    t0 = time.perf_counter()
+                    for _ in range(2):
+                        coop_aerial_env.parallel_env(scenario=scenario, noise="paper", grasp=grasp,
+                                                     render_mode=mode).close()
+                    times.append((time.perf_counter() - t0) / 2)
             rows.append({"scenario": scenario, "grasp": grasp, "agents": env.n,
-                         "reset_ms": _stats(np.array(per_rep) * 1e3)})
+                         "reset_ms": _stats(np.array(per_rep) * 1e3),
+                         "construct_ms": _stats(np.array(built[None]) * 1e3),
+                         "construct_rgb_ms": _stats(np.array(built["rgb_array"]) * 1e3)})
         finally:
             env.close()
     return rows
@@ -1466,8 +1478,9 @@ def format_tables(res: dict) -> str:
                          f"{_fmt(ra['env_step_over_physics'], 2)} | {_fmt(fl['physics_in_step_us'])} | "
                          f"{_fmt(fl['env_step_over_own_physics'], 2)} |")
     if "reset" in res:
-        lines += ["", "| grasp | scenario | reset ms |", "|---|---|---|"]
-        lines += [f"| {r['grasp']} | {r['scenario']} | {_fmt(r['reset_ms'], 2)} |" for r in res["reset"]]
+        lines += ["", "| grasp | scenario | reset ms | construct + close ms | the same, rgb_array |", "|---|---|---|---|---|"]
+        lines += [f"| {r['grasp']} | {r['scenario']} | {_fmt(r['reset_ms'], 2)} | {_fmt(r['construct_ms'], 1)} | "
+                  f"{_fmt(r['construct_rgb_ms'], 1)} |" for r in res["reset"]]
     if "pipeline" in res:
         pl = res["pipeline"]
         if not pl.get("available"):

@@ -52,6 +52,8 @@ def test_run_bench_tiny_all_sections():
     assert [r["grasp"] for r in res["reset"]] == ["constraint", "tree"]
     for reset in res["reset"]:
         _check_stats(reset["reset_ms"])
+        _check_stats(reset["construct_ms"])
+        _check_stats(reset["construct_rgb_ms"])
     assert [(r["grasp"], r["agents"]) for r in res["scaling"]] == [("constraint", 2), ("tree", 2),
                                                                     ("constraint", 3), ("tree", 3)]
     assert res["scaling"][0]["env_step_relative"] == 1.0 and res["scaling"][1]["env_step_relative"] == 1.0
