@@ -58,7 +58,8 @@ def test_write_video_gif(make_env, tmp_path):
 
 @pytest.mark.parametrize("grasp", ["tree", "constraint"])
 def test_visual_shapes_only_where_something_renders_and_the_same_physics(make_env, grasp):
-    """Without a render mode the team loads without visual shapes (a 150 ms env instead of 240 ms);
+    """Without a render mode the team loads without visual shapes (two_bar, tree: built in 84 ms
+    instead of 107, `coop-aerial bench --sections reset`);
     with one it has them; the flight is the same bit for bit (visual shapes take no part in physics)."""
     import pybullet as p
 
