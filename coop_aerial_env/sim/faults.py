@@ -49,8 +49,13 @@ L_u).
 | `rotor` | agent, rotor (0-3, front-left, front-right, rear-right, rear-left), efficiency in [0, 1] | that rotor gives efficiency x its commanded thrust (0: lost) |
 | `comm` | agent (optional: every link), drop in [0, 1], delay (s, 0-1) | the messages agent `agent` sends (its `others` entries at every receiver) are lost with probability `drop` per step and/or arrive `delay` s late; a receiver keeps the last message it got |
 | `sensor` | agent, channel, mode `"dropout"` or `"outliers"`, rate in [0, 1], scale (> 0, outliers) | on `channel` of the agent's measurements (`CHANNELS`): dropout holds the last value (each step with probability `rate`, default 1: frozen), outliers add +-`scale` to each component with probability `rate` per step |
-| `payload_mass` | delta (kg), com (3 numbers, optional) | the payload gains `delta` kg (negative: loses) at `start`; its COM moves to `com` (payload frame, m; default unchanged) |
+| `payload_mass` | delta (kg), com (3 numbers, optional), probability (optional) | the payload gains `delta` kg (negative: loses) at `start`; its COM moves to `com` (payload frame, m; default unchanged). Drawn per episode (training through faults): `delta` and/or `start` given as a range `[low, high]` are drawn uniformly at every reset, and the step happens in an episode with `probability` (default 1) |
 | `actuator` | agent, lag (s, >= 0), thrust_error (> -1) | every rotor of the agent follows its command through a first-order lag of time constant `lag` and gives (1 + thrust_error) x that thrust |
+
+A drawn mass step is drawn from the team's fault generator at each reset (after the vehicles'
+randomisation), so a seed reproduces it; the infos' `faults` and the ground truth show the drawn
+values. An episode whose draw gave no step, or a step of `delta` at `start`, is bit for bit the
+episode of the fixed fault with those values (tests/test_faults_drawn.py).
 
 `rotor` and `actuator` need `action_mode="thrust"` (the `wrench` mode has no rotors). The
 observation's `tau_applied` stays the commanded input (what the agent believes it applied); the
@@ -96,7 +101,7 @@ _KEYS = {
     "rotor": ({"agent", "rotor", "efficiency"}, {"agent", "rotor", "efficiency"}),
     "comm": ({"agent", "drop", "delay"}, set()),
     "sensor": ({"agent", "channel", "mode", "rate", "scale"}, {"agent", "channel", "mode"}),
-    "payload_mass": ({"delta", "com"}, {"delta"}),
+    "payload_mass": ({"delta", "com", "probability"}, {"delta"}),
     "actuator": ({"agent", "lag", "thrust_error"}, {"agent"}),
 }
 _DISTURBANCE_KEYS = {"wind", "gusts", "start", "randomize"}
@@ -122,14 +127,37 @@ class Fault:
     com: tuple | None = None
     lag: float = 0.0
     thrust_error: float = 0.0
+    probability: float = 1.0   # payload_mass: the chance the step happens in an episode
+    delta_range: tuple | None = None  # payload_mass: (low, high) kg, drawn per episode
+    start_range: tuple | None = None  # payload_mass: (low, high) s, drawn per episode
     source: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)  # the table given
 
     def active(self, t: float) -> bool:
         return self.start <= t and (self.end is None or t < self.end)
 
+    @property
+    def drawn(self) -> bool:
+        """True for a fault drawn per episode (a range or a probability below 1): `draw` it."""
+        return self.delta_range is not None or self.start_range is not None or self.probability < 1.0
+
+    def draw(self, rng: np.random.Generator) -> "Fault | None":
+        """This episode's fault: the fixed fault with `delta` and `start` drawn uniformly from their
+        ranges, or None when it does not happen (probability). Draws from `rng` in a fixed order
+        (occurrence, delta, start) whatever the outcome, so later draws do not depend on it; a fault
+        that is not drawn is returned as it is, drawing nothing."""
+        if not self.drawn:
+            return self
+        u, d, s = rng.uniform(), rng.uniform(), rng.uniform()
+        if u >= self.probability:
+            return None
+        delta = self.delta if self.delta_range is None else self.delta_range[0] + d * (self.delta_range[1] - self.delta_range[0])
+        start = self.start if self.start_range is None else self.start_range[0] + s * (self.start_range[1] - self.start_range[0])
+        return dataclasses.replace(self, delta=float(delta), start=float(start), probability=1.0,
+                                   delta_range=None, start_range=None)
+
     def describe(self) -> dict:
         """The fault's keys and values (the infos' entry): kind, since, and the kind's own keys."""
-        keys = sorted(_KEYS[self.kind][0] | {"end"})
+        keys = sorted((_KEYS[self.kind][0] - {"probability"}) | {"end"})
         d = {"kind": self.kind, "since": self.start}
         for k in keys:
             v = getattr(self, k)
@@ -212,11 +240,16 @@ def parse_fault(raw, where: str, n_agents: int | None = None, payload_mass: floa
     if missing:
         raise FaultError(f"{where}: missing key(s) {sorted(missing)} for kind {kind!r}")
     v: dict = {"kind": kind}
-    v["start"] = _number(raw.get("start", 0.0), f"{where}.start", 0.0)
+    if kind == "payload_mass" and _is_range(raw.get("start")):
+        v["start_range"] = _range(raw["start"], f"{where}.start", 0.0, math.inf)
+        v["start"] = v["start_range"][0]
+    else:
+        v["start"] = _number(raw.get("start", 0.0), f"{where}.start", 0.0)
     if raw.get("end") is not None:
         v["end"] = _number(raw["end"], f"{where}.end", 0.0)
-        if v["end"] <= v["start"]:
-            raise FaultError(f"{where}.end must be after start ({v['start']:g} s), currently {raw['end']!r}")
+        latest = v["start_range"][1] if "start_range" in v else v["start"]
+        if v["end"] <= latest:
+            raise FaultError(f"{where}.end must be after start ({latest:g} s), currently {raw['end']!r}")
     if "agent" in raw and raw["agent"] is not None:
         v["agent"] = _integer(raw["agent"], f"{where}.agent", 0, (n_agents or 8) - 1)
     if kind == "rotor":
@@ -241,10 +274,16 @@ def parse_fault(raw, where: str, n_agents: int | None = None, payload_mass: floa
         elif "scale" in raw:
             raise FaultError(f"{where}: 'scale' is for mode 'outliers', not {raw['mode']!r}")
     elif kind == "payload_mass":
-        v["delta"] = _number(raw["delta"], f"{where}.delta", -1.0e3, 1.0e3)
+        if _is_range(raw["delta"]):
+            v["delta_range"] = _range(raw["delta"], f"{where}.delta", -1.0e3, 1.0e3)
+            v["delta"] = v["delta_range"][0]
+        else:
+            v["delta"] = _number(raw["delta"], f"{where}.delta", -1.0e3, 1.0e3)
+        if "probability" in raw:
+            v["probability"] = _number(raw["probability"], f"{where}.probability", 0.0, 1.0)
         if raw.get("com") is not None:
             v["com"] = _vector3(raw["com"], f"{where}.com", 10.0)
-        if payload_mass is not None and payload_mass + v["delta"] < 0.1 * payload_mass:
+        if payload_mass is not None and payload_mass + v["delta"] < 0.1 * payload_mass:  # the lightest it can be
             raise FaultError(f"{where}.delta {v['delta']:g} kg leaves the {payload_mass:g} kg payload lighter than "
                              f"10 % of its mass")
     elif kind == "actuator":
@@ -256,6 +295,21 @@ def parse_fault(raw, where: str, n_agents: int | None = None, payload_mass: floa
         raise FaultError(f"{where}: a {kind!r} fault acts on rotors, which need action_mode='thrust', "
                          f"currently {action_mode!r}")
     return Fault(**v, source=dict(raw))
+
+
+def _is_range(v) -> bool:
+    return isinstance(v, (list, tuple)) or (isinstance(v, np.ndarray) and v.ndim == 1)
+
+
+def _range(v, where: str, low: float, high: float) -> tuple:
+    """(low, high) from a 2-list of numbers within [low, high], low <= high; else a FaultError."""
+    if len(v) != 2:
+        raise FaultError(f"{where} must be a number or a range [low, high], currently {v!r}")
+    a = _number(v[0], f"{where}[0]", low, None if math.isinf(high) else high)
+    b = _number(v[1], f"{where}[1]", low, None if math.isinf(high) else high)
+    if b < a:
+        raise FaultError(f"{where} must be a range [low, high] with low <= high, currently {v!r}")
+    return (a, b)
 
 
 def parse_faults(raw, where: str = "faults", **context) -> tuple:
