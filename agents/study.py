@@ -20,6 +20,15 @@ itself). An arm's runs go to `<scenario>/<arm>/seed_<s>/`, arm = condition + `_m
 `_scratch` (`plain`, `plain_mappo`, `plain_scratch`, `plain_mappo_scratch`, ...), and `report`
 tables every arm it finds.
 
+Two more settings of an arm: the residual's base (`--residual-base`: `paper`, the default, which
+acts on its own estimates, or `nominal`, the same controller planning for the nominal 0.5 kg payload
+at the centroid without estimating anything; arm suffix `_over_nominal`), and training through
+faults (`--train-faults`: `TRAIN_FAULT`, a mass step drawn per episode, in half the episodes, of
+-0.25..+0.25 kg at 6..20 s; suffix `_mass_faults`). Over `nominal`, an agent must itself make up for
+a payload that is not what the base assumes - where knowing the estimates could matter. The zero
+residual over each base is its reference (`baseline.json`, `baseline_nominal.json`, and `*_fault.json`
+through `FAULT`); evaluation is always without the training faults, then through `FAULT`.
+
 Every run: shared-parameter PPO (IPPO: one network for every agent on its own observation,
 `coop-aerial train`) on the batched research loop (`agents/sb3_vector.py`: K teams as arrays, the
 batched estimates / privileged / residual wrappers), `--scenario` (default `two_bar`) with the
@@ -53,7 +62,11 @@ CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privile
               "teacher_student": "estimates"}  # the last: agents/distill.py (DAgger of a privileged teacher)
 RL_CONDITIONS = ("plain", "estimates", "privileged")  # trained by PPO here
 LEARNERS = ("ippo", "mappo")
+BASES = ("paper", "nominal")  # the residual's base: the paper's baseline (estimates inside) or one without estimation
 EVAL_SEED = 10_000
+# training through faults (`run --train-faults`): in half the episodes the payload gains or loses up to
+# half its 0.5 kg at a time drawn in [6, 20] s of the 25 s mission (drawn per episode, sim/faults.py)
+TRAIN_FAULT = {"kind": "payload_mass", "delta": [-0.25, 0.25], "start": [6.0, 20.0], "probability": 0.5}
 
 
 def _cpu_s() -> float:
@@ -61,11 +74,21 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def arm_name(condition: str, learner: str = "ippo", residual: bool = True) -> str:
-    """The folder and table name of a study arm (module docstring): e.g. `estimates_mappo_scratch`."""
+def arm_name(condition: str, learner: str = "ippo", residual: bool = True, base: str = "paper",
+             train_faults: bool = False) -> str:
+    """The folder and table name of a study arm (module docstring): e.g. `estimates_mappo_scratch`,
+    `estimates_over_nominal_mass_faults`."""
     if learner not in LEARNERS:
         raise ValueError(f"learner must be one of {LEARNERS}, currently {learner!r}")
-    return condition + ("_mappo" if learner == "mappo" else "") + ("" if residual else "_scratch")
+    if base not in BASES:
+        raise ValueError(f"residual base must be one of {BASES}, currently {base!r}")
+    return (condition + ("_mappo" if learner == "mappo" else "") + ("" if residual else "_scratch") +
+            ("_over_nominal" if residual and base == "nominal" else "") + ("_mass_faults" if train_faults else ""))
+
+
+def baseline_file(base: str = "paper", fault: bool = False) -> str:
+    """The file name of the zero residual's reference over `base` (nominal, or through `FAULT`)."""
+    return "baseline" + ("" if base == "paper" else f"_{base}") + ("_fault" if fault else "") + ".json"
 
 
 def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_options=None,
@@ -140,26 +163,34 @@ def _last_step_truth(infos):
     return gt, t
 
 
-def spec_of(condition: str, scenario: str = "two_bar", residual: bool = True):
+def spec_of(condition: str, scenario: str = "two_bar", residual: bool = True, base: str = "paper"):
+    """The env a condition's policy is evaluated on (no faults: those of training are not its)."""
     from coop_aerial_env.wrappers import EnvSpec
 
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {tuple(CONDITIONS)}, currently {condition!r}")
-    return EnvSpec(scenario=scenario, observation=CONDITIONS[condition], residual=residual, residual_base="paper",
+    if base not in BASES:
+        raise ValueError(f"residual base must be one of {BASES}, currently {base!r}")
+    return EnvSpec(scenario=scenario, observation=CONDITIONS[condition], residual=residual, residual_base=base,
                    noise="paper")
 
 
+def _base_of(r: dict) -> str:
+    return r.get("residual_base") or "paper"  # from-scratch runs record None; their reference is `paper`'s
+
+
 def _spec_of_run(r: dict):
-    """The `EnvSpec` a study run (its `study.json`) was trained on (runs before the arms: residual)."""
-    return spec_of(r["condition"], r["scenario"], r.get("residual", True))
+    """The `EnvSpec` a study run (its `study.json`) is evaluated on (runs before the arms: residual over paper)."""
+    return spec_of(r["condition"], r["scenario"], r.get("residual", True), _base_of(r))
 
 
 def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "two_bar", n_teams: int = 32,
         n_steps: int = 256, batch_size: int = 2048, n_curve: int = 4, eval_episodes: int = 8,
-        learner: str = "ippo", residual: bool = True) -> Path:
-    """Train one run (IPPO or MAPPO, residual over the baseline or from scratch) and evaluate its
-    checkpoints; returns the run's folder, `out_root/<scenario>/<arm>/seed_<seed>/` (`arm_name`) with
-    the training outputs and `study.json`."""
+        learner: str = "ippo", residual: bool = True, base: str = "paper", train_faults: bool = False) -> Path:
+    """Train one run (IPPO or MAPPO, residual over the `base` baseline or from scratch; with
+    `train_faults`, through `TRAIN_FAULT`'s mass steps) and evaluate its checkpoints (without faults);
+    returns the run's folder, `out_root/<scenario>/<arm>/seed_<seed>/` (`arm_name`) with the training
+    outputs and `study.json`."""
     from agents.policy import ObsNorm
     from agents.train import train_main
     from baselines.evaluation.policies import load_sb3_model
@@ -168,15 +199,16 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     if condition not in RL_CONDITIONS:
         raise ValueError(f"condition must be one of {RL_CONDITIONS} (teacher_student: agents/distill.py), "
                          f"currently {condition!r}")
-    arm = arm_name(condition, learner, residual)
-    spec = spec_of(condition, scenario, residual)
+    arm = arm_name(condition, learner, residual, base, train_faults)
+    spec = spec_of(condition, scenario, residual, base)
     out = Path(out_root) / Path(scenario).stem / arm / f"seed_{seed}"
     m = len(load_scenario(scenario).payload.grasp_points)  # agents per team
     timesteps = int(team_steps) * m
     per_rollout = n_teams * m * n_steps
     ck_every = max(per_rollout, (timesteps // n_curve) // per_rollout * per_rollout)
     argv = ["--algo", "ppo", "--scenario", scenario, "--wrapper", CONDITIONS[condition],
-            *(["--residual", "--residual-base", "paper"] if residual else []), *(["--central-critic"] if learner == "mappo" else []),
+            *(["--residual", "--residual-base", base] if residual else []), *(["--central-critic"] if learner == "mappo" else []),
+            *(["--faults", json.dumps([TRAIN_FAULT])] if train_faults else []),
             "--noise", "paper", "--timesteps", str(timesteps), "--seed", str(seed),
             "--out", str(out), "--n-envs", str(n_teams), "--batched", "yes", "--n-steps", str(n_steps),
             "--batch-size", str(batch_size), "--eval-freq", "0", "--checkpoint-freq", str(ck_every),
@@ -201,7 +233,8 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
         "ppo (IPPO: shared parameters)"
     result = {"format": "coop_aerial_study/1", "scenario": scenario, "condition": condition, "arm": arm,
               "learner": learner, "residual": bool(residual), "seed": seed,
-              "team_steps": int(team_steps), "algo": algo, "residual_base": "paper" if residual else None,
+              "team_steps": int(team_steps), "algo": algo, "residual_base": base if residual else None,
+              "train_faults": [TRAIN_FAULT] if train_faults else None,
               "noise": "paper", "n_teams": n_teams, "n_steps": n_steps, "batch_size": batch_size,
               "eval_seeds": seeds, "curve": curve, "train": train,
               "eval": {"wall_s": time.time() - t1, "cpu_s": _cpu_s() - c1}}
@@ -209,12 +242,13 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     return out
 
 
-def baseline_reference(scenario: str, eval_episodes: int, out_root) -> Path:
-    """The zero residual (the `paper` baseline) on the evaluation seeds: `out_root/<scenario>/baseline.json`."""
-    spec = spec_of("plain", scenario)
+def baseline_reference(scenario: str, eval_episodes: int, out_root, base: str = "paper") -> Path:
+    """The zero residual (the `base` baseline) on the evaluation seeds: `out_root/<scenario>/baseline.json`
+    (`baseline_nominal.json` over `nominal`)."""
+    spec = spec_of("plain", scenario, base=base)
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     recs = evaluate_batched(None, None, spec, seeds, zero_residual=True)
-    path = Path(out_root) / Path(scenario).stem / "baseline.json"
+    path = Path(out_root) / Path(scenario).stem / baseline_file(base)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"scenario": scenario, "eval_seeds": seeds, "episodes": recs}, indent=1))
     return path
@@ -228,7 +262,8 @@ FAULT = {"kind": "payload_mass", "delta": -0.25, "start": 12.0}
 def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8, seeds_of_runs=None) -> list:
     """Each run's final model (and the zero residual) flown through `FAULT` on the evaluation seeds:
     `study_fault.json` beside each run's `study.json` (runs that have one are skipped),
-    `baseline_fault.json` beside `baseline.json`. seeds_of_runs: the training seeds to do (None: all)."""
+    `baseline_fault.json` beside `baseline.json` (`baseline_<base>_fault.json` for the other bases of
+    the runs found). seeds_of_runs: the training seeds to do (None: all)."""
     from agents.policy import ObsNorm
     from baselines.evaluation.policies import load_sb3_model
 
@@ -236,11 +271,17 @@ def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8,
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     opts = {"faults": [dict(FAULT)]}
     done = []
-    base = Path(runs_root, name, "baseline_fault.json")
-    if not base.is_file():
-        recs = evaluate_batched(None, None, spec_of("plain", scenario), seeds, zero_residual=True, env_options=opts)
-        base.write_text(json.dumps({"scenario": scenario, "fault": FAULT, "eval_seeds": seeds, "episodes": recs}))
-    for f in sorted(Path(runs_root, name).glob("*/seed_*/study.json")):
+    found = sorted(Path(runs_root, name).glob("*/seed_*/study.json"))
+    bases = ["paper"] + sorted({_base_of(json.loads(f.read_text())) for f in found} - {"paper"})
+    for b in bases:
+        path = Path(runs_root, name, baseline_file(b, fault=True))
+        if not path.is_file():
+            recs = evaluate_batched(None, None, spec_of("plain", scenario, base=b), seeds, zero_residual=True,
+                                    env_options=opts)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"scenario": scenario, "fault": FAULT, "residual_base": b, "eval_seeds": seeds,
+                                        "episodes": recs}))
+    for f in found:
         r = json.loads(f.read_text())
         out = f.with_name("study_fault.json")
         if out.is_file() or (seeds_of_runs is not None and r["seed"] not in seeds_of_runs):
@@ -271,7 +312,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario: str = "two_bar",
          learner: str = "ippo", residual: bool = True, run_args=(), fault: bool = True,
-         fault_episodes: int = 8) -> list:
+         fault_episodes: int = 8, base: str = "paper", train_faults: bool = False) -> list:
     """Every (seed, condition) run not done yet (no `study.json`), seed by seed, in `lanes` worker
     processes (`python -m agents.study run ...`, one run each; its output in `<run folder>.log`),
     then (`fault`) every finished run flown through `FAULT`. An interrupted grid resumes where it
@@ -284,9 +325,9 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
         raise ValueError(f"conditions must be drawn from {RL_CONDITIONS}, currently {bad}")
     if int(lanes) != lanes or lanes < 1:
         raise ValueError(f"lanes must be an integer >= 1, currently {lanes!r}")
-    arm_of = {c: arm_name(c, learner, residual) for c in conditions}
-    base = Path(out_root) / Path(scenario).stem
-    todo = [(c, s) for s in seeds for c in conditions if not (base / arm_of[c] / f"seed_{s}" / "study.json").is_file()]
+    arm_of = {c: arm_name(c, learner, residual, base, train_faults) for c in conditions}
+    root = Path(out_root) / Path(scenario).stem
+    todo = [(c, s) for s in seeds for c in conditions if not (root / arm_of[c] / f"seed_{s}" / "study.json").is_file()]
     running: list = []
     done: list = []
 
@@ -305,12 +346,13 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
         while len(running) >= lanes:
             time.sleep(2.0)
             reap()
-        folder = base / arm_of[c] / f"seed_{s}"
+        folder = root / arm_of[c] / f"seed_{s}"
         folder.parent.mkdir(parents=True, exist_ok=True)
         log = open(folder.with_suffix(".log"), "w")
         argv = [sys.executable, "-m", "agents.study", "run", "--condition", c, "--seed", str(s), "--team-steps",
                 str(team_steps), "--scenario", scenario, "--learner", learner, "--out", str(out_root),
-                *(["--from-scratch"] if not residual else []), *run_args]
+                "--residual-base", base, *(["--from-scratch"] if not residual else []),
+                *(["--train-faults"] if train_faults else []), *run_args]
         print(f"coop-aerial study grid: {arm_of[c]} seed {s} started", flush=True)
         running.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT), c, s, log))
     while running:
@@ -319,7 +361,7 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
     failed = [(c, s, rc) for c, s, rc in done if rc != 0]
     if failed:
         raise RuntimeError("study runs failed: " + "; ".join(
-            f"{arm_of[c]} seed {s} (exit {rc}, log {base / arm_of[c] / f'seed_{s}.log'})" for c, s, rc in failed))
+            f"{arm_of[c]} seed {s} (exit {rc}, log {root / arm_of[c] / f'seed_{s}.log'})" for c, s, rc in failed))
     if fault:
         evaluate_fault(out_root, scenario, fault_episodes)
     return done
@@ -375,8 +417,9 @@ def _fmt(name: str, v: float) -> str:
     return f"{v:.1f}" if name == "return" else f"{v:.3f}"
 
 
-def _final_table(final: dict, runs: dict, base_eps) -> list:
-    """Markdown rows: per condition the IQM over training seeds [95 % bootstrap CI] of each metric."""
+def _final_table(final: dict, runs: dict, refs: dict) -> list:
+    """Markdown rows: per condition the IQM over training seeds [95 % bootstrap CI] of each metric,
+    then the zero residual over each base in `refs` ({base: its episodes})."""
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
     lines = ["| condition | runs (training seeds) | team steps per run | " +
@@ -389,10 +432,22 @@ def _final_table(final: dict, runs: dict, base_eps) -> list:
             cells.append(f"{_fmt(name, iqm(per[name]))} [{_fmt(name, lo)}, {_fmt(name, hi)}]")
         seeds = ", ".join(str(r["seed"]) for r in runs[c])
         lines.append(f"| {c} | {len(runs[c])} ({seeds}) | {runs[c][0]['team_steps']:,} | " + " | ".join(cells) + " |")
-    if base_eps is not None:
-        cells = [_fmt(name, score(base_eps, name)) for name, _, _ in METRICS]
-        lines.append("| zero residual (the `paper` baseline) | - | 0 | " + " | ".join(cells) + " |")
+    for b, eps in refs.items():
+        cells = [_fmt(name, score(eps, name)) for name, _, _ in METRICS]
+        lines.append(f"| zero residual (the `{b}` baseline) | - | 0 | " + " | ".join(cells) + " |")
     return lines
+
+
+def _references(runs_root, scenario: str, runs: dict, fault: bool = False) -> dict:
+    """{base: the zero residual's episodes} for the bases of `runs`' arms whose reference file exists
+    (`paper` first)."""
+    bases = ["paper"] + sorted({_base_of(r) for rs in runs.values() for r in rs} - {"paper"})
+    out = {}
+    for b in bases:
+        f = Path(runs_root, scenario, baseline_file(b, fault))
+        if f.is_file():
+            out[b] = json.loads(f.read_text())["episodes"]
+    return out
 
 
 def _poi_table(final: dict) -> tuple[list, dict]:
@@ -441,13 +496,12 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
         raise ValueError(f"no runs in {Path(runs_root, scenario)} (no */seed_*/study.json)")
     docs = Path(docs)
     docs.mkdir(parents=True, exist_ok=True)
-    base_file = Path(runs_root, scenario, "baseline.json")
-    base = json.loads(base_file.read_text()) if base_file.is_file() else None
+    refs = _references(runs_root, scenario, runs)
     conds = sorted(runs, key=_arm_order)
     runs = {c: sorted(runs[c], key=lambda r: r["seed"]) for c in conds}
     final = {c: {name: [score(r["curve"][-1]["episodes"], name) for r in runs[c]] for name, _, _ in METRICS}
              for c in conds}
-    lines = _final_table(final, runs, base["episodes"] if base else None)
+    lines = _final_table(final, runs, refs)
     poi, poi_json = _poi_table(final)
     cpu_h = sum(r["train"]["cpu_s"] + r["eval"]["cpu_s"] for c in conds for r in runs[c]) / 3600
     # the fault (evaluate_fault): the runs that have been flown through it
@@ -458,25 +512,26 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     fr = {c: v for c, v in fr.items() if v}
     if fr:
         ffinal = {c: {name: [score(x["episodes"], name) for x in v] for name, _, _ in METRICS} for c, v in fr.items()}
-        bf = Path(runs_root, scenario, "baseline_fault.json")
-        fb = json.loads(bf.read_text())["episodes"] if bf.is_file() else None
+        frefs = _references(runs_root, scenario, {c: runs[c] for c in fr}, fault=True)
         fpoi, fpoi_json = _poi_table(ffinal)
         cpu_h += sum(x.get("cpu_s", 0.0) for v in fr.values() for x in v) / 3600
         fault_md = [f"Through the fault {json.dumps(FAULT)} (the same evaluation seeds):", "",
                     *_final_table(ffinal, {c: [r for r in runs[c] if r["seed"] in {x["seed"] for x in v}]
-                                           for c, v in fr.items()}, fb), "", *fpoi, ""]
+                                           for c, v in fr.items()}, frefs), "", *fpoi, ""]
         fault_json = {"fault": FAULT, "final": ffinal, "probability_of_improvement": fpoi_json,
-                      "baseline": fb}
+                      "baseline": frefs.get("paper"), "baselines": frefs}
     png = docs / f"curves_{scenario}.png"
     curves = {c: [training_curve(Path(runs_root, scenario, c, f"seed_{r['seed']}"),
                                  r["curve"][-1]["timesteps"] // r["curve"][-1]["team_steps"]) for r in runs[c]]
               for c in conds}
-    _plot_curves(runs, conds, base, png, curves)
+    _plot_curves(runs, conds, refs, png, curves)
     (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl_eval_json(runs, scenario), indent=1))
     (docs / f"summary_{scenario}.json").write_text(json.dumps(
         {"seeds": {c: [r["seed"] for r in runs[c]] for c in conds}, "final": final,
          "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
-         "baseline": base["episodes"] if base else None, "fault": fault_json,
+         "baseline": refs.get("paper"), "baselines": refs, "fault": fault_json,
+         "residual_base": {c: _base_of(runs[c][0]) for c in conds},
+         "train_faults": {c: runs[c][0].get("train_faults") for c in conds},
          "runs": {c: [{k: r[k] for k in ("seed", "team_steps", "train", "eval", "n_teams", "n_steps", "batch_size")}
                       for r in runs[c]] for c in conds}}, indent=1))
     md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *fault_md, f"![learning curves]({png.name})", "",
@@ -503,17 +558,18 @@ def training_curve(run_dir, m: int) -> list:
     return out
 
 
-def _plot_checkpoints(ax, runs, conds, base) -> None:
+def _plot_checkpoints(ax, runs, conds, refs) -> None:
     """The evaluation return at each checkpoint (deterministic, the evaluation seeds): IQM over the
-    training seeds with its 95 % interval, the zero residual (the baseline) at 0 team steps."""
+    training seeds with its 95 % interval, the zero residual (the arm's base) at 0 team steps."""
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
     for c in conds:
         n = min(len(r["curve"]) for r in runs[c])
         xs = [runs[c][0]["curve"][j]["team_steps"] for j in range(n)]
         vals = np.array([[score(r["curve"][j]["episodes"], "return") for j in range(n)] for r in runs[c]])
-        if base is not None and all(r.get("residual", True) for r in runs[c]):
-            xs, vals = [0, *xs], np.column_stack([np.full(len(vals), score(base["episodes"], "return")), vals])
+        ref = refs.get(_base_of(runs[c][0]))
+        if ref is not None and all(r.get("residual", True) for r in runs[c]):
+            xs, vals = [0, *xs], np.column_stack([np.full(len(vals), score(ref, "return")), vals])
         mid = [iqm(v) for v in vals.T]
         ci = np.array([bootstrap_ci(v, iqm, n_resamples=500) for v in vals.T])
         ax.plot(xs, mid, marker="o", ms=3, label=f"{c} ({len(vals)} seeds)")
@@ -524,7 +580,7 @@ def _plot_checkpoints(ax, runs, conds, base) -> None:
     ax.legend(fontsize=7)
 
 
-def _plot_curves(runs, conds, base, png, curves) -> None:
+def _plot_curves(runs, conds, refs, png, curves) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -533,7 +589,7 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
     from baselines.evaluation.metrics import bootstrap_ci, iqm
 
     fig, axes = plt.subplots(1, 2 + len(METRICS), figsize=(4.0 * (2 + len(METRICS)), 3.4))
-    _plot_checkpoints(axes[1], runs, conds, base)
+    _plot_checkpoints(axes[1], runs, conds, refs)
     axes = [axes[0], *axes[2:]]
     ax = axes[0]
     if max((len(cv) for c in conds for cv in curves[c]), default=0) < 3:
@@ -561,8 +617,9 @@ def _plot_curves(runs, conds, base, png, curves) -> None:
             lo, hi = bootstrap_ci(v, iqm)
             ax.scatter(np.full(len(v), i) + np.linspace(-0.12, 0.12, len(v)), v, s=14, alpha=0.7)
             ax.errorbar([i + 0.3], [iqm(v)], yerr=[[iqm(v) - lo], [hi - iqm(v)]], fmt="s", color="k", ms=4, capsize=3)
-        if base is not None:
-            ax.axhline(score(base["episodes"], name), color="k", ls="--", lw=1, label="zero residual")
+        for (b, eps), ls in zip(refs.items(), ("--", ":", "-.")):
+            ax.axhline(score(eps, name), color="k", ls=ls, lw=1, label=f"zero residual ({b})")
+        if refs:
             ax.legend(fontsize=7)
         ax.set_xticks(range(len(conds)), conds, fontsize=8)
         ax.set_title(f"{label}, final model\nper training seed; IQM, 95 % CI", fontsize=9)
@@ -591,6 +648,9 @@ def main(argv=None) -> int:
     r.add_argument("--learner", choices=LEARNERS, default="ippo",
                    help="ippo: shared-parameter PPO; mappo: the same with a centralised critic on state()")
     r.add_argument("--from-scratch", action="store_true", help="no residual: the policy's action is the env's")
+    r.add_argument("--residual-base", choices=BASES, default="paper",
+                   help="the residual's base: paper (estimates inside, the default) or nominal (no estimation)")
+    r.add_argument("--train-faults", action="store_true", help="train through TRAIN_FAULT's mass steps, drawn per episode")
     r.add_argument("--out", required=True)
     g = sub.add_parser("grid", help="every (seed, condition) run not done yet, in parallel lanes, then the fault")
     g.add_argument("--conditions", default=",".join(RL_CONDITIONS), help="comma-separated (default: all three)")
@@ -600,6 +660,8 @@ def main(argv=None) -> int:
     g.add_argument("--lanes", type=int, default=1, help="runs at once (worker processes; one core each)")
     g.add_argument("--learner", choices=LEARNERS, default="ippo")
     g.add_argument("--from-scratch", action="store_true")
+    g.add_argument("--residual-base", choices=BASES, default="paper")
+    g.add_argument("--train-faults", action="store_true")
     g.add_argument("--n-curve", type=int, default=4)
     g.add_argument("--eval-episodes", type=int, default=8)
     g.add_argument("--no-fault", dest="fault", action="store_false", help="skip the fault evaluation")
@@ -607,6 +669,7 @@ def main(argv=None) -> int:
     b = sub.add_parser("baseline", help="the zero residual on the evaluation seeds")
     b.add_argument("--scenario", default="two_bar")
     b.add_argument("--eval-episodes", type=int, default=8)
+    b.add_argument("--residual-base", choices=BASES, default="paper")
     b.add_argument("--out", required=True)
     fl = sub.add_parser("fault", help="fly the runs' final models through FAULT")
     fl.add_argument("--runs", required=True)
@@ -623,15 +686,17 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if a.cmd == "run":
         print(run(a.condition, a.seed, a.team_steps, a.out, a.scenario, a.n_teams, a.n_steps, a.batch_size,
-                  a.n_curve, a.eval_episodes, a.learner, not a.from_scratch))
+                  a.n_curve, a.eval_episodes, a.learner, not a.from_scratch, a.residual_base, a.train_faults))
     elif a.cmd == "grid":
         conds = [c.strip() for c in a.conditions.split(",") if c.strip()]
-        if not Path(a.out, Path(a.scenario).stem, "baseline.json").is_file():
-            print(baseline_reference(a.scenario, a.eval_episodes, a.out))
+        for b in dict.fromkeys(["paper", a.residual_base]):
+            if not Path(a.out, Path(a.scenario).stem, baseline_file(b)).is_file():
+                print(baseline_reference(a.scenario, a.eval_episodes, a.out, b))
         grid(conds, parse_seeds(a.seeds), a.team_steps, a.out, a.lanes, a.scenario, a.learner, not a.from_scratch,
-             ["--n-curve", str(a.n_curve), "--eval-episodes", str(a.eval_episodes)], a.fault, a.eval_episodes)
+             ["--n-curve", str(a.n_curve), "--eval-episodes", str(a.eval_episodes)], a.fault, a.eval_episodes,
+             a.residual_base, a.train_faults)
     elif a.cmd == "baseline":
-        print(baseline_reference(a.scenario, a.eval_episodes, a.out))
+        print(baseline_reference(a.scenario, a.eval_episodes, a.out, a.residual_base))
     elif a.cmd == "fault":
         todo = None if a.seeds is None else [int(x) for x in a.seeds.split(",")]
         for path in evaluate_fault(a.runs, a.scenario, a.eval_episodes, todo):

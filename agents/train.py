@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random-config", default="{}", help="JSON overrides of RandomPayloadConfig")
     p.add_argument("--start-perturbation", default="0,0", metavar="POS,YAW",
                    help="randomised starts: half-widths of each episode's rigid displacement of the team (m, rad)")
+    p.add_argument("--faults", default=None, metavar="JSON|FILE",
+                   help="train through faults: a JSON list of fault tables (sim/faults.py; a mass step with ranges "
+                        "is drawn per episode), or a file holding one; default: the scenario's")
     p.add_argument("--no-agent-index", action="store_true", help="do not append the agent one-hot")
     p.add_argument("--timesteps", type=int, default=50_000)
     p.add_argument("--seed", type=int, default=0)
@@ -125,7 +128,25 @@ def spec_from_args(args) -> EnvSpec:
                    residual_base=args.residual_base, residual_scale=args.residual_scale,
                    agent_index=not args.no_agent_index, random_config=json.loads(args.random_config),
                    grasp=args.grasp, uncertainty=args.uncertainty,
-                   start_perturbation=start_perturbation_from_text(args.start_perturbation))
+                   start_perturbation=start_perturbation_from_text(args.start_perturbation),
+                   faults=faults_from_text(args.faults))
+
+
+def faults_from_text(text: str | None) -> tuple:
+    """`--faults`: a JSON list of fault tables, or the path of a file holding one; () for None.
+    ValueError naming the text when it is neither."""
+    if text is None:
+        return ()
+    path = Path(text)
+    src = path.read_text() if path.is_file() else text
+    try:
+        faults = json.loads(src)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--faults must be a JSON list of fault tables or a file holding one, currently {text!r} "
+                         f"({e.msg})") from None
+    if not isinstance(faults, list):
+        raise ValueError(f"--faults must be a JSON list of fault tables, currently {text!r}")
+    return tuple(faults)
 
 
 def evaluate(model, norm, spec: EnvSpec, seeds, env=None, policy=None) -> dict:

@@ -8,6 +8,9 @@ Short episodes (60 steps = 0.5 s) flown by the hover tracker, as in tests/test_f
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
@@ -111,3 +114,37 @@ def test_ranges_are_for_mass_steps_only():
         coop_aerial_env.parallel_env("two_bar", faults=[{"kind": "comm", "drop": 0.5, "start": [0.1, 0.2]}])
     with pytest.raises(FaultError, match=r"unknown key\(s\) \['probability'\] for kind 'comm'"):
         coop_aerial_env.parallel_env("two_bar", faults=[{"kind": "comm", "drop": 0.5, "probability": 0.5}])
+
+
+def test_an_env_spec_carries_drawn_faults_to_the_single_and_the_batched_env():
+    """`EnvSpec(faults=...)` (what `coop-aerial train --faults` builds): kept through to_dict /
+    from_dict, applied by `make()` and by `make_vector()` (the batched training route)."""
+    from agents.train import faults_from_text
+    from coop_aerial_env.wrappers import EnvSpec
+
+    fault = dict(DRAWN, probability=1.0, start=[0.02, 0.06])
+    spec = EnvSpec(faults=faults_from_text(json.dumps([fault])), agent_index=False)
+    assert spec.fault_tables() == [fault] and EnvSpec.from_dict(spec.to_dict()) == spec
+    assert "faults" not in EnvSpec().to_dict()  # as the specs saved before the field
+    env = spec.make()
+    try:
+        env.reset(seed=1)
+        for _ in range(10):
+            _, _, _, _, infos = env.step({a: np.zeros(env.action_space(a).shape) for a in env.agents})
+        assert infos["drone_0"]["ground_truth"].payload_mass != 0.5
+    finally:
+        env.close()
+    venv = dataclasses.replace(spec, num_envs=2).make_vector(infos="full")
+    try:
+        venv.reset(seed=1)
+        for _ in range(10):
+            _, _, _, _, infos = venv.step(np.zeros(venv.action_space.shape))
+        assert all(gt.payload_mass != 0.5 for gt in infos["ground_truth"])
+    finally:
+        venv.close()
+    with pytest.raises(FaultError, match=r"faults\[0\]\.probability must be"):
+        EnvSpec(faults=[dict(DRAWN, probability=2)])
+    with pytest.raises(ValueError, match="--faults must be a JSON list of fault tables .*currently 'nope'"):
+        faults_from_text("nope")
+    with pytest.raises(ValueError, match="--faults must be a JSON list of fault tables, currently"):
+        faults_from_text(json.dumps(fault))

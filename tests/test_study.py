@@ -25,14 +25,15 @@ def test_probability_of_improvement():
     assert 0.0 <= lo <= p <= hi <= 1.0 and hi > lo
 
 
-def test_zero_residual_equals_the_evaluations_baseline_records():
-    """The zero residual on the batched research loop is the `paper` baseline: its per-seed return,
-    final error and tracking RMSE (from the simulator's ground truth) equal the evaluation's records
-    of the baseline flown by `run_episode` on the single env with the same seeds."""
+@pytest.mark.parametrize("base", study.BASES)
+def test_zero_residual_equals_the_evaluations_baseline_records(base):
+    """The zero residual on the batched research loop is the base baseline (`paper`, `nominal`): its
+    per-seed return, final error and tracking RMSE (from the simulator's ground truth) equal the
+    evaluation's records of the baseline flown by `run_episode` on the single env with the same seeds."""
     from baselines.evaluation.runner import EvalConfig, fly_chunk
 
-    recs = study.evaluate_batched(None, None, study.spec_of("plain", SHORT), [3, 4], zero_residual=True)
-    ref = fly_chunk(EvalConfig(scenario=SHORT, policy="paper", episodes=2, seed=3), 1, [0, 1])
+    recs = study.evaluate_batched(None, None, study.spec_of("plain", SHORT, base=base), [3, 4], zero_residual=True)
+    ref = fly_chunk(EvalConfig(scenario=SHORT, policy=base, episodes=2, seed=3), 1, [0, 1])
     assert [r["seed"] for r in recs] == [3, 4] and all(r["steps"] == 240 for r in recs)
     for r, e in zip(recs, ref):
         assert r["crash"] is None and r["success"] == e.success
@@ -66,6 +67,35 @@ def test_a_tiny_run_and_its_report(tmp_path):
     assert curve and all(0 < t <= 768 and np.isfinite(r) for t, r in curve)
     with pytest.raises(ValueError, match="no runs"):
         study.report(tmp_path / "nothing", tmp_path / "docs2", scenario=SHORT)
+
+
+def test_a_run_over_nominal_trained_through_drawn_mass_steps(tmp_path):
+    """`run(base="nominal", train_faults=True)`: its arm's folder, the checkpoint's training env (the
+    residual over `nominal`, `TRAIN_FAULT` among its faults), its study.json; the references over
+    `nominal` (nominal and through `FAULT`) written beside `paper`'s, and the report's rows for both."""
+    root = tmp_path / "runs"
+    out = study.run("estimates", 0, 256, root, scenario=SHORT, n_teams=2, n_steps=64, batch_size=128, n_curve=1,
+                    eval_episodes=1, base="nominal", train_faults=True)
+    assert out.parent.name == "estimates_over_nominal_mass_faults" == study.arm_name("estimates", base="nominal",
+                                                                                     train_faults=True)
+    meta = json.loads((out / "coop_aerial.json").read_text())
+    assert meta["env"]["residual_base"] == "nominal" and meta["env"]["faults"] == [study.TRAIN_FAULT]
+    r = json.loads((out / "study.json").read_text())
+    assert (r["residual_base"], r["train_faults"]) == ("nominal", [study.TRAIN_FAULT])
+    for b in study.BASES:
+        assert study.baseline_reference(SHORT, 1, root, b).name == study.baseline_file(b)
+    study.evaluate_fault(root, SHORT, eval_episodes=1)
+    folder = root / "short_hover"
+    assert {f.name for f in folder.glob("baseline*.json")} == {"baseline.json", "baseline_fault.json",
+                                                                "baseline_nominal.json", "baseline_nominal_fault.json"}
+    nominal = json.loads((folder / "baseline_nominal.json").read_text())["episodes"]
+    paper = json.loads((folder / "baseline.json").read_text())["episodes"]
+    assert nominal[0]["return"] != paper[0]["return"]  # two different bases flown
+    md = study.report(root, tmp_path / "docs", scenario=SHORT)
+    assert "| estimates_over_nominal_mass_faults | 1 (0) | 256 |" in md
+    assert md.count("zero residual (the `nominal` baseline)") == 2 and md.count("zero residual (the `paper` baseline)") == 2
+    with pytest.raises(ValueError, match="residual base must be one of"):
+        study.arm_name("plain", base="tracker")
 
 
 @pytest.mark.slow

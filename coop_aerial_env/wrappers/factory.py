@@ -21,6 +21,7 @@ randomised family with `random_config`) -> `ResidualActionWrapper` (if `residual
 | agent_index | True | append the agent one-hot (parameter sharing) |
 | random_config | {} | overrides of `RandomPayloadConfig` fields (lists for ranges) |
 | start_perturbation | (0.0, 0.0) | (position m, yaw rad): the transport env's randomised start (each episode's rigid displacement of the team) |
+| faults | () | the transport env's `faults` (a list of tables, `sim/faults.py`; e.g. a mass step drawn per episode to train through faults), checked when the spec is made; kept as tuples (hashable), `to_dict()` gives the list back |
 | num_envs | None | None: `make()` builds the ParallelEnv chain above; K: the batched env of K teams with the same configuration (`coop_aerial_env.vector_env(..., wrapper=, residual=, agent_index=)`, `wrappers/vector.py`) |
 """
 
@@ -48,6 +49,7 @@ class EnvSpec:
     num_envs: "int | None" = None
     uncertainty: bool = False
     start_perturbation: tuple = (0.0, 0.0)
+    faults: tuple = ()  # ((key, value), ...) per fault: hashable form of the tables
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -59,6 +61,7 @@ class EnvSpec:
             raise ValueError(f"num_envs must be None or an integer >= 1, currently {self.num_envs!r}")
         if isinstance(self.random_config, dict):
             object.__setattr__(self, "random_config", tuple(sorted(self.random_config.items())))
+        object.__setattr__(self, "faults", _frozen_faults(self.faults))
         from coop_aerial_env.envs.arguments import check_start_perturbation
 
         object.__setattr__(self, "start_perturbation", check_start_perturbation(self.start_perturbation))
@@ -71,7 +74,7 @@ class EnvSpec:
 
     def make_base(self, render_mode=None):
         kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, render_mode=render_mode,
-                  grasp=self.grasp, **self._start_kw())
+                  grasp=self.grasp, **self._env_kw())
         if self.scenario == "random":
             from coop_aerial_env.envs.random_family import make_random_env
 
@@ -91,7 +94,7 @@ class EnvSpec:
             raise ValueError("the batched estimates and residual wrappers need a fixed team, not scenario='random'")
         wrapper = None if self.observation == "plain" else self.observation
         kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, grasp=self.grasp,
-                  render_mode=render_mode, **self._start_kw())
+                  render_mode=render_mode, **self._env_kw())
         if self.scenario == "random":
             kw["random_config"] = self.random()
         return coop_aerial_env.vector_env(self.scenario, int(self.num_envs), wrapper=wrapper,
@@ -100,10 +103,18 @@ class EnvSpec:
                                           agent_index=self.agent_index, uncertainty=self.uncertainty, **kw,
                                           **options)
 
-    def _start_kw(self) -> dict:
-        """The env's `start_perturbation` argument, only when there is one (so that the envs of the
-        specs without it are built with the same arguments as before the field)."""
-        return {"start_perturbation": self.start_perturbation} if any(self.start_perturbation) else {}
+    def _env_kw(self) -> dict:
+        """The env's `start_perturbation` and `faults` arguments, only where there are some (so that
+        the envs of the specs without them are built with the same arguments as before the fields;
+        a spec without faults leaves the scenario file's)."""
+        kw = {"start_perturbation": self.start_perturbation} if any(self.start_perturbation) else {}
+        if self.faults:
+            kw["faults"] = self.fault_tables()
+        return kw
+
+    def fault_tables(self) -> list:
+        """The faults as the env takes them: a list of dicts (ranges as lists)."""
+        return [{k: list(v) if isinstance(v, tuple) else v for k, v in f} for f in self.faults]
 
     def make(self, render_mode=None):
         """The ParallelEnv chain (num_envs None), else `make_vector()`."""
@@ -126,6 +137,9 @@ class EnvSpec:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["random_config"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.random_config}
+        d["faults"] = self.fault_tables()
+        if not d["faults"]:
+            del d["faults"]  # as the specs saved before the field
         return d
 
     @classmethod
@@ -135,3 +149,17 @@ class EnvSpec:
         if unknown:
             raise ValueError(f"unknown EnvSpec keys {sorted(unknown)}; known: {sorted(known)}")
         return cls(**{"grasp": "constraint", **d})  # specs saved before the key: release 0.1's model
+
+
+def _frozen_faults(faults) -> tuple:
+    """Fault tables (a list of dicts, or their frozen form) -> a tuple of sorted (key, value) tuples,
+    lists as tuples; each table checked (`sim/faults.py`: a FaultError names the bad key or value)."""
+    from coop_aerial_env.sim.faults import FaultError, parse_faults
+
+    if faults is None:
+        return ()
+    if isinstance(faults, (dict, str, bytes)) or not hasattr(faults, "__iter__"):
+        raise FaultError(f"faults must be a list of tables (dicts), currently {faults!r}"[:300])
+    tables = [dict(f) if isinstance(f, tuple) else f for f in faults]
+    parse_faults(tables)
+    return tuple(tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in t.items())) for t in tables)
