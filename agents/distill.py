@@ -13,7 +13,8 @@ visits), and every visited state is labelled with the teacher's deterministic ac
 iteration the student's mean action is fitted to all labels so far (mean squared error, Adam). The
 student's observation normalisation is the running statistics of its iteration-0 observations.
 Written as a study run of the condition `teacher_student` (`study.json`, `model.zip`,
-`obs_norm.npz`), evaluated on the study's seeds, so `agents.study report` tables it beside the others.
+`obs_norm.npz`, and `coop_aerial.json`: a checkpoint `coop-aerial evaluate --policy sb3:DIR/model.zip`
+flies), evaluated on the study's seeds, so `agents.study report` tables it beside the others.
 """
 
 from __future__ import annotations
@@ -106,6 +107,7 @@ def distill(teacher_dir, seed: int, out_root, scenario: str = "two_bar", n_teams
         vec.close()
     student.save(out / "model.zip")
     snorm.save(out / "obs_norm.npz")
+    write_meta(out, scenario, seed, iterations * steps_per_iteration * n_teams, n_teams, teacher_dir)
     train = {"wall_s": time.time() - t0, "cpu_s": _cpu_s() - c0}
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     t1, c1 = time.time(), _cpu_s()
@@ -120,6 +122,22 @@ def distill(teacher_dir, seed: int, out_root, scenario: str = "two_bar", n_teams
               "distill": log, "train": train, "eval": {"wall_s": time.time() - t1, "cpu_s": _cpu_s() - c1}}
     (out / "study.json").write_text(json.dumps(result, indent=1))
     return out
+
+
+def write_meta(out, scenario: str, seed: int, team_steps: int, n_teams: int, teacher_dir) -> Path:
+    """The student's `coop_aerial.json` (`agents/policy.py`'s checkpoint format: the `estimates`
+    condition's env spec), so that `coop-aerial evaluate --policy sb3:DIR/model.zip` flies it."""
+    from agents.policy import FORMAT, SPEC_FILE
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    m = len(load_scenario(scenario).payload.grasp_points)
+    meta = {"format": FORMAT, "algo": "ppo", "env": spec_of("estimates", scenario).to_dict(), "seed": int(seed),
+            "timesteps": int(team_steps) * m, "n_envs": int(n_teams), "subproc": False, "batched": True,
+            "slots_per_team": m, "central_critic": False, "state_dim": 0, "argv": None,
+            "distilled_from": str(teacher_dir)}
+    path = Path(out) / SPEC_FILE
+    path.write_text(json.dumps(meta, indent=2))
+    return path
 
 
 def main(argv=None) -> int:

@@ -120,6 +120,17 @@ def test_distill_a_tiny_teacher(tmp_path):
     shapes = BatchedSharedPolicyVecEnv.from_spec(est, n_teams=1)
     assert load_sb3_model(str(out / "model.zip")).observation_space == shapes.observation_space
     shapes.close()
+    from baselines.evaluation.policies import make_policy
+
+    env = study.spec_of("estimates", SHORT).make_base()  # the student as a checkpoint the evaluation flies
+    try:
+        obs, _ = env.reset(seed=0)
+        pol = make_policy(f"sb3:{out / 'model.zip'}", env)
+        pol.reset(0)
+        act = pol.act(obs)
+        assert set(act) == set(env.agents) and all(np.all(np.abs(a) <= 1) for a in act.values())
+    finally:
+        env.close()
     md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
     assert "| teacher_student | 1 (0) |" in md and "| privileged | 1 (0) |" in md
 
