@@ -580,6 +580,13 @@ def _plot_checkpoints(ax, runs, conds, refs) -> None:
     ax.legend(fontsize=7)
 
 
+def _tick(arm: str) -> str:
+    """An arm's axis label, its settings on lines of their own (`estimates\n_over_nominal\n_mass_faults`)."""
+    for part in ("_over_nominal", "_mass_faults"):
+        arm = arm.replace(part, "\n" + part)
+    return arm
+
+
 def _plot_curves(runs, conds, refs, png, curves) -> None:
     import matplotlib
 
@@ -621,7 +628,7 @@ def _plot_curves(runs, conds, refs, png, curves) -> None:
             ax.axhline(score(eps, name), color="k", ls=ls, lw=1, label=f"zero residual ({b})")
         if refs:
             ax.legend(fontsize=7)
-        ax.set_xticks(range(len(conds)), conds, fontsize=8)
+        ax.set_xticks(range(len(conds)), [_tick(c) for c in conds], fontsize=8 if len(conds) < 5 else 7)
         ax.set_title(f"{label}, final model\nper training seed; IQM, 95 % CI", fontsize=9)
         ax.grid(alpha=0.3)
     fig.tight_layout()
