@@ -127,17 +127,12 @@ def distill(teacher_dir, seed: int, out_root, scenario: str = "two_bar", n_teams
 def write_meta(out, scenario: str, seed: int, team_steps: int, n_teams: int, teacher_dir) -> Path:
     """The student's `coop_aerial.json` (`agents/policy.py`'s checkpoint format: the `estimates`
     condition's env spec), so that `coop-aerial evaluate --policy sb3:DIR/model.zip` flies it."""
-    from agents.policy import FORMAT, SPEC_FILE
+    from agents.policy import write_meta as write_checkpoint_meta
     from coop_aerial_env.sim.scenario import load_scenario
 
     m = len(load_scenario(scenario).payload.grasp_points)
-    meta = {"format": FORMAT, "algo": "ppo", "env": spec_of("estimates", scenario).to_dict(), "seed": int(seed),
-            "timesteps": int(team_steps) * m, "n_envs": int(n_teams), "subproc": False, "batched": True,
-            "slots_per_team": m, "central_critic": False, "state_dim": 0, "argv": None,
-            "distilled_from": str(teacher_dir)}
-    path = Path(out) / SPEC_FILE
-    path.write_text(json.dumps(meta, indent=2))
-    return path
+    return write_checkpoint_meta(out, "ppo", spec_of("estimates", scenario), seed, int(team_steps) * m, n_teams,
+                                 subproc=False, batched=True, slots_per_team=m, distilled_from=str(teacher_dir))
 
 
 def main(argv=None) -> int:

@@ -61,6 +61,19 @@ class ObsNorm:
         return cls(d["mean"], d["var"], float(d["clip"]), float(d["epsilon"]))
 
 
+def write_meta(out, algo: str, spec: EnvSpec, seed: int, timesteps: int, n_envs: int, subproc: bool, batched: bool,
+               slots_per_team: int, central_critic: bool = False, state_dim: int = 0, argv=None, **extra) -> Path:
+    """`out/coop_aerial.json`, the checkpoint's description (`read_meta` reads it): FORMAT, the algorithm,
+    the env spec it acts on, the training run's figures, and `extra` keys."""
+    meta = {"format": FORMAT, "algo": algo, "env": spec.to_dict(), "seed": int(seed), "timesteps": int(timesteps),
+            "n_envs": int(n_envs), "subproc": bool(subproc), "batched": bool(batched),
+            "slots_per_team": int(slots_per_team), "central_critic": bool(central_critic), "state_dim": int(state_dim),
+            "argv": list(argv) if argv is not None else None, **extra}
+    path = Path(out) / SPEC_FILE
+    path.write_text(json.dumps(meta, indent=2))
+    return path
+
+
 def model_dir_of(path) -> Path:
     """The checkpoint directory of `DIR` or `DIR/model.zip` (or a checkpoint zip beside its norm)."""
     p = Path(path)

@@ -581,7 +581,7 @@ def _plot_checkpoints(ax, runs, conds, refs) -> None:
 
 
 def _tick(arm: str) -> str:
-    """An arm's axis label, its settings on lines of their own (`estimates\n_over_nominal\n_mass_faults`)."""
+    """An arm's axis label, its settings on lines of their own (`estimates`, `_over_nominal`, `_mass_faults`)."""
     for part in ("_over_nominal", "_mass_faults"):
         arm = arm.replace(part, "\n" + part)
     return arm

@@ -368,7 +368,7 @@ def train_main(argv=None) -> int:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.policy import FORMAT, MODEL_FILE, NORM_FILE, SPEC_FILE
+    from agents.policy import MODEL_FILE, NORM_FILE, SPEC_FILE, write_meta
     from agents.sb3_adaptor import SharedPolicyVecEnv
 
     torch.set_num_threads(1)
@@ -406,12 +406,8 @@ def train_main(argv=None) -> int:
                     policy_kwargs=dict(net_arch=[64, 64], log_std_init=args.log_std_init), seed=args.seed,
                     device="cpu", verbose=0)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    meta = {"format": FORMAT, "algo": args.algo, "env": spec.to_dict(), "seed": args.seed,
-            "timesteps": args.timesteps, "n_envs": args.n_envs, "subproc": subproc, "batched": batched,
-            "slots_per_team": venv.m, "central_critic": bool(args.central_critic),
-            "state_dim": int(getattr(venv, "state_dim", 0)),
-            "argv": list(argv) if argv is not None else None}
-    (out / SPEC_FILE).write_text(json.dumps(meta, indent=2))
+    write_meta(out, args.algo, spec, args.seed, args.timesteps, args.n_envs, subproc, batched, venv.m,
+               args.central_critic, int(getattr(venv, "state_dim", 0)), argv)
     cb, norm_of = _callbacks(args, spec, out, vec)
     t0, c0 = time.time(), time.process_time()
     ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -63,11 +63,9 @@ class FaultModel:
         self.efficiency = np.ones((n_teams, m, 4))
         self._lag = np.full((n_teams, m, 4), np.nan)  # rotor thrust states (actuator lag), N
         self._lag_on = np.zeros((n_teams, m), dtype=bool)
-        # the mass steps of each team's episode: the fixed ones, and the drawn ones as drawn at its reset
-        # (None: a drawn step that does not happen in this episode; a drawn one before the first reset)
-        # (aligned with by_kind["payload_mass"])
+        # each team's mass steps of this episode, aligned with by_kind["payload_mass"]: the fixed ones, the
+        # drawn ones as drawn at its reset (None: a drawn step that does not happen in this episode)
         self._mass_draws = [[None if f.drawn else f for f in self.by_kind["payload_mass"]] for _ in range(n_teams)]
-        self._mass_faults = [[f for f in d if f is not None] for d in self._mass_draws]
         self.mass_active = np.zeros(n_teams, dtype=bool)
         self._mass_set: list = [None] * n_teams  # the payload mass PyBullet has (None: the scenario's)
         # domain randomisation: per agent (mass, inertia, thrust, arm_mass) factors of this episode
@@ -121,7 +119,10 @@ class FaultModel:
             world.set_vehicle_dynamics(f[:, [0, 1, 3]])
         if any(f.drawn for f in self.by_kind["payload_mass"]):  # this episode's mass steps (after the vehicles)
             self._mass_draws[k] = [f.draw(self.rngs[k]) for f in self.by_kind["payload_mass"]]
-            self._mass_faults[k] = [f for f in self._mass_draws[k] if f is not None]
+
+    def _mass_faults(self, k: int) -> list:
+        """Team k's mass steps of this episode (those that happen)."""
+        return [f for f in self._mass_draws[k] if f is not None]
 
     # ------------------------------------------------------------ actuation
     def rotor_thrusts(self, rotors: np.ndarray, steps: np.ndarray, max_thrust: float) -> np.ndarray:
@@ -168,7 +169,7 @@ class FaultModel:
         t = steps * self.dt
         vehicle = payload = None
         for k in range(self.k) if self.by_kind["payload_mass"] else ():  # mass steps: where one starts or ends
-            want = any(f.active(t[k]) for f in self._mass_faults[k])
+            want = any(f.active(t[k]) for f in self._mass_faults(k))
             mass = self.current_mass(k, t[k]) if want else None
             if mass != self._mass_set[k]:
                 world_of(k).set_payload_mass(mass)
@@ -210,11 +211,11 @@ class FaultModel:
         return vehicle, payload
 
     def current_mass(self, k: int, t: float) -> float:
-        return float(self.payload_mass[k] + sum(f.delta for f in self._mass_faults[k] if f.active(t)))
+        return float(self.payload_mass[k] + sum(f.delta for f in self._mass_faults(k) if f.active(t)))
 
     def current_com(self, k: int, t: float) -> np.ndarray:
         com = self.payload_com[k]
-        for f in self._mass_faults[k]:
+        for f in self._mass_faults(k):
             if f.active(t) and f.com is not None:
                 com = np.asarray(f.com, dtype=float)
         return com
@@ -288,7 +289,7 @@ class FaultModel:
         out = {"rotor_efficiency": self.efficiency[k, :n].copy(), "wind": self.wind[k].copy(),
                "vehicle_factors": self.vehicle_factors[k, :n].copy(),
                "wind_force": self.wind_force[k, :n].copy(), "payload_wind_force": self.payload_force[k].copy()}
-        if any(f.active(t) for f in self._mass_faults[k]):
+        if any(f.active(t) for f in self._mass_faults(k)):
             out["payload_mass"] = self.current_mass(k, t)
             out["payload_com_offset"] = self.current_com(k, t).copy()
         return out

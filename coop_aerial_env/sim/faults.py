@@ -241,7 +241,7 @@ def parse_fault(raw, where: str, n_agents: int | None = None, payload_mass: floa
         raise FaultError(f"{where}: missing key(s) {sorted(missing)} for kind {kind!r}")
     v: dict = {"kind": kind}
     if kind == "payload_mass" and _is_range(raw.get("start")):
-        v["start_range"] = _range(raw["start"], f"{where}.start", 0.0, math.inf)
+        v["start_range"] = _range(raw["start"], f"{where}.start", 0.0)
         v["start"] = v["start_range"][0]
     else:
         v["start"] = _number(raw.get("start", 0.0), f"{where}.start", 0.0)
@@ -301,12 +301,12 @@ def _is_range(v) -> bool:
     return isinstance(v, (list, tuple)) or (isinstance(v, np.ndarray) and v.ndim == 1)
 
 
-def _range(v, where: str, low: float, high: float) -> tuple:
-    """(low, high) from a 2-list of numbers within [low, high], low <= high; else a FaultError."""
+def _range(v, where: str, low: float, high: float | None = None) -> tuple:
+    """(low, high) from a 2-list of numbers within [low, high] (high None: no upper bound), low <= high;
+    else a FaultError."""
     if len(v) != 2:
         raise FaultError(f"{where} must be a number or a range [low, high], currently {v!r}")
-    a = _number(v[0], f"{where}[0]", low, None if math.isinf(high) else high)
-    b = _number(v[1], f"{where}[1]", low, None if math.isinf(high) else high)
+    a, b = (_number(x, f"{where}[{i}]", low, high) for i, x in enumerate(v))
     if b < a:
         raise FaultError(f"{where} must be a range [low, high] with low <= high, currently {v!r}")
     return (a, b)
