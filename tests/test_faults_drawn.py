@@ -16,7 +16,7 @@ import pytest
 
 import coop_aerial_env
 from coop_aerial_env.sim.faults import FaultError, parse_fault
-from tests.test_faults import first_difference, fly
+from tests.test_faults import first_difference, fly, same_obs
 
 DRAWN = {"kind": "payload_mass", "delta": [-0.2, 0.2], "start": [0.05, 0.35], "probability": 0.6}
 
@@ -148,3 +148,39 @@ def test_an_env_spec_carries_drawn_faults_to_the_single_and_the_batched_env():
         faults_from_text("nope")
     with pytest.raises(ValueError, match="--faults must be a JSON list of fault tables, currently"):
         faults_from_text(json.dumps(fault))
+
+
+@pytest.mark.parametrize("fault", [dict(DRAWN, probability=1.0, start=[0.1, 0.15]),
+                                   {"kind": "comm", "drop": 0.5}], ids=["drawn_mass_step", "comm_drop"])
+def test_a_copy_keeps_the_drawn_step_and_draws_the_next_one_alike(fault):
+    """`copy.deepcopy` (the env's copies, envs/lifecycle.py) mid-episode: the twin has the step its
+    original drew for this episode, and after an unseeded reset of each both fly the same episode -
+    the same next step drawn, the same random message drops (the fault generator follows the episode
+    generator's state, not its identity: the copy's is another object)."""
+    import copy
+
+    mass = fault["kind"] == "payload_mass"
+    env = coop_aerial_env.parallel_env("two_bar", faults=[fault])
+    try:
+        env.reset(seed=4)
+        zero = {a: np.zeros(env.action_space(a).shape) for a in env.possible_agents}
+        for _ in range(5):
+            env.step(zero)
+        twin = copy.deepcopy(env)
+        try:
+            for e in (env, twin):
+                for _ in range(20):
+                    obs, _, _, _, infos = e.step(zero)
+                e.last = (obs, [f for f in infos["drone_0"]["faults"] if f["kind"] == "payload_mass"])
+            assert same_obs(env.last[0], twin.last[0]) and env.last[1] == twin.last[1] and bool(env.last[1]) == mass
+            for e in (env, twin):
+                e.reset()
+                for _ in range(20):
+                    obs, _, _, _, infos = e.step(zero)
+                e.next = (obs, [f for f in infos["drone_0"]["faults"] if f["kind"] == "payload_mass"])
+            assert same_obs(env.next[0], twin.next[0]) and env.next[1] == twin.next[1]
+            assert not mass or env.next[1] != env.last[1]
+        finally:
+            twin.close()
+    finally:
+        env.close()

@@ -1,8 +1,9 @@
 """The faults and disturbances of `sim/faults.py` applied over a batch of K teams (`envs/core.py`).
 
-`FaultModel` holds, per team, a random generator of its own - derived from the team's episode
-generator when that one is replaced (a seeded reset), so the noise and odometry streams are those
-of a run without faults and a seed reproduces everything - and the state the faults carry
+`FaultModel` holds, per team, a random generator of its own - derived at every reset from the state
+of the team's episode generator (read, not advanced), so the noise and odometry streams are those
+of a run without faults, a seed reproduces everything, and a copy (which replays its episode with
+a new generator of the same state, `envs/lifecycle.py`) draws what the original draws - and the state the faults carry
 (rotor lags, the messages each receiver holds, frozen sensor values, the gust filters, the
 payload's current mass). The core calls it at four places of a step, each a no-op while no fault
 is active: the rotor thrusts (`rotor_thrusts`), the external forces before the physics
@@ -49,7 +50,6 @@ class FaultModel:
         self.k, self.m, self.dt = n_teams, m, dt
         self.n_agents = np.asarray(n_agents)
         self.rngs = [np.random.default_rng(_FAULT_TAG) for _ in range(n_teams)]
-        self._source: list = [None] * n_teams
         self.by_kind = {kind: [f for f in self.faults if f.kind == kind] for kind in
                         ("rotor", "comm", "sensor", "payload_mass", "actuator")}
         self.set_scenarios(scenarios)
@@ -88,11 +88,9 @@ class FaultModel:
 
     # ------------------------------------------------------------ episodes
     def reseed(self, k: int, episode_rng: np.random.Generator) -> None:
-        """Team k's fault generator from its episode generator, when that one is new (a seeded
-        reset): seeded from the generator's state, which reading does not advance."""
-        if self._source[k] is episode_rng:
-            return
-        self._source[k] = episode_rng
+        """Team k's fault generator for the episode it starts: seeded from the episode generator's
+        state, which reading does not advance (its state, not the object: a copy's replay has
+        another object in the same state)."""
         st = episode_rng.bit_generator.state
         words = [_FAULT_TAG]
         for v in st["state"].values():
