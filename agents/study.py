@@ -2,6 +2,8 @@
 
     coop-aerial study run --condition estimates --seed 0 --team-steps 100000 --out runs/study
     coop-aerial study grid --conditions plain,estimates --seeds 0-4 --team-steps 1000000 --lanes 2 --out runs/study
+    coop-aerial study grid --conditions privileged,teacher_student --seeds 0-4 --team-steps 1000000 --lanes 2 \
+        --out runs/study                                  # each student distilled once its teacher is done
     coop-aerial study report --runs runs/study --docs docs/learning_study
 (`python -m agents.study ...` is the same.)
 
@@ -61,6 +63,7 @@ import numpy as np
 CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged",
               "teacher_student": "estimates"}  # the last: agents/distill.py (DAgger of a privileged teacher)
 RL_CONDITIONS = ("plain", "estimates", "privileged")  # trained by PPO here
+STUDY_CONDITIONS = (*RL_CONDITIONS, "teacher_student")  # what `grid` runs (the last by agents/distill.py)
 LEARNERS = ("ippo", "mappo")
 BASES = ("paper", "nominal")  # the residual's base: the paper's baseline (estimates inside) or one without estimation
 EVAL_SEED = 10_000
@@ -312,24 +315,37 @@ def parse_seeds(text: str) -> list[int]:
 
 def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario: str = "two_bar",
          learner: str = "ippo", residual: bool = True, run_args=(), fault: bool = True,
-         fault_episodes: int = 8, base: str = "paper", train_faults: bool = False) -> list:
+         fault_episodes: int = 8, base: str = "paper", train_faults: bool = False, distill_args=()) -> list:
     """Every (seed, condition) run not done yet (no `study.json`), seed by seed, in `lanes` worker
     processes (`python -m agents.study run ...`, one run each; its output in `<run folder>.log`),
-    then (`fault`) every finished run flown through `FAULT`. An interrupted grid resumes where it
-    stopped (a run restarts from its beginning). Returns [(condition, seed, exit status)] of the runs
-    it started; RuntimeError naming the failed runs and their logs if any failed."""
+    then (`fault`) every finished run flown through `FAULT`. `teacher_student` (IPPO residual over
+    `paper` only) is `python -m agents.distill` of the same seed's `privileged` run, started once
+    that run has finished (`privileged` in `conditions`, or done before; `distill_args` passed on).
+    An interrupted grid resumes where it stopped (a run restarts from its beginning). Returns
+    [(condition, seed, exit status)] of the runs it started; RuntimeError naming the failed runs and
+    their logs if any failed."""
     import subprocess
 
-    bad = [c for c in conditions if c not in RL_CONDITIONS]
+    bad = [c for c in conditions if c not in STUDY_CONDITIONS]
     if bad:
-        raise ValueError(f"conditions must be drawn from {RL_CONDITIONS}, currently {bad}")
+        raise ValueError(f"conditions must be drawn from {STUDY_CONDITIONS}, currently {bad}")
     if int(lanes) != lanes or lanes < 1:
         raise ValueError(f"lanes must be an integer >= 1, currently {lanes!r}")
-    arm_of = {c: arm_name(c, learner, residual, base, train_faults) for c in conditions}
+    if "teacher_student" in conditions and (learner, residual, base, train_faults) != ("ippo", True, "paper", False):
+        raise ValueError("teacher_student distils an IPPO residual over paper trained without faults; currently "
+                         f"learner={learner!r}, residual={residual!r}, base={base!r}, train_faults={train_faults!r}")
+    arm_of = {c: ("teacher_student" if c == "teacher_student" else arm_name(c, learner, residual, base, train_faults))
+              for c in conditions}
     root = Path(out_root) / Path(scenario).stem
     todo = [(c, s) for s in seeds for c in conditions if not (root / arm_of[c] / f"seed_{s}" / "study.json").is_file()]
     running: list = []
     done: list = []
+
+    def teacher(s: int) -> Path:
+        return root / arm_name("privileged") / f"seed_{s}"
+
+    def ready(c: str, s: int) -> bool:  # a student waits for its teacher's run
+        return c != "teacher_student" or (teacher(s) / "study.json").is_file()
 
     def reap() -> None:
         for item in list(running):
@@ -342,17 +358,31 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
                 print(f"coop-aerial study grid: {arm_of[c]} seed {s} {'done' if rc == 0 else f'FAILED (exit {rc})'}",
                       flush=True)
 
-    for c, s in todo:
-        while len(running) >= lanes:
+    while todo:
+        reap()
+        job = next((cs for cs in todo if ready(*cs)), None)
+        if job is None or len(running) >= lanes:
+            if job is None and not running:  # students whose teachers neither ran nor run
+                if any(rc != 0 for *_, rc in done):
+                    break  # a teacher failed: named below
+                missing = sorted({str(teacher(s)) for c, s in todo})
+                raise ValueError(f"teacher_student needs the privileged runs {missing}: add privileged to the "
+                                 "conditions")
             time.sleep(2.0)
-            reap()
+            continue
+        todo.remove(job)
+        c, s = job
         folder = root / arm_of[c] / f"seed_{s}"
         folder.parent.mkdir(parents=True, exist_ok=True)
         log = open(folder.with_suffix(".log"), "w")
-        argv = [sys.executable, "-m", "agents.study", "run", "--condition", c, "--seed", str(s), "--team-steps",
-                str(team_steps), "--scenario", scenario, "--learner", learner, "--out", str(out_root),
-                "--residual-base", base, *(["--from-scratch"] if not residual else []),
-                *(["--train-faults"] if train_faults else []), *run_args]
+        if c == "teacher_student":
+            argv = [sys.executable, "-m", "agents.distill", "--teacher", str(teacher(s)), "--seed", str(s),
+                    "--scenario", scenario, "--out", str(out_root), *distill_args]
+        else:
+            argv = [sys.executable, "-m", "agents.study", "run", "--condition", c, "--seed", str(s), "--team-steps",
+                    str(team_steps), "--scenario", scenario, "--learner", learner, "--out", str(out_root),
+                    "--residual-base", base, *(["--from-scratch"] if not residual else []),
+                    *(["--train-faults"] if train_faults else []), *run_args]
         print(f"coop-aerial study grid: {arm_of[c]} seed {s} started", flush=True)
         running.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT), c, s, log))
     while running:
@@ -660,7 +690,8 @@ def main(argv=None) -> int:
     r.add_argument("--train-faults", action="store_true", help="train through TRAIN_FAULT's mass steps, drawn per episode")
     r.add_argument("--out", required=True)
     g = sub.add_parser("grid", help="every (seed, condition) run not done yet, in parallel lanes, then the fault")
-    g.add_argument("--conditions", default=",".join(RL_CONDITIONS), help="comma-separated (default: all three)")
+    g.add_argument("--conditions", default=",".join(RL_CONDITIONS),
+                   help=f"comma-separated, from {','.join(STUDY_CONDITIONS)} (default: the three PPO ones)")
     g.add_argument("--seeds", default="0-4", help="training seeds, '0-4' or '0,2,5' (default 0-4)")
     g.add_argument("--team-steps", type=int, default=300_000)
     g.add_argument("--scenario", default="two_bar")
@@ -701,7 +732,7 @@ def main(argv=None) -> int:
                 print(baseline_reference(a.scenario, a.eval_episodes, a.out, b))
         grid(conds, parse_seeds(a.seeds), a.team_steps, a.out, a.lanes, a.scenario, a.learner, not a.from_scratch,
              ["--n-curve", str(a.n_curve), "--eval-episodes", str(a.eval_episodes)], a.fault, a.eval_episodes,
-             a.residual_base, a.train_faults)
+             a.residual_base, a.train_faults, ["--eval-episodes", str(a.eval_episodes)])
     elif a.cmd == "baseline":
         print(baseline_reference(a.scenario, a.eval_episodes, a.out, a.residual_base))
     elif a.cmd == "fault":

@@ -99,18 +99,23 @@ def test_a_run_over_nominal_trained_through_drawn_mass_steps(tmp_path):
 
 
 @pytest.mark.slow
-def test_distill_a_tiny_teacher(tmp_path):
-    """DAgger of a (tiny) privileged run into an estimates student: the student's observation is the
-    estimates condition's, its labels the teacher's actions (fitted to a small MSE), and it is written
-    as a study run that the report tables as `teacher_student`."""
-    from agents.distill import distill
-
-    teacher = study.run("privileged", 0, 256, tmp_path / "runs", scenario=SHORT, n_teams=2, n_steps=64,
-                        batch_size=128, n_curve=1, eval_episodes=1)
-    out = distill(teacher, 0, tmp_path / "runs", scenario=SHORT, n_teams=2, iterations=2, steps_per_iteration=60,
-                  epochs=20, eval_episodes=1)
+def test_a_grid_distils_a_tiny_teacher_once_it_is_done(tmp_path):
+    """`study grid` of privileged + teacher_student: DAgger of the (tiny) privileged run into an
+    estimates student, started after its teacher finished; the student's observation is the estimates
+    condition's, its labels the teacher's actions (fitted to a small MSE), it is written as a study
+    run that the report tables as `teacher_student` and flown through the fault."""
+    small = ["--n-teams", "2", "--n-steps", "64", "--batch-size", "128", "--n-curve", "1", "--eval-episodes", "1"]
+    tiny = ["--n-teams", "2", "--iterations", "2", "--steps-per-iteration", "60", "--epochs", "20",
+            "--eval-episodes", "1"]
+    # the student listed first: the grid still starts it only after its teacher has finished
+    done = study.grid(["teacher_student", "privileged"], [0], 256, tmp_path / "runs", lanes=2, scenario=SHORT,
+                      run_args=small, distill_args=tiny, fault_episodes=1)
+    assert done == [("privileged", 0, 0), ("teacher_student", 0, 0)]
+    out = tmp_path / "runs" / "short_hover" / "teacher_student" / "seed_0"
     r = json.loads((out / "study.json").read_text())
     assert r["condition"] == "teacher_student" and [d["samples"] for d in r["distill"]] == [240, 480]
+    assert r["teacher"] == str(tmp_path / "runs" / "short_hover" / "privileged" / "seed_0")
+    assert len(json.loads((out / "study_fault.json").read_text())["episodes"]) == 1  # flown through FAULT
     assert r["distill"][0]["mse"] < 0.05 and len(r["curve"][-1]["episodes"]) == 1
     from baselines.evaluation.policies import load_sb3_model
 
@@ -176,4 +181,8 @@ def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path):
         with pytest.raises(ValueError, match="seeds"):
             study.parse_seeds(bad)
     with pytest.raises(ValueError, match="conditions"):
-        study.grid(["teacher_student"], [0], 256, tmp_path / "runs")
+        study.grid(["scripted"], [0], 256, tmp_path / "runs")
+    with pytest.raises(ValueError, match="teacher_student distils an IPPO residual over paper"):
+        study.grid(["privileged", "teacher_student"], [0], 256, tmp_path / "runs", learner="mappo")
+    with pytest.raises(ValueError, match="needs the privileged runs .*privileged/seed_3"):
+        study.grid(["teacher_student"], [3], 256, tmp_path / "runs", scenario=SHORT)
