@@ -68,16 +68,14 @@ BATCHED_BASES = ("paper", "first_order", "improved", "nominal")  # residual base
 
 def batched_unsupported(spec) -> str | None:
     """Why the batched VecEnv cannot train on `spec` (an `EnvSpec`), or None if it can: the batched
-    estimates and residual wrappers (`coop_aerial_env/wrappers/vector.py`) need a fixed team, so the
-    random family takes the raw or privileged observation only; the batched residual runs the
-    scripted baseline's variants (`tracker` / `hover` bases run per team)."""
-    if spec.scenario == "random" and spec.residual:
-        return "the batched residual-action wrapper needs a fixed team, not the random family"
+    residual runs the scripted baseline's variants (`tracker` / `hover` bases run per team); over the
+    random family the estimates' opt-in uncertainty slices are not batched
+    (`coop_aerial_env/wrappers/family_teams.py`)."""
     if spec.residual and spec.residual_base not in BATCHED_BASES:
         return (f"the batched residual-action wrapper runs the scripted baseline's variants {BATCHED_BASES}; "
                 f"the base {spec.residual_base!r} runs per team")
-    if spec.scenario == "random" and "estimates" in spec.observation:
-        return "the batched estimates wrapper needs a fixed team, not the random family"
+    if spec.scenario == "random" and spec.uncertainty:
+        return "the batched estimates wrapper has no uncertainty slices over the random family"
     return None
 
 

@@ -10,7 +10,8 @@ bit for bit the same, later episodes seeded differently):
 - batched (`agents/sb3_vector.py`): the n_envs teams stepped as arrays in this process by the
   batched core (`coop_aerial_env.vector_env`) with the batched observation and residual wrappers
   (`coop_aerial_env/wrappers/vector.py`; bit for bit the per-team wrappers). Every configuration
-  but the random family's estimates and residual actions (those batched wrappers need a fixed team).
+  but the random family's `--uncertainty` slices; over the family the estimators and the residual's
+  baseline run one team at a time (`coop_aerial_env/wrappers/family_teams.py`), the physics batched.
 - per-team (`agents/sb3_adaptor.py`): one wrapped ParallelEnv per team, in subprocesses
   (`--subproc`) or in this process; every configuration.
 `--batched auto` (the default) takes the batched route where it can and `--subproc` is not `yes`,

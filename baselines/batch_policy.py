@@ -222,6 +222,11 @@ class BatchBaselinePolicy:
         self._started = np.zeros(K, dtype=bool)  # the team has had its first step since reset
 
     # ------------------------------------------------------------ API
+    @property
+    def pipeline_config(self) -> PipelineConfig | None:
+        """The configuration of this policy's estimators (None: it runs none)."""
+        return None if self.pipeline is None else self.pipeline.config
+
     def reset(self, teams=None) -> None:
         """Restart the teams of `teams` ((K,) bool; None: every team) at their next step."""
         if teams is None:

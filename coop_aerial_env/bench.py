@@ -82,8 +82,11 @@ which a machine shared with other jobs inflates less):
   (`EnvSpec(observation="estimates", residual=True, agent_index=False).make()`, its resets
   timed), and the scripted paper baseline with its estimators (`BatchBaselinePolicy("paper")`) at
   K teams against `BaselinePolicy("paper")` on the single env: team-steps/s (wall and per CPU s)
-  and the real-time factor per core (simulated s per CPU s); the four interleaved as the vector
-  section's, `figures` holding the targets (`RESEARCH_TARGETS`), met by the CPU-time ratio.
+  and the real-time factor per core (simulated s per CPU s); and the research configuration on the
+  randomised family (`vector_env("random", ...)`, `research_family_vector`: the physics batched,
+  the estimators and the baseline one team at a time, `wrappers/family_teams.py`; its teams' mean
+  size at the start as `family_mean_team_size`); the five interleaved as the vector section's,
+  `figures` holding the targets (`RESEARCH_TARGETS`), met by the CPU-time ratio.
 
 `machine` records the CPU model (`lscpu`), core count, load average before and after, and the
 versions of Python, numpy and PyBullet; `date` the start (local time, ISO 8601); `code` the tree's
@@ -1199,10 +1202,10 @@ class _ResearchVector:
     """vector_env(K, wrapper="estimates", residual="paper") stepped with uniform random residual
     actions (next-step autoreset inside the timed steps)."""
 
-    def __init__(self, k: int, seed: int):
+    def __init__(self, k: int, seed: int, scenario: str = VECTOR_SCENARIO):
         import coop_aerial_env
 
-        self.venv = coop_aerial_env.vector_env(VECTOR_SCENARIO, num_envs=int(k), wrapper="estimates", residual="paper",
+        self.venv = coop_aerial_env.vector_env(scenario, num_envs=int(k), wrapper="estimates", residual="paper",
                                                action_mode="thrust", noise="paper", grasp=VECTOR_GRASP,
                                                infos=VECTOR_INFOS)
         self.k = int(k)
@@ -1328,11 +1331,14 @@ def _research_section(settings: BenchSettings) -> dict:
     try:
         rv, rs = _ResearchVector(k, settings.seed), _ResearchSingle(settings.seed)
         bv, bs = _BaselineVector(k, settings.seed), _BaselineSingle(settings.seed)
-        owned += [rv, rs, bv, bs]
+        rf = _ResearchVector(k, settings.seed, scenario="random")
+        owned += [rv, rs, bv, bs, rf]
         res = _interleaved([("research_vector", rv, settings.research_steps),
                             ("research_single", rs, settings.research_single_steps),
                             ("baseline_vector", bv, settings.research_steps),
-                            ("baseline_single", bs, settings.research_single_steps)], settings.repeats)
+                            ("baseline_single", bs, settings.research_single_steps),
+                            ("research_family_vector", rf, settings.research_steps)], settings.repeats)
+        out["family_mean_team_size"] = float(np.mean([sc.n_agents for sc in rf.venv.unwrapped.team_scenarios]))
         out["baseline_episodes_ended"] = bv.ended
     finally:
         for o in owned:

@@ -193,3 +193,19 @@ def test_main_json(capsys):
                        "wrench", "--sections", "reset", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["reset"][0]["scenario"] == "two_bar"
+
+
+def test_research_section_tiny():
+    """The research loop's subjects, the randomised family's among them (one baseline per team)."""
+    import dataclasses
+
+    full = bench.run_bench(dataclasses.replace(TINY, research_num_envs=2, research_steps=2, research_single_steps=2),
+                           sections=("research",))
+    res = full["research"]
+    assert set(res["subjects"]) == {"research_vector", "research_single", "baseline_vector", "baseline_single",
+                                    "research_family_vector"}
+    for s in res["subjects"].values():
+        _check_stats(s["team_steps_per_cpu_s"])
+    assert 2.0 <= res["family_mean_team_size"] <= 4.0
+    assert {f["key"] for f in res["figures"]} == {"research_over_single", "baseline_real_time_per_core"}
+    assert "| research_family_vector |" in bench.format_tables(full)

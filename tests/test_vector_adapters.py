@@ -419,8 +419,8 @@ def test_vec_env_methods_and_refusals(closing):
     closing(venv)
     with pytest.raises(ValueError, match="same_step"):
         BatchedSharedPolicyVecEnv(venv)
-    for spec, word in ((EnvSpec(scenario="random", observation="estimates"), "estimates"),
-                       (EnvSpec(scenario="random", residual=True), "residual")):
+    for spec, word in ((EnvSpec(scenario="random", observation="estimates", uncertainty=True), "uncertainty"),
+                       (EnvSpec(residual=True, residual_base="tracker"), "tracker")):
         assert word in batched_unsupported(spec)
         with pytest.raises(ValueError, match=word):
             BatchedSharedPolicyVecEnv.from_spec(spec, n_teams=1)
@@ -477,12 +477,14 @@ def test_coop_aerial_train_route_choice(tmp_path):
 
     assert route()[0] and route("--n-envs", "4")[0]
     assert route("--wrapper", "estimates", "--residual")[0] and route("--wrapper", "privileged")[0]
-    assert not route("--scenario", "random", "--wrapper", "estimates")[0]
+    # the family's estimates and residual are batched (one pipeline and baseline per team), not its uncertainty
+    assert route("--scenario", "random", "--wrapper", "estimates", "--residual")[0]
     assert not route("--residual", "--residual-base", "tracker")[0] and "tracker" in route("--residual", "--residual-base",
                                                                                              "tracker")[1]
-    assert "estimates" in route("--scenario", "random", "--wrapper", "estimates")[1]
+    assert "uncertainty" in route("--scenario", "random", "--wrapper", "estimates", "--uncertainty")[1]
     assert not route("--batched", "no")[0] and not route("--subproc", "yes")[0]
-    for argv, word in ((["--batched", "yes", "--residual", "--scenario", "random"], "residual"),
+    for argv, word in ((["--batched", "yes", "--scenario", "random", "--wrapper", "estimates", "--uncertainty"],
+                        "uncertainty"),
                        (["--batched", "yes", "--subproc", "yes"], "--subproc")):
         with pytest.raises(ValueError, match=word):
             check_args(build_parser().parse_args(["--out", str(tmp_path), *argv]))

@@ -145,8 +145,6 @@ def test_shared_pipeline_is_used_and_exact():
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="'estimate'"):
         coop_aerial_env.vector_env("two_bar", num_envs=2, wrapper="estimate")
-    with pytest.raises(ValueError, match="fixed team"):
-        coop_aerial_env.vector_env("random", num_envs=2, wrapper="estimates")
     with pytest.raises(ValueError, match="num_envs"):
         EnvSpec(num_envs=0)
 

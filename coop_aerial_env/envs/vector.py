@@ -238,6 +238,12 @@ class CoopAerialVectorEnv:
         """The vehicle's `RobotModel` (its URDF: `model.urdf_path`)."""
         return self.core.model
 
+    @property
+    def team_scenarios(self) -> list:
+        """Each team's current `Scenario` (the randomised family's: the team's current draw, replaced
+        when a reset draws a new payload); the same object K times for a fixed team."""
+        return list(self.core.scenarios)
+
     def state(self) -> np.ndarray:
         """(K, 16 N + 13) the single env's `state()` of every team, after the last reset or step."""
         self._check_open("state")

@@ -90,8 +90,6 @@ class EnvSpec:
 
         if self.num_envs is None:
             raise ValueError("make_vector() needs num_envs (the number of teams K)")
-        if self.scenario == "random" and (self.residual or "estimates" in self.observation):
-            raise ValueError("the batched estimates and residual wrappers need a fixed team, not scenario='random'")
         wrapper = None if self.observation == "plain" else self.observation
         kw = dict(action_mode=self.action_mode, noise=self.noise, frames=self.frames, grasp=self.grasp,
                   render_mode=render_mode, **self._env_kw())

@@ -93,8 +93,10 @@ class ResidualActionWrapper(BaseParallelWrapper):
                 raise ValueError(f"action of {a!r} is not finite: {act.tolist()}")
             out[a] = np.clip(self._base_actions[a] + self.scale * np.clip(act, -1.0, 1.0), -1.0, 1.0)
         obs, rew, term, trunc, infos = self.env.step(out)
-        if self.env.agents:
-            self._plan(obs)
+        # also on the episode's last step: its estimates are those of its last observation (an
+        # EstimatesWrapper above reads them) and its base_action the one planned for it, as the
+        # batched wrapper's (wrappers/vector.py)
+        self._plan(obs)
         return obs, rew, term, trunc, self._tag(infos)
 
     def _tag(self, infos):

@@ -5,12 +5,12 @@ slices and layout as the ParallelEnv wrappers (`wrappers/_layout.py`), over K te
     obs, infos = venv.reset(seed=0)                    # (K, N, D + extra)
     obs, rew, term, trunc, infos = venv.step(residual_actions)   # (K, N, A) in [-1, 1]
 
-| wrapper | appends, per agent (`obs_slices`) | needs |
+| wrapper | appends, per agent (`obs_slices`) | needs; over the random family |
 |---|---|---|
-| `VectorEstimatesWrapper(env, config="paper", uncertainty=False)` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`); with `uncertainty=True` also their standard errors and converged flags (`wrappers/estimates.py`, opt-in) | a fixed team (not the random family) |
+| `VectorEstimatesWrapper(env, config="paper", uncertainty=False)` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`); with `uncertainty=True` also their standard errors and converged flags (`wrappers/estimates.py`, opt-in) | over the random family: one pipeline per team (`wrappers/family_teams.py`), no `uncertainty` |
 | `VectorPrivilegedWrapper(env)` | `true_*`: the ground truth (PRIVILEGED) | `infos="full"` |
 | `VectorAgentIndexWrapper(env)` | `agent_index`: the agent one-hot (M) | - |
-| `VectorResidualWrapper(env, base="paper", scale=0.2)` | nothing; the action becomes a residual: clip(base + scale clip(a, -1, 1), -1, 1) over the batched scripted baseline (`baselines/batch_policy.py`); `infos["base_action"]` (K, N, A) | a fixed team |
+| `VectorResidualWrapper(env, base="paper", scale=0.2)` | nothing; the action becomes a residual: clip(base + scale clip(a, -1, 1), -1, 1) over the batched scripted baseline (`baselines/batch_policy.py`); `infos["base_action"]` (K, N, A) | over the random family: one baseline per team (`wrappers/family_teams.py`) |
 
 Order built by `vector_env(..., wrapper=, residual=, agent_index=)` (innermost first): the vector env
 -> residual -> estimates -> privileged -> agent index, as `EnvSpec.make` orders the ParallelEnv's.
@@ -29,6 +29,7 @@ from gymnasium import spaces
 from coop_aerial_env.estimation.pipeline import BatchEstimationPipeline
 from coop_aerial_env.sim.truth import derived_batch
 from coop_aerial_env.wrappers import _layout
+from coop_aerial_env.wrappers.family_teams import FamilyTeamPipelines, FamilyTeamPolicies
 
 __all__ = ["VectorAgentIndexWrapper", "VectorEstimatesWrapper", "VectorPrivilegedWrapper", "VectorResidualWrapper",
            "VectorWrapper", "wrap_vector_env"]
@@ -155,12 +156,6 @@ class _Appending(_Tracking):
         return self._final_core
 
 
-def _check_fixed_team(env, what: str) -> None:
-    if getattr(env, "family", False) or getattr(env, "grasp_points", None) is None:
-        raise ValueError(f"{what} needs a fixed team (one scenario); the random family's teams differ in N and "
-                         "layout - use the ParallelEnv wrappers on the family env instead")
-
-
 class VectorEstimatesWrapper(_Appending):
     """Appends each agent's own estimates (`est_*`, module docstring); `config` a PipelineConfig or
     preset name ("paper", "first_order", "improved"); `uncertainty=True` also appends the standard
@@ -170,13 +165,19 @@ class VectorEstimatesWrapper(_Appending):
     def __init__(self, env, config="paper", uncertainty: bool = False):
         from coop_aerial_env.wrappers.estimates import pipeline_config
 
-        _check_fixed_team(env, "VectorEstimatesWrapper")
+        self.family = bool(getattr(env, "family", False))
+        if self.family and uncertainty:
+            raise ValueError("uncertainty=True over the random family is not supported (its standard errors are "
+                             "packed for one fixed team); use the ParallelEnv EstimatesWrapper")
         self.config = pipeline_config(config)
         self.uncertainty = bool(uncertainty)
         super().__init__(env)
         self.pipeline = None
         self._shared = _shared_policy(env, self.config)
-        if self._shared is None:
+        if self._shared is None and self.family:  # one pipeline per team, for its draw (wrappers/family_teams.py)
+            cfg = self.config
+            self.pipeline = FamilyTeamPipelines(env, lambda te: BatchEstimationPipeline.for_env(te, 1, cfg))
+        elif self._shared is None:
             self.pipeline = BatchEstimationPipeline(env.num_envs, env.n_agents, env.grasp_points, env.dt,
                                                     env.obs_slices, env.noise.q_std, env.noise.qdot_std,
                                                     self.config, env.vehicle.urdf_path)
@@ -195,7 +196,9 @@ class VectorEstimatesWrapper(_Appending):
         self._fresh |= teams
 
     def on_step(self, core, restart, infos):
-        if self.pipeline is not None:
+        if self.family and self.pipeline is not None:
+            self.estimates = self.pipeline.update(core, skip=restart)  # a restarting team is reset next
+        elif self.pipeline is not None:
             self.estimates = self.pipeline.update(core)
         else:
             self.estimates = self._shared.estimates
@@ -212,6 +215,14 @@ class VectorEstimatesWrapper(_Appending):
         if self.uncertainty:
             out[:, :, d:] = unknown_uncertainty(m)
         if e is None:
+            return out
+        if self.family:  # one team's estimates at a time, its N agents padded to the M slots
+            for k, ek in enumerate(e):
+                if ek is not None:
+                    n = ek.mass.shape[1]
+                    out[k, :n, :d] = _layout.pack_batch(ek.mass, ek.com, ek.shares, ek.centroid, ek.rho, ek.heading,
+                                                        ek.valid, m=m)[0]
+            out[self._fresh, :, :d] = 0.0
             return out
         out[:, :, :d] = _layout.pack_batch(e.mass, e.com, e.shares, e.centroid, e.rho, e.heading, e.valid)
         if self.uncertainty:
@@ -236,8 +247,8 @@ def _shared_policy(env, config):
     inner = env
     while isinstance(inner, VectorWrapper):
         if isinstance(inner, VectorResidualWrapper):
-            pipe = getattr(inner.policy, "pipeline", None)
-            if pipe is not None and dataclasses.replace(pipe.config, extra=()) == dataclasses.replace(config, extra=()):
+            cfg = getattr(inner.policy, "pipeline_config", None)
+            if cfg is not None and dataclasses.replace(cfg, extra=()) == dataclasses.replace(config, extra=()):
                 return inner
         inner = inner.env
     return None
@@ -301,15 +312,20 @@ class VectorResidualWrapper(_Tracking):
     def __init__(self, env, base="paper", scale: float = 0.2):
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be > 0, currently {scale!r}")
-        _check_fixed_team(env, "VectorResidualWrapper")
+        family = bool(getattr(env, "family", False))
         super().__init__(env)
         self.base, self.scale = base, float(scale)
         # the batched baseline is injected (entry-point group `coop_aerial_env.batch_base_policies`,
         # registered by the baselines package): this library imports no policy package
         if callable(base):  # a factory(env, n_teams) -> a policy with reset/estimate/control
-            self.policy = base(env, env.num_envs)
+            make = base
         else:
-            self.policy = _batch_policy_factory()(env, variant=base, n_teams=env.num_envs)
+            factory = _batch_policy_factory()
+
+            def make(e, k):
+                return factory(e, variant=base, n_teams=k)
+        # over the family, one policy per team for its draw (wrappers/family_teams.py)
+        self.policy = FamilyTeamPolicies(env, lambda te: make(te, 1)) if family else make(env, env.num_envs)
         self.estimates = None
         self._base_actions = None
 
