@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.study import EVAL_SEED, _cpu_s, evaluate_batched, spec_of
+from agents.study import EVAL_SEED, _cpu_s, evaluate_batched, spec_of, team_slots
 
 CONDITION = "teacher_student"
 
@@ -128,9 +128,7 @@ def write_meta(out, scenario: str, seed: int, team_steps: int, n_teams: int, tea
     """The student's `coop_aerial.json` (`agents/policy.py`'s checkpoint format: the `estimates`
     condition's env spec), so that `coop-aerial evaluate --policy sb3:DIR/model.zip` flies it."""
     from agents.policy import write_meta as write_checkpoint_meta
-    from coop_aerial_env.sim.scenario import load_scenario
-
-    m = len(load_scenario(scenario).payload.grasp_points)
+    m = team_slots(scenario)
     return write_checkpoint_meta(out, "ppo", spec_of("estimates", scenario), seed, int(team_steps) * m, n_teams,
                                  subproc=False, batched=True, slots_per_team=m, distilled_from=str(teacher_dir))
 

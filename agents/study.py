@@ -94,6 +94,17 @@ def baseline_file(base: str = "paper", fault: bool = False) -> str:
     return "baseline" + ("" if base == "paper" else f"_{base}") + ("_fault" if fault else "") + ".json"
 
 
+def team_slots(scenario: str) -> int:
+    """Agent slots per team: N of a fixed scenario, the family's M (its largest team) for `random`."""
+    if scenario == "random":
+        from coop_aerial_env.envs.random_family import RandomPayloadConfig
+
+        return RandomPayloadConfig().n_max
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    return len(load_scenario(scenario).payload.grasp_points)
+
+
 def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_options=None,
                      central_state: bool = False) -> list[dict]:
     """One deterministic episode per seed of `seeds` (consecutive ints), all teams at once on the
@@ -105,6 +116,7 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_
     actor masks that part out)."""
     from agents.sb3_vector import BatchedSharedPolicyVecEnv
     from baselines.evaluation import metrics
+    from coop_aerial_env.envs.gym_vector import CoopAerialTeamVectorEnv
     from coop_aerial_env.sim.mission import Mission
 
     seeds = [int(s) for s in seeds]
@@ -115,8 +127,12 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_
     try:
         k, m = vec.n_teams, vec.m
         inner = vec.vector_env
-        mission = Mission(getattr(inner, "unwrapped", inner).scenario)
         obs = vec.reset()
+        # each team's mission (its reference depends on the payload's layout: the family's differ),
+        # taken at the reset (the same-step autoreset at the episode's end draws the next payload)
+        by_scenario: dict = {}
+        missions = [by_scenario.setdefault(id(sc), Mission(sc))
+                    for sc in getattr(inner, "unwrapped", inner).team_scenarios]
         live = np.ones(k, dtype=bool)
         ret, steps = np.zeros(k), np.zeros(k, dtype=np.int64)
         sq_err = np.zeros(k)
@@ -128,7 +144,8 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_
             else:
                 act, _ = model.predict(norm(obs), deterministic=True)
             obs, rew, done, infos = vec.step(np.clip(act, -1.0, 1.0))
-            team_rew = rew.reshape(k, m).mean(axis=1)  # two_bar / three_triangle: every agent present
+            present = np.array([inf["present"] for inf in infos]).reshape(k, m)  # the family's teams differ
+            team_rew = CoopAerialTeamVectorEnv.team_reward(rew.reshape(k, m), present)
             ended = done.reshape(k, m)[:, 0]
             truths, times = _last_step_truth(vec.vector_infos)
             for j in np.flatnonzero(live):
@@ -136,9 +153,10 @@ def evaluate_batched(model, norm, spec, seeds, zero_residual: bool = False, env_
                 steps[j] += 1
                 gt = truths[j]
                 t = float(times[j])
-                d = desired_cache.get(t)
+                mission = missions[j]
+                d = desired_cache.get((id(mission), t))
                 if d is None:
-                    d = desired_cache[t] = np.asarray(mission.at(t).position, dtype=float)
+                    d = desired_cache[(id(mission), t)] = np.asarray(mission.at(t).position, dtype=float)
                 pos = np.asarray(gt.payload_position, dtype=float) if gt is not None else np.full(3, np.nan)
                 sq_err[j] += float(np.sum((pos - d) ** 2))
                 if ended[j]:
@@ -197,15 +215,13 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     from agents.policy import ObsNorm
     from agents.train import train_main
     from baselines.evaluation.policies import load_sb3_model
-    from coop_aerial_env.sim.scenario import load_scenario
-
     if condition not in RL_CONDITIONS:
         raise ValueError(f"condition must be one of {RL_CONDITIONS} (teacher_student: agents/distill.py), "
                          f"currently {condition!r}")
     arm = arm_name(condition, learner, residual, base, train_faults)
     spec = spec_of(condition, scenario, residual, base)
     out = Path(out_root) / Path(scenario).stem / arm / f"seed_{seed}"
-    m = len(load_scenario(scenario).payload.grasp_points)  # agents per team
+    m = team_slots(scenario)  # agent slots per team
     timesteps = int(team_steps) * m
     per_rollout = n_teams * m * n_steps
     ck_every = max(per_rollout, (timesteps // n_curve) // per_rollout * per_rollout)

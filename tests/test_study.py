@@ -42,6 +42,41 @@ def test_zero_residual_equals_the_evaluations_baseline_records(base):
         assert r["return"] == pytest.approx(e.return_, rel=1e-7)  # the VecEnv's rewards are float32 (SB3)
 
 
+def test_zero_residual_over_the_family_scores_the_family_chain():
+    """The randomised family on the batched research loop (one baseline per team, the teams of
+    different sizes): the zero residual's per-seed return (the mean over the team's present agents),
+    final error and tracking RMSE equal those of the ParallelEnv family chain flown with the same seed."""
+    from coop_aerial_env.sim.mission import Mission
+    from coop_aerial_env.wrappers.factory import EnvSpec
+
+    spec = EnvSpec(scenario="random", observation="estimates", residual=True, random_config={"duration": 1.0, "pe_duration": 0.5})
+    seeds = [5, 6, 7]
+    recs = study.evaluate_batched(None, None, spec, seeds, zero_residual=True)
+    sizes = set()
+    for seed, r in zip(seeds, recs):
+        env = spec.make()
+        try:
+            obs, _ = env.reset(seed=seed)
+            sizes.add(len(env.agents))
+            mission = Mission(env.unwrapped.core.scenario)
+            ret, sq, steps, done = 0.0, 0.0, 0, False
+            while not done:
+                obs, rew, term, trunc, infos = env.step({a: np.zeros(6, np.float32) for a in env.agents})
+                ret += float(np.mean(list(rew.values())))
+                info = next(iter(infos.values()))
+                pos = np.asarray(info["ground_truth"].payload_position, float)
+                sq += float(np.sum((pos - np.asarray(mission.at(info["time"]).position, float)) ** 2))
+                steps += 1
+                done = any(term.values()) or any(trunc.values())
+        finally:
+            env.close()
+        assert r["seed"] == seed and r["steps"] == steps == 120
+        assert r["return"] == pytest.approx(ret, rel=1e-6)  # the VecEnv's rewards are float32 (SB3)
+        assert r["final_error"] == pytest.approx(float(np.linalg.norm(pos - mission.goal)), rel=1e-9)
+        assert r["tracking_rmse"] == pytest.approx(np.sqrt(sq / steps), rel=1e-9)
+    assert len(sizes) > 1, sizes  # teams of several sizes in one batch
+
+
 def test_a_tiny_run_and_its_report(tmp_path):
     """One run of a few hundred team steps: checkpoints evaluated, study.json written; the report
     aggregates it into the table, the curves PNG and the marl-eval JSON."""
