@@ -515,6 +515,63 @@ def _poi_table(final: dict) -> tuple[list, dict]:
     return lines, out
 
 
+EFFICIENCY_FRACTIONS = (0.1, 0.25, 0.5, 1.0)  # of each run's budget
+
+
+def sample_efficiency(curve: list, budget: int) -> dict | None:
+    """One run's sample efficiency from its training curve (`training_curve`: [(team steps, mean
+    return of the last 100 training episodes)], one row per PPO update, so evenly spaced in team
+    steps): the training return at each fraction of `budget` (team steps) of `EFFICIENCY_FRACTIONS`
+    (the last row at or before it; None before the first ended episode) and `auc`, the mean of the
+    curve over the rows (the area under it per team step: higher is learning sooner). None without a
+    curve (a distilled run)."""
+    if not curve:
+        return None
+    steps = np.array([t for t, _ in curve], dtype=float)
+    vals = np.array([v for _, v in curve], dtype=float)
+    at = {}
+    for f in EFFICIENCY_FRACTIONS:
+        i = int(np.searchsorted(steps, f * budget, side="right")) - 1
+        at[f"{f:g}"] = float(vals[i]) if i >= 0 else None
+    return {"at": at, "auc": float(vals.mean())}
+
+
+def _efficiency_table(curves: dict, runs: dict) -> tuple[list, dict]:
+    """Markdown rows and JSON: per arm with training curves the IQM over training seeds [95 % CI]
+    of the training return at each budget fraction and of its mean over the run (`sample_efficiency`),
+    then P(X > Y) of that mean between every pair of those arms."""
+    from baselines.evaluation.metrics import bootstrap_ci, iqm
+
+    eff = {c: [sample_efficiency(cv, r["team_steps"]) for cv, r in zip(curves[c], runs[c])] for c in curves}
+    eff = {c: v for c, v in eff.items() if v and all(e is not None for e in v)}
+    if not eff:
+        return [], {}
+    cols = [f"{f:g}" for f in EFFICIENCY_FRACTIONS]
+    lines = ["| condition | " + " | ".join(f"training return at {c} of the budget: IQM [95 % CI]" for c in cols) +
+             " | mean training return over the run (area under the curve): IQM [95 % CI] |",
+             "|---|" + "---|" * (len(cols) + 1)]
+    out: dict = {"fractions": list(EFFICIENCY_FRACTIONS), "runs": eff, "probability_of_improvement": {}}
+
+    def cell(xs):  # "-" where a run had no ended episode yet
+        if any(x is None for x in xs):
+            return "-"
+        lo, hi = bootstrap_ci(xs, iqm)
+        return f"{iqm(xs):.1f} [{lo:.1f}, {hi:.1f}]"
+    for c, v in eff.items():
+        lines.append(f"| {c} | " + " | ".join(cell([e["at"][k] for e in v]) for k in cols) + " | " +
+                     cell([e["auc"] for e in v]) + " |")
+    arms = list(eff)
+    if len(arms) > 1:
+        lines += ["", "| X vs Y | P(X learns sooner): mean training return over the run [95 % CI] |", "|---|---|"]
+        for i, a in enumerate(arms):
+            for b in arms[i + 1:]:
+                x, y = [e["auc"] for e in eff[a]], [e["auc"] for e in eff[b]]
+                pr, (lo, hi) = probability_of_improvement(x, y), bootstrap_poi(x, y)
+                lines.append(f"| {a} vs {b} | {pr:.2f} [{lo:.2f}, {hi:.2f}] |")
+                out["probability_of_improvement"][f"{a}>{b}:auc"] = [pr, lo, hi]
+    return lines, out
+
+
 def marl_eval_json(runs: dict, scenario: str) -> dict:
     """marl-eval's raw-data layout {env: {task: {algorithm: {run_i: {step_j: {step_count, metric: [per
     episode]}, absolute_metrics: {metric: [per episode]}}}}}} - runs named run_0, run_1, ... in
@@ -571,16 +628,20 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
                                  r["curve"][-1]["timesteps"] // r["curve"][-1]["team_steps"]) for r in runs[c]]
               for c in conds}
     _plot_curves(runs, conds, refs, png, curves)
+    eff_md, eff_json = _efficiency_table(curves, runs)
+    if eff_md:
+        eff_md = ["Sample efficiency (the training curves: mean team return of the last 100 training episodes, "
+                  "stochastic actions):", "", *eff_md, ""]
     (docs / f"marl_eval_{scenario}.json").write_text(json.dumps(marl_eval_json(runs, scenario), indent=1))
     (docs / f"summary_{scenario}.json").write_text(json.dumps(
         {"seeds": {c: [r["seed"] for r in runs[c]] for c in conds}, "final": final,
          "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
-         "baseline": refs.get("paper"), "baselines": refs, "fault": fault_json,
+         "baseline": refs.get("paper"), "baselines": refs, "fault": fault_json, "sample_efficiency": eff_json,
          "residual_base": {c: _base_of(runs[c][0]) for c in conds},
          "train_faults": {c: runs[c][0].get("train_faults") for c in conds},
          "runs": {c: [{k: r[k] for k in ("seed", "team_steps", "train", "eval", "n_teams", "n_steps", "batch_size")}
                       for r in runs[c]] for c in conds}}, indent=1))
-    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *fault_md, f"![learning curves]({png.name})", "",
+    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *fault_md, *eff_md, f"![learning curves]({png.name})", "",
                     f"CPU hours spent (training + evaluation, all runs of {scenario}): {cpu_h:.2f}.", ""])
     (docs / f"table_{scenario}.md").write_text(md)
     return md

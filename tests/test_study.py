@@ -25,6 +25,21 @@ def test_probability_of_improvement():
     assert 0.0 <= lo <= p <= hi <= 1.0 and hi > lo
 
 
+def test_sample_efficiency_of_a_training_curve():
+    """The training return at each budget fraction is the curve's last row at or before it, the
+    area its mean; no row yet reads None; a distilled run (no curve) has none."""
+    curve = [(100, 1.0), (200, 2.0), (300, 4.0), (400, 8.0)]
+    eff = study.sample_efficiency(curve, 1000)
+    assert eff["at"] == {"0.1": 1.0, "0.25": 2.0, "0.5": 8.0, "1": 8.0}  # 250 -> the row at 200; 100 exactly -> 100
+    assert eff["auc"] == pytest.approx(15.0 / 4)
+    assert study.sample_efficiency([(300, 4.0)], 1000)["at"]["0.1"] is None
+    assert study.sample_efficiency([], 1000) is None
+    runs = {"a": [{"team_steps": 1000}] * 2, "b": [{"team_steps": 1000}] * 2}
+    lines, out = study._efficiency_table({"a": [curve, curve], "b": [[(100, 0.0), (400, 0.0)]] * 2}, runs)
+    assert out["probability_of_improvement"]["a>b:auc"][0] == 1.0
+    assert any(line.startswith("| a | 1.0 [1.0, 1.0] | 2.0 [2.0, 2.0] | 8.0 [8.0, 8.0] |") for line in lines)
+
+
 @pytest.mark.parametrize("base", study.BASES)
 def test_zero_residual_equals_the_evaluations_baseline_records(base):
     """The zero residual on the batched research loop is the base baseline (`paper`, `nominal`): its
@@ -90,7 +105,7 @@ def test_a_tiny_run_and_its_report(tmp_path):
     faulted = study.evaluate_fault(tmp_path / "runs", SHORT, eval_episodes=2)
     assert [p.name for p in faulted] == ["study_fault.json"] and study.evaluate_fault(tmp_path / "runs", SHORT) == []
     md = study.report(tmp_path / "runs", tmp_path / "docs", scenario=SHORT)
-    assert "Through the fault" in md
+    assert "Through the fault" in md and "Sample efficiency" in md
     assert "| estimates | 1 (0) | 768 |" in md
     assert (tmp_path / "docs" / "curves_short_hover.png").stat().st_size > 1000
     marl = json.loads((tmp_path / "docs" / "marl_eval_short_hover.json").read_text())
