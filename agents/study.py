@@ -682,6 +682,7 @@ def _plot_checkpoints(ax, runs, conds, refs) -> None:
         ax.plot(xs, mid, marker="o", ms=3, label=f"{c} ({len(vals)} seeds)")
         ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
     ax.set_xlabel("team steps")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))  # 1e5-range ticks would overlap
     ax.set_title("evaluation return at the checkpoints\nIQM over seeds, 95 % CI (0: the baseline)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -721,6 +722,7 @@ def _plot_curves(runs, conds, refs, png, curves) -> None:
         ax.plot(xs, mid, label=f"{c} ({len(runs_c)} seeds)")
         ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.2)
     ax.set_xlabel("team steps")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     ax.set_title("training return (last 100 episodes)\nIQM over seeds, 95 % CI", fontsize=9)
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
