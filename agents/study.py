@@ -46,7 +46,8 @@ itself) is evaluated on the same seeds as the reference line.
 run's mean evaluation score with a 95 % stratified-bootstrap interval (rliable's method, written out
 in `baselines/evaluation/metrics.py`), the probability of improvement P(X > Y) between conditions
 (the Mann-Whitney statistic over training seeds, with a bootstrap interval), learning curves (IQM and
-interval per checkpoint) as a PNG, and the marl-eval-style JSON of every run's evaluation.
+interval per checkpoint) as a PNG, sample efficiency (the training return at fractions of the budget
+and its mean over the run, `sample_efficiency`), and the marl-eval-style JSON of every run's evaluation.
 """
 
 from __future__ import annotations
@@ -523,8 +524,8 @@ def sample_efficiency(curve: list, budget: int) -> dict | None:
     return of the last 100 training episodes)], one row per PPO update, so evenly spaced in team
     steps): the training return at each fraction of `budget` (team steps) of `EFFICIENCY_FRACTIONS`
     (the last row at or before it; None before the first ended episode) and `auc`, the mean of the
-    curve over the rows (the area under it per team step: higher is learning sooner). None without a
-    curve (a distilled run)."""
+    curve over its rows (the area under it per team step, from the first ended episode on: higher is
+    learning sooner). None without a curve (a distilled run)."""
     if not curve:
         return None
     steps = np.array([t for t, _ in curve], dtype=float)
