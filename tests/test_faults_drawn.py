@@ -184,3 +184,24 @@ def test_a_copy_keeps_the_drawn_step_and_draws_the_next_one_alike(fault):
             twin.close()
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("make", ["parallel", "vector"])
+def test_family_faults_are_checked_against_its_worst_draw(make):
+    """Over the random family a fault must hold for every draw, not only the first one: a mass step
+    that would leave the lightest draw (0.2 kg) below 10 % of its mass, or a rotor fault on an agent a
+    two-agent draw does not have, is refused when the env is made (the vector env once let a later
+    draw's payload mass go negative)."""
+    import coop_aerial_env
+
+    def build(faults):
+        if make == "parallel":
+            return coop_aerial_env.parallel_env("random", faults=faults)
+        return coop_aerial_env.vector_env("random", num_envs=2, faults=faults)
+
+    for fault, what in (({"kind": "payload_mass", "delta": -0.25, "start": 1.0}, r"delta -0\.25 kg leaves the 0\.2 kg"),
+                        ({"kind": "rotor", "agent": 3, "rotor": 0, "start": 1.0, "efficiency": 0.5},
+                         r"agent must be an integer in \[0, 1\], currently 3")):
+        with pytest.raises(ValueError, match=what + r".*random family's worst draw: 2 agents"):
+            build([fault])
+    build([{"kind": "payload_mass", "delta": -0.1, "start": 1.0}]).close()  # 0.1 kg left of 0.2: allowed

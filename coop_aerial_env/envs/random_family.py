@@ -166,6 +166,23 @@ def draw_payload(rng: np.random.Generator, cfg: RandomPayloadConfig, name: str =
     raise ValueError(f"no valid payload in {cfg.max_tries} draws from {cfg!r}; last refusal: {last}")
 
 
+def check_family_faults(faults, config: "RandomPayloadConfig", action_mode: str = "thrust") -> None:
+    """Check `faults` (as the env takes them; None: none) against the family's worst draw - its
+    smallest team and its lightest payload - when the env is made: a later draw must not leave a mass
+    step a payload lighter than 10 % of its mass (or a negative one), nor a rotor fault an agent
+    the team does not have. FaultError naming the fault and the family's range."""
+    from coop_aerial_env.sim.faults import FaultError, check_for_env, parse_faults
+
+    if faults is None:
+        return
+    n, mass = min(config.team_sizes), float(config.mass[0])
+    try:
+        check_for_env(parse_faults(faults), n, mass, action_mode)
+    except FaultError as err:
+        raise FaultError(f"{err} (checked against the random family's worst draw: {n} agents, "
+                         f"random_config.mass low {mass:g} kg)") from None
+
+
 def _same_payload(a: PayloadSpec, b: PayloadSpec) -> bool:
     return (a.grasp_points.shape == b.grasp_points.shape and np.array_equal(a.grasp_points, b.grasp_points)
             and a.mass == b.mass and np.array_equal(a.com, b.com) and a.thickness == b.thickness
@@ -183,6 +200,7 @@ class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         if "scenario" in env_kwargs:
             raise ValueError(f"the random family draws its own scenario; got scenario={env_kwargs['scenario']!r}")
         self.config = config or RandomPayloadConfig()
+        check_family_faults(env_kwargs.get("faults"), self.config, env_kwargs.get("action_mode", "thrust"))
         self.env_kwargs = dict(env_kwargs)
         self.render_mode = env_kwargs.get("render_mode")
         self.n_max = self.config.n_max

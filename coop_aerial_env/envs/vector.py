@@ -135,11 +135,12 @@ class CoopAerialVectorEnv:
         self.num_envs = int(num_envs)
         self.family = isinstance(scenario, str) and scenario == "random"
         if self.family:
-            from coop_aerial_env.envs.random_family import RandomPayloadConfig, draw_payload
+            from coop_aerial_env.envs.random_family import RandomPayloadConfig, check_family_faults, draw_payload
 
             if random_config is not None and not isinstance(random_config, RandomPayloadConfig):
                 raise TypeError(f"random_config must be a RandomPayloadConfig, currently {random_config!r}")
             self.config = random_config or RandomPayloadConfig()
+            check_family_faults(faults, self.config, action_mode)
             self._draw = draw_payload
             # every team starts from the family's fixed first draw (as the single family env), so
             # that the spaces exist before reset; each reset draws the team's own payload
