@@ -108,14 +108,16 @@ def test_entry_scenario_subset(tmp_path):
     assert "| bar_only (two_bar only) |" in leaderboard.format_leaderboard(board)
 
 
-def test_leaderboard_task_set_v2_never_merges_a_v1_file(tmp_path, capsys, monkeypatch):
-    """Task set v2 is v1's tasks flown with grasp "tree"; the committed v1 file (grasp "constraint", no key)
-    is refused for a run of some entries (before anything is flown) and replaced by a run of all of them."""
-    assert leaderboard.TASK_SET_VERSION == "v2" and leaderboard.GRASP == "tree"
+def test_leaderboard_task_set_v3_never_merges_a_v1_or_v2_file(tmp_path, capsys, monkeypatch):
+    """Task set v3 is v2's tasks with randomised starts, v2 v1's tasks flown with grasp "tree"; the
+    committed v1 file (grasp "constraint", no key) and a v2 record (no start_perturbation) are refused
+    for a run of some entries (before anything is flown) and replaced by a run of all of them."""
+    assert leaderboard.TASK_SET_VERSION == "v3" and leaderboard.GRASP == "tree"
+    assert leaderboard.START_PERTURBATION == (0.1, 0.2)
     wanted = leaderboard.task_set()
-    assert wanted["grasp"] == "tree" and wanted["version"] == "v2"
-    assert leaderboard.RUNS_DIR.name == "v2"                     # v1's evaluation folders are not reused
-    # release 0.1's committed v1 file (the repository's leaderboard.json is v2 since issue 16's re-run)
+    assert wanted["grasp"] == "tree" and wanted["version"] == "v3" and wanted["start_perturbation"] == [0.1, 0.2]
+    assert leaderboard.RUNS_DIR.name == "v3"                     # v2's evaluation folders are not reused
+    # release 0.1's committed v1 file
     v1 = json.loads((REPO / "tests" / "data" / "leaderboard_v1.json").read_text())
     assert v1["task_set"]["version"] == "v1" and "grasp" not in v1["task_set"]
     assert "grasp model `constraint`" in leaderboard.format_leaderboard(v1)
@@ -125,11 +127,19 @@ def test_leaderboard_task_set_v2_never_merges_a_v1_file(tmp_path, capsys, monkey
         raise AssertionError("an env was built before the task set was checked")
 
     monkeypatch.setattr(coop_aerial_env, "parallel_env", refuse)
-    with pytest.raises(ValueError, match=r"task set v1 \(grasp constraint.*not task set v2 \(grasp tree") as exc:
+    with pytest.raises(ValueError, match=r"task set v1 \(grasp constraint.*not task set v3 \(grasp tree") as exc:
         leaderboard.run_leaderboard(["random"], out_dir=tmp_path, runs_dir=tmp_path / "runs", progress=False)
-    assert "grasp: None there, 'tree' now" in str(exc.value) and "version: 'v1' there, 'v2' now" in str(exc.value)
+    assert "grasp: None there, 'tree' now" in str(exc.value) and "version: 'v1' there, 'v3' now" in str(exc.value)
     assert json.loads(board.read_text()) == v1 and not (tmp_path / "runs").exists()
     assert not (tmp_path / "LEADERBOARD.md").exists()
+    # v2's record: the same tasks, grasp tree, no randomised starts
+    v2 = {"task_set": {k: v for k, v in wanted.items() if k != "start_perturbation"} | {"version": "v2"},
+          "entries": {"paper": {"tasks": {}}}}
+    board.write_text(json.dumps(v2))
+    with pytest.raises(ValueError, match=r"task set v2 \(grasp tree.*not task set v3") as exc:
+        leaderboard.run_leaderboard(["random"], out_dir=tmp_path, runs_dir=tmp_path / "runs", progress=False)
+    assert "start_perturbation: None there, [0.1, 0.2] now" in str(exc.value)
+    board.write_text(json.dumps(v1))
     # the command line says it in one line, exit status 2
     from baselines.evaluation.cli import leaderboard_main
 
@@ -138,8 +148,32 @@ def test_leaderboard_task_set_v2_never_merges_a_v1_file(tmp_path, capsys, monkey
     assert len(err) == 1 and "task set v1" in err[0] and "--out-dir" in err[0]
     # a run of every entry replaces it (said on stderr); a file of the same task set keeps its rows
     assert leaderboard._existing_entries(board, wanted, all_names=True) == {}
-    assert "is replaced by task set v2" in capsys.readouterr().err
+    assert "is replaced by task set v3" in capsys.readouterr().err
     same = {"task_set": wanted, "entries": {"random": {"tasks": {}}}}
     board.write_text(json.dumps(same))
     assert leaderboard._existing_entries(board, wanted, all_names=False) == same["entries"]
-    assert "grasp model `tree`" in leaderboard.format_leaderboard({"task_set": wanted, "entries": {}})
+    md = leaderboard.format_leaderboard({"task_set": wanted, "entries": {}})
+    assert "grasp model `tree`" in md and "randomised starts" in md and "up to 0.1 m on each axis and 0.2 rad" in md
+    assert "the scenario's own start every episode" in leaderboard.format_leaderboard(v1)
+
+
+def test_leaderboard_noise_free_seeds_differ(tmp_path, monkeypatch):
+    """v3's point: with the randomised starts the seeds of a noise-free task fly different episodes
+    (an interval of non-zero width); the same task without them flies one episode ten times over."""
+    short = str(REPO / "tests" / "data" / "short_hover.toml")  # the two_bar payload, 2 s episodes
+    monkeypatch.setattr(leaderboard, "TASKS", ((short, "none"),))
+    monkeypatch.setattr(leaderboard, "SCENARIOS", (short,))
+    monkeypatch.setattr(leaderboard, "EPISODES", 3)
+    hover = leaderboard.Entry("hover", "hover", privileged=True)   # flies the patched task set's scenario
+    monkeypatch.setattr(leaderboard, "all_entries", lambda: {"hover": hover})
+    widths = {}
+    for starts in ((0.0, 0.0), leaderboard.START_PERTURBATION):
+        monkeypatch.setattr(leaderboard, "START_PERTURBATION", starts)
+        board = leaderboard.run_leaderboard(["hover"], episodes=3, workers=1, out_dir=tmp_path / str(starts),
+                                            runs_dir=tmp_path / str(starts) / "runs", progress=False, batch=3)
+        (row,) = board["entries"]["hover"]["tasks"].values()
+        returns = row["per_episode"]["return"]
+        lo, hi = row["return"]["iqm_ci95"]
+        widths[starts] = (hi - lo, max(returns) - min(returns))
+    assert widths[(0.0, 0.0)] == (0.0, 0.0)
+    assert min(widths[leaderboard.START_PERTURBATION]) > 0.1
