@@ -62,8 +62,9 @@ def team_env(env, k: int) -> SimpleNamespace:
 
 
 class _PerTeam:
-    """One object per team, `make(team_env) -> object` (K = 1), rebuilt when the team's scenario
-    changes (`refresh`)."""
+    """One object per team, `make(team_env) -> object` (K = 1), built at the team's first reset and
+    rebuilt when its scenario changes (`refresh`); team 0's is built at once (its settings, e.g.
+    `pipeline_config`, are every team's: one `make`)."""
 
     def __init__(self, env, make):
         if not hasattr(_base(env), "team_scenarios"):
@@ -74,8 +75,7 @@ class _PerTeam:
         self.scenarios = [None] * self.k
         self.objects = [None] * self.k
         self.n = np.zeros(self.k, dtype=int)
-        for k in range(self.k):
-            self.refresh(k)
+        self.refresh(0)  # the others at their first reset (the env's first reset draws every team anew)
 
     def refresh(self, k: int):
         """Team k's object for its current draw (built anew if the draw changed)."""
@@ -83,6 +83,12 @@ class _PerTeam:
         if scenario is not self.scenarios[k]:
             te = team_env(self.env, k)
             self.objects[k], self.scenarios[k], self.n[k] = self.make(te), scenario, te.n_agents
+        return self.objects[k]
+
+    def built(self, k: int):
+        """Team k's object; RuntimeError if the team has not been reset yet."""
+        if self.objects[k] is None:
+            raise RuntimeError(f"team {k} has not been reset yet: reset it before stepping its estimators or policy")
         return self.objects[k]
 
     def rows(self, obs: np.ndarray, k: int) -> np.ndarray:
@@ -100,7 +106,7 @@ class FamilyTeamPipelines(_PerTeam):
             self.refresh(int(k)).reset(self.rows(obs, int(k)))
 
     def update(self, obs, skip=None) -> list:
-        return [None if skip is not None and skip[k] else self.objects[k].update(self.rows(obs, k))
+        return [None if skip is not None and skip[k] else self.built(k).update(self.rows(obs, k))
                 for k in range(self.k)]
 
 
@@ -132,9 +138,10 @@ class FamilyTeamPolicies(_PerTeam):
         out = []
         for k in range(self.k):
             if not self._restart[k]:
-                out.append(self.objects[k].estimate(self.rows(obs, k)))
+                out.append(self.built(k).estimate(self.rows(obs, k)))
                 continue
-            ending = self.objects[k].estimate(self.rows(obs, k)) if reset_obs is not None else None
+            ending = (self.objects[k].estimate(self.rows(obs, k))
+                      if reset_obs is not None and self.objects[k] is not None else None)
             policy = self.refresh(k)
             policy.reset()
             started = policy.estimate(self.rows(first, k))
@@ -149,7 +156,7 @@ class FamilyTeamPolicies(_PerTeam):
             raise ValueError("over the family each team's policy uses its own estimates: pass None or "
                              "this policy's `estimates`")
         obs = np.asarray(observations, dtype=float)
-        acts = [self.objects[k].control(self.rows(obs, k))[0] for k in range(self.k)]
+        acts = [self.built(k).control(self.rows(obs, k))[0] for k in range(self.k)]
         out = np.zeros((self.k, self.m, acts[0].shape[-1]), dtype=np.float32)
         for k, a in enumerate(acts):
             out[k, :len(a)] = a
