@@ -20,7 +20,8 @@ and, for a residual agent, returns base + scale x correction, clipped to [-1, 1]
 
 A checkpoint trained on the random family (`scenario="random"`, padded to M agents) also flies a
 fixed scenario of N <= M agents (e.g. the leaderboard's `two_bar` and `three_triangle`): its
-observations are padded exactly as the family pads its own (`family_observation`). A checkpoint
+observations are padded exactly as the family pads its own (`family_padding`; in the batched form
+too, `BatchTrainedPolicy`: every team's rows in one gather). A checkpoint
 trained on a fixed scenario flies only envs with that scenario's observation size (ValueError
 otherwise).
 """
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coop_aerial_env.envs.random_family import family_observation, family_slices
+from coop_aerial_env.envs.random_family import family_padding, family_slices, pad_to_family
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 from coop_aerial_env.wrappers import EnvSpec, pipeline_config
 from coop_aerial_env.wrappers import _layout
@@ -179,6 +180,7 @@ class TrainedPolicy:
         self._pipe_core, self.pipeline = None, None
         self._base_core, self.base_policy = None, None
         self._fresh, self._seed = True, 0
+        self._padding = None  # (core, its family_padding) for a random-family checkpoint on a fixed scenario
 
     def reset(self, seed: int) -> None:
         self._fresh, self._seed = True, int(seed)
@@ -226,7 +228,9 @@ class TrainedPolicy:
                 extra[a].append(onehot)
         self._fresh = False
         if self.pad:
-            observations = {a: family_observation(core, self.m, self.env.possible_agents.index(a), o)
+            if self._padding is None or self._padding[0] is not core:
+                self._padding = (core, family_padding(core.obs_slices, core.grasp_points, self.m))
+            observations = {a: pad_to_family(self._padding[1], o, self.env.possible_agents.index(a))
                             for a, o in observations.items()}
         full = {a: np.concatenate([np.asarray(o, dtype=float)] + extra[a]) for a, o in observations.items()}
         act = self.inner.act(full)
@@ -239,8 +243,8 @@ class TrainedPolicy:
 # ------------------------------------------------------------------ the batched form (K teams at once)
 def batch_unsupported(spec: EnvSpec) -> str | None:
     """Why a checkpoint trained on `spec` has no batched evaluation form (None: it has one)."""
-    if spec.scenario == "random":
-        return "trained on the random family (its padded layout and estimates need the per-team env)"
+    if spec.scenario == "random" and spec.uncertainty:
+        return "trained on the random family with the estimates' uncertainty (no padded layout for it)"
     if "privileged" in spec.observation:
         return "trained on privileged observations"
     return None
@@ -272,18 +276,54 @@ class BatchTrainedPolicy:
         if reason is not None:
             raise ValueError(f"{path}: no batched form: {reason}")
         self.state_dim = int(self.meta.get("state_dim", 0)) if self.meta.get("central_critic") else 0
+        self.k, self.n = int(venv.num_envs), int(venv.n_agents)
         width = int(venv.single_observation_space.shape[-1])
+        base = getattr(venv, "unwrapped", venv)
+        self._pad = None
+        if self.spec.scenario == "random" and not getattr(base, "family", False):
+            width = self._padding(path, base, width)
         if width + self.state_dim != self.norm.mean.shape[0]:
             raise ValueError(f"{path}: trained on scenario {self.spec.scenario!r} (observation "
                              f"{self.norm.mean.shape[0] - self.state_dim} entries); this env gives {width} "
                              "(another team size or layout)")
-        self.k, self.n = int(venv.num_envs), int(venv.n_agents)
+
+    def _padding(self, path, base, width: int) -> int:
+        """A random-family checkpoint on a fixed team of N <= M: the gather that puts the wrapped
+        vector env's rows (base observation, estimates packed for N, one-hot of N) in the family's
+        layout for M (`family_padding`, `_layout.repad_index`), as `TrainedPolicy` pads one agent's;
+        returns the padded width."""
+        m = self.spec.random().n_max
+        if self.n > m:
+            raise ValueError(f"{path}: trained on teams of at most {m}; the env has {self.n} agents")
+        d_n = max(sl.stop for sl in base.obs_slices.values())
+        src, dst, const = family_padding(base.obs_slices, base.grasp_points, m)
+        d_m = const.shape[1]
+        parts_src, parts_dst, a, b = [src], [dst], d_n, d_m
+        if "estimates" in self.spec.observation:
+            es, ed = _layout.repad_index(self.n, m)
+            parts_src.append(a + es)
+            parts_dst.append(b + ed)
+            a, b = a + len(_layout.zeros(self.n)), b + len(_layout.zeros(m))
+        if self.spec.agent_index:
+            parts_src.append(a + np.arange(self.n))
+            parts_dst.append(b + np.arange(self.n))
+            a, b = a + self.n, b + m
+        if a != width:
+            raise ValueError(f"{path}: the env's rows have {width} entries, not the {a} of a team of {self.n} "
+                             "with this checkpoint's wrappers")
+        full = np.zeros((self.n, b))
+        full[:, :d_m] = const
+        self._pad = (np.concatenate(parts_src), np.concatenate(parts_dst), full)
+        return b
 
     def reset(self, seeds, teams) -> None:
         """Nothing to reset: the actions are deterministic and the wrappers hold the estimators."""
 
     def act(self, obs, estimates=None) -> np.ndarray:
-        flat = np.asarray(obs, dtype=np.float64).reshape(self.k * self.n, -1)
+        obs = np.asarray(obs, dtype=np.float64)
+        if self._pad is not None:
+            obs = pad_to_family(self._pad, obs)
+        flat = obs.reshape(self.k * self.n, -1)
         if self.state_dim:
             flat = np.concatenate([flat, np.zeros((len(flat), self.state_dim))], axis=1)
         act, _ = self.model.predict(self.norm(flat), deterministic=True)

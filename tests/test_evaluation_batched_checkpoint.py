@@ -27,24 +27,24 @@ def checkpoint(tmp_path_factory):
     return out / "model.zip"
 
 
-def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
+def _same_episodes(spec, methods=("mass_paper", "rho_paper"), scenario=SHORT):
+    """The evaluation's batched episodes of `spec` and the single env's, TrainedPolicy one at a
+    time (2 episodes, seeds 5 and 6): compared; returns the batched records."""
     import coop_aerial_env
     from baselines.evaluation.episode import EpisodeSettings, run_episode
     from baselines.evaluation.policies import has_batch_form, make_policy
     from baselines.evaluation.runner import EvalConfig, _Evaluator, make_batch_pipeline, pipeline_config
     from coop_aerial_env.estimation import registry
 
-    spec = f"sb3:{checkpoint}"
     assert has_batch_form(spec)
-    methods = ("mass_paper", "rho_paper")
-    cfg = EvalConfig(scenario=SHORT, policy=spec, estimators=methods, episodes=2, seed=5, t_eval=0.5)
+    cfg = EvalConfig(scenario=scenario, policy=spec, estimators=methods, episodes=2, seed=5, t_eval=0.5)
     ev = _Evaluator(cfg, batch=2)
     try:
         assert ev.batched
         batched = sorted(ev.run([0, 1]), key=lambda r: r.index)
     finally:
         ev.close()
-    env = coop_aerial_env.parallel_env(scenario=SHORT, noise="paper")
+    env = coop_aerial_env.parallel_env(scenario=scenario, noise="paper")
     policy = make_policy(spec, env)
     assert type(policy).__name__ == "TrainedPolicy"
     quantities = {m: registry.get(m).quantity for m in methods}
@@ -63,6 +63,13 @@ def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
                 assert row["samples"] > 0 and b.errors[m][comp]["samples"] == row["samples"], (m, comp)
                 assert b.errors[m][comp]["E_ae"] == pytest.approx(row["E_ae"], rel=1e-5, abs=1e-9), (m, comp)
         moved = max(moved, abs(b.final_error - s.final_error))
+    return batched, moved
+
+
+def test_batched_checkpoint_flies_the_single_envs_episodes(checkpoint):
+    from baselines.evaluation.runner import EvalConfig, _Evaluator
+
+    batched, moved = _same_episodes(f"sb3:{checkpoint}")
     # the learned correction matters: the zero residual (the paper baseline) ends elsewhere
     base = _Evaluator(EvalConfig(scenario=SHORT, policy="paper", episodes=2, seed=5), batch=2)
     try:
@@ -98,6 +105,17 @@ def test_which_checkpoints_have_a_batched_form(checkpoint, tmp_path):
     from agents.policy import batch_unsupported
     from coop_aerial_env.wrappers import EnvSpec
 
-    assert "random family" in batch_unsupported(EnvSpec(scenario="random"))
+    assert batch_unsupported(EnvSpec(scenario="random")) is None   # padded to the family's layout
+    assert "uncertainty" in batch_unsupported(EnvSpec(scenario="random", observation="estimates", uncertainty=True))
     assert "privileged" in batch_unsupported(EnvSpec(observation="privileged"))
     assert np.isfinite(opts["residual_scale"])
+
+
+@pytest.mark.parametrize("name", ["random_est_s0", "random_plain_s0"])
+def test_a_family_checkpoint_flies_a_fixed_team_batched(name):
+    """A checkpoint trained on the random family (padded to M = 4 slots) flown K teams at once on a
+    fixed team of 2: its rows - base observation, estimates and one-hot packed for N = 2 by the
+    vector wrappers - padded to the family's layout as TrainedPolicy pads one agent's, the same
+    episodes as the single env's."""
+    checkpoint = Path(__file__).parents[1] / "agents" / "checkpoints" / name / "model.zip"
+    _same_episodes(f"sb3:{checkpoint}")

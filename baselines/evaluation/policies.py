@@ -29,11 +29,12 @@ Batched forms (`has_batch_form`, `make_batch_policy(spec, venv)`): `random` (`Ba
 world) and the scripted baseline's variants (`BatchBaselinePolicy` of `baselines.batch_policy`) also fly
 K teams of a vector env at once (`episode.BatchPolicy`: `reset(seeds, teams)`, `act(obs (K, N, D),
 estimates) -> (K, N, A)`), each team exactly as the per-team policy with its seed; the evaluation
-flies them in batches (`--batch`). So does an `sb3:` checkpoint of `agents.train` trained on a fixed
-scenario without privileged observations (`agents.policy.BatchTrainedPolicy`: the vector env is built
-with the checkpoint's wrappers, `batch_env_options(spec)`, and the model acts on all K x N
-observations in one call). The others (`module:callable`, a bare `sb3:` zip, `rllib:`, random-family
-or privileged checkpoints) act on one team's observation dict of the single env: they fly one
+flies them in batches (`--batch`). So does an `sb3:` checkpoint of `agents.train` without privileged
+observations (`agents.policy.BatchTrainedPolicy`: the vector env is built with the checkpoint's
+wrappers, `batch_env_options(spec)`, and the model acts on all K x N observations in one call; a
+random-family checkpoint on a fixed team gets its rows padded to the family's layout). The others
+(`module:callable`, a bare `sb3:` zip, `rllib:`, privileged checkpoints or a family checkpoint with
+the estimates' uncertainty) act on one team's observation dict of the single env: they fly one
 episode at a time on it.
 """
 
@@ -200,8 +201,8 @@ def _checkpoint_spec(ps: PolicySpec):
 
 def has_batch_form(spec: "str | PolicySpec") -> bool:
     """True for the policies that fly K teams of a vector env at once (the built-ins `random`,
-    `hover`, `tracker`, the baseline's variants, and `agents.train` checkpoints of a fixed scenario
-    without privileged observations); the others (`module:callable`, a bare `sb3:` zip, `rllib:`,
+    `hover`, `tracker`, the baseline's variants, and `agents.train` checkpoints without privileged
+    observations: `agents.policy.batch_unsupported`); the others (`module:callable`, a bare `sb3:` zip, `rllib:`,
     the other checkpoints) fly one episode at a time on the single env."""
     ps = spec if isinstance(spec, PolicySpec) else check_policy_spec(spec)
     if ps.kind == "sb3":

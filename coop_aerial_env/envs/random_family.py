@@ -81,7 +81,7 @@ from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MIN_PAYLOAD_MA
                                           Scenario, ScenarioError, validate)
 
 __all__ = ["RandomPayloadConfig", "RandomPayloadParallelEnv", "make_random_env", "draw_payload", "family_slices",
-           "family_observation"]
+           "family_padding", "pad_to_family", "family_observation"]
 
 _TWO_BAR_START = (0.0, 0.6, 0.6)
 _TWO_BAR_GOAL = (1.2, 1.6, 0.6)
@@ -218,6 +218,7 @@ class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         self.obs_dtype, self.infos_mode = self.core.obs_dtype, self.core.infos_mode
         self._build_spaces(self._obs_dim, self._act_dim, self.obs_dtype)
         self._core_obs: dict[str, np.ndarray] = {}
+        self._padding = None  # (the core of the draw, its family_padding)
         self.rebuilds = 0  # how many times reset() rebuilt the inner env
 
     # ------------------------------------------------------------ spaces
@@ -307,7 +308,9 @@ class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
                 for i, a in enumerate(self.core.possible_agents) if a in obs}
 
     def _pad(self, i: int, o: np.ndarray) -> np.ndarray:
-        return family_observation(self.core, self.n_max, i, o)
+        if self._padding is None or self._padding[0] is not self.core:  # a new draw, a new core: its layout
+            self._padding = (self.core, family_padding(self.core.obs_slices, self.core.grasp_points, self.n_max))
+        return pad_to_family(self._padding[1], o, i)
 
     def _infos(self, infos: dict) -> dict:
         if self.infos_mode == "minimal":  # numeric arrays only (transport.py)
@@ -332,23 +335,42 @@ def family_slices(m: int) -> dict[str, slice]:
                          ("payload_desired", 12), ("phase", 3), ("others_mask", m - 1), ("grasp_layout", 3 * m)])
 
 
-def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
-    """Agent i's observation `obs` of the transport env `core` (N <= m agents) in the family's
-    padded layout with M = m: the transport slices, `others` zero-padded to m - 1 agents,
-    `others_mask` (1 per present other agent) and `grasp_layout` (own grasp point, then the
-    others', payload frame; zeros for absent slots)."""
-    n = core.n
+def family_padding(obs_slices: dict, grasp_points, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The family's padded layout (M = m) of a transport env's observations (N <= m agents, its
+    `obs_slices`, grasp points (N, 3) in the payload frame, m) as a gather: (src, dst, const) with
+    agent i's padded row `out = const[i]; out[dst] = obs[src]` (on (..., D_N) rows at once): the
+    transport slices, `others` zero-padded to m - 1 agents, `others_mask` (1 per present other
+    agent) and `grasp_layout` (own grasp point, then the others', payload frame; zeros for absent
+    slots)."""
+    grasp = np.asarray(grasp_points, dtype=float)
+    n = len(grasp)
     if n > m:
         raise ValueError(f"the env has N = {n} agents, more than the padded team size M = {m}")
-    src, dst = core.obs_slices, family_slices(m)
-    o = np.asarray(obs, dtype=float)
-    out = np.zeros(dst["grasp_layout"].stop)
-    for name in ("q", "qdot", "tau_applied", "payload_desired", "phase"):
-        out[dst[name]] = o[src[name]]
-    k = dst["others"].start
-    out[k:k + 8 * (n - 1)] = o[src["others"]]
-    out[dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
-    order = [i] + [j for j in range(n) if j != i]
+    dst = family_slices(m)
+    pairs = [(obs_slices[name], dst[name]) for name in ("q", "qdot", "tau_applied", "payload_desired", "phase")]
+    pairs.append((obs_slices["others"], slice(dst["others"].start, dst["others"].start + 8 * (n - 1))))
+    src_idx = np.concatenate([np.arange(a.start, a.stop) for a, _ in pairs])
+    dst_idx = np.concatenate([np.arange(b.start, b.stop) for _, b in pairs])
+    const = np.zeros((n, dst["grasp_layout"].stop))
+    const[:, dst["others_mask"].start:dst["others_mask"].start + n - 1] = 1.0
     k = dst["grasp_layout"].start
-    out[k:k + 3 * n] = np.asarray(core.grasp_points)[order].ravel()
+    for i in range(n):
+        order = [i] + [j for j in range(n) if j != i]
+        const[i, k:k + 3 * n] = grasp[order].ravel()
+    return src_idx, dst_idx, const
+
+
+def pad_to_family(padding: tuple, obs, i: int | None = None) -> np.ndarray:
+    """Observations in the family's padded layout by `padding` (`family_padding`'s): agent i's row
+    (D_N,) -> (D_M,), or with i None every agent's rows (..., N, D_N) -> (..., N, D_M) at once."""
+    src, dst, const = padding
+    obs = np.asarray(obs, dtype=float)
+    out = const[i].copy() if i is not None else np.broadcast_to(const, obs.shape[:-1] + const.shape[-1:]).copy()
+    out[..., dst] = obs[..., src]
     return out
+
+
+def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
+    """Agent i's observation `obs` of the transport env `core` (N <= m agents) in the family's
+    padded layout with M = m (`family_padding`; an env padding every step keeps its padding)."""
+    return pad_to_family(family_padding(core.obs_slices, core.grasp_points, m), obs, i)

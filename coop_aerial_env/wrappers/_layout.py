@@ -75,3 +75,17 @@ def pack_batch(mass, com, shares, centroid, rho, heading, valid: dict, m: int | 
     flags = np.stack([np.asarray(valid.get(q, np.zeros((k, n), bool)), dtype=bool) for q in VALID_KEYS],
                      axis=-1).astype(float)
     return np.concatenate([np.nan_to_num(vals, nan=0.0, posinf=0.0, neginf=0.0), flags], axis=-1)
+
+
+def repad_index(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The gather that moves an appended vector packed for N = n slots into the layout of M = m >= n
+    slots (what `pack(i, m, ...)` of the same team gives): (src, dst) with `out[dst] = vec[src]`, the
+    padded rho and heading slots zero."""
+    if not 1 <= n <= m:
+        raise ValueError(f"slots must satisfy 1 <= n <= m, got n={n!r}, m={m!r}")
+    src, dst, a, b = [], [], 0, 0
+    for (_, size_n), (_, size_m) in zip(layout("x", n), layout("x", m)):
+        src.append(np.arange(a, a + size_n))       # rho and heading: the present others first, as pack pads
+        dst.append(np.arange(b, b + size_n))
+        a, b = a + size_n, b + size_m
+    return np.concatenate(src), np.concatenate(dst)
