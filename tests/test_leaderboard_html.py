@@ -5,6 +5,7 @@ skips where /usr/bin/chromium, /usr/bin/chromedriver or selenium is absent."""
 
 from __future__ import annotations
 
+import html
 import json
 import shutil
 import tempfile
@@ -101,6 +102,10 @@ def test_page_shows_every_entry_with_its_metrics(board, site):
                     assert float(cells[col]) == v["E_ae"], (n, m, c)
             if not row["estimators"]:
                 assert all(cells[i] == "" for i, x in enumerate(h) if x.startswith("E_ae"))
+    # the task set's starts, as LEADERBOARD.md says them
+    from baselines.evaluation.leaderboard import describe_starts
+
+    assert html.escape(describe_starts(board["task_set"]).strip(", ")) in site.read_text()
     # learned entries carry their training seeds
     learned = [n for n, e in board["entries"].items() if e.get("training_seeds")]
     assert learned, "the committed leaderboard has no learned entry with training_seeds"

@@ -25,6 +25,8 @@ import json
 import shutil
 from pathlib import Path
 
+from baselines.evaluation.leaderboard import describe_starts
+
 __all__ = ["render_html", "write_html", "entry_kind"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -321,7 +323,8 @@ def render_html(board: dict, figures: list | None = None, source: str = "leaderb
            '<p class="note">Rendered from <code>' + _e(source) + "</code> by <code>coop-aerial leaderboard "
            "--html</code>, nothing re-run. Tasks: " + ", ".join(f"<code>{_e(t)}</code>" for t in tasks)
            + f"; {_e(ts.get('action_mode', '?'))} mode, {_e(ts.get('frames', '?'))} odometry frames, grasp model "
-           f"<code>{_e(ts.get('grasp', 'constraint'))}</code>, {_e(ts.get('episodes', '?'))} episodes a task "
+           f"<code>{_e(ts.get('grasp', 'constraint'))}</code>, {_e(describe_starts(ts))}{_e(ts.get('episodes', '?'))} "
+           "episodes a task "
            f"(seeds {_e(ts.get('seeds', '?'))}), estimator window t &ge; {_e(ts.get('t_eval', '?'))} s. "
            "Success: payload within 0.1 m of the goal at the end and no crash. Entries marked (privileged) "
            "read the simulator's true state: references, not fair entries. Click a column header to sort "
