@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coop_aerial_env.envs.random_family import family_padding, family_slices, pad_to_family
+from coop_aerial_env.envs.random_family import FamilyPadder, family_padding, family_slices, pad_to_family
 from coop_aerial_env.envs.transport import CoopAerialParallelEnv
 from coop_aerial_env.wrappers import EnvSpec, pipeline_config
 from coop_aerial_env.wrappers import _layout
@@ -180,7 +180,7 @@ class TrainedPolicy:
         self._pipe_core, self.pipeline = None, None
         self._base_core, self.base_policy = None, None
         self._fresh, self._seed = True, 0
-        self._padding = None  # (core, its family_padding) for a random-family checkpoint on a fixed scenario
+        self._padder = FamilyPadder(self.m) if self.pad else None  # a random-family checkpoint on a fixed scenario
 
     def reset(self, seed: int) -> None:
         self._fresh, self._seed = True, int(seed)
@@ -228,9 +228,7 @@ class TrainedPolicy:
                 extra[a].append(onehot)
         self._fresh = False
         if self.pad:
-            if self._padding is None or self._padding[0] is not core:
-                self._padding = (core, family_padding(core.obs_slices, core.grasp_points, self.m))
-            observations = {a: pad_to_family(self._padding[1], o, self.env.possible_agents.index(a))
+            observations = {a: self._padder(core, o, self.env.possible_agents.index(a))
                             for a, o in observations.items()}
         full = {a: np.concatenate([np.asarray(o, dtype=float)] + extra[a]) for a, o in observations.items()}
         act = self.inner.act(full)

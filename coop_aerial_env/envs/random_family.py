@@ -81,7 +81,7 @@ from coop_aerial_env.sim.scenario import (MAX_AGENTS, MIN_AGENTS, MIN_PAYLOAD_MA
                                           Scenario, ScenarioError, validate)
 
 __all__ = ["RandomPayloadConfig", "RandomPayloadParallelEnv", "make_random_env", "draw_payload", "family_slices",
-           "family_padding", "pad_to_family", "family_observation"]
+           "family_padding", "pad_to_family", "FamilyPadder", "family_observation"]
 
 _TWO_BAR_START = (0.0, 0.6, 0.6)
 _TWO_BAR_GOAL = (1.2, 1.6, 0.6)
@@ -218,7 +218,7 @@ class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
         self.obs_dtype, self.infos_mode = self.core.obs_dtype, self.core.infos_mode
         self._build_spaces(self._obs_dim, self._act_dim, self.obs_dtype)
         self._core_obs: dict[str, np.ndarray] = {}
-        self._padding = None  # (the core of the draw, its family_padding)
+        self._padder = FamilyPadder(self.n_max)
         self.rebuilds = 0  # how many times reset() rebuilt the inner env
 
     # ------------------------------------------------------------ spaces
@@ -308,9 +308,7 @@ class RandomPayloadParallelEnv(ReplayableEnv, AgentSpaces, ParallelEnv):
                 for i, a in enumerate(self.core.possible_agents) if a in obs}
 
     def _pad(self, i: int, o: np.ndarray) -> np.ndarray:
-        if self._padding is None or self._padding[0] is not self.core:  # a new draw, a new core: its layout
-            self._padding = (self.core, family_padding(self.core.obs_slices, self.core.grasp_points, self.n_max))
-        return pad_to_family(self._padding[1], o, i)
+        return self._padder(self.core, o, i)  # a new draw, a new core: its layout
 
     def _infos(self, infos: dict) -> dict:
         if self.infos_mode == "minimal":  # numeric arrays only (transport.py)
@@ -368,6 +366,19 @@ def pad_to_family(padding: tuple, obs, i: int | None = None) -> np.ndarray:
     out = const[i].copy() if i is not None else np.broadcast_to(const, obs.shape[:-1] + const.shape[-1:]).copy()
     out[..., dst] = obs[..., src]
     return out
+
+
+class FamilyPadder:
+    """`family_observation` for a sequence of transport envs: the padding of the last env it was
+    given kept until another one (a new draw's core) comes: `padder(core, obs, i)`."""
+
+    def __init__(self, m: int):
+        self.m, self._core, self._padding = int(m), None, None
+
+    def __call__(self, core, obs, i: int) -> np.ndarray:
+        if core is not self._core:
+            self._core, self._padding = core, family_padding(core.obs_slices, core.grasp_points, self.m)
+        return pad_to_family(self._padding, obs, i)
 
 
 def family_observation(core: CoopAerialParallelEnv, m: int, i: int, obs) -> np.ndarray:
