@@ -27,9 +27,12 @@ acts on its own estimates, or `nominal`, the same controller planning for the no
 at the centroid without estimating anything; arm suffix `_over_nominal`), and training through
 faults (`--train-faults`: `TRAIN_FAULT`, a mass step drawn per episode, in half the episodes, of
 -0.25..+0.25 kg at 6..20 s; suffix `_mass_faults`). Over `nominal`, an agent must itself make up for
-a payload that is not what the base assumes - where knowing the estimates could matter. The zero
-residual over each base is its reference (`baseline.json`, `baseline_nominal.json`, and `*_fault.json`
-through `FAULT`); evaluation is always without the training faults, then through `FAULT`.
+a payload that is not what the base assumes - where knowing the estimates could matter. A third:
+training from randomised starts (`--train-starts`: `STARTS`, the leaderboard v3's start perturbation,
+each episode's team moved rigidly by up to 0.1 m and 0.2 rad of yaw; suffix `_random_starts`). The zero
+residual over each base is its reference (`baseline.json`, `baseline_nominal.json`, `*_fault.json`
+through `FAULT` and `*_starts.json` from `STARTS`); evaluation is always without the training faults
+and from the scenario's start, then (`STRESSES`) through `FAULT` and from `STARTS`' randomised starts.
 
 Every run: shared-parameter PPO (IPPO: one network for every agent on its own observation,
 `coop-aerial train`) on the batched research loop (`agents/sb3_vector.py`: K teams as arrays, the
@@ -61,6 +64,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.evaluation.leaderboard import START_PERTURBATION
+
 CONDITIONS = {"plain": "plain", "estimates": "estimates", "privileged": "privileged",
               "teacher_student": "estimates"}  # the last: agents/distill.py (DAgger of a privileged teacher)
 RL_CONDITIONS = ("plain", "estimates", "privileged")  # trained by PPO here
@@ -71,6 +76,8 @@ EVAL_SEED = 10_000
 # training through faults (`run --train-faults`): in half the episodes the payload gains or loses up to
 # half its 0.5 kg at a time drawn in [6, 20] s of the 25 s mission (drawn per episode, sim/faults.py)
 TRAIN_FAULT = {"kind": "payload_mass", "delta": [-0.25, 0.25], "start": [6.0, 20.0], "probability": 0.5}
+# randomised starts (`run --train-starts`, and the `starts` stress): the leaderboard's task set v3's, (position m, yaw rad)
+STARTS = START_PERTURBATION
 
 
 def _cpu_s() -> float:
@@ -79,20 +86,22 @@ def _cpu_s() -> float:
 
 
 def arm_name(condition: str, learner: str = "ippo", residual: bool = True, base: str = "paper",
-             train_faults: bool = False) -> str:
+             train_faults: bool = False, train_starts: bool = False) -> str:
     """The folder and table name of a study arm (module docstring): e.g. `estimates_mappo_scratch`,
-    `estimates_over_nominal_mass_faults`."""
+    `estimates_over_nominal_mass_faults`, `estimates_random_starts`."""
     if learner not in LEARNERS:
         raise ValueError(f"learner must be one of {LEARNERS}, currently {learner!r}")
     if base not in BASES:
         raise ValueError(f"residual base must be one of {BASES}, currently {base!r}")
     return (condition + ("_mappo" if learner == "mappo" else "") + ("" if residual else "_scratch") +
-            ("_over_nominal" if residual and base == "nominal" else "") + ("_mass_faults" if train_faults else ""))
+            ("_over_nominal" if residual and base == "nominal" else "") + ("_mass_faults" if train_faults else "") + ("_random_starts" if train_starts else ""))
 
 
-def baseline_file(base: str = "paper", fault: bool = False) -> str:
-    """The file name of the zero residual's reference over `base` (nominal, or through `FAULT`)."""
-    return "baseline" + ("" if base == "paper" else f"_{base}") + ("_fault" if fault else "") + ".json"
+def baseline_file(base: str = "paper", stress: str | None = None) -> str:
+    """The file name of the zero residual's reference over `base` (nominal, or under a stress of `STRESSES`)."""
+    if stress is not None and stress not in STRESSES:
+        raise ValueError(f"stress must be None or one of {tuple(STRESSES)}, currently {stress!r}")
+    return "baseline" + ("" if base == "paper" else f"_{base}") + (f"_{stress}" if stress else "") + ".json"
 
 
 def team_slots(scenario: str) -> int:
@@ -208,9 +217,11 @@ def _spec_of_run(r: dict):
 
 def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "two_bar", n_teams: int = 32,
         n_steps: int = 256, batch_size: int = 2048, n_curve: int = 4, eval_episodes: int = 8,
-        learner: str = "ippo", residual: bool = True, base: str = "paper", train_faults: bool = False) -> Path:
+        learner: str = "ippo", residual: bool = True, base: str = "paper", train_faults: bool = False,
+        train_starts: bool = False) -> Path:
     """Train one run (IPPO or MAPPO, residual over the `base` baseline or from scratch; with
-    `train_faults`, through `TRAIN_FAULT`'s mass steps) and evaluate its checkpoints (without faults);
+    `train_faults`, through `TRAIN_FAULT`'s mass steps; with `train_starts`, from `STARTS`' randomised
+    starts) and evaluate its checkpoints (without faults, from the scenario's start);
     returns the run's folder, `out_root/<scenario>/<arm>/seed_<seed>/` (`arm_name`) with the training
     outputs and `study.json`."""
     from agents.policy import ObsNorm
@@ -219,7 +230,7 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     if condition not in RL_CONDITIONS:
         raise ValueError(f"condition must be one of {RL_CONDITIONS} (teacher_student: agents/distill.py), "
                          f"currently {condition!r}")
-    arm = arm_name(condition, learner, residual, base, train_faults)
+    arm = arm_name(condition, learner, residual, base, train_faults, train_starts)
     spec = spec_of(condition, scenario, residual, base)
     out = Path(out_root) / Path(scenario).stem / arm / f"seed_{seed}"
     m = team_slots(scenario)  # agent slots per team
@@ -229,6 +240,7 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
     argv = ["--algo", "ppo", "--scenario", scenario, "--wrapper", CONDITIONS[condition],
             *(["--residual", "--residual-base", base] if residual else []), *(["--central-critic"] if learner == "mappo" else []),
             *(["--faults", json.dumps([TRAIN_FAULT])] if train_faults else []),
+            *(["--start-perturbation", ",".join(repr(float(x)) for x in STARTS)] if train_starts else []),
             "--noise", "paper", "--timesteps", str(timesteps), "--seed", str(seed),
             "--out", str(out), "--n-envs", str(n_teams), "--batched", "yes", "--n-steps", str(n_steps),
             "--batch-size", str(batch_size), "--eval-freq", "0", "--checkpoint-freq", str(ck_every),
@@ -255,6 +267,7 @@ def run(condition: str, seed: int, team_steps: int, out_root, scenario: str = "t
               "learner": learner, "residual": bool(residual), "seed": seed,
               "team_steps": int(team_steps), "algo": algo, "residual_base": base if residual else None,
               "train_faults": [TRAIN_FAULT] if train_faults else None,
+              "train_starts": list(STARTS) if train_starts else None,
               "noise": "paper", "n_teams": n_teams, "n_steps": n_steps, "batch_size": batch_size,
               "eval_seeds": seeds, "curve": curve, "train": train,
               "eval": {"wall_s": time.time() - t1, "cpu_s": _cpu_s() - c1}}
@@ -277,43 +290,63 @@ def baseline_reference(scenario: str, eval_episodes: int, out_root, base: str = 
 # the fault the runs are also flown through (issue 18's sweep, docs/degradation.md): the payload loses half
 # its mass mid-transport, where the scripted baseline without estimates (`nominal`) fails every seed
 FAULT = {"kind": "payload_mass", "delta": -0.25, "start": 12.0}
+# what every run's final model (and the zero residual) is flown through after its nominal evaluation, on
+# the same seeds: {stress: the env's arguments}. `fault`: `FAULT`; `starts`: `STARTS`' randomised starts
+# (the team moved from the scenario's start, drawn from each episode's seed; the mission's reference not)
+STRESSES = {"fault": {"faults": [FAULT]}, "starts": {"start_perturbation": STARTS}}
 
 
-def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8, seeds_of_runs=None) -> list:
-    """Each run's final model (and the zero residual) flown through `FAULT` on the evaluation seeds:
-    `study_fault.json` beside each run's `study.json` (runs that have one are skipped),
-    `baseline_fault.json` beside `baseline.json` (`baseline_<base>_fault.json` for the other bases of
-    the runs found). seeds_of_runs: the training seeds to do (None: all)."""
+def stress_file(stress: str) -> str:
+    """A run's results under `stress` (`STRESSES`), beside its study.json."""
+    if stress not in STRESSES:
+        raise ValueError(f"stress must be one of {tuple(STRESSES)}, currently {stress!r}")
+    return f"study_{stress}.json"
+
+
+def evaluate_stress(runs_root, stress: str, scenario: str = "two_bar", eval_episodes: int = 8,
+                    seeds_of_runs=None) -> list:
+    """Each run's final model (and the zero residual) flown under `stress` (`STRESSES`) on the
+    evaluation seeds: `stress_file(stress)` beside each run's `study.json` (runs that have one are
+    skipped), `baseline_<stress>.json` beside `baseline.json` (`baseline_<base>_<stress>.json` for the
+    other bases of the runs found). seeds_of_runs: the training seeds to do (None: all). Returns the
+    runs' files written."""
     from agents.policy import ObsNorm
     from baselines.evaluation.policies import load_sb3_model
 
     name = Path(scenario).stem
+    out_name = stress_file(stress)  # ValueError naming a stress not in STRESSES
+    opts = STRESSES[stress]
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
-    opts = {"faults": [dict(FAULT)]}
+    what = {"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)}
     done = []
     found = sorted(Path(runs_root, name).glob("*/seed_*/study.json"))
     bases = ["paper"] + sorted({_base_of(json.loads(f.read_text())) for f in found} - {"paper"})
     for b in bases:
-        path = Path(runs_root, name, baseline_file(b, fault=True))
+        path = Path(runs_root, name, baseline_file(b, stress))
         if not path.is_file():
             recs = evaluate_batched(None, None, spec_of("plain", scenario, base=b), seeds, zero_residual=True,
                                     env_options=opts)
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({"scenario": scenario, "fault": FAULT, "residual_base": b, "eval_seeds": seeds,
+            path.write_text(json.dumps({"scenario": scenario, **what, "residual_base": b, "eval_seeds": seeds,
                                         "episodes": recs}))
     for f in found:
         r = json.loads(f.read_text())
-        out = f.with_name("study_fault.json")
+        out = f.with_name(out_name)
         if out.is_file() or (seeds_of_runs is not None and r["seed"] not in seeds_of_runs):
             continue
         c0 = _cpu_s()
         recs = evaluate_batched(load_sb3_model(str(f.parent / "model.zip")), ObsNorm.load(f.parent / "obs_norm.npz"),
                                 _spec_of_run(r), seeds, env_options=opts, central_state=r.get("learner") == "mappo")
-        out.write_text(json.dumps({"condition": r["condition"], "arm": _arm(r), "seed": r["seed"], "fault": FAULT,
+        out.write_text(json.dumps({"condition": r["condition"], "arm": _arm(r), "seed": r["seed"], **what,
                                    "eval_seeds": seeds,
                                    "episodes": recs, "cpu_s": _cpu_s() - c0}, indent=1))
         done.append(out)
     return done
+
+
+def evaluate_fault(runs_root, scenario: str = "two_bar", eval_episodes: int = 8, seeds_of_runs=None) -> list:
+    """`evaluate_stress(runs_root, "fault", ...)`: every run through `FAULT`."""
+    return evaluate_stress(runs_root, "fault", scenario, eval_episodes, seeds_of_runs)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -332,10 +365,12 @@ def parse_seeds(text: str) -> list[int]:
 
 def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario: str = "two_bar",
          learner: str = "ippo", residual: bool = True, run_args=(), fault: bool = True,
-         fault_episodes: int = 8, base: str = "paper", train_faults: bool = False, distill_args=()) -> list:
+         fault_episodes: int = 8, base: str = "paper", train_faults: bool = False, distill_args=(),
+         train_starts: bool = False, stresses=tuple(STRESSES)) -> list:
     """Every (seed, condition) run not done yet (no `study.json`), seed by seed, in `lanes` worker
     processes (`python -m agents.study run ...`, one run each; its output in `<run folder>.log`),
-    then (`fault`) every finished run flown through `FAULT`. `teacher_student` (IPPO residual over
+    then (`fault`) every finished run flown under each of `stresses` (`STRESSES`: through `FAULT`,
+    from `STARTS`; `fault_episodes` seeds each). `teacher_student` (IPPO residual over
     `paper` only) is `python -m agents.distill` of the same seed's `privileged` run, started once
     that run has finished (`privileged` in `conditions`, or done before; `distill_args` passed on).
     An interrupted grid resumes where it stopped (a run restarts from its beginning). Returns
@@ -348,10 +383,16 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
         raise ValueError(f"conditions must be drawn from {STUDY_CONDITIONS}, currently {bad}")
     if int(lanes) != lanes or lanes < 1:
         raise ValueError(f"lanes must be an integer >= 1, currently {lanes!r}")
-    if "teacher_student" in conditions and (learner, residual, base, train_faults) != ("ippo", True, "paper", False):
-        raise ValueError("teacher_student distils an IPPO residual over paper trained without faults; currently "
-                         f"learner={learner!r}, residual={residual!r}, base={base!r}, train_faults={train_faults!r}")
-    arm_of = {c: ("teacher_student" if c == "teacher_student" else arm_name(c, learner, residual, base, train_faults))
+    if "teacher_student" in conditions and (learner, residual, base, train_faults, train_starts) != (
+            "ippo", True, "paper", False, False):
+        raise ValueError("teacher_student distils an IPPO residual over paper trained without faults from the "
+                         f"scenario's start; currently learner={learner!r}, residual={residual!r}, base={base!r}, "
+                         f"train_faults={train_faults!r}, train_starts={train_starts!r}")
+    bad = [x for x in stresses if x not in STRESSES]
+    if bad:
+        raise ValueError(f"stresses must be drawn from {tuple(STRESSES)}, currently {bad}")
+    arm_of = {c: ("teacher_student" if c == "teacher_student" else
+                  arm_name(c, learner, residual, base, train_faults, train_starts))
               for c in conditions}
     root = Path(out_root) / Path(scenario).stem
     todo = [(c, s) for s in seeds for c in conditions if not (root / arm_of[c] / f"seed_{s}" / "study.json").is_file()]
@@ -399,7 +440,8 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
             argv = [sys.executable, "-m", "agents.study", "run", "--condition", c, "--seed", str(s), "--team-steps",
                     str(team_steps), "--scenario", scenario, "--learner", learner, "--out", str(out_root),
                     "--residual-base", base, *(["--from-scratch"] if not residual else []),
-                    *(["--train-faults"] if train_faults else []), *run_args]
+                    *(["--train-faults"] if train_faults else []), *(["--train-starts"] if train_starts else []),
+                    *run_args]
         print(f"coop-aerial study grid: {arm_of[c]} seed {s} started", flush=True)
         running.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT), c, s, log))
     while running:
@@ -409,8 +451,8 @@ def grid(conditions, seeds, team_steps: int, out_root, lanes: int = 1, scenario:
     if failed:
         raise RuntimeError("study runs failed: " + "; ".join(
             f"{arm_of[c]} seed {s} (exit {rc}, log {root / arm_of[c] / f'seed_{s}.log'})" for c, s, rc in failed))
-    if fault:
-        evaluate_fault(out_root, scenario, fault_episodes)
+    for stress in (stresses if fault else ()):
+        evaluate_stress(out_root, stress, scenario, fault_episodes)
     return done
 
 
@@ -485,13 +527,13 @@ def _final_table(final: dict, runs: dict, refs: dict) -> list:
     return lines
 
 
-def _references(runs_root, scenario: str, runs: dict, fault: bool = False) -> dict:
-    """{base: the zero residual's episodes} for the bases of `runs`' arms whose reference file exists
-    (`paper` first)."""
+def _references(runs_root, scenario: str, runs: dict, stress: str | None = None) -> dict:
+    """{base: the zero residual's episodes} (nominal, or under `stress`) for the bases of `runs`' arms
+    whose reference file exists (`paper` first)."""
     bases = ["paper"] + sorted({_base_of(r) for rs in runs.values() for r in rs} - {"paper"})
     out = {}
     for b in bases:
-        f = Path(runs_root, scenario, baseline_file(b, fault))
+        f = Path(runs_root, scenario, baseline_file(b, stress))
         if f.is_file():
             out[b] = json.loads(f.read_text())["episodes"]
     return out
@@ -608,22 +650,13 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     lines = _final_table(final, runs, refs)
     poi, poi_json = _poi_table(final)
     cpu_h = sum(r["train"]["cpu_s"] + r["eval"]["cpu_s"] for c in conds for r in runs[c]) / 3600
-    # the fault (evaluate_fault): the runs that have been flown through it
-    fault_md, fault_json = [], None
-    fr = {c: [json.loads(Path(runs_root, scenario, c, f"seed_{r['seed']}", "study_fault.json").read_text())
-              for r in runs[c] if Path(runs_root, scenario, c, f"seed_{r['seed']}", "study_fault.json").is_file()]
-          for c in conds}
-    fr = {c: v for c, v in fr.items() if v}
-    if fr:
-        ffinal = {c: {name: [score(x["episodes"], name) for x in v] for name, _, _ in METRICS} for c, v in fr.items()}
-        frefs = _references(runs_root, scenario, {c: runs[c] for c in fr}, fault=True)
-        fpoi, fpoi_json = _poi_table(ffinal)
-        cpu_h += sum(x.get("cpu_s", 0.0) for v in fr.values() for x in v) / 3600
-        fault_md = [f"Through the fault {json.dumps(FAULT)} (the same evaluation seeds):", "",
-                    *_final_table(ffinal, {c: [r for r in runs[c] if r["seed"] in {x["seed"] for x in v}]
-                                           for c, v in fr.items()}, frefs), "", *fpoi, ""]
-        fault_json = {"fault": FAULT, "final": ffinal, "probability_of_improvement": fpoi_json,
-                      "baseline": frefs.get("paper"), "baselines": frefs}
+    # the stresses (evaluate_stress): the runs that have been flown under them
+    stress_md, stress_json = [], {}
+    for stress in STRESSES:
+        md_s, json_s = _stress_tables(runs_root, scenario, runs, stress)
+        stress_md += md_s
+        stress_json[stress] = json_s
+        cpu_h += (json_s or {}).get("cpu_s", 0.0) / 3600
     png = docs / f"curves_{scenario}.png"
     curves = {c: [training_curve(Path(runs_root, scenario, c, f"seed_{r['seed']}"),
                                  r["curve"][-1]["timesteps"] // r["curve"][-1]["team_steps"]) for r in runs[c]]
@@ -637,15 +670,45 @@ def report(runs_root, docs, scenario: str = "two_bar") -> str:
     (docs / f"summary_{scenario}.json").write_text(json.dumps(
         {"seeds": {c: [r["seed"] for r in runs[c]] for c in conds}, "final": final,
          "probability_of_improvement": poi_json, "cpu_hours": cpu_h, "training_curves": curves,
-         "baseline": refs.get("paper"), "baselines": refs, "fault": fault_json, "sample_efficiency": eff_json,
+         "baseline": refs.get("paper"), "baselines": refs, **stress_json, "sample_efficiency": eff_json,
          "residual_base": {c: _base_of(runs[c][0]) for c in conds},
          "train_faults": {c: runs[c][0].get("train_faults") for c in conds},
+         "train_starts": {c: runs[c][0].get("train_starts") for c in conds},
          "runs": {c: [{k: r[k] for k in ("seed", "team_steps", "train", "eval", "n_teams", "n_steps", "batch_size")}
                       for r in runs[c]] for c in conds}}, indent=1))
-    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *fault_md, *eff_md, f"![learning curves]({png.name})", "",
+    md = "\n".join([f"### {scenario}", "", *lines, "", *poi, "", *stress_md, *eff_md, f"![learning curves]({png.name})", "",
                     f"CPU hours spent (training + evaluation, all runs of {scenario}): {cpu_h:.2f}.", ""])
     (docs / f"table_{scenario}.md").write_text(md)
     return md
+
+
+STRESS_TITLES = {"fault": f"Through the fault {json.dumps(FAULT)} (the same evaluation seeds):",
+                 "starts": f"From randomised starts (start_perturbation {list(STARTS)}: the team moved rigidly by up to "
+                           f"{STARTS[0]} m on each axis and {STARTS[1]} rad of yaw, drawn from each episode's seed, the "
+                           "leaderboard v3's; the same evaluation seeds):"}
+
+
+def _stress_tables(runs_root, scenario: str, runs: dict, stress: str) -> tuple[list, dict | None]:
+    """Markdown and JSON of the runs flown under `stress` (those with its file; `evaluate_stress`):
+    per arm the IQM [95 % CI] of each metric, the zero residual's under the same stress, and the
+    probability of improvement; ([], None) if no run has been. The JSON's `cpu_s` is their flying's."""
+    name = stress_file(stress)
+    fr = {c: [json.loads(Path(runs_root, scenario, c, f"seed_{r['seed']}", name).read_text())
+              for r in rs if Path(runs_root, scenario, c, f"seed_{r['seed']}", name).is_file()]
+          for c, rs in runs.items()}
+    fr = {c: v for c, v in fr.items() if v}
+    if not fr:
+        return [], None
+    final = {c: {m: [score(x["episodes"], m) for x in v] for m, _, _ in METRICS} for c, v in fr.items()}
+    refs = _references(runs_root, scenario, {c: runs[c] for c in fr}, stress)
+    poi, poi_json = _poi_table(final)
+    md = [STRESS_TITLES[stress], "",
+          *_final_table(final, {c: [r for r in runs[c] if r["seed"] in {x["seed"] for x in v}] for c, v in fr.items()},
+                        refs), "", *poi, ""]
+    out = {"final": final, "probability_of_improvement": poi_json, "baseline": refs.get("paper"), "baselines": refs,
+           "cpu_s": sum(x.get("cpu_s", 0.0) for v in fr.values() for x in v)}
+    out.update({"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)})
+    return md, out
 
 
 def training_curve(run_dir, m: int) -> list:
@@ -690,8 +753,9 @@ def _plot_checkpoints(ax, runs, conds, refs) -> None:
 
 
 def _tick(arm: str) -> str:
-    """An arm's axis label, its settings on lines of their own (`estimates`, `_over_nominal`, `_mass_faults`)."""
-    for part in ("_over_nominal", "_mass_faults"):
+    """An arm's axis label, its settings on lines of their own (`estimates`, `_over_nominal`, `_mass_faults`,
+    `_random_starts`)."""
+    for part in ("_over_nominal", "_mass_faults", "_random_starts"):
         arm = arm.replace(part, "\n" + part)
     return arm
 
@@ -768,8 +832,10 @@ def main(argv=None) -> int:
     r.add_argument("--residual-base", choices=BASES, default="paper",
                    help="the residual's base: paper (estimates inside, the default) or nominal (no estimation)")
     r.add_argument("--train-faults", action="store_true", help="train through TRAIN_FAULT's mass steps, drawn per episode")
+    r.add_argument("--train-starts", action="store_true",
+                   help="train from STARTS' randomised starts (the leaderboard v3's), drawn per episode")
     r.add_argument("--out", required=True)
-    g = sub.add_parser("grid", help="every (seed, condition) run not done yet, in parallel lanes, then the fault")
+    g = sub.add_parser("grid", help="every (seed, condition) run not done yet, in parallel lanes, then the stresses")
     g.add_argument("--conditions", default=",".join(RL_CONDITIONS),
                    help=f"comma-separated, from {','.join(STUDY_CONDITIONS)} (default: the three PPO ones)")
     g.add_argument("--seeds", default="0-4", help="training seeds, '0-4' or '0,2,5' (default 0-4)")
@@ -780,9 +846,11 @@ def main(argv=None) -> int:
     g.add_argument("--from-scratch", action="store_true")
     g.add_argument("--residual-base", choices=BASES, default="paper")
     g.add_argument("--train-faults", action="store_true")
+    g.add_argument("--train-starts", action="store_true")
     g.add_argument("--n-curve", type=int, default=4)
     g.add_argument("--eval-episodes", type=int, default=8)
-    g.add_argument("--no-fault", dest="fault", action="store_false", help="skip the fault evaluation")
+    g.add_argument("--no-fault", dest="fault", action="store_false",
+                   help="skip the stress evaluations (through FAULT, from STARTS)")
     g.add_argument("--out", required=True)
     b = sub.add_parser("baseline", help="the zero residual on the evaluation seeds")
     b.add_argument("--scenario", default="two_bar")
@@ -790,10 +858,12 @@ def main(argv=None) -> int:
     b.add_argument("--residual-base", choices=BASES, default="paper")
     b.add_argument("--out", required=True)
     fl = sub.add_parser("fault", help="fly the runs' final models through FAULT")
-    fl.add_argument("--runs", required=True)
-    fl.add_argument("--scenario", default="two_bar")
-    fl.add_argument("--eval-episodes", type=int, default=8)
-    fl.add_argument("--seeds", default=None, help="training seeds to do, comma-separated (default: all)")
+    st = sub.add_parser("starts", help="fly the runs' final models from STARTS' randomised starts")
+    for q in (fl, st):
+        q.add_argument("--runs", required=True)
+        q.add_argument("--scenario", default="two_bar")
+        q.add_argument("--eval-episodes", type=int, default=8)
+        q.add_argument("--seeds", default=None, help="training seeds to do, comma-separated (default: all)")
     s = sub.add_parser("report", help="aggregate the runs")
     s.add_argument("--runs", required=True)
     s.add_argument("--docs", required=True)
@@ -804,7 +874,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if a.cmd == "run":
         print(run(a.condition, a.seed, a.team_steps, a.out, a.scenario, a.n_teams, a.n_steps, a.batch_size,
-                  a.n_curve, a.eval_episodes, a.learner, not a.from_scratch, a.residual_base, a.train_faults))
+                  a.n_curve, a.eval_episodes, a.learner, not a.from_scratch, a.residual_base, a.train_faults,
+                  a.train_starts))
     elif a.cmd == "grid":
         conds = [c.strip() for c in a.conditions.split(",") if c.strip()]
         for b in dict.fromkeys(["paper", a.residual_base]):
@@ -812,12 +883,12 @@ def main(argv=None) -> int:
                 print(baseline_reference(a.scenario, a.eval_episodes, a.out, b))
         grid(conds, parse_seeds(a.seeds), a.team_steps, a.out, a.lanes, a.scenario, a.learner, not a.from_scratch,
              ["--n-curve", str(a.n_curve), "--eval-episodes", str(a.eval_episodes)], a.fault, a.eval_episodes,
-             a.residual_base, a.train_faults, ["--eval-episodes", str(a.eval_episodes)])
+             a.residual_base, a.train_faults, ["--eval-episodes", str(a.eval_episodes)], a.train_starts)
     elif a.cmd == "baseline":
         print(baseline_reference(a.scenario, a.eval_episodes, a.out, a.residual_base))
-    elif a.cmd == "fault":
+    elif a.cmd in STRESSES:
         todo = None if a.seeds is None else [int(x) for x in a.seeds.split(",")]
-        for path in evaluate_fault(a.runs, a.scenario, a.eval_episodes, todo):
+        for path in evaluate_stress(a.runs, a.cmd, a.scenario, a.eval_episodes, todo):
             print(path)
     else:
         print(report(a.runs, a.docs, a.scenario))

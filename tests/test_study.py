@@ -148,6 +148,42 @@ def test_a_run_over_nominal_trained_through_drawn_mass_steps(tmp_path):
         study.arm_name("plain", base="tracker")
 
 
+def test_a_run_trained_from_randomised_starts_and_every_run_flown_from_them(tmp_path):
+    """`run(train_starts=True)`: its arm's folder, the checkpoint's training env (the leaderboard v3's
+    start perturbation, `STARTS`), its study.json, evaluated from the scenario's start; then
+    `evaluate_stress("starts")` flies it and the zero residual from the randomised starts (episodes
+    that differ from the nominal ones and from each other) and the report tables them."""
+    from baselines.evaluation.leaderboard import START_PERTURBATION
+
+    root = tmp_path / "runs"
+    out = study.run("plain", 0, 256, root, scenario=SHORT, n_teams=2, n_steps=64, batch_size=128, n_curve=1,
+                    eval_episodes=2, train_starts=True)
+    assert out.parent.name == "plain_random_starts" == study.arm_name("plain", train_starts=True)
+    meta = json.loads((out / "coop_aerial.json").read_text())
+    assert tuple(meta["env"]["start_perturbation"]) == study.STARTS == START_PERTURBATION != (0.0, 0.0)
+    r = json.loads((out / "study.json").read_text())
+    assert r["train_starts"] == list(study.STARTS) and study._spec_of_run(r).start_perturbation == (0.0, 0.0)
+    study.baseline_reference(SHORT, 2, root)
+    assert [p.name for p in study.evaluate_stress(root, "starts", SHORT, eval_episodes=2)] == ["study_starts.json"]
+    assert study.evaluate_stress(root, "starts", SHORT, eval_episodes=2) == []  # done: skipped
+    folder = root / "short_hover"
+    nominal = json.loads((folder / "baseline.json").read_text())["episodes"]
+    moved = json.loads((folder / study.baseline_file("paper", "starts")).read_text())["episodes"]
+    assert (folder / "baseline_starts.json").is_file()
+    for a, b in zip(nominal, moved):  # the same seeds (noise), the team moved from the start: another episode
+        assert b["tracking_rmse"] != pytest.approx(a["tracking_rmse"], rel=1e-3)
+        assert b["final_error"] != pytest.approx(a["final_error"], rel=1e-3)
+    md = study.report(root, tmp_path / "docs", scenario=SHORT)
+    assert md.count("| plain_random_starts | 1 (0) | 256 |") == 2 and "From randomised starts" in md
+    summary = json.loads((tmp_path / "docs" / "summary_short_hover.json").read_text())
+    assert summary["starts"]["start_perturbation"] == list(study.STARTS) and summary["fault"] is None
+    assert summary["train_starts"] == {"plain_random_starts": list(study.STARTS)}
+    with pytest.raises(ValueError, match="stress must be one of .*'wind'"):
+        study.evaluate_stress(root, "wind", SHORT)
+    with pytest.raises(ValueError, match="teacher_student distils .*train_starts=True"):
+        study.grid(["teacher_student"], [0], 256, root, train_starts=True)
+
+
 @pytest.mark.slow
 def test_a_grid_distils_a_tiny_teacher_once_it_is_done(tmp_path):
     """`study grid` of privileged + teacher_student: DAgger of the (tiny) privileged run into an
@@ -210,6 +246,7 @@ def test_a_grid_runs_what_is_missing_in_lanes_and_resumes(tmp_path):
         assert meta["central_critic"] is True and meta["env"]["residual"] is False
         assert type(load_sb3_model(str(folder / "model.zip")).policy).__name__ == "CentralCriticPolicy"
         assert np.isfinite(r["curve"][-1]["episodes"][0]["return"]) and (folder / "study_fault.json").is_file()
+        assert (folder / "study_starts.json").is_file()  # and from the randomised starts
         assert (folder.parent / "seed_0.log").stat().st_size > 0
     assert study.grid(["estimates"], [0], 128, tmp_path / "runs", **kw) == []
     # two lanes at once, both failing at once (their arguments refused): each named with its log
