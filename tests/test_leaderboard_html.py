@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from baselines.evaluation import leaderboard
-from baselines.evaluation.leaderboard_html import write_html
+from baselines.evaluation.leaderboard_html import study_figure_name, write_html
 from coop_aerial_env.cli import main as cli_main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -128,12 +128,16 @@ def test_page_is_self_contained_and_its_figures_are_copied(board, site):
     assert "learning_curves.png" in names                                   # learned entries are on the board
     assert {"table2_two_bar_estimates_mass.png", "observer_study.png"} <= names   # estimating entries too
     for n, e in board["entries"].items():
-        if len(e.get("training_seeds") or ()) > 1:                          # a study's runs: its figure
-            assert all(f"learning_study_{sc}.png" in names for sc in e["scenarios"]), n
+        if len(e.get("training_seeds") or ()) > 1:                          # a study's runs: its own study's figure
+            assert e.get("study"), n
+            assert all(study_figure_name(e["study"], sc) in names for sc in e["scenarios"]), n
         elif e.get("training_seeds"):                                        # one checkpoint: its eval.csv
             assert f"curve_{n}.svg" in names, n
     copied = (site.parent / "figures/learning_curves.png").read_bytes()
     assert copied == (REPO / "docs/learning_curves.png").read_bytes()
+    three = study_figure_name("docs/learning_study/budget_3e6", "two_bar")  # the 3 x 10^6 study's, not the 10^6 one's
+    assert three == "learning_study_budget_3e6_two_bar.png" and "learning_study_two_bar.png" in names
+    assert (site.parent / "figures" / three).read_bytes() == (REPO / "docs/learning_study/budget_3e6/curves_two_bar.png").read_bytes()
 
 
 def test_missing_or_malformed_board_is_named(tmp_path, capsys):
@@ -290,8 +294,9 @@ def test_refresh_metadata_adds_only_the_metadata_and_the_committed_file_is_up_to
     f.write_text(committed)
     _, changed = leaderboard.refresh_metadata(f)
     assert changed == [] and f.read_text() == committed                 # already refreshed: nothing moves
-    # the file as it was before: no metadata keys; refreshing restores the committed file byte for byte
+    # the file as it was before: no metadata keys (no study folders); refreshing restores the committed file byte for byte
     old = json.loads(committed)
+    assert "study" in leaderboard.METADATA_KEYS and any(e.get("study") for e in old["entries"].values())
     for e in old["entries"].values():
         for k in leaderboard.METADATA_KEYS:
             e.pop(k, None)

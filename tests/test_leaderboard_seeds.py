@@ -127,16 +127,23 @@ def test_a_multi_seed_entry_flies_each_seeds_checkpoint(tmp_path, monkeypatch):
     assert "(2 training seeds)" in (tmp_path / "out" / "LEADERBOARD.md").read_text()
 
 
-def test_the_page_shows_the_study_curves_for_a_multi_seed_entry():
+def test_the_page_shows_each_study_entrys_own_study_curves():
+    """An entry's `study` names the folder whose curves the page shows for it: two entries from two
+    studies get two figures (each once, however many entries share it); none without a `study`."""
     from baselines.evaluation.leaderboard_html import _figures
 
     task = leaderboard.task_id("two_bar", "none")
     row = leaderboard._pooled_row({0: _row([1.0, 2.0], [True, True]), 1: _row([3.0, 4.0], [True, True])})
+    multi = {"training_seeds": [0, 1], "scenarios": ["two_bar"], "checkpoint": "nowhere/seed_{seed}", "tasks": {task: row}}
     board = {"task_set": {"tasks": [task]},
-             "entries": {"multi": {"training_seeds": [0, 1], "scenarios": ["two_bar"], "checkpoint": "nowhere/seed_{seed}",
-                                   "tasks": {task: row}}}}
-    names = [name for _, figs in _figures(board, leaderboard.REPO_ROOT) for _, name, _ in figs]
-    assert "learning_study_two_bar.png" in names
-    board["entries"]["multi"]["training_seeds"] = [0]
-    names = [name for _, figs in _figures(board, leaderboard.REPO_ROOT) for _, name, _ in figs]
-    assert "learning_study_two_bar.png" not in names
+             "entries": {"a": {**multi, "study": "docs/learning_study"}, "b": {**multi, "study": "docs/learning_study"},
+                         "c": {**multi, "study": "docs/learning_study/budget_3e6"}, "d": dict(multi)}}
+    figs = [(src, name, cap) for _, fs in _figures(board, leaderboard.REPO_ROOT) for src, name, cap in fs]
+    studies = {name: (src, cap) for src, name, cap in figs if "learning_study" in name}
+    assert set(studies) == {"learning_study_two_bar.png", "learning_study_budget_3e6_two_bar.png"}
+    assert studies["learning_study_budget_3e6_two_bar.png"][0] == \
+        leaderboard.REPO_ROOT / "docs/learning_study/budget_3e6/curves_two_bar.png"
+    assert "that a, b come from" in studies["learning_study_two_bar.png"][1]
+    assert "that c comes from" in studies["learning_study_budget_3e6_two_bar.png"][1]
+    with pytest.raises(ValueError, match="study must be a folder of the repository.*'docs/nowhere'"):
+        leaderboard.Entry("x", "sb3:a/seed_{seed}/model.zip", training_seeds=[0], study="docs/nowhere")

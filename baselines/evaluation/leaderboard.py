@@ -45,6 +45,7 @@ runs) names them with `{seed}` in its policy and lists the seeds:
     name = "ppo_study_estimates"
     policy = "sb3:agents/checkpoints/study_two_bar/estimates/seed_{seed}/model.zip"
     training_seeds = [0, 1, 2, 3, 4]
+    study = "docs/learning_study"          # optional: the study folder they come from (its curves on the page)
 
 Each training seed's checkpoint flies the task's episodes as its own run (`<runs>/<entry>/<task>/
 seed_<s>/`); the task row pools them (success and crash rates, tracking RMSE and return over every
@@ -119,10 +120,12 @@ class Entry:
     """A leaderboard entry: name, policy spec, estimators (registry names scored for it),
     description, privileged (reads the true state), scenarios (the task set's scenarios it runs;
     default all of them), training_seeds (None, or the seeds s of a policy spec holding `{seed}`:
-    one checkpoint, one run, per training seed)."""
+    one checkpoint, one run, per training seed), study (None, or the folder, repo-relative, of the
+    learning study the checkpoints come from: its `curves_<scenario>.png` is the entry's figure on
+    the page)."""
 
     def __init__(self, name: str, policy: str, estimators=(), description: str = "", privileged: bool = False,
-                 scenarios=None, training_seeds=None):
+                 scenarios=None, training_seeds=None, study=None):
         if not isinstance(name, str) or not name or "/" in name:
             raise ValueError(f"entry name must be a non-empty string without '/', got {name!r}")
         if training_seeds is not None:
@@ -148,6 +151,11 @@ class Entry:
             raise ValueError(f"entry {name!r}: scenarios must be a non-empty list drawn from {list(SCENARIOS)}, "
                              f"got {scenarios!r}")
         self.scenarios = tuple(sc for sc in SCENARIOS if sc in scenarios)
+        if study is not None and (not isinstance(study, str) or Path(study).is_absolute()
+                                  or not (REPO_ROOT / study).is_dir()):
+            raise ValueError(f"entry {name!r}: study must be a folder of the repository (repo-relative), "
+                             f"got {study!r}")
+        self.study = study
 
     @property
     def tasks(self) -> tuple:
@@ -199,12 +207,14 @@ def load_entries(path: Path = ENTRIES_FILE) -> list[Entry]:
         raise ValueError(f"{path}: unknown key(s) {sorted(bad)}; expected [[entry]] tables")
     out = []
     for k, e in enumerate(raw.get("entry", [])):
-        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged", "scenarios", "training_seeds"}
+        unknown = set(e) - {"name", "policy", "description", "estimators", "privileged", "scenarios", "training_seeds",
+                            "study"}
         if unknown or "name" not in e or "policy" not in e:
             raise ValueError(f"{path}: entry {k} needs 'name' and 'policy' (and optionally description, "
-                             f"estimators, privileged, scenarios, training_seeds); unknown key(s) {sorted(unknown)}")
+                             f"estimators, privileged, scenarios, training_seeds, study); unknown key(s) "
+                             f"{sorted(unknown)}")
         out.append(Entry(e["name"], e["policy"], e.get("estimators", ()), e.get("description", ""),
-                         e.get("privileged", False), e.get("scenarios"), e.get("training_seeds")))
+                         e.get("privileged", False), e.get("scenarios"), e.get("training_seeds"), e.get("study")))
     return out
 
 
@@ -272,7 +282,7 @@ def _pooled_row(rows: dict) -> dict:
 
 
 # ------------------------------------------------------------------ learned entries' checkpoint metadata
-METADATA_KEYS = ("checkpoint", "training_seeds", "training_timesteps")
+METADATA_KEYS = ("checkpoint", "training_seeds", "training_timesteps", "study")
 CHECKPOINT_META = "coop_aerial.json"
 
 
@@ -370,6 +380,11 @@ def entry_metadata(policy: str, training_seeds=None) -> dict:
             "training_timesteps": steps[0] if len(set(steps)) == 1 else steps}
 
 
+def row_metadata(e: Entry) -> dict:
+    """An entry's METADATA_KEYS for its row: `entry_metadata` of its checkpoints, and its `study`."""
+    return {**entry_metadata(e.policy, e.training_seeds), **({"study": e.study} if e.study else {})}
+
+
 def _with_metadata(row: dict, meta: dict) -> dict:
     """`row` with its METADATA_KEYS replaced by `meta`'s, placed after 'scenarios' (before 'tasks')."""
     out, placed = {}, False
@@ -454,7 +469,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in names:
         e = entries[name]
-        row = {**e.as_dict(), **entry_metadata(e.policy, e.training_seeds), "tasks": {}}
+        row = {**e.as_dict(), **row_metadata(e), "tasks": {}}
         t_entry = time.perf_counter()
         for scen, noise in e.tasks:
             task_dir = Path(runs_dir) / name / f"{Path(scen).stem}-{noise}"  # a TOML scenario: its file's stem
@@ -586,8 +601,9 @@ def load_board(path: Path) -> dict:
 
 def refresh_metadata(path: Path, entries: dict | None = None) -> tuple[dict, list[str]]:
     """Rewrite only the learned entries' METADATA_KEYS of the leaderboard file `path` from their
-    checkpoints (`checkpoint_metadata` of the registered entry's policy, else of the row's own
-    'policy'); nothing is flown and no other key changes (same JSON layout: `indent=1`). Returns
+    checkpoints and the registered entry (`row_metadata`; a row no longer registered: its own
+    'policy's checkpoints and its own 'study'); nothing is flown and no other key changes (same JSON
+    layout: `indent=1`). Returns
     (board, names of the rows whose metadata changed). Deterministic: a second call changes nothing."""
     from baselines.evaluation.runner import atomic_write_text
 
@@ -595,9 +611,12 @@ def refresh_metadata(path: Path, entries: dict | None = None) -> tuple[dict, lis
     entries = all_entries() if entries is None else entries
     changed = []
     for name, row in list(board["entries"].items()):
-        policy = entries[name].policy if name in entries else row.get("policy")
-        seeds = entries[name].training_seeds if name in entries else None
-        meta = entry_metadata(policy, seeds) if isinstance(policy, str) else {}
+        if name in entries:
+            meta = row_metadata(entries[name])
+        else:
+            policy = row.get("policy")
+            meta = {**(entry_metadata(policy) if isinstance(policy, str) else {}),
+                    **({"study": row["study"]} if row.get("study") else {})}
         new = _with_metadata(row, meta)
         if json.dumps(new) != json.dumps(row):
             changed.append(name)
@@ -728,8 +747,8 @@ def main(argv=None) -> int:
     g.add_argument("--board", default=None,
                    help="the leaderboard.json to read (default: <--out-dir>/leaderboard.json)")
     g.add_argument("--refresh-metadata", action="store_true",
-                   help="rewrite only the learned entries' checkpoint, training_seeds and training_timesteps "
-                        "in --board from their checkpoints' coop_aerial.json")
+                   help="rewrite only the learned entries' checkpoint, training_seeds, training_timesteps "
+                        "(from their checkpoints' coop_aerial.json) and study (entries.toml) in --board")
     g.add_argument("--html", metavar="DIR", default=None,
                    help="write a static page DIR/index.html (sortable tables, the figures copied beside it)")
     g.add_argument("--marl-eval", metavar="FILE", default=None,

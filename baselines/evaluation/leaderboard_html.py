@@ -198,6 +198,13 @@ def _table2_caption(scen_dir: Path) -> str:
         return f"Table 2 re-run, {scen_dir.name} (docs/table2/TABLE2.md; its own runs)"
 
 
+def study_figure_name(study: str, scenario: str) -> str:
+    """The page's file name of a study folder's curves: 'docs/learning_study/budget_3e6', 'two_bar' ->
+    'learning_study_budget_3e6_two_bar.png'."""
+    slug = Path(study).as_posix().removeprefix("docs/").strip("/").replace("/", "_")
+    return f"{slug}_{scenario}.png"
+
+
 def _figures(board: dict, repo_root: Path) -> list[tuple[str, list[tuple[Path | str, str, str]]]]:
     """[(section title, [(source file or SVG text, name in figures/, caption)])]. Files that do not
     exist are left out."""
@@ -219,14 +226,18 @@ def _figures(board: dict, repo_root: Path) -> list[tuple[str, list[tuple[Path | 
             seeds = ", ".join(str(s) for s in e["training_seeds"])
             figs.append((svg, f"curve_{n}.svg", f"{n}: evaluation return during training, from {ck}/eval.csv "
                          f"(training seed {seeds}; its evaluation episodes, not the leaderboard's)"))
-    # entries of several training seeds (a study's runs): the study's own curves and final scores
-    studied = sorted({sc for _, e in learned if len(e["training_seeds"]) > 1 for sc in e.get("scenarios", [])})
-    for sc in studied:
-        png = repo_root / "docs/learning_study" / f"curves_{sc}.png"
+    # entries from a learning study (their `study`): each study's own curves and final scores, once
+    studied: dict = {}
+    for n, e in learned:
+        for sc in e.get("scenarios", []) if e.get("study") else []:
+            studied.setdefault((e["study"], sc), []).append(n)
+    for (study, sc), names in studied.items():
+        png = repo_root / study / f"curves_{sc}.png"
         if png.is_file():
-            figs.append((png, f"learning_study_{sc}.png", f"The learning study on {sc} (docs/learning_study.md): "
-                         "training return per condition, IQM over the training seeds with 95 % intervals, and "
-                         "each seed's final scores on the study's own evaluation seeds"))
+            figs.append((png, study_figure_name(study, sc), f"The learning study on {sc} that {', '.join(names)} "
+                         f"come{'s' if len(names) == 1 else ''} from ({study}/table_{sc}.md): training return per "
+                         "arm, IQM over the training seeds with 95 % intervals, and each seed's final scores on the "
+                         "study's own evaluation seeds"))
     if figs:
         sections.append(("Learning curves", figs))
     estimating = [e for e in entries.values() if e.get("estimators")]
