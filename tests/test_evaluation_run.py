@@ -91,6 +91,32 @@ def test_resume_after_interruption_runs_only_missing_episodes(tmp_path):
         run_evaluation(_config(policy="hover", noise="none"), out, workers=1, progress=False, figures=False)
 
 
+def test_results_say_which_code_flew_which_episodes(tmp_path, monkeypatch):
+    """flown.json: one line per invocation that flew episodes, naming its git commit; results.json's
+    `flown_with` counts the episodes per commit (a resumed run flown by two commits names both, an
+    episode flown again counts for its last flight); a run without the file says None."""
+    from baselines.evaluation import results, runner
+
+    out = tmp_path / "run"
+    cfg = _config(estimators=(), episodes=2)
+    monkeypatch.setattr(results, "versions", lambda: {"git": "aaaaaaa"})
+    assert run_evaluation(cfg, out, workers=1, progress=False, figures=False)["flown_with"] == {"aaaaaaa": 2}
+    monkeypatch.setattr(results, "versions", lambda: {"git": "bbbbbbb"})
+    res = run_evaluation(dataclasses.replace(cfg, episodes=3), out, workers=1, progress=False, figures=False)
+    assert res["flown_with"] == {"aaaaaaa": 2, "bbbbbbb": 1}  # the third episode by the second commit
+    assert res["flown_with"] == json.loads((out / "results.json").read_text())["flown_with"]
+    log = json.loads((out / runner.FLOWN).read_text())
+    assert [(x["git"], x["episodes"]) for x in log] == [("aaaaaaa", [0, 1]), ("bbbbbbb", [2])]
+    (out / "episodes" / "ep_00000.json").write_text("{")  # damaged: flown again, by a third commit
+    monkeypatch.setattr(results, "versions", lambda: {"git": "ccccccc"})
+    res = run_evaluation(dataclasses.replace(cfg, episodes=3), out, workers=1, progress=False, figures=False)
+    assert res["flown_with"] == {"ccccccc": 1, "aaaaaaa": 1, "bbbbbbb": 1}
+    assert run_evaluation(dataclasses.replace(cfg, episodes=3), out, workers=1, progress=False,
+                          figures=False)["flown_with"] == res["flown_with"]  # nothing flown: nothing added
+    (out / runner.FLOWN).unlink()
+    assert runner.flown_with(out, 3) is None
+
+
 def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_path, capsys):
     """A folder flown with grasp="constraint" (release 0.1's default: its run.json has no grasp key) resumes
     only with grasp="constraint"; a rerun with the default (tree) is refused, naming the key, before flying."""

@@ -118,6 +118,9 @@ def test_a_multi_seed_entry_flies_each_seeds_checkpoint(tmp_path, monkeypatch):
     assert row["training_seeds"] == [0, 1] and row["checkpoint"].endswith("ck/seed_{seed}")
     (task_row,) = row["tasks"].values()
     assert task_row["episodes"] == 6 and list(task_row["runs"]) == ["0", "1"]
+    from baselines.evaluation.results import versions
+
+    assert row["flown_with"] == task_row["flown_with"] == {versions()["git"]: 6}  # both runs' episodes, this code
     for s in (0, 1):
         recs = [json.loads(f.read_text()) for f in sorted((tmp_path / "runs" / "multi").glob(f"*/seed_{s}/episodes/*.json"))]
         assert len(recs) == 3

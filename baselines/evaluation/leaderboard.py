@@ -232,7 +232,7 @@ def _task_row(res: dict, records=None) -> dict:
                for c, row in comps.items()} for m, comps in res["estimators"].items()}
     row = {"success_rate": res["success_rate"], "tracking_rmse": res["tracking_rmse"], "return": res["return"],
            "crash_rate": res.get("crash_rate"), "estimators": est, "wall_time_s": res.get("episode_wall_time_s"),
-           "episodes": res["episodes"]}
+           "episodes": res["episodes"], "flown_with": res.get("flown_with")}
     if records:
         # the episodes' own values (episode k flown with seed SEED + k), in index order
         row["per_episode"] = {"seed": [SEED + r["index"] for r in records],
@@ -275,10 +275,22 @@ def _pooled_row(rows: dict) -> dict:
                        "iqm_ci95": [float(np.quantile(stats, 0.025)), float(np.quantile(stats, 0.975))]},
             "crash_rate": None if None in crash else float(sum(c * n[s] for c, s in zip(crash, seeds)) / total),
             "estimators": est, "wall_time_s": sum(rows[s].get("wall_time_s") or 0.0 for s in seeds),
-            "episodes": total,
+            "episodes": total, "flown_with": merge_flown({s: rows[s] for s in seeds}),
             "per_episode": {**{k: [v for s in seeds for v in per[s][k]] for k in per[seeds[0]]},
                             "training_seed": [s for s in seeds for _ in per[s]["seed"]]},
             "runs": {str(s): rows[s] for s in seeds}}
+
+
+def merge_flown(rows: dict) -> dict | None:
+    """{git commit: episodes} over task rows (or runs) {key: row with `flown_with` and `episodes`}: a
+    row without the record counts its episodes as "unrecorded"; None if no row has one."""
+    if not any(r.get("flown_with") for r in rows.values()):
+        return None
+    out: dict = {}
+    for r in rows.values():
+        for k, v in (r.get("flown_with") or {"unrecorded": r["episodes"]}).items():
+            out[k] = out.get(k, 0) + int(v)
+    return out
 
 
 # ------------------------------------------------------------------ learned entries' checkpoint metadata
@@ -491,6 +503,7 @@ def run_leaderboard(names=None, episodes: int = EPISODES, workers=None, out_dir:
         row["wall_time_s"] = sum(t["wall_time_s"] or 0.0 for t in row["tasks"].values())
         row["invocation_wall_time_s"] = time.perf_counter() - t_entry
         row["versions"], row["machine"] = versions(), machine()
+        row["flown_with"] = merge_flown(row["tasks"])  # the code that flew its episodes (`versions`: that of this call)
         row["evaluated_at"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
         board["entries"][name] = row
         atomic_write_text(board_path, json.dumps(board, indent=1))
@@ -556,6 +569,8 @@ def format_leaderboard(board: dict) -> str:
               "|---|---|---|---|---|"]
     for n, e in entries.items():
         v = ", ".join(f"{k} {val}" for k, val in e.get("versions", {}).items() if val)
+        if e.get("flown_with"):
+            v += "; episodes flown with " + ", ".join(f"{k} ({n})" for k, n in e["flown_with"].items())
         m = e.get("machine", {})
         lines.append(f"| {n} | {e.get('evaluated_at', '-')} | {_f(e.get('wall_time_s'), 0)} | {v} | "
                      f"{m.get('processor', '')}, {m.get('cpus', '')} cpus |")

@@ -15,7 +15,10 @@ Schema (`FORMAT` = "coop-aerial-results/1"); SPEC.md's keys first, then ours:
      option existed: those were flown with "constraint"),
      "estimator_info": {method: {"quantity", "origin", "observer" (the one that fed it)}},
      "crash_rate", "crashes": {reason: count}, "max_internal_force": {"mean", "std"} (N),
-     "privileged": bool, "wall_time_s", "episode_wall_time_s", "workers", "versions", "machine"}
+     "privileged": bool, "wall_time_s", "episode_wall_time_s", "workers", "versions", "machine",
+     "flown_with": {git commit: episodes it flew} (runner.flown_with; null for a run flown before
+     it was recorded - `versions` is then the code that finalised the run, which may not be the
+     code that flew its episodes)}
 
 `method` is a registry name (coop_aerial_env/estimation/registry.py); components are those of
 `episode.COMPONENTS` (mass, com_x, com_y, rho_x, rho_y, rho_z, heading, shares), in the quantity's
@@ -237,13 +240,14 @@ def markdown_table(res: dict) -> str:
 def finalize(out: Path, config, wall_time: float | None = None, workers: int | None = None,
              privileged: bool = False, figures: bool = True) -> dict:
     """Aggregate the finished episodes of `out`, write results.json, results.md and the figures."""
-    from baselines.evaluation.runner import atomic_write_text, load_episodes
+    from baselines.evaluation.runner import atomic_write_text, flown_with, load_episodes
 
     out = Path(out)
     records = load_episodes(out, config.episodes, config.seed)
     if len(records) < config.episodes:
         raise ValueError(f"{out}: only {len(records)} of {config.episodes} episodes are finished")
     res = validate_results(build_results(config, records, privileged, wall_time, workers))
+    res["flown_with"] = flown_with(out, config.episodes)
     atomic_write_text(out / "results.json", json.dumps(res, indent=1))
     atomic_write_text(out / "results.md", markdown_table(res))
     if figures:

@@ -23,6 +23,7 @@ Output folder (every file written to a temporary name and renamed, so nothing is
 | `run.json` | the run's identity (scenario and its file's SHA-256, policy, estimators, noise, mode, frames, seed, t_eval, grasp - absent for `constraint`, see `EvalConfig.identity`) |
 | `episodes/ep_00007.json` | one finished episode's record (`EpisodeRecord.summary`) - with a sound `.npz` beside it, it marks the episode done |
 | `episodes/ep_00007.npz` | its time series at `record_hz` (figures) |
+| `flown.json` | which code flew which episodes: one line per invocation that flew some, {git commit (`results.versions`), episodes, at}; results.json's `flown_with` counts them |
 | `results.json` | SPEC.md's results format (`results.py`), once every episode is done |
 | `results.md` | the Markdown table |
 | `figures/*.png` | flight, estimates vs truth (Monte Carlo spread), tracking error (`figures.py`) |
@@ -630,6 +631,50 @@ def _episode_paths(out: Path, index: int) -> tuple[Path, Path]:
     return stem.with_suffix(".json"), stem.with_suffix(".npz")
 
 
+FLOWN = "flown.json"
+
+
+def record_flown(out: Path, indices) -> None:
+    """Append to out/flown.json that this code (`results.versions()`'s git commit) flew the episodes
+    `indices` now (nothing for none)."""
+    import datetime
+
+    from baselines.evaluation.results import versions
+
+    indices = sorted(int(i) for i in indices)
+    if not indices:
+        return
+    path = Path(out) / FLOWN
+    try:
+        log = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        log = []
+    log = log if isinstance(log, list) else []
+    log.append({"git": versions().get("git"), "episodes": indices,
+                "at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
+    atomic_write_text(path, json.dumps(log))
+
+
+def flown_with(out: Path, episodes: int) -> dict | None:
+    """{git commit: episodes of 0..episodes-1 it flew} from out/flown.json (an episode flown again:
+    its last flight counts; one flown before the file existed: under "unrecorded"); None without the
+    file (a run flown before stop 32)."""
+    try:
+        log = json.loads((Path(out) / FLOWN).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    by_index: dict = {}
+    for item in log if isinstance(log, list) else []:
+        if isinstance(item, dict):
+            for i in item.get("episodes", []):
+                by_index[i] = str(item.get("git"))
+    counts: dict = {}
+    for i in range(int(episodes)):
+        key = by_index.get(i, "unrecorded")
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
 def save_episode(out: Path, rec: EpisodeRecord) -> None:
     js, npz = _episode_paths(out, rec.index)
     _atomic_npz(npz, rec.series)           # series first: the JSON marks the episode complete
@@ -825,22 +870,30 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
         print(f"episode {index}: damaged record ({why}): flying it again", file=sys.stderr)
     bar = _progress(progress, config.episodes, len(done), f"{Path(str(config.scenario)).stem}/{config.policy}")
     t0 = time.perf_counter()
+    flown: list = []   # the episodes this invocation saved (flown.json)
+
+    def saved(rec):
+        flown.append(rec.index)
+        if on_episode is not None:
+            on_episode(rec)
+
     try:
         if missing and backend is not None:
             evaluator.close()
-            finish = lambda chunk, recs: [_finish(out, rec, bar, on_episode) for rec in recs]  # noqa: E731
+            finish = lambda chunk, recs: [_finish(out, rec, bar, saved) for rec in recs]  # noqa: E731
             backend.map(functools.partial(fly_chunk, config, len(work[0])), work, finish,
                         describe=lambda c: f"episodes {_span(c)} (seeds {_span([config.seed + k for k in c])})")
         elif missing and workers == 1:
             # one process: every missing episode through its slots, each slot refilled as it frees
-            evaluator.run(missing, lambda rec: _finish(out, rec, bar, on_episode))
+            evaluator.run(missing, lambda rec: _finish(out, rec, bar, saved))
         elif missing:
             evaluator.close()
-            _run_workers(config, work, workers, lambda rec: _finish(out, rec, bar, on_episode), len(work[0]))
+            _run_workers(config, work, workers, lambda rec: _finish(out, rec, bar, saved), len(work[0]))
     finally:
         evaluator.close()
         if bar is not None:
             bar.close()
+        record_flown(out, flown)
     wall = time.perf_counter() - t0
     if not finalize:
         return {}
