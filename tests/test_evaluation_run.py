@@ -117,6 +117,41 @@ def test_results_say_which_code_flew_which_episodes(tmp_path, monkeypatch):
     assert runner.flown_with(out, 3) is None
 
 
+def test_evaluate_over_the_family_flies_each_seeds_own_team(tmp_path):
+    """`--scenario random`: episode k flies the team the family env draws for seed + k (here 4 agents
+    carrying 0.78 kg, then 3 carrying 0.86 kg), the batched baseline one episode at a time; its
+    ground truth is that draw's, the mass estimate converges to it, and the figures show the leader's
+    mass (the rho figure, per other agent, is left out: the teams differ in size)."""
+    import coop_aerial_env
+
+    cfg = EvalConfig(scenario="random", policy="paper", estimators=("mass_paper", "rho_layout"), episodes=2, seed=0)
+    out = tmp_path / "family"
+    res = run_evaluation(cfg, out, workers=1, progress=False)
+    validate_results(res)
+    assert res["scenario"] == "random" and res["success_rate"] == 1.0
+    sizes = []
+    for k in range(2):
+        fam = coop_aerial_env.parallel_env(scenario="random")
+        try:
+            fam.reset(seed=k)
+            scen = fam.unwrapped.scenario
+        finally:
+            fam.close()
+        s = load_series(out, k)
+        sizes.append(s["true/mass"].shape[1])
+        assert sizes[-1] == scen.n_agents and s["true/rho"].shape[1:] == (scen.n_agents, scen.n_agents, 3)
+        np.testing.assert_allclose(s["true/mass"], scen.payload.mass)
+        late = s["t"] >= cfg.t_eval
+        assert abs(np.mean(s["est/mass_paper"][late]) - scen.payload.mass) < 0.05  # measured 0.02 kg E_ae
+    assert sizes == [4, 3]
+    assert res["estimators"]["mass_paper"]["mass"]["E_ae"]["mean"] < 0.05
+    assert json.loads((out / "run.json").read_text())["family"]["team_sizes"] == [2, 3, 4]
+    figs = {f.name for f in (out / "figures").glob("*.png")}
+    assert {"flight.png", "tracking_error.png", "estimates_mass.png"} <= figs and "estimates_rho.png" not in figs
+    with pytest.raises(ValueError, match="the family .* rigid eq. 38 reading"):
+        run_evaluation(dataclasses.replace(cfg, mission_reading="printed_pivot"), tmp_path / "x", workers=1, progress=False)
+
+
 def test_a_constraint_folder_refuses_the_tree_default_naming_the_grasp_key(tmp_path, capsys):
     """A folder flown with grasp="constraint" (release 0.1's default: its run.json has no grasp key) resumes
     only with grasp="constraint"; a rerun with the default (tree) is refused, naming the key, before flying."""

@@ -1,6 +1,6 @@
 """Command-line entry points (the lead wires them into `coop-aerial`):
 
-    coop-aerial evaluate --scenario NAME|FILE.toml --policy NAME|module:callable|sb3:PATH.zip
+    coop-aerial evaluate --scenario NAME|FILE.toml|random --policy NAME|module:callable|sb3:PATH.zip
                          [--estimators all|a,b,c|none] [--episodes 30] [--noise paper]
                          [--action-mode thrust] [--frames local] [--grasp tree] [--seed 0] [--t-eval 10]
                          [--pipeline P] [--workers N] [--batch K] [--out DIR] [--no-progress]
@@ -15,6 +15,12 @@ the same seeds, records, results.json and progress bar as the local worker proce
 checkpoints of a fixed scenario) flies up to K episodes at once per worker process, on a vector env
 of K team slots (the same records as one at a time; `runner.DEFAULT_BATCH` by default); the other
 policies fly one episode at a time.
+
+--scenario random: the randomised payload family; episode k flies the team (2-4 agents, its own
+payload) that `parallel_env(scenario="random").reset(seed=seed + k)` draws, as a fixed team with
+that seed, one episode at a time whatever the policy (`runner.episode_scenario`); the figures show
+the flight, the tracking error and the leader's mass and COM estimates (rho, heading and shares are
+per other agent, and the teams differ in size; results.json scores them all).
 
 Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line
 naming the bad value or the extra to install; nothing is written), 1 a worker process died (the lost
@@ -81,7 +87,9 @@ def evaluate_main(argv: list[str] | None = None) -> int:
 
     p = ArgumentParser(prog="coop-aerial evaluate",
                        description="Seeded Monte Carlo evaluation of a policy and estimators side by side")
-    p.add_argument("--scenario", default="two_bar", help="built-in name or TOML file (default two_bar)")
+    p.add_argument("--scenario", default="two_bar",
+                   help="built-in name, TOML file or 'random' (the payload family: a team drawn per episode; "
+                        "default two_bar)")
     p.add_argument("--policy", default="paper",
                    help="random | hover | tracker | paper | first_order | improved | nominal | module:callable | "
                         "sb3:PATH.zip (default paper)")

@@ -109,9 +109,10 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     longest = max(range(len(series)), key=lambda k: len(series[k]["t"]))
     t = series[longest]["t"]
     length = len(t)
-    from coop_aerial_env.sim.scenario import load_scenario
+    from baselines.evaluation.runner import FAMILY, config_mission
 
-    pe = load_scenario(config.scenario).mission.pe_duration
+    pe = config_mission(config).pe_duration
+    family = config.scenario == FAMILY  # a team of its own per episode: N differs
     title = (f"{Path(str(config.scenario)).stem}, policy {config.policy}, noise {config.noise}, "
              f"grasp {getattr(config, 'grasp', 'constraint')}, {len(series)} runs ({_seeds(records)})")
     written = []
@@ -139,8 +140,12 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     for m in config.estimators:
         by_q.setdefault(registry.get(m).quantity, []).append(m)
     for q, methods in by_q.items():
+        if family and q in ("rho", "heading", "shares"):
+            continue  # per other agent j: the family's teams have different N (mass and COM: the leader's)
         comps = COMPONENTS[q]
-        truth = _stack([s[f"true/{q}"] for s in series], length)   # (E, K, N, ...)
+        # (E, K, N, ...); mass and COM: the leader's (agent 0) only, all the panels show
+        lead = (lambda a: a[:, :1]) if q not in ("rho", "heading", "shares") else (lambda a: a)
+        truth = _stack([lead(s[f"true/{q}"]) for s in series], length)
         n_agents = truth.shape[2]
         # panels: (target j, component) for rho/heading/shares, components for mass/com
         if q in ("rho", "heading", "shares"):
@@ -159,7 +164,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
                     v = v[:, :, j]
                 return v if axis is None else v[..., axis]
             for c, m in enumerate(methods):
-                est = _stack([s[f"est/{m}"] for s in series], length)
+                est = _stack([lead(s[f"est/{m}"]) for s in series], length)
                 _band(ax, t, pick(est), colors[c % len(colors)], m, angle=(q == "heading"))
             ax.plot(t, _mean_spread(pick(truth), angle=(q == "heading"))[0], "r--", lw=1.0, label="true")
             mark_phases(ax, pe, config.t_eval)

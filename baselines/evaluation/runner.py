@@ -84,7 +84,8 @@ DEFAULT_BATCH = 16   # episodes at once per process (`--batch`), chosen by measu
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """One evaluation. scenario: built-in name or TOML path; policy: a spec of `policies.py`;
+    """One evaluation. scenario: built-in name or TOML path, or "random" (`FAMILY`: the randomised
+    payload family, episode k flying the team drawn for its seed, `episode_scenario`); policy: a spec of `policies.py`;
     estimators: registry names (resolved, see `resolve_estimators`); episodes >= 1; noise: "none",
     "paper" or a scale; action_mode: "thrust" | "wrench"; seed: episode k uses seed + k;
     frames: "local" | "shared"; t_eval: s, start of the metric window; record_hz: stored series rate;
@@ -142,6 +143,10 @@ class EvalConfig:
         path = Path(str(self.scenario))
         ident["scenario_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
                                     if path.suffix == ".toml" and path.is_file() else None)
+        if self.scenario == FAMILY:  # the family's definition: its draws change with it
+            from coop_aerial_env.envs.random_family import RandomPayloadConfig
+
+            ident["family"] = json.loads(json.dumps(dataclasses.asdict(RandomPayloadConfig())))
         return ident
 
 
@@ -193,6 +198,31 @@ def noise_model(noise):
 def _start_kw(config: "EvalConfig") -> dict:
     """The env's `start_perturbation` argument when the evaluation has one."""
     return {"start_perturbation": tuple(config.start_perturbation)} if any(config.start_perturbation) else {}
+
+
+FAMILY = "random"  # `--scenario random`: the randomised payload family (`envs/random_family.py`)
+
+
+def episode_scenario(config: "EvalConfig", index: int):
+    """The scenario episode `index` flies: for the family (`FAMILY`) the payload
+    `parallel_env(scenario="random").reset(seed=config.seed + index)` draws (`draw_payload` from
+    `default_rng(seed)`, the family's default `RandomPayloadConfig`), flown as a fixed team with that
+    seed; else `flown_scenario(config)`, the same for every episode."""
+    if config.scenario != FAMILY:
+        return flown_scenario(config)
+    from coop_aerial_env.envs.random_family import RandomPayloadConfig, draw_payload
+
+    return draw_payload(np.random.default_rng(config.seed + int(index)), RandomPayloadConfig())
+
+
+def config_mission(config: "EvalConfig"):
+    """The mission of the evaluation's episodes (its durations; for the family, episode 0's: every
+    draw flies the family's mission, `RandomPayloadConfig`)."""
+    if config.scenario == FAMILY:
+        return episode_scenario(config, 0).mission
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    return load_scenario(config.scenario).mission
 
 
 def flown_scenario(config: "EvalConfig"):
@@ -331,7 +361,9 @@ class _Rig:
 class _Evaluator:
     """The episode machinery of one process, built once and reused for its episodes: for a policy
     with a batched form (`policies.has_batch_form`), a `_Rig` of `batch` slots (rebuilt for a
-    smaller last chunk); for the others, the single env, the policy and a one-team pipeline."""
+    smaller last chunk); for the others, the single env, the policy and a one-team pipeline. Over
+    the family (`FAMILY`) every episode has its own team: the single env, policy and pipeline are
+    built for each episode's draw (`episode_scenario`), whatever the policy."""
 
     def __init__(self, config: EvalConfig, batch: int = 1):
         from baselines.evaluation.policies import check_policy_spec, has_batch_form
@@ -341,24 +373,31 @@ class _Evaluator:
         self.methods = tuple(config.estimators)
         self.quantities = {m: registry.get(m).quantity for m in self.methods}
         self.settings = EpisodeSettings(t_eval=config.t_eval, record_hz=config.record_hz)
-        self.batched = has_batch_form(check_policy_spec(config.policy))
+        self.family = config.scenario == FAMILY
+        self.batched = has_batch_form(check_policy_spec(config.policy)) and not self.family
         self.batch = int(batch) if self.batched else 1
         self.env = self.policy = self.pipeline = None
         self.rig: _Rig | None = None
-        if not self.batched:
-            import coop_aerial_env
-            from baselines.evaluation.policies import make_policy
+        if not self.batched and not self.family:
+            self._build(flown_scenario(config))
 
-            self.env = coop_aerial_env.parallel_env(scenario=flown_scenario(config), action_mode=config.action_mode,
-                                                    noise=noise_model(config.noise), frames=config.frames,
-                                                    grasp=config.grasp, **_start_kw(config))
-            try:
-                self.policy = make_policy(config.policy, self.env)
-                if self.methods:
-                    self.pipeline = make_batch_pipeline(self.env, 1, pipeline_config(config.pipeline, self.methods))
-            except BaseException:
-                self.close()
-                raise
+    def _build(self, scenario) -> None:
+        """The single env of `scenario`, the policy and the one-team pipeline (replacing any)."""
+        import coop_aerial_env
+        from baselines.evaluation.policies import make_policy
+
+        self.close()
+        config = self.config
+        self.env = coop_aerial_env.parallel_env(scenario=scenario, action_mode=config.action_mode,
+                                                noise=noise_model(config.noise), frames=config.frames,
+                                                grasp=config.grasp, **_start_kw(config))
+        try:
+            self.policy = make_policy(config.policy, self.env)
+            if self.methods:
+                self.pipeline = make_batch_pipeline(self.env, 1, pipeline_config(config.pipeline, self.methods))
+        except BaseException:
+            self.close()
+            raise
 
     @property
     def privileged(self) -> bool:
@@ -384,6 +423,8 @@ class _Evaluator:
                                 self.settings, shared=rig.shared, policy_pipeline=rig.own, on_record=on_record)
         out = []
         for index, seed in zip(indices, seeds):
+            if self.family:
+                self._build(episode_scenario(self.config, index))
             rec = run_episode(self.env, self.policy, self.pipeline, self.methods, self.quantities, index, seed,
                               self.settings)
             out.append(rec)
@@ -408,6 +449,8 @@ class _Evaluator:
                 if p is not None:
                     p.update(core_observations(rig.venv, obs))
             return
+        if self.family:
+            self._build(episode_scenario(self.config, 0))
         obs, _ = self.env.reset(seed=seed)
         self.policy.reset(seed)
         stacked = np.stack([obs[a] for a in self.env.possible_agents])[None]
@@ -424,7 +467,7 @@ class _Evaluator:
     def close(self) -> None:
         if self.env is not None:
             self.env.close()
-            self.env = None
+            self.env = self.policy = self.pipeline = None
         if self.rig is not None:
             self.rig.close()
             self.rig = None
@@ -763,9 +806,7 @@ def validate_config(config: EvalConfig) -> None:
     """Everything checkable without flying; ValueError naming the bad value."""
     from baselines.evaluation.policies import check_policy_spec
     from coop_aerial_env.sim.noise import NoiseModel
-    from coop_aerial_env.sim.scenario import load_scenario
-
-    scen = load_scenario(config.scenario)
+    mission = config_mission(config)  # ValueError naming a scenario neither built in, a file nor the family
     from baselines.evaluation.policies import has_batch_form
     from coop_aerial_env.sim.mission import EQ38_READINGS
 
@@ -774,6 +815,9 @@ def validate_config(config: EvalConfig) -> None:
     NoiseModel.from_option(noise_model(config.noise))
     if config.mission_reading not in EQ38_READINGS:
         raise ValueError(f"mission_reading must be one of {EQ38_READINGS}, got {config.mission_reading!r}")
+    if config.scenario == FAMILY and (config.mission_reading != "rigid" or config.closed_loop):
+        raise ValueError(f"the family (scenario {FAMILY!r}) flies the rigid eq. 38 reading without the closed loop, "
+                         f"got mission_reading {config.mission_reading!r}, closed_loop {config.closed_loop!r}")
     if config.closed_loop and not (ps.kind == "baseline" and has_batch_form(ps) and config.estimators):
         raise ValueError(f"closed_loop needs a scripted-baseline policy and estimators (its estimates drive it), "
                          f"got policy {config.policy!r} with estimators {list(config.estimators)!r}")
@@ -788,9 +832,9 @@ def validate_config(config: EvalConfig) -> None:
     check_start_perturbation(config.start_perturbation)
     if int(config.episodes) != config.episodes or config.episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {config.episodes!r}")
-    if config.estimators and not 0.0 <= config.t_eval < scen.mission.duration:
-        raise ValueError(f"t_eval must be in [0, duration = {scen.mission.duration} s) of scenario "
-                         f"{scen.name!r}, got {config.t_eval!r}")
+    if config.estimators and not 0.0 <= config.t_eval < mission.duration:
+        raise ValueError(f"t_eval must be in [0, duration = {mission.duration} s) of scenario "
+                         f"{config.scenario!r}, got {config.t_eval!r}")
     pipeline_config(config.pipeline, config.estimators)
     if not config.record_hz > 0:
         raise ValueError(f"record_hz must be > 0, got {config.record_hz!r}")
@@ -850,7 +894,7 @@ def run_evaluation(config: EvalConfig, out_dir: "str | Path", workers: int | Non
     missing = [k for k in range(config.episodes) if k not in done]
     from baselines.evaluation.policies import check_policy_spec, has_batch_form
 
-    batched = has_batch_form(check_policy_spec(config.policy))
+    batched = has_batch_form(check_policy_spec(config.policy)) and config.scenario != FAMILY  # a team per episode
     wanted = workers or (backend.parallelism() if backend is not None else os.cpu_count()) or 1
     work = chunks(missing, batch if batched else 1, wanted)
     workers = max(1, min(wanted, len(work)))
