@@ -94,7 +94,8 @@ def arm_name(condition: str, learner: str = "ippo", residual: bool = True, base:
     if base not in BASES:
         raise ValueError(f"residual base must be one of {BASES}, currently {base!r}")
     return (condition + ("_mappo" if learner == "mappo" else "") + ("" if residual else "_scratch") +
-            ("_over_nominal" if residual and base == "nominal" else "") + ("_mass_faults" if train_faults else "") + ("_random_starts" if train_starts else ""))
+            ("_over_nominal" if residual and base == "nominal" else "") + ("_mass_faults" if train_faults else "") +
+            ("_random_starts" if train_starts else ""))
 
 
 def baseline_file(base: str = "paper", stress: str | None = None) -> str:
@@ -315,7 +316,7 @@ def evaluate_stress(runs_root, stress: str, scenario: str = "two_bar", eval_epis
 
     name = Path(scenario).stem
     out_name = stress_file(stress)  # ValueError naming a stress not in STRESSES
-    opts = STRESSES[stress]
+    opts = json.loads(json.dumps(STRESSES[stress]))  # a copy: nothing downstream edits the module's
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
     what = {"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)}
     done = []
