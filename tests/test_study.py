@@ -164,7 +164,8 @@ def test_a_run_trained_from_randomised_starts_and_every_run_flown_from_them(tmp_
     r = json.loads((out / "study.json").read_text())
     assert r["train_starts"] == list(study.STARTS) and study._spec_of_run(r).start_perturbation == (0.0, 0.0)
     study.baseline_reference(SHORT, 2, root)
-    assert [p.name for p in study.evaluate_stress(root, "starts", SHORT, eval_episodes=2)] == ["study_starts.json"]
+    assert study.main(["starts", "--runs", str(root), "--scenario", SHORT, "--eval-episodes", "2"]) == 0  # the command
+    assert (out / "study_starts.json").is_file()
     assert study.evaluate_stress(root, "starts", SHORT, eval_episodes=2) == []  # done: skipped
     folder = root / "short_hover"
     nominal = json.loads((folder / "baseline.json").read_text())["episodes"]
