@@ -297,6 +297,11 @@ FAULT = {"kind": "payload_mass", "delta": -0.25, "start": 12.0}
 STRESSES = {"fault": {"faults": [FAULT]}, "starts": {"start_perturbation": STARTS}}
 
 
+def stress_record(stress: str) -> dict:
+    """What a stress's files record of it: {"fault": FAULT} or {"start_perturbation": STARTS}."""
+    return {"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)}
+
+
 def stress_file(stress: str) -> str:
     """A run's results under `stress` (`STRESSES`), beside its study.json."""
     if stress not in STRESSES:
@@ -318,7 +323,7 @@ def evaluate_stress(runs_root, stress: str, scenario: str = "two_bar", eval_epis
     out_name = stress_file(stress)  # ValueError naming a stress not in STRESSES
     opts = json.loads(json.dumps(STRESSES[stress]))  # a copy: nothing downstream edits the module's
     seeds = list(range(EVAL_SEED, EVAL_SEED + eval_episodes))
-    what = {"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)}
+    what = stress_record(stress)
     done = []
     found = sorted(Path(runs_root, name).glob("*/seed_*/study.json"))
     bases = ["paper"] + sorted({_base_of(json.loads(f.read_text())) for f in found} - {"paper"})
@@ -708,7 +713,7 @@ def _stress_tables(runs_root, scenario: str, runs: dict, stress: str) -> tuple[l
                         refs), "", *poi, ""]
     out = {"final": final, "probability_of_improvement": poi_json, "baseline": refs.get("paper"), "baselines": refs,
            "cpu_s": sum(x.get("cpu_s", 0.0) for v in fr.values() for x in v)}
-    out.update({"fault": FAULT} if stress == "fault" else {"start_perturbation": list(STARTS)})
+    out.update(stress_record(stress))
     return md, out
 
 

@@ -140,15 +140,16 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
     for m in config.estimators:
         by_q.setdefault(registry.get(m).quantity, []).append(m)
     for q, methods in by_q.items():
-        if family and q in ("rho", "heading", "shares"):
-            continue  # per other agent j: the family's teams have different N (mass and COM: the leader's)
+        per_target = q in ("rho", "heading", "shares")  # a panel per other agent j; mass and COM: the leader's
+        if family and per_target:
+            continue  # the family's teams have different N
         comps = COMPONENTS[q]
-        # (E, K, N, ...); mass and COM: the leader's (agent 0) only, all the panels show
-        lead = (lambda a: a[:, :1]) if q not in ("rho", "heading", "shares") else (lambda a: a)
+        # (E, K, N, ...); mass and COM: the leader's (agent 0) only, all their panels show
+        lead = (lambda a: a) if per_target else (lambda a: a[:, :1])
         truth = _stack([lead(s[f"true/{q}"]) for s in series], length)
         n_agents = truth.shape[2]
         # panels: (target j, component) for rho/heading/shares, components for mass/com
-        if q in ("rho", "heading", "shares"):
+        if per_target:
             targets = [j for j in range(n_agents) if q == "shares" or j != 0]
         else:
             targets = [None]
