@@ -168,6 +168,13 @@ def plan_gripper(ref: PayloadReference, angular_acceleration: np.ndarray, centro
                              _scalar(al[..., 2], batched), _scalar(pitch, batched))
 
 
+def _same_mission(a, b) -> bool:
+    """Two mission specs (dataclasses, ndarray fields among them) equal field by field."""
+    if type(a) is not type(b):
+        return False
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+
+
 class PayloadPlanner:
     """The mission's payload reference with its angular acceleration (world frame).
 
@@ -179,33 +186,48 @@ class PayloadPlanner:
 
     batch=K: K teams, each at its own time: `at(t (K,))` returns the reference's fields with a
     leading axis K (phase (K,) ints) and alpha (K, 3); `reset(rows)` forgets the previous call of
-    the teams in the (K,) mask (a new episode)."""
+    the teams in the (K,) mask (a new episode). scenarios: None (every team flies `scenario`) or
+    the K teams' own scenarios (the randomised family's draws): one mission, per-team payloads -
+    the PE swing turns about each team's leader grasp point, its tilt axis perpendicular to that
+    team's leader -> centroid (`sim/mission.py`)."""
 
-    def __init__(self, scenario, h: float = 1e-3, batch: int | None = None):
+    def __init__(self, scenario, h: float = 1e-3, batch: int | None = None, scenarios=None):
         self.batch = _check_batch(batch)
-        self.mission = Mission(scenario)
+        mission = Mission(scenario)  # what every team shares; the per-team pivots and tilt axes below
         self.h = float(h)
-        m = scenario.mission
+        m = self.spec = scenario.mission
         self._pe_duration, self._speed = float(m.pe_duration), float(m.speed)
+        self._mission_start, self._goal = mission.start, mission.goal  # world, m
         # eq. 38 as printed (sim/mission.py PrintedEq38Spec; default: +A sin, no drift, from `start`)
-        self._start, self._drift = self.mission.transport_start, self.mission._drift
-        self._drifts = bool(self.mission._drifts)
-        delta = self.mission.goal - self._start
+        self._start, self._drift = mission.transport_start, mission._drift
+        self._drifts = bool(mission._drifts)
+        delta = mission.goal - self._start
         self._direction = np.sign(delta)               # eq. 39: per axis toward the goal
         self._axis_time = np.abs(delta) / m.speed      # s after the PE phase at which each axis arrives
         self._w = 2 * np.pi * m.pe_frequency
         self._yaw_amp, self._tilt_amp = float(m.pe_yaw_amplitude), float(m.pe_tilt_amplitude)
-        if self.mission._yaw_sign != 1.0:
-            self._yaw_amp = self.mission._yaw_sign * self._yaw_amp
+        if mission._yaw_sign != 1.0:
+            self._yaw_amp = mission._yaw_sign * self._yaw_amp
         self._ez = np.array([0.0, 0.0, 1.0])
-        a = self.mission.tilt_axis
-        # Rodrigues' terms of the two swing axes: (S(u), S(u) S(u)) for u = e_z, the tilt axis
-        k_yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        k_tilt = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-        self._rodrigues = ((k_yaw, k_yaw @ k_yaw), (k_tilt, k_tilt @ k_tilt))
-        self._eye = np.eye(3)
-        self._ramp = float(self.mission.pe_ramp)  # SmoothSwingSpec's ramp time (s); 0: the plain swings
         n = 1 if self.batch is None else self.batch
+        missions = [mission] if scenarios is None else [Mission(sc) for sc in scenarios]
+        if len(missions) not in (1, n):
+            raise ValueError(f"scenarios must be None or the {n} teams' scenarios, got {len(missions)}")
+        for other in missions:
+            if not _same_mission(other.scenario.mission, scenario.mission):
+                raise ValueError(f"every team must fly one mission: {other.scenario.mission!r} differs from "
+                                 f"{scenario.mission!r}"[:400])
+        # per team (1 or K rows): the PE swing's pivot (the leader's grasp point, world, m), tilt axis
+        # and its Rodrigues' terms (S(u), S(u) S(u))
+        self._pivot = np.array([m.pivot for m in missions])
+        a = self._tilt_axis = np.array([m.tilt_axis for m in missions])
+        z = np.zeros(len(a))
+        k_tilt = np.stack([np.stack([z, -a[:, 2], a[:, 1]], 1), np.stack([a[:, 2], z, -a[:, 0]], 1),
+                           np.stack([-a[:, 1], a[:, 0], z], 1)], axis=1)
+        k_yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        self._k_yaw, self._k_tilt = (k_yaw, k_yaw @ k_yaw), (k_tilt, k_tilt @ k_tilt)
+        self._eye = np.eye(3)
+        self._ramp = float(mission.pe_ramp)  # SmoothSwingSpec's ramp time (s); 0: the plain swings
         self._last_t = np.full(n, np.nan)   # the last call's time per team (memo)
         self._last = None                    # its (reference, alpha) (K-row arrays)
         self._prev_t = np.full(n, np.nan)   # the previous evaluated time per team (backward difference)
@@ -244,7 +266,7 @@ class PayloadPlanner:
             alpha[backward] = (ref.angular_velocity[backward] - self._prev_omega[backward]) / dt_prev[backward, None]
         forward = pe & ~backward
         if forward.any():
-            plus = self.reference(t[forward] + self.h)
+            plus = self.reference(t[forward] + self.h, np.flatnonzero(forward))
             ok = plus.phase == PHASE_PE
             rows = np.flatnonzero(forward)[ok]
             alpha[rows] = (plus.angular_velocity[ok] - ref.angular_velocity[rows]) / self.h
@@ -262,11 +284,15 @@ class PayloadPlanner:
         self._last = (ref, alpha)
         return ref, alpha
 
-    def reference(self, t: np.ndarray) -> PayloadReference:
-        """`Mission.at` for (K,) times at once (sim/mission.py: the PE swing, then the transport),
-        fields with a leading axis K, phase (K,) ints."""
-        mis = self.mission
+    def reference(self, t: np.ndarray, teams=None) -> PayloadReference:
+        """`Mission.at` for (P,) times at once (sim/mission.py: the PE swing, then the transport),
+        fields with a leading axis P, phase (P,) ints; time p is team teams[p]'s (default: team p,
+        or with one scenario for every team any number of times)."""
         k = len(t)
+        if teams is None:
+            teams = np.zeros(k, dtype=np.intp) if len(self._pivot) == 1 else np.arange(k)
+        elif len(self._pivot) == 1:
+            teams = np.zeros(k, dtype=np.intp)
         pe = t < self._pe_duration
         pos, rot = np.empty((k, 3)), np.empty((k, 3, 3))
         vel, omega, acc = np.zeros((k, 3)), np.zeros((k, 3)), np.zeros((k, 3))
@@ -280,17 +306,20 @@ class PayloadPlanner:
                 env = swing_envelope(tp, self._pe_duration, self._ramp)
                 yaw, yaw_d, yaw_dd = _modulate(yaw, yaw_d, yaw_dd, *env)
                 tilt, tilt_d, tilt_dd = _modulate(tilt, tilt_d, tilt_dd, *env)
-            (K1, K11), (K2, K22) = self._rodrigues  # rotation about u by a: I + sin a S(u) + (1 - cos a) S(u)^2
+            sel = teams[pe]
+            (K1, K11), (K2, K22) = self._k_yaw, (self._k_tilt[0][sel], self._k_tilt[1][sel])
+            # rotation about u by a: I + sin a S(u) + (1 - cos a) S(u)^2
             r_yaw = self._eye + np.sin(yaw)[:, None, None] * K1 + (1 - np.cos(yaw))[:, None, None] * K11
             r_tilt = self._eye + np.sin(tilt)[:, None, None] * K2 + (1 - np.cos(tilt))[:, None, None] * K22
             R = r_yaw @ r_tilt
-            ra = _mv(r_yaw, mis.tilt_axis)
+            ra = _mv(r_yaw, self._tilt_axis[sel])
             om = yaw_d[:, None] * self._ez + tilt_d[:, None] * ra
             # d(omega)/dt: yaw_dd ez + tilt_dd r_yaw a + tilt_d (yaw_d ez x r_yaw a)
             al = yaw_dd[:, None] * self._ez + tilt_dd[:, None] * ra + (tilt_d * yaw_d)[:, None] * cross3(self._ez, ra)
-            r = _mv(R, mis.start - mis.pivot)
+            pivot = self._pivot[sel]
+            r = _mv(R, self._mission_start - pivot)
             v = cross3(om, r)
-            pos[pe], rot[pe], vel[pe], omega[pe] = mis.pivot + r, R, v, om
+            pos[pe], rot[pe], vel[pe], omega[pe] = pivot + r, R, v, om
             if self._drifts:
                 pos[pe], vel[pe] = pos[pe] + self._drift * tp[:, None], vel[pe] + self._drift
             acc[pe] = cross3(al, r) + cross3(om, v)
@@ -298,7 +327,7 @@ class PayloadPlanner:
         if tr.any():  # eq. 39: each axis moves at `speed` until it reaches the goal; level, no rotation
             tau = (t[tr] - self._pe_duration)[:, None]
             moving = tau < self._axis_time
-            pos[tr] = np.where(moving, self._start + self._direction * self._speed * tau, mis.goal)
+            pos[tr] = np.where(moving, self._start + self._direction * self._speed * tau, self._goal)
             vel[tr] = np.where(moving, self._direction * self._speed, 0.0)
             rot[tr] = np.eye(3)
         return PayloadReference(pos, rot, vel, omega, acc, np.where(pe, PHASE_PE, PHASE_TRANSPORT))

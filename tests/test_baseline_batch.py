@@ -154,7 +154,9 @@ def test_stateful_stages_equal_batch_one_per_row(flight):
     """Planner (K teams at their own times), frame relation and reference smoother replayed on the
     recorded calls, resets included, against K or B single instances."""
     policy, _, log = flight
-    B, dt, scenario = policy.rows, policy.dt, policy.planner.mission.scenario
+    from coop_aerial_env.sim.scenario import load_scenario
+
+    B, dt, scenario = policy.rows, policy.dt, load_scenario("two_bar")
     leader = policy.agent_index == 0
     batched = {"planner": PayloadPlanner(scenario, batch=K), "frame": FrameEstimator(dt, is_leader=leader, batch=B),
                "smoother": ReferenceSmoother(dt, 2.0, batch=B)}
@@ -316,7 +318,7 @@ def test_estimates_are_bounded_per_row_as_the_single_agent_controller():
         k, i = divmod(b, n)
         team = {"mass": est["mass"][k], "com": est["com"][k], "shares": est["shares"][k],
                 "valid": {q: v[k] & started[b] for q, v in est["valid"].items()}}
-        m1, c1, s1 = _bounded_one_agent(team, i, policy.prior.mass, policy.radius, policy.mass_limit, n)
+        m1, c1, s1 = _bounded_one_agent(team, i, policy.prior.mass, policy.radius[b], policy.mass_limit, n)
         assert mass[b] == pytest.approx(m1, rel=1e-15, abs=0) and _rel(com[b], c1) <= REL and _rel(shares[b], s1) <= REL
 
 
