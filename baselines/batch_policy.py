@@ -169,8 +169,9 @@ class BatchBaselinePolicy:
         if isinstance(n_teams, bool) or not isinstance(n_teams, numbers.Integral) or n_teams < 1:
             raise ValueError(f"n_teams must be an integer >= 1, currently {n_teams!r}")
         if getattr(env, "grasp_points", None) is None:
-            raise ValueError("the baseline needs one known grasp layout for every team (env.grasp_points); the "
-                             "randomised family's layouts differ per team")
+            raise ValueError("the baseline needs the known grasp layout of every team (env.grasp_points, (N, 3) "
+                             "or (K, N, 3) with env.team_scenarios); the randomised family's vector env has "
+                             "none: its wrappers build one per team size (wrappers/family_teams.py)")
         self.agent_names = list(env.possible_agents)
         self.k, self.n = int(n_teams), len(self.agent_names)
         K, N = self.k, self.n
@@ -181,10 +182,19 @@ class BatchBaselinePolicy:
         self.slices = dict(env.obs_slices)
         self.obs_dim = max(s.stop for s in self.slices.values())
         self.duration = float(env.scenario.mission.duration)
-        self.layout = np.asarray(env.grasp_points, float)
-        if self.layout.shape != (N, 3):
-            raise ValueError(f"grasp_points must be shape ({N}, 3), currently {self.layout.shape}")
-        self.yaws = grasp_yaws(env.scenario)
+        # the known layouts, per team (K, N, 3) m payload frame, and the grasp yaws (K, N) rad
+        layout = np.asarray(env.grasp_points, float)
+        if layout.shape == (N, 3):
+            self.layouts, self.yaws = np.broadcast_to(layout, (K, N, 3)), np.broadcast_to(grasp_yaws(env.scenario), (K, N))
+            scenarios = None
+        elif layout.shape == (K, N, 3):
+            scenarios = list(getattr(env, "team_scenarios", None) or ())
+            if len(scenarios) != K:
+                raise ValueError(f"per-team grasp_points {layout.shape} need env.team_scenarios, the {K} teams' "
+                                 f"scenarios, got {len(scenarios)}")
+            self.layouts, self.yaws = layout, np.array([grasp_yaws(sc) for sc in scenarios])
+        else:
+            raise ValueError(f"grasp_points must be shape ({N}, 3) or ({K}, {N}, 3), currently {layout.shape}")
         self.prior = PayloadPrior(mass=float(nominal_mass))
         urdf = veh.urdf_path
         # agent rows b = k N + i
@@ -197,22 +207,27 @@ class BatchBaselinePolicy:
         self.ik = ArmInverseKinematics(urdf, veh.arm_nominal, batch=B)
         self.filter = AgentStateFilter(env.noise.q_std, env.noise.qdot_std, veh.mass, self.dt, filter_params, batch=B)
         self.frame = FrameEstimator(self.dt, is_leader=self.agent_index == 0, batch=B)
-        self.planner = PayloadPlanner(env.scenario, batch=K)
+        self.planner = PayloadPlanner(env.scenario, batch=K, scenarios=scenarios)
         self.smoother = ReferenceSmoother(self.dt, smoothing, batch=B)
-        # constants of the known layout, per row
-        self._rho_prior = nominal_rho(self.layout, self.yaws, self.agent_index)        # (B, N, 3) m, own gripper
-        self._heading_prior = nominal_heading(self.yaws, self.agent_index)              # (B, N) rad
-        self._yaw_rows = self.yaws[self.agent_index]                                    # (B,) gripper yaw, payload
+        # constants of the known layouts, per row (every one a (B, ...) array: `family_teams` loads a
+        # team's rows for a new draw)
+        tm = self.team_of
+        self._rho_prior = np.stack([nominal_rho(self.layouts[k], self.yaws[k], np.arange(N))
+                                    for k in range(K)]).reshape(B, N, 3)        # (B, N, 3) m, own gripper
+        self._heading_prior = np.stack([nominal_heading(self.yaws[k], np.arange(N))
+                                        for k in range(K)]).reshape(B, N)       # (B, N) rad
+        self._yaw_rows = self.yaws[tm, self.agent_index]                                # (B,) gripper yaw, payload
         self._grasp_rotation = _rot_z(self._yaw_rows)                                   # payload <- own gripper
         self._payload_from_gripper = _rot_z(-self._yaw_rows)                            # own gripper <- payload
         self._prior_mass = np.full(B, self.prior.mass)
         self._prior_com = np.tile(np.asarray(self.prior.com, float), (B, 1))
         self._uniform_shares = np.full((B, N), 1.0 / N)
-        self.radius = float(np.max(np.linalg.norm(self.layout[:, :2], axis=1)))
+        self.radius = np.max(np.linalg.norm(self.layouts[:, :, :2], axis=2), axis=1)[tm]  # (B,) m, the COM bound
         extra_lift = N * (veh.max_total_thrust - veh.mass * GRAVITY)
         self.mass_limit = max(extra_lift / GRAVITY, 0.0)
         use_roll = consistent_roll and self.mode == "thrust"
-        self.roll_projection = roll_projection(self.yaws) if use_roll else None
+        # (K, N, N) each team's consistent-roll projection
+        self.roll_projection = np.array([roll_projection(y) for y in self.yaws]) if use_roll else None
         make_cfg = VARIANTS[variant] if own_pipeline else None
         self.pipeline = BatchEstimationPipeline.for_env(env, K, make_cfg()) if make_cfg is not None else None
         self.estimates: BatchEstimates | TeamArrays | None = None
@@ -270,6 +285,21 @@ class BatchBaselinePolicy:
         if fresh.any():
             self.pipeline.reset(first, teams=fresh)
         return self.estimates
+
+    def restart_estimators(self, observations, teams) -> None:
+        """Restart the estimators of `teams` ((K,) bool, teams `reset` since their last step) from
+        their first observations (K, N, D) now, the other teams untouched (`estimate` would restart
+        them at its next call, stepping every team: the randomised family's wrappers step the ending
+        draws first, `coop_aerial_env/wrappers/family_teams.py`)."""
+        mask = np.asarray(teams)
+        if mask.shape != (self.k,) or mask.dtype != bool:
+            raise ValueError(f"teams must be a bool array of shape ({self.k},), currently {teams!r}"[:300])
+        if np.any(mask & self._estimating):
+            raise ValueError(f"teams {np.flatnonzero(mask & self._estimating).tolist()} were not reset since their "
+                             "last step: reset them first")
+        self._estimating[mask] = True
+        if self.pipeline is not None:
+            self.pipeline.reset(self._observations(observations), teams=mask)
 
     def control(self, observations, estimates=None) -> np.ndarray:
         """One control step of every row: filter, frame relation, plan, IK, eqs. 34-36, cascade or
@@ -330,7 +360,7 @@ class BatchBaselinePolicy:
             roll = None
             if self.roll_projection is not None:  # the team-consistent roll: each row its row of P phi_d
                 rolls = ThrustCascade.roll_of(demand[0], traj.yaw).reshape(K, N)
-                roll = (rolls @ self.roll_projection.T).reshape(B)
+                roll = np.matmul(self.roll_projection, rolls[:, :, None]).reshape(B)
             out = self.cascade.command(terms, q, v, target, traj.yaw, roll, demand)
             max_joint = veh.max_joint_torque
             a = np.concatenate([2.0 * out.rotors / veh.max_thrust - 1.0, out.joint_torques / max_joint], axis=1)
@@ -351,7 +381,7 @@ class BatchBaselinePolicy:
         others predict with the applied input and correct."""
         if fresh.all():
             return self.filter.reset(q_meas, qdot_meas)
-        state = self.filter.update(q_meas, qdot_meas, tau)
+        state = self.filter.update(q_meas, qdot_meas, tau, restarting=fresh)
         if fresh.any():  # the restarted rows' update is discarded: reset overwrites their state
             state = self.filter.reset(q_meas, qdot_meas, rows=fresh)
         return state

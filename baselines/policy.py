@@ -104,7 +104,8 @@ class BaselinePolicy:
                                               smoothing, consistent_roll, own_pipeline=False)
         make_cfg = VARIANTS[variant]
         self.pipeline = EstimationPipeline(env, make_cfg()) if make_cfg is not None else None
-        self.roll_projection = self.controller.roll_projection
+        rp = self.controller.roll_projection  # (1, N, N): the one team's
+        self.roll_projection = None if rp is None else rp[0]
         self.estimates: TeamEstimates | None = None
         self.stats: dict = {}
         self._fresh = True

@@ -242,13 +242,17 @@ class AgentStateFilter:
         self.state = self._state()
         return self.state
 
-    def update(self, q_meas, qdot_meas, tau_applied) -> FilteredState:
+    def update(self, q_meas, qdot_meas, tau_applied, restarting=None) -> FilteredState:
         """Predict over the step just ended with its applied input, then correct with the new
         measurement. tau_applied (8,): [base force (body axes, N), torque, joint torques]
-        (Pinocchio coordinates). Batched: every argument (B, 8)."""
+        (Pinocchio coordinates). Batched: every argument (B, 8). restarting: None or (B,) bool,
+        rows the caller resets right after this update (their result is discarded): they need
+        not have been reset before."""
         q_meas, qdot_meas = self._rows(q_meas, "q_meas"), self._rows(qdot_meas, "qdot_meas")
-        if not self._started.all():
-            raise RuntimeError("AgentStateFilter.update called before reset()")
+        started = self._started if restarting is None else self._started | np.asarray(restarting, dtype=bool)
+        if not started.all():
+            raise RuntimeError(f"AgentStateFilter.update called before reset() (rows "
+                               f"{np.flatnonzero(~started).tolist()[:8]})")
         tau = self._rows(tau_applied, "tau_applied")
         if self.passthrough:
             self._q, self._qdot, self._d = q_meas.copy(), qdot_meas.copy(), np.zeros((self._nb, 3))
