@@ -505,7 +505,7 @@ class AgentBatch:
 
     Args:
         agent_index: (B,) ints i (0 = leader). n_agents: N. layout: (N, 3) grasp points, payload
-        frame, m. dt: control period, s. obs_slices: name -> slice of the observation vector.
+        frame, m, or (B, N, 3) each row its team's (teams of one size, different layouts). dt: control period, s. obs_slices: name -> slice of the observation vector.
         q_std, qdot_std: (8,) measurement-noise stds (paper form; `env.noise`).
         config: `PipelineConfig`. urdf_path: the vehicle URDF (None: the package's).
     """
@@ -518,8 +518,9 @@ class AgentBatch:
         if self.b < 1 or np.any((self.index < 0) | (self.index >= self.n)):
             raise ValueError(f"agent_index must be (B,) ints in [0, {self.n}), got {agent_index!r}")
         self.layout = np.array(layout, dtype=float)
-        if self.layout.shape != (self.n, 3):
-            raise ValueError(f"layout must be shape ({self.n}, 3), currently {self.layout.shape}")
+        if self.layout.shape not in ((self.n, 3), (self.b, self.n, 3)):
+            raise ValueError(f"layout must be shape ({self.n}, 3) or ({self.b}, {self.n}, 3), currently "
+                             f"{self.layout.shape}")
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         self.dt, self.config = float(dt), config
@@ -550,7 +551,8 @@ class AgentBatch:
         others = np.array([[j for j in range(self.n) if j != i] for i in range(self.n)], dtype=np.intp)
         self._others = others[self.index]                             # (B, N-1)
         self._rows = np.arange(self.b)
-        self._d = self.layout[None, :, :] - self.layout[self.index][:, None, :]  # (B, N, 3) l_j - l_i
+        lay = np.broadcast_to(self.layout, (self.b, self.n, 3))
+        self._d = lay - lay[self._rows, self.index][:, None, :]  # (B, N, 3) l_j - l_i
         self._sl = tuple(self.slices[k] for k in ("q", "qdot", "tau_applied", "others", "phase"))
         self._nan = np.full((self.b, 3), np.nan)
         self.time = np.zeros(self.b)
@@ -764,7 +766,8 @@ class BatchEstimationPipeline:
     """K teams of N agents, every agent's estimators run as one `AgentBatch` of K N rows (row b =
     k N + i), messages exchanged within each team.
 
-    Args: n_teams K, n_agents N, layout (N, 3) grasp points (payload frame, m), dt (s), obs_slices,
+    Args: n_teams K, n_agents N, layout (N, 3) grasp points (payload frame, m) or (K, N, 3) each
+    team's (teams of one size with different layouts: the randomised family's), dt (s), obs_slices,
     q_std, qdot_std (the noise spec), config (`PipelineConfig`), urdf_path (None: the package's).
     `reset(obs (K, N, D), teams=None)`; `update(obs (K, N, D)) -> BatchEstimates`.
     """
@@ -775,6 +778,11 @@ class BatchEstimationPipeline:
             raise ValueError(f"n_teams must be an integer >= 1, got {n_teams!r}")
         self.k, self.n = int(n_teams), int(n_agents)
         self.config = config or PipelineConfig.paper()
+        layout = np.asarray(layout, dtype=float)
+        if layout.shape == (self.k, self.n, 3):
+            layout = np.repeat(layout, self.n, axis=0)  # row b = k N + i: team k's layout
+        elif layout.shape != (self.n, 3):
+            raise ValueError(f"layout must be shape ({self.n}, 3) or ({self.k}, {self.n}, 3), currently {layout.shape}")
         self.agents = AgentBatch(np.tile(np.arange(self.n), self.k), self.n, layout, dt, obs_slices, q_std,
                                  qdot_std, self.config, urdf_path)
         self.quantity = dict(self.agents.quantity)
