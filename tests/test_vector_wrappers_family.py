@@ -37,11 +37,13 @@ def _rows(env, obs: dict, m: int, d: int) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize("wrapper,residual,mode", [("estimates", "paper", "next_step"),
-                                                   ("estimates", None, "next_step"),
-                                                   (None, "paper", "next_step"),
-                                                   ("estimates", "paper", "same_step")])
-def test_team_k_sees_the_family_chain(wrapper, residual, mode):
+@pytest.mark.parametrize("wrapper,residual,mode,K", [("estimates", "paper", "next_step", 6),
+                                                     ("estimates", None, "next_step", K),
+                                                     (None, "paper", "next_step", K),
+                                                     ("estimates", "paper", "same_step", K)])
+def test_team_k_sees_the_family_chain(wrapper, residual, mode, K):
+    """Each team size's batched object (`family_teams`) holds several teams at K = 6 (their draws
+    loaded mid-episode of the others: episodes end at different steps)."""
     venv = coop_aerial_env.vector_env("random", num_envs=K, wrapper=wrapper, residual=residual, infos="full",
                                       noise="paper", max_cycles=CYCLES, autoreset_mode=mode)
     singles = [_single_chain(wrapper, residual) for _ in range(K)]

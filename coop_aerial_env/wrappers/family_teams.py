@@ -1,25 +1,32 @@
-"""The randomised family's teams in the batched wrappers (`wrappers/vector.py`): one fixed-team
-object per team.
+"""The randomised family's teams in the batched wrappers (`wrappers/vector.py`): one batched
+object per team size.
 
-The batched estimators and the batched baseline are built for one known team: N and the grasp
-layout are fixed when `BatchEstimationPipeline` or `BatchBaselinePolicy` is made (the paper's
-assumption 3, and every per-row constant derived from it). The family's teams differ in both, and
-each reset may draw a new payload. Over the family (`vector_env("random", ...)`) the vector
-wrappers therefore keep one such object per team, for K = 1:
+The batched estimators and the batched baseline are built for teams of one size N: N is fixed
+when `BatchEstimationPipeline` or `BatchBaselinePolicy` is made (the paper's assumption 3 makes it
+known), and each team's grasp layout is a per-row constant of the object (`grasp_points` (K, N, 3)
+with `team_scenarios`: its rho priors, grasp yaws, COM bound, consistent-roll projection, the
+planner's PE pivot and tilt axis). The family's teams differ in N and layout, and each reset may
+draw a new payload. Over the family (`vector_env("random", ...)`) the vector wrappers therefore keep,
+for every team size N that has been drawn, **one object for all K teams** (capacity K; row block k
+is team k), and:
 
-- built from the team's current draw (`team_env`: its N, grasp points and scenario, the
-  transport env's observation slices for N) and rebuilt when a reset gives the team a new payload
-  (the object of an ending episode still takes that episode's last observation first, for the
-  `same_step` autoreset's `final_obs`);
-- fed its team's observation cut back from the family's padded layout (`envs/layout.py:
-  family_slices`, M slots) to the transport layout of its N (`transport_rows`): exactly what the
-  single family env's inner transport env gives the ParallelEnv wrappers;
-- its outputs padded back to the M slots (an absent agent's base action and appended slices 0).
+- when a reset gives team k a new draw of N agents, its block in the size-N object is loaded with
+  the draw (`batching.load_team` from a one-team object built for it: its layout's constants and a
+  fresh state), then reset from its first observation;
+- each step, every size with a member runs once, batched over its K blocks: a member team gets its
+  observation cut back from the family's padded layout (`envs/layout.py: family_slices`, M slots)
+  to the transport layout of its N (`transport_rows`), exactly what the single family env's inner
+  transport env gives the ParallelEnv wrappers; a block whose team is of another size (or has not
+  drawn this size yet) is fed the last observation it was given (a frozen, valid state: its
+  outputs are never read and it is loaded afresh before its team rejoins);
+- the outputs of each team are taken from its own size's object and padded back to the M slots (an
+  absent agent's base action and appended slices 0).
 
 So team k of the wrapped family vector env sees what the ParallelEnv family chain reset with seed
-s + k sees (`tests/test_vector_wrappers_family.py`), but the estimators and the baseline run one
-team at a time: their cost per team step is that of a K = 1 batch, not a share of a K-team batch
-(`coop-aerial bench` has the figures; the physics stays batched).
+s + k sees (`tests/test_vector_wrappers_family.py`), while the estimators and the baseline run one
+batched pass per team size (at most three for the default family) instead of one per team: the
+cost per team step is a share of a K-team batch (`coop-aerial bench --sections research`). The
+price is the frozen blocks: each size's object computes all K blocks.
 """
 
 from __future__ import annotations
@@ -28,18 +35,27 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from coop_aerial_env.batching import load_team
 from coop_aerial_env.envs.layout import family_slices, transport_slices
 
-__all__ = ["FamilyTeamPipelines", "FamilyTeamPolicies", "team_env", "transport_rows"]
+__all__ = ["FamilyTeamPipelines", "FamilyTeamPolicies", "group_env", "transport_rows"]
+
+
+def _transport_columns(n: int, m: int) -> np.ndarray:
+    """The family-layout columns (M slots) of the transport layout of n agents, in its order."""
+    sl = family_slices(m)
+    o = sl["others"].start
+    return np.concatenate([np.arange(o), np.arange(o, o + 8 * (n - 1)),
+                           np.arange(sl["payload_desired"].start, sl["payload_desired"].stop),
+                           np.arange(sl["phase"].start, sl["phase"].stop)])
 
 
 def transport_rows(obs: np.ndarray, n: int, m: int) -> np.ndarray:
     """(n, D_N) the transport layout of a team of n agents from its family observation (M, D_M):
-    the first n rows, each without its padded `others` slots, `others_mask` and `grasp_layout`."""
-    sl = family_slices(m)
-    rows = np.asarray(obs)[:n]
-    return np.concatenate([rows[:, :sl["others"].start], rows[:, sl["others"].start:sl["others"].start + 8 * (n - 1)],
-                           rows[:, sl["payload_desired"]], rows[:, sl["phase"]]], axis=1)
+    the first n rows, each without its padded `others` slots, `others_mask` and `grasp_layout`
+    (also (K, M, D_M) -> (K, n, D_N))."""
+    obs = np.asarray(obs)
+    return obs[..., :n, :][..., _transport_columns(n, m)]
 
 
 def _base(env):
@@ -47,80 +63,157 @@ def _base(env):
     return getattr(env, "unwrapped", env)
 
 
-def team_env(env, k: int) -> SimpleNamespace:
-    """Team k's static facts as a fixed-team env (what `BatchEstimationPipeline.for_env` and
-    `BatchBaselinePolicy` read): its current draw's scenario, N, grasp points (payload frame, m),
-    the transport layout's `obs_slices` for N, and the vector env's dt, noise, vehicle, model and
+def group_env(env, scenarios: list) -> SimpleNamespace:
+    """Teams of one size as a fixed-size env (what `BatchEstimationPipeline.for_env` and
+    `BatchBaselinePolicy` read): `num_envs` = len(scenarios), their N, per-team grasp points
+    `grasp_points` (K', N, 3) (payload frame, m) with `team_scenarios`, `scenario` the first, the
+    transport layout's `obs_slices` for N, and the vector env's dt, noise, vehicle, model and
     action mode."""
     base = _base(env)
-    scenario = base.team_scenarios[k]
-    n = int(scenario.n_agents)
-    return SimpleNamespace(scenario=scenario, possible_agents=[f"drone_{i}" for i in range(n)], n_agents=n,
-                           num_envs=1, grasp_points=scenario.payload.grasp_points.copy(), obs_slices=transport_slices(n),
-                           dt=base.dt, noise=base.noise, vehicle=base.vehicle, model=base.model,
-                           action_mode=base.action_mode)
+    n = int(scenarios[0].n_agents)
+    if any(int(sc.n_agents) != n for sc in scenarios):
+        raise ValueError(f"a group's teams must have one size, got {[int(sc.n_agents) for sc in scenarios]}")
+    return SimpleNamespace(scenario=scenarios[0], team_scenarios=list(scenarios),
+                           possible_agents=[f"drone_{i}" for i in range(n)], n_agents=n, num_envs=len(scenarios),
+                           grasp_points=np.array([sc.payload.grasp_points for sc in scenarios], dtype=float),
+                           obs_slices=transport_slices(n), dt=base.dt, noise=base.noise, vehicle=base.vehicle,
+                           model=base.model, action_mode=base.action_mode)
 
 
-class _PerTeam:
-    """One object per team, `make(team_env) -> object` (K = 1), built at the team's first reset and
-    rebuilt when its scenario changes (`refresh`); team 0's is built at once (its settings, e.g.
-    `pipeline_config`, are every team's: one `make`)."""
+class _BySize:
+    """One object per team size, `make(group_env) -> object` for its `num_envs` teams (module
+    docstring): built for all K teams when a size is first drawn, team k's block loaded when a reset
+    gives it a new draw (`refresh`)."""
 
     def __init__(self, env, make):
         if not hasattr(_base(env), "team_scenarios"):
-            raise ValueError("the per-team wrappers of the family need the in-process vector env (its teams' "
+            raise ValueError("the per-size wrappers of the family need the in-process vector env (its teams' "
                              f"draws), not {type(_base(env)).__name__}")
         self.env, self.make = _base(env), make
         self.k, self.m = int(env.num_envs), int(env.n_agents)
         self.scenarios = [None] * self.k
-        self.objects = [None] * self.k
-        self.n = np.zeros(self.k, dtype=int)
-        self.refresh(0)  # the others at their first reset (the env's first reset draws every team anew)
+        self.n = np.zeros(self.k, dtype=int)      # each team's current size (0: not reset yet)
+        self.objects: dict = {}                   # N -> the object of the K teams' blocks
+        self._held: dict = {}                     # N -> (K, N, D_N) each block's last observation
+        self._cols: dict = {}
+        for k in range(self.k):  # every team's current draw (the env's first reset draws them anew)
+            self.refresh(k)
+        self.config_source = self.objects[int(self.n[0])]  # every object's settings are one `make`'s
 
-    def refresh(self, k: int):
-        """Team k's object for its current draw (built anew if the draw changed)."""
+    def refresh(self, k: int) -> None:
+        """Team k's block for its current draw (loaded anew if the draw changed)."""
         scenario = self.env.team_scenarios[k]
-        if scenario is not self.scenarios[k]:
-            te = team_env(self.env, k)
-            self.objects[k], self.scenarios[k], self.n[k] = self.make(te), scenario, te.n_agents
-        return self.objects[k]
+        if scenario is self.scenarios[k]:
+            return
+        n = int(scenario.n_agents)
+        if n not in self.objects:
+            self.objects[n] = self.make(group_env(self.env, [scenario] * self.k))
+            self._cols[n] = _transport_columns(n, self.m)
+        else:
+            load_team(self.objects[n], k, self.make(group_env(self.env, [scenario])), self.k, n)
+        self.scenarios[k], self.n[k] = scenario, n
 
-    def built(self, k: int):
-        """Team k's object; RuntimeError if the team has not been reset yet."""
-        if self.objects[k] is None:
-            raise RuntimeError(f"team {k} has not been reset yet: reset it before stepping its estimators or policy")
-        return self.objects[k]
+    def _check_built(self) -> None:
+        if not self.n.all():
+            raise RuntimeError(f"teams {np.flatnonzero(self.n == 0).tolist()} have not been reset yet: reset them "
+                               "before stepping their estimators or policy")
 
-    def rows(self, obs: np.ndarray, k: int) -> np.ndarray:
-        """(1, N_k, D_N) team k's observation in the transport layout of its object's N."""
-        return transport_rows(obs[k], int(self.n[k]), self.m)[None]
+    def rows(self, obs: np.ndarray, n: int, members: np.ndarray) -> np.ndarray:
+        """(K, N, D_N) the size-N object's input: the members' observations in the transport layout
+        of N, every other block its last one (module docstring)."""
+        if n not in self._held:  # a new size: every block starts from a member's observation
+            x = np.asarray(obs, dtype=float)[:, :n][:, :, self._cols[n]]
+            first = np.flatnonzero(members)[0]
+            self._held[n] = np.broadcast_to(x[first], x.shape).copy()
+            self.start_all(self.objects[n], self._held[n])
+        held = self._held[n]
+        if members.any():
+            held[members] = np.asarray(obs, dtype=float)[members, :n][:, :, self._cols[n]]
+        return held
+
+    def start_all(self, obj, obs) -> None:
+        """Start every block of a new size's object from `obs` (K, N, D_N)."""
+        raise NotImplementedError
+
+    def sizes(self, teams=None):
+        """(N, the (K,) mask of its member teams [among `teams`]) of every size with a member."""
+        for n in self.objects:
+            members = self.n == n if teams is None else (self.n == n) & teams
+            if members.any():
+                yield n, members
 
 
-class FamilyTeamPipelines(_PerTeam):
-    """The estimators of every team, one `BatchEstimationPipeline` (K = 1) each: `make(team_env)`.
-    `reset(obs (K, M, D), teams (K,) bool)`; `update(obs, skip=None) -> [BatchEstimates (1, N_k) or
-    None]` (teams of `skip` not updated: their observation already starts an episode)."""
+class FamilyEstimates(list):
+    """The teams' estimates over the family: item k is team k's `BatchEstimates` (1, N_k) (or None),
+    cut on first access from its size's batched result (`groups`: N -> (member mask (K,),
+    `BatchEstimates` (K, N))); `groups` lets a consumer pack every team of a size at once."""
+
+    def __init__(self, k: int, groups: dict):
+        super().__init__([None] * k)
+        self.groups = groups
+        self._cut = np.zeros(k, dtype=bool)
+        for members, _ in groups.values():
+            self._cut |= members
+
+    def __getitem__(self, k):
+        if isinstance(k, (int, np.integer)) and self._cut[k]:
+            for members, est in self.groups.values():
+                if members[k]:
+                    super().__setitem__(k, _team_rows(est, int(k)))
+            self._cut[k] = False
+        return super().__getitem__(k)
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
+def _team_rows(est, k: int):
+    """Team k of a `BatchEstimates` (K, N) as one of (1, N)."""
+    sel = slice(k, k + 1)
+    return type(est)(mass=est.mass[sel], com=est.com[sel], rho=est.rho[sel], heading=est.heading[sel],
+                     shares=est.shares[sel], centroid=est.centroid[sel], grasp_force=est.grasp_force[sel],
+                     grasp_moment=est.grasp_moment[sel], valid={q: v[sel] for q, v in est.valid.items()},
+                     methods={name: (v[sel], ok[sel]) for name, (v, ok) in est.methods.items()}, time=est.time[sel])
+
+
+class FamilyTeamPipelines(_BySize):
+    """The estimators of every team, one `BatchEstimationPipeline` per team size: `make(group_env)`.
+    `reset(obs (K, M, D), teams (K,) bool)`; `update(obs, skip=None) -> FamilyEstimates` (teams of
+    `skip` not updated: their observation already starts an episode; their item None)."""
+
+    def start_all(self, obj, obs) -> None:
+        obj.reset(obs)
 
     def reset(self, obs, teams) -> None:
+        teams = np.asarray(teams, dtype=bool)
         for k in np.flatnonzero(teams):
-            self.refresh(int(k)).reset(self.rows(obs, int(k)))
+            self.refresh(int(k))
+        for n, members in self.sizes(teams):
+            self.objects[n].reset(self.rows(obs, n, members), members)
 
-    def update(self, obs, skip=None) -> list:
-        return [None if skip is not None and skip[k] else self.built(k).update(self.rows(obs, k))
-                for k in range(self.k)]
+    def update(self, obs, skip=None) -> FamilyEstimates:
+        self._check_built()
+        active = np.ones(self.k, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+        groups = {n: (members, self.objects[n].update(self.rows(obs, n, members)))
+                  for n, members in self.sizes(active)}
+        return FamilyEstimates(self.k, groups)
 
 
-class FamilyTeamPolicies(_PerTeam):
+class FamilyTeamPolicies(_BySize):
     """A batched base policy's interface (`reset`, `estimate`, `control`, as `BatchBaselinePolicy`)
-    over the family, one policy (K = 1) per team: `make(team_env)`. `estimates` is the list of the
-    teams' own estimates (`BatchEstimates` (1, N_k) or None); `control` uses each team's own (its
-    `estimates` argument must be None or this list)."""
+    over the family, one policy per team size: `make(group_env)`. `estimates` is the teams'
+    `FamilyEstimates` (None where a size's policy runs no estimators or has just restarted all its
+    teams); `control` uses each team's own (its `estimates` argument must be None or these)."""
 
     def __init__(self, env, make):
         super().__init__(env, make)
         self._restart = np.ones(self.k, dtype=bool)
-        self.estimates: list = [None] * self.k
-        self.pipeline_config = getattr(self.objects[0], "pipeline_config", None)  # every team's (one make)
+        self.estimates = FamilyEstimates(self.k, {})
+        self.pipeline_config = getattr(self.config_source, "pipeline_config", None)  # every size's (one make)
+
+    def start_all(self, obj, obs) -> None:
+        obj.reset()
+        obj.restart_estimators(obs, np.ones(self.k, dtype=bool))
 
     def reset(self, teams=None) -> None:
         mask = np.ones(self.k, dtype=bool) if teams is None else np.asarray(teams, dtype=bool)
@@ -128,36 +221,44 @@ class FamilyTeamPolicies(_PerTeam):
             raise ValueError(f"teams must be None or a bool array of shape ({self.k},), currently {teams!r}"[:300])
         self._restart |= mask
 
-    def estimate(self, observations, reset_obs=None) -> list:
-        """Every team's estimates from `observations` (K, M, D); a team reset since its last step
-        first takes its ending episode's last observation (when `reset_obs` holds the new one: a
-        same-step autoreset), then restarts - rebuilt for a new draw - from `reset_obs` (default
-        `observations`)."""
+    def estimate(self, observations, reset_obs=None) -> FamilyEstimates:
+        """Every team's estimates from `observations` (K, M, D). A team reset since its last step
+        restarts - loaded for its new draw - from `reset_obs` (default `observations`); with
+        `reset_obs` given (a same-step autoreset) it first takes its ending episode's last
+        observation, in `observations`, with the draw it was flown with (its item: those estimates;
+        without, None)."""
         obs = np.asarray(observations, dtype=float)
         first = obs if reset_obs is None else np.asarray(reset_obs, dtype=float)
-        out = []
-        for k in range(self.k):
-            if not self._restart[k]:
-                out.append(self.built(k).estimate(self.rows(obs, k)))
-                continue
-            ending = (self.objects[k].estimate(self.rows(obs, k))
-                      if reset_obs is not None and self.objects[k] is not None else None)
-            policy = self.refresh(k)
-            policy.reset()
-            started = policy.estimate(self.rows(first, k))
-            out.append(ending if reset_obs is not None else started)
+        restart = self._restart.copy()
+        stepping = np.ones(self.k, dtype=bool) if reset_obs is not None else ~restart
+        groups = {}
+        for n, members in self.sizes(stepping):  # one step of every team on the draw it flies (or flew)
+            est = self.objects[n].estimate(self.rows(obs, n, members))
+            if est is not None:
+                groups[n] = (members, est)
+        for k in np.flatnonzero(restart):
+            self.refresh(int(k))
+        for n, starting in self.sizes(restart):  # the new episodes' estimators start from their first observation
+            x = self.rows(first, n, starting)
+            policy = self.objects[n]
+            policy.reset(starting)
+            policy.restart_estimators(x, starting)
         self._restart[:] = False
-        self.estimates = out
-        return out
+        self.estimates = FamilyEstimates(self.k, groups)
+        return self.estimates
 
     def control(self, observations, estimates=None) -> np.ndarray:
-        """(K, M, A) float32 every team's actions (its policy's own estimates), 0 for absent agents."""
+        """(K, M, A) float32 every team's actions (its size's policy with its own estimates), 0 for
+        absent agents."""
         if estimates is not None and estimates is not self.estimates:
             raise ValueError("over the family each team's policy uses its own estimates: pass None or "
                              "this policy's `estimates`")
+        self._check_built()
         obs = np.asarray(observations, dtype=float)
-        acts = [self.built(k).control(self.rows(obs, k))[0] for k in range(self.k)]
-        out = np.zeros((self.k, self.m, acts[0].shape[-1]), dtype=np.float32)
-        for k, a in enumerate(acts):
-            out[k, :len(a)] = a
+        out = None
+        for n, members in self.sizes():
+            acts = self.objects[n].control(self.rows(obs, n, members))
+            if out is None:
+                out = np.zeros((self.k, self.m, acts.shape[-1]), dtype=np.float32)
+            out[members, :n] = acts[members]
         return out

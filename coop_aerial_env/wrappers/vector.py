@@ -7,10 +7,10 @@ slices and layout as the ParallelEnv wrappers (`wrappers/_layout.py`), over K te
 
 | wrapper | appends, per agent (`obs_slices`) | needs; over the random family |
 |---|---|---|
-| `VectorEstimatesWrapper(env, config="paper", uncertainty=False)` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`); with `uncertainty=True` also their standard errors and converged flags (`wrappers/estimates.py`, opt-in) | over the random family: one pipeline per team (`wrappers/family_teams.py`), no `uncertainty` |
+| `VectorEstimatesWrapper(env, config="paper", uncertainty=False)` | `est_*` (`_layout`): own estimates of the batched pipeline (`estimation/pipeline.py`, `BatchEstimationPipeline`); with `uncertainty=True` also their standard errors and converged flags (`wrappers/estimates.py`, opt-in) | over the random family: one pipeline per team size (`wrappers/family_teams.py`), no `uncertainty` |
 | `VectorPrivilegedWrapper(env)` | `true_*`: the ground truth (PRIVILEGED) | `infos="full"` |
 | `VectorAgentIndexWrapper(env)` | `agent_index`: the agent one-hot (M) | - |
-| `VectorResidualWrapper(env, base="paper", scale=0.2)` | nothing; the action becomes a residual: clip(base + scale clip(a, -1, 1), -1, 1) over the batched scripted baseline (`baselines/batch_policy.py`); `infos["base_action"]` (K, N, A) | over the random family: one baseline per team (`wrappers/family_teams.py`) |
+| `VectorResidualWrapper(env, base="paper", scale=0.2)` | nothing; the action becomes a residual: clip(base + scale clip(a, -1, 1), -1, 1) over the batched scripted baseline (`baselines/batch_policy.py`); `infos["base_action"]` (K, N, A) | over the random family: one baseline per team size (`wrappers/family_teams.py`) |
 
 Order built by `vector_env(..., wrapper=, residual=, agent_index=)` (innermost first): the vector env
 -> residual -> estimates -> privileged -> agent index, as `EnvSpec.make` orders the ParallelEnv's.
@@ -174,9 +174,9 @@ class VectorEstimatesWrapper(_Appending):
         super().__init__(env)
         self.pipeline = None
         self._shared = _shared_policy(env, self.config)
-        if self._shared is None and self.family:  # one pipeline per team, for its draw (wrappers/family_teams.py)
+        if self._shared is None and self.family:  # one pipeline per team size (wrappers/family_teams.py)
             cfg = self.config
-            self.pipeline = FamilyTeamPipelines(env, lambda te: BatchEstimationPipeline.for_env(te, 1, cfg))
+            self.pipeline = FamilyTeamPipelines(env, lambda ge: BatchEstimationPipeline.for_env(ge, ge.num_envs, cfg))
         elif self._shared is None:
             self.pipeline = BatchEstimationPipeline(env.num_envs, env.n_agents, env.grasp_points, env.dt,
                                                     env.obs_slices, env.noise.q_std, env.noise.qdot_std,
@@ -216,12 +216,11 @@ class VectorEstimatesWrapper(_Appending):
             out[:, :, d:] = unknown_uncertainty(m)
         if e is None:
             return out
-        if self.family:  # one team's estimates at a time, its N agents padded to the M slots
-            for k, ek in enumerate(e):
-                if ek is not None:
-                    n = ek.mass.shape[1]
-                    out[k, :n, :d] = _layout.pack_batch(ek.mass, ek.com, ek.shares, ek.centroid, ek.rho, ek.heading,
-                                                        ek.valid, m=m)[0]
+        if self.family:  # each team size's estimates at once, its N agents padded to the M slots
+            for n, (teams, es) in e.groups.items():
+                out[teams, :n, :d] = _layout.pack_batch(es.mass[teams], es.com[teams], es.shares[teams],
+                                                        es.centroid[teams], es.rho[teams], es.heading[teams],
+                                                        {q: v[teams] for q, v in es.valid.items()}, m=m)
             out[self._fresh, :, :d] = 0.0
             return out
         out[:, :, :d] = _layout.pack_batch(e.mass, e.com, e.shares, e.centroid, e.rho, e.heading, e.valid)
@@ -324,8 +323,8 @@ class VectorResidualWrapper(_Tracking):
 
             def make(e, k):
                 return factory(e, variant=base, n_teams=k)
-        # over the family, one policy per team for its draw (wrappers/family_teams.py)
-        self.policy = FamilyTeamPolicies(env, lambda te: make(te, 1)) if family else make(env, env.num_envs)
+        # over the family, one policy per team size (wrappers/family_teams.py)
+        self.policy = FamilyTeamPolicies(env, lambda ge: make(ge, ge.num_envs)) if family else make(env, env.num_envs)
         self.estimates = None
         self._base_actions = None
 
