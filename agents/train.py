@@ -11,7 +11,7 @@ bit for bit the same, later episodes seeded differently):
   batched core (`coop_aerial_env.vector_env`) with the batched observation and residual wrappers
   (`coop_aerial_env/wrappers/vector.py`; bit for bit the per-team wrappers). Every configuration
   but the random family's `--uncertainty` slices; over the family the estimators and the residual's
-  baseline run one team at a time (`coop_aerial_env/wrappers/family_teams.py`), the physics batched.
+  baseline run batched per team size (`coop_aerial_env/wrappers/family_teams.py`).
 - per-team (`agents/sb3_adaptor.py`): one wrapped ParallelEnv per team, in subprocesses
   (`--subproc`) or in this process; every configuration.
 `--batched auto` (the default) takes the batched route where it can and `--subproc` is not `yes`,

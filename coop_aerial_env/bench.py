@@ -84,7 +84,7 @@ which a machine shared with other jobs inflates less):
   K teams against `BaselinePolicy("paper")` on the single env: team-steps/s (wall and per CPU s)
   and the real-time factor per core (simulated s per CPU s); and the research configuration on the
   randomised family (`vector_env("random", ...)`, `research_family_vector`: the physics batched,
-  the estimators and the baseline one team at a time, `wrappers/family_teams.py`; its teams' mean
+  the estimators and the baseline batched per team size, `wrappers/family_teams.py`; its teams' mean
   size at the start as `family_mean_team_size`); the five interleaved as the vector section's,
   `figures` holding the targets (`RESEARCH_TARGETS`), met by the CPU-time ratio.
 

@@ -196,7 +196,7 @@ def test_main_json(capsys):
 
 
 def test_research_section_tiny():
-    """The research loop's subjects, the randomised family's among them (one baseline per team)."""
+    """The research loop's subjects, the randomised family's among them (one baseline per team size)."""
     import dataclasses
 
     full = bench.run_bench(dataclasses.replace(TINY, research_num_envs=2, research_steps=2, research_single_steps=2),

@@ -58,7 +58,7 @@ def test_zero_residual_equals_the_evaluations_baseline_records(base):
 
 
 def test_zero_residual_over_the_family_scores_the_family_chain():
-    """The randomised family on the batched research loop (one baseline per team, the teams of
+    """The randomised family on the batched research loop (one baseline per team size, the teams of
     different sizes): the zero residual's per-seed return (the mean over the team's present agents),
     final error and tracking RMSE equal those of the ParallelEnv family chain flown with the same seed."""
     from coop_aerial_env.sim.mission import Mission
