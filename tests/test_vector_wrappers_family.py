@@ -112,3 +112,38 @@ def test_transport_rows_cut_the_padding():
 def test_uncertainty_over_the_family_is_refused():
     with pytest.raises(ValueError, match="uncertainty=True over the random family"):
         coop_aerial_env.vector_env("random", num_envs=2, wrapper="estimates", uncertainty=True)
+
+
+def test_each_teams_estimates_are_its_own_pipelines():
+    """`FamilyTeamPipelines.update` -> item k: team k's estimates (1, N_k), as a one-team pipeline
+    built for its draw gives them; refused before a reset."""
+    from coop_aerial_env.estimation.pipeline import BatchEstimationPipeline, PipelineConfig
+    from coop_aerial_env.wrappers.family_teams import FamilyTeamPipelines, group_env
+
+    k_teams, cfg = 4, PipelineConfig.paper()
+    venv = coop_aerial_env.vector_env("random", num_envs=k_teams, noise="paper")
+    try:
+        fam = FamilyTeamPipelines(venv, lambda ge: BatchEstimationPipeline.for_env(ge, ge.num_envs, cfg))
+        obs, _ = venv.reset(seed=SEED)
+        with pytest.raises(RuntimeError, match=r"teams \[0, 1, 2, 3\] have not been reset yet"):
+            fam.update(obs)
+        fam.reset(obs, np.ones(k_teams, dtype=bool))
+        sizes = [int(sc.n_agents) for sc in venv.team_scenarios]
+        singles = [BatchEstimationPipeline.for_env(group_env(venv, [sc]), 1, cfg) for sc in venv.team_scenarios]
+        for k, p in enumerate(singles):
+            p.reset(transport_rows(obs[k], sizes[k], venv.n_agents)[None])
+        worst = 0.0
+        for _ in range(40):
+            a = np.zeros(venv.action_space.shape, dtype=np.float32)
+            a[..., :4] = 0.3
+            obs, *_ = venv.step(a)
+            est = fam.update(obs)
+            for k, p in enumerate(singles):
+                ref = p.update(transport_rows(obs[k], sizes[k], venv.n_agents)[None])
+                assert est[k].mass.shape == (1, sizes[k])
+                for f in ("mass", "com", "rho", "heading", "shares", "grasp_force"):
+                    worst = max(worst, float(np.nanmax(np.abs(getattr(est[k], f) - getattr(ref, f)))))
+                assert {q: v.tolist() for q, v in est[k].valid.items()} == {q: v.tolist() for q, v in ref.valid.items()}
+        assert worst <= 1e-12 and len(set(sizes)) > 1, (worst, sizes)
+    finally:
+        venv.close()

@@ -92,7 +92,7 @@ class _BySize:
         self.env, self.make = _base(env), make
         self.k, self.m = int(env.num_envs), int(env.n_agents)
         self.scenarios = [None] * self.k
-        self.n = np.zeros(self.k, dtype=int)      # each team's current size (0: not reset yet)
+        self.n = np.zeros(self.k, dtype=int)      # each team's current size
         self.objects: dict = {}                   # N -> the object of the K teams' blocks
         self._held: dict = {}                     # N -> (K, N, D_N) each block's last observation
         self._cols: dict = {}
@@ -113,11 +113,6 @@ class _BySize:
             load_team(self.objects[n], k, self.make(group_env(self.env, [scenario])), self.k, n)
         self.scenarios[k], self.n[k] = scenario, n
 
-    def _check_built(self) -> None:
-        if not self.n.all():
-            raise RuntimeError(f"teams {np.flatnonzero(self.n == 0).tolist()} have not been reset yet: reset them "
-                               "before stepping their estimators or policy")
-
     def rows(self, obs: np.ndarray, n: int, members: np.ndarray) -> np.ndarray:
         """(K, N, D_N) the size-N object's input: the members' observations in the transport layout
         of N, every other block its last one (module docstring)."""
@@ -131,9 +126,9 @@ class _BySize:
             held[members] = np.asarray(obs, dtype=float)[members, :n][:, :, self._cols[n]]
         return held
 
-    def start_all(self, obj, obs) -> None:
-        """Start every block of a new size's object from `obs` (K, N, D_N)."""
-        raise NotImplementedError
+    def start_all(self, obj, obs) -> None:  # pragma: no cover - each subclass starts its own kind
+        """Start every block of a new size's object from `obs` (K, N, D_N) (the subclass's)."""
+        raise NotImplementedError(f"{type(self).__name__} must define start_all")
 
     def sizes(self, teams=None):
         """(N, the (K,) mask of its member teams [among `teams`]) of every size with a member."""
@@ -151,16 +146,16 @@ class FamilyEstimates(list):
     def __init__(self, k: int, groups: dict):
         super().__init__([None] * k)
         self.groups = groups
-        self._cut = np.zeros(k, dtype=bool)
+        self._pending = np.zeros(k, dtype=bool)
         for members, _ in groups.values():
-            self._cut |= members
+            self._pending |= members
 
     def __getitem__(self, k):
-        if isinstance(k, (int, np.integer)) and self._cut[k]:
+        if isinstance(k, (int, np.integer)) and self._pending[k]:
             for members, est in self.groups.values():
                 if members[k]:
                     super().__setitem__(k, _team_rows(est, int(k)))
-            self._cut[k] = False
+            self._pending[k] = False
         return super().__getitem__(k)
 
     def __iter__(self):
@@ -181,19 +176,26 @@ class FamilyTeamPipelines(_BySize):
     `reset(obs (K, M, D), teams (K,) bool)`; `update(obs, skip=None) -> FamilyEstimates` (teams of
     `skip` not updated: their observation already starts an episode; their item None)."""
 
+    def __init__(self, env, make):
+        super().__init__(env, make)
+        self._started = np.zeros(self.k, dtype=bool)  # teams reset at least once
+
     def start_all(self, obj, obs) -> None:
         obj.reset(obs)
 
     def reset(self, obs, teams) -> None:
         teams = np.asarray(teams, dtype=bool)
+        self._started |= teams
         for k in np.flatnonzero(teams):
             self.refresh(int(k))
         for n, members in self.sizes(teams):
             self.objects[n].reset(self.rows(obs, n, members), members)
 
     def update(self, obs, skip=None) -> FamilyEstimates:
-        self._check_built()
         active = np.ones(self.k, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+        if not self._started[active].all():
+            raise RuntimeError(f"teams {np.flatnonzero(active & ~self._started).tolist()} have not been reset yet: "
+                               "reset them before stepping their estimators")
         groups = {n: (members, self.objects[n].update(self.rows(obs, n, members)))
                   for n, members in self.sizes(active)}
         return FamilyEstimates(self.k, groups)
@@ -253,7 +255,6 @@ class FamilyTeamPolicies(_BySize):
         if estimates is not None and estimates is not self.estimates:
             raise ValueError("over the family each team's policy uses its own estimates: pass None or "
                              "this policy's `estimates`")
-        self._check_built()
         obs = np.asarray(observations, dtype=float)
         out = None
         for n, members in self.sizes():
