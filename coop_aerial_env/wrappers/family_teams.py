@@ -83,7 +83,7 @@ def group_env(env, scenarios: list) -> SimpleNamespace:
 class _BySize:
     """One object per team size, `make(group_env) -> object` for its `num_envs` teams (module
     docstring): built for all K teams when a size is first drawn, team k's block loaded when a reset
-    gives it a new draw (`refresh`)."""
+    gives it a new draw (`refresh`); a team not reset yet is in no size."""
 
     def __init__(self, env, make):
         if not hasattr(_base(env), "team_scenarios"):
@@ -92,13 +92,12 @@ class _BySize:
         self.env, self.make = _base(env), make
         self.k, self.m = int(env.num_envs), int(env.n_agents)
         self.scenarios = [None] * self.k
-        self.n = np.zeros(self.k, dtype=int)      # each team's current size
+        self.n = np.zeros(self.k, dtype=int)      # each team's current size (0: not reset yet)
         self.objects: dict = {}                   # N -> the object of the K teams' blocks
         self._held: dict = {}                     # N -> (K, N, D_N) each block's last observation
         self._cols: dict = {}
-        for k in range(self.k):  # every team's current draw (the env's first reset draws them anew)
-            self.refresh(k)
-        self.config_source = self.objects[int(self.n[0])]  # every object's settings are one `make`'s
+        self.refresh(0)  # team 0's size at once (its settings are every object's: one `make`); the other
+        self.config_source = self.objects[int(self.n[0])]  # teams at their first reset, which draws anew
 
     def refresh(self, k: int) -> None:
         """Team k's block for its current draw (loaded anew if the draw changed)."""
