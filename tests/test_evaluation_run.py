@@ -148,6 +148,18 @@ def test_evaluate_over_the_family_flies_each_seeds_own_team(tmp_path):
     assert json.loads((out / "run.json").read_text())["family"]["team_sizes"] == [2, 3, 4]
     figs = {f.name for f in (out / "figures").glob("*.png")}
     assert {"flight.png", "tracking_error.png", "estimates_mass.png"} <= figs and "estimates_rho.png" not in figs
+    # the mass figure draws each run's error against its own payload (the two runs carry 0.78 and 0.86 kg)
+    from baselines.evaluation.figures import estimate_series
+
+    runs = [load_series(out, k) for k in range(2)]
+    length = max(len(r["t"]) for r in runs)
+    truth, est = estimate_series(runs, "mass", ["mass_paper"], length, errors=True)
+    raw_truth, raw = estimate_series(runs, "mass", ["mass_paper"], length)
+    assert np.all(truth == 0.0) and raw_truth.shape == (2, length, 1)
+    np.testing.assert_allclose(raw_truth[:, 0, 0], [0.78, 0.86], atol=0.005)
+    np.testing.assert_array_equal(est["mass_paper"], raw["mass_paper"] - raw_truth)
+    late = runs[0]["t"] >= cfg.t_eval
+    assert np.all(np.abs(np.nanmean(est["mass_paper"][:, :len(late)][:, late], axis=1)) < 0.05)
     with pytest.raises(ValueError, match="the family .* rigid eq. 38 reading"):
         run_evaluation(dataclasses.replace(cfg, mission_reading="printed_pivot"), tmp_path / "x", workers=1, progress=False)
 

@@ -19,7 +19,8 @@ policies fly one episode at a time.
 --scenario random: the randomised payload family; episode k flies the team (2-4 agents, its own
 payload) that `parallel_env(scenario="random").reset(seed=seed + k)` draws, as a fixed team with
 that seed, one episode at a time whatever the policy (`runner.episode_scenario`); the figures show
-the flight, the tracking error and the leader's mass and COM estimates (rho, heading and shares are
+the flight, the tracking error and the leader's mass and COM estimate errors, each episode's
+against its own payload (rho, heading and shares are
 per other agent, and the teams differ in size; results.json scores them all).
 
 Each `*_main(argv)` returns the exit status: 0 done, 2 bad arguments or a missing extra (one line

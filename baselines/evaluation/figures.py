@@ -23,7 +23,7 @@ import numpy as np
 from baselines.evaluation import metrics
 from baselines.evaluation.episode import COMPONENTS
 
-__all__ = ["write_figures", "mark_phases", "set_equal_3d"]
+__all__ = ["write_figures", "estimate_series", "mark_phases", "set_equal_3d"]
 
 _UNITS = {"mass": "kg", "com": "m", "rho": "m", "heading": "rad", "shares": "-"}
 
@@ -144,9 +144,7 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
         if family and per_target:
             continue  # the family's teams have different N
         comps = COMPONENTS[q]
-        # (E, K, N, ...); mass and COM: the leader's (agent 0) only, all their panels show
-        lead = (lambda a: a) if per_target else (lambda a: a[:, :1])
-        truth = _stack([lead(s[f"true/{q}"]) for s in series], length)
+        truth, ests = estimate_series(series, q, methods, length, errors=family)
         n_agents = truth.shape[2]
         # panels: (target j, component) for rho/heading/shares, components for mass/com
         if per_target:
@@ -165,17 +163,37 @@ def write_figures(out: "str | Path", config, records: list[dict]) -> list[Path]:
                     v = v[:, :, j]
                 return v if axis is None else v[..., axis]
             for c, m in enumerate(methods):
-                est = _stack([lead(s[f"est/{m}"]) for s in series], length)
-                _band(ax, t, pick(est), colors[c % len(colors)], m, angle=(q == "heading"))
-            ax.plot(t, _mean_spread(pick(truth), angle=(q == "heading"))[0], "r--", lw=1.0, label="true")
+                _band(ax, t, pick(ests[m]), colors[c % len(colors)], m, angle=(q == "heading"))
+            ax.plot(t, _mean_spread(pick(truth), angle=(q == "heading"))[0], "r--", lw=1.0,
+                    label="true" if not family else "no error")
             mark_phases(ax, pe, config.t_eval)
             name = comp if j is None else (f"{comp} (0->{j})" if q != "shares" else f"c_{j}")
             ax.set_title(name, fontsize=9)
-            ax.set_xlabel("t [s]"); ax.set_ylabel(f"[{_UNITS[q]}]"); ax.grid(True)
+            ax.set_xlabel("t [s]"); ax.set_ylabel(f"[{_UNITS[q]}]" if not family else f"estimate - true [{_UNITS[q]}]")
+            ax.grid(True)
         axes.ravel()[0].legend(fontsize=7)
-        fig.suptitle(f"{q} estimates by the leader (mean +- std over runs)\n{title}", fontsize=9)
+        what = f"{q} estimates" if not family else f"{q} estimate errors (each run's own payload)"
+        fig.suptitle(f"{what} by the leader (mean +- std over runs)\n{title}", fontsize=9)
         written.append(_save(fig, fig_dir / f"estimates_{q}.png", plt))
     return written
+
+
+def estimate_series(series: list, q: str, methods, length: int, errors: bool = False):
+    """(truth, {method: estimates}) of quantity q over the runs, (E, K, N, ...) arrays stacked to
+    `length` steps: every agent's for the per-target quantities (rho, heading, shares), the leader's
+    (agent 0) for mass and COM. errors: each estimate minus its run's truth, and the truth 0 - the
+    randomised family's runs each carry their own payload, so a band over their raw estimates would
+    mix different masses; over their errors it says how well each run's own payload is estimated."""
+    per_target = q in ("rho", "heading", "shares")
+    lead = (lambda a: a) if per_target else (lambda a: a[:, :1])
+    truth = _stack([lead(s[f"true/{q}"]) for s in series], length)
+    ests = {m: _stack([lead(s[f"est/{m}"]) for s in series], length) for m in methods}
+    if errors:
+        ests = {m: e - truth for m, e in ests.items()}
+        if q == "heading":
+            ests = {m: (e + np.pi) % (2 * np.pi) - np.pi for m, e in ests.items()}
+        truth = np.zeros_like(truth)
+    return truth, ests
 
 
 def _save(fig, path: Path, plt) -> Path:
