@@ -147,3 +147,27 @@ def test_each_teams_estimates_are_its_own_pipelines():
         assert worst <= 1e-12 and len(set(sizes)) > 1, (worst, sizes)
     finally:
         venv.close()
+
+
+def test_family_estimates_is_a_sequence_of_the_teams():
+    """`FamilyEstimates`: K items, each team's rows of its size's batch (None without), slices and
+    negative indices as a list's, an index out of range an IndexError."""
+    from coop_aerial_env.estimation.pipeline import BatchEstimates
+    from coop_aerial_env.wrappers.family_teams import FamilyEstimates
+
+    def batch(k, n, v):
+        a = np.full((k, n), v, dtype=float)
+        return BatchEstimates(mass=a, com=np.zeros((k, n, 2)), rho=np.zeros((k, n, n, 3)), heading=np.zeros((k, n, n)),
+                              shares=np.zeros((k, n, n)), centroid=np.zeros((k, n, 3)), grasp_force=np.zeros((k, n, 3)),
+                              grasp_moment=np.zeros((k, n, 3)), valid={"mass": a > 0}, methods={"m": (a, a > 0)},
+                              time=np.arange(k, dtype=float))
+    two, three = batch(4, 2, 1.0), batch(4, 3, 2.0)
+    two.mass[1] = 5.0
+    e = FamilyEstimates(4, {2: (np.array([False, True, False, False]), two),
+                            3: (np.array([True, False, False, True]), three)})
+    assert len(e) == 4 and e[2] is None
+    assert e[1].mass.tolist() == [[5.0, 5.0]] and e[1].time.tolist() == [1.0]
+    assert e[-1].mass.shape == (1, 3) and e[-1].time.tolist() == [3.0]
+    assert [x is None for x in e] == [False, False, True, False] and len(e[1:3]) == 2
+    with pytest.raises(IndexError):
+        e[4]

@@ -31,6 +31,7 @@ price is the frozen blocks: each size's object computes all K blocks.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from types import SimpleNamespace
 
 import numpy as np
@@ -137,28 +138,32 @@ class _BySize:
                 yield n, members
 
 
-class FamilyEstimates(list):
-    """The teams' estimates over the family: item k is team k's `BatchEstimates` (1, N_k) (or None),
-    cut on first access from its size's batched result (`groups`: N -> (member mask (K,),
-    `BatchEstimates` (K, N))); `groups` lets a consumer pack every team of a size at once."""
+class FamilyEstimates(Sequence):
+    """The teams' estimates over the family, a sequence of K: item k is team k's `BatchEstimates`
+    (1, N_k), or None (no estimates this step), cut on first access from its size's batched result;
+    `groups` (N -> (member mask (K,), `BatchEstimates` (K, N))) lets a consumer pack every team of a
+    size at once."""
 
     def __init__(self, k: int, groups: dict):
-        super().__init__([None] * k)
         self.groups = groups
+        self._items: list = [None] * k
         self._pending = np.zeros(k, dtype=bool)
         for members, _ in groups.values():
             self._pending |= members
 
+    def __len__(self) -> int:
+        return len(self._items)
+
     def __getitem__(self, k):
-        if isinstance(k, (int, np.integer)) and self._pending[k]:
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        k = range(len(self))[k]  # an int in range (IndexError otherwise), negative ones counted from the end
+        if self._pending[k]:
             for members, est in self.groups.values():
                 if members[k]:
-                    super().__setitem__(k, _team_rows(est, int(k)))
+                    self._items[k] = _team_rows(est, k)
             self._pending[k] = False
-        return super().__getitem__(k)
-
-    def __iter__(self):
-        return (self[k] for k in range(len(self)))
+        return self._items[k]
 
 
 def _team_rows(est, k: int):
