@@ -195,7 +195,7 @@ class PayloadPlanner:
         self.batch = _check_batch(batch)
         mission = Mission(scenario)  # what every team shares; the per-team pivots and tilt axes below
         self.h = float(h)
-        m = self.spec = scenario.mission
+        m = scenario.mission
         self._pe_duration, self._speed = float(m.pe_duration), float(m.speed)
         self._mission_start, self._goal = mission.start, mission.goal  # world, m
         # eq. 38 as printed (sim/mission.py PrintedEq38Spec; default: +A sin, no drift, from `start`)

@@ -505,7 +505,8 @@ class AgentBatch:
 
     Args:
         agent_index: (B,) ints i (0 = leader). n_agents: N. layout: (N, 3) grasp points, payload
-        frame, m, or (B, N, 3) each row its team's (teams of one size, different layouts). dt: control period, s. obs_slices: name -> slice of the observation vector.
+        frame, m, or (B, N, 3) each row its team's (teams of one size, different layouts).
+        dt: control period, s. obs_slices: name -> slice of the observation vector.
         q_std, qdot_std: (8,) measurement-noise stds (paper form; `env.noise`).
         config: `PipelineConfig`. urdf_path: the vehicle URDF (None: the package's).
     """

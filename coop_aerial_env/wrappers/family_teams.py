@@ -83,14 +83,15 @@ def group_env(env, scenarios: list) -> SimpleNamespace:
 
 class _BySize:
     """One object per team size, `make(group_env) -> object` for its `num_envs` teams (module
-    docstring): built for all K teams when a size is first drawn, team k's block loaded when a reset
+    docstring): built for all K teams when a size is first drawn (every block then started from a
+    member's observation by `start(object, obs (K, N, D_N))`), team k's block loaded when a reset
     gives it a new draw (`refresh`); a team not reset yet is in no size."""
 
-    def __init__(self, env, make):
+    def __init__(self, env, make, start):
         if not hasattr(_base(env), "team_scenarios"):
             raise ValueError("the per-size wrappers of the family need the in-process vector env (its teams' "
                              f"draws), not {type(_base(env)).__name__}")
-        self.env, self.make = _base(env), make
+        self.env, self.make, self._start = _base(env), make, start
         self.k, self.m = int(env.num_envs), int(env.n_agents)
         self.scenarios = [None] * self.k
         self.n = np.zeros(self.k, dtype=int)      # each team's current size (0: not reset yet)
@@ -116,19 +117,15 @@ class _BySize:
     def rows(self, obs: np.ndarray, n: int, members: np.ndarray) -> np.ndarray:
         """(K, N, D_N) the size-N object's input: the members' observations in the transport layout
         of N, every other block its last one (module docstring)."""
+        obs = np.asarray(obs, dtype=float)
         if n not in self._held:  # a new size: every block starts from a member's observation
-            x = np.asarray(obs, dtype=float)[:, :n][:, :, self._cols[n]]
-            first = np.flatnonzero(members)[0]
-            self._held[n] = np.broadcast_to(x[first], x.shape).copy()
-            self.start_all(self.objects[n], self._held[n])
+            first = obs[np.flatnonzero(members)[0], :n][:, self._cols[n]]
+            self._held[n] = np.broadcast_to(first, (self.k,) + first.shape).copy()
+            self._start(self.objects[n], self._held[n])
         held = self._held[n]
         if members.any():
-            held[members] = np.asarray(obs, dtype=float)[members, :n][:, :, self._cols[n]]
+            held[members] = obs[members, :n][:, :, self._cols[n]]
         return held
-
-    def start_all(self, obj, obs) -> None:  # pragma: no cover - each subclass starts its own kind
-        """Start every block of a new size's object from `obs` (K, N, D_N) (the subclass's)."""
-        raise NotImplementedError(f"{type(self).__name__} must define start_all")
 
     def sizes(self, teams=None):
         """(N, the (K,) mask of its member teams [among `teams`]) of every size with a member."""
@@ -181,11 +178,8 @@ class FamilyTeamPipelines(_BySize):
     `skip` not updated: their observation already starts an episode; their item None)."""
 
     def __init__(self, env, make):
-        super().__init__(env, make)
+        super().__init__(env, make, start=lambda pipeline, obs: pipeline.reset(obs))
         self._started = np.zeros(self.k, dtype=bool)  # teams reset at least once
-
-    def start_all(self, obj, obs) -> None:
-        obj.reset(obs)
 
     def reset(self, obs, teams) -> None:
         teams = np.asarray(teams, dtype=bool)
@@ -212,14 +206,14 @@ class FamilyTeamPolicies(_BySize):
     teams); `control` uses each team's own (its `estimates` argument must be None or these)."""
 
     def __init__(self, env, make):
-        super().__init__(env, make)
+        super().__init__(env, make, start=self._start_every_block)
         self._restart = np.ones(self.k, dtype=bool)
         self.estimates = FamilyEstimates(self.k, {})
         self.pipeline_config = getattr(self.config_source, "pipeline_config", None)  # every size's (one make)
 
-    def start_all(self, obj, obs) -> None:
-        obj.reset()
-        obj.restart_estimators(obs, np.ones(self.k, dtype=bool))
+    def _start_every_block(self, policy, obs) -> None:
+        policy.reset()
+        policy.restart_estimators(obs, np.ones(self.k, dtype=bool))
 
     def reset(self, teams=None) -> None:
         mask = np.ones(self.k, dtype=bool) if teams is None else np.asarray(teams, dtype=bool)
